@@ -1,5 +1,38 @@
-"""Pure geometry: imprecision regions, invariant hulls, CPIH safe regions, depth, safe points."""
+"""Pure geometry: imprecision regions, invariant hulls, CPIH safe regions, depth, safe points.
 
+Everything here is a pure function over numpy arrays (numpy and scipy only).
+"""
+
+from cpih_net.geometry.depth import region_depth
+from cpih_net.geometry.hulls import cpih_region, invariant_hull
+from cpih_net.geometry.polytope import ConvexPolytope, default_tolerance
 from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region
+from cpih_net.geometry.safepoint import (
+    SAFE_POINT_RULES,
+    DeepestPoint,
+    choose_point,
+    deepest_point,
+    safe_point,
+)
+from cpih_net.geometry.tukey import centerpoint_region, tukey_depth, tukey_region
 
-__all__ = ["Ball", "Box", "Point", "Polytope", "Region"]
+__all__ = [
+    "SAFE_POINT_RULES",
+    "Ball",
+    "Box",
+    "ConvexPolytope",
+    "DeepestPoint",
+    "Point",
+    "Polytope",
+    "Region",
+    "centerpoint_region",
+    "choose_point",
+    "cpih_region",
+    "deepest_point",
+    "default_tolerance",
+    "invariant_hull",
+    "region_depth",
+    "safe_point",
+    "tukey_depth",
+    "tukey_region",
+]

@@ -1,0 +1,434 @@
+"""Region depth, the level function ``g_t`` and the candidate directions that pin it down.
+
+Write ``m_i(u) = min_{x in B_i} u.x``. A point ``p`` has *region depth* ``D`` when
+every closed halfspace ``H(u, p) = {x : u.x >= u.p}`` contains at least ``D``
+whole regions, and some contains exactly ``D``. The set of depth ``>= t`` is
+
+    S_t = {p : u.p <= g_t(u) for every u},   g_t(u) = t-th largest of m_i(u),
+
+the CPIH safe region (``t = ceil(N/(d+1))``) and, at ``t = 1``, the invariant hull.
+``g_t`` is positively homogeneous and piecewise linear for polytope regions, so
+``S_t`` is the intersection of finitely many halfspaces ``u.p <= g_t(u)``: one for
+every direction where ``g_t`` bends, and a few more that keep every linear piece
+on a pointed cone. This module finds those directions.
+
+Everything here works on plain arrays; :mod:`cpih_net.geometry.hulls` assembles it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import chain, combinations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import DimensionMismatchError, InvalidInputError, LevelOutOfRangeError
+from cpih_net.geometry.regions import (
+    Ball,
+    Box,
+    Point,
+    Polytope,
+    Region,
+    as_finite_vector,
+    common_dimension,
+)
+
+__all__ = ["region_depth"]
+
+FloatArray = NDArray[np.float64]
+TWO_PI = 2.0 * math.pi
+
+#: Default safe-side approximation of balls with different radii: the polytope that replaces
+#: a ball lies within ``(1 + tolerance) * radius`` of its centre.
+DEFAULT_BALL_TOLERANCE = {2: 1e-3}
+DEFAULT_BALL_TOLERANCE_HIGH_DIM = 5e-2
+
+#: How many direction-by-region values one evaluation chunk may hold.
+_CHUNK = 2_000_000
+
+
+# ---------------------------------------------------------------------------------------------
+# region batches
+
+
+@dataclass(frozen=True)
+class RegionBatch:
+    """Regions as arrays: ``m_i(u)`` for a batch of directions in one matrix product.
+
+    Points, boxes and balls are ``centre - |u|.half - radius*|u|``; polytopes keep their
+    vertices and take a minimum.
+    """
+
+    centers: FloatArray  # (n, d)
+    half: FloatArray  # (n, d)
+    radii: FloatArray  # (n,)
+    polytopes: tuple[tuple[int, FloatArray], ...]  # (index, vertices)
+
+    @property
+    def n(self) -> int:
+        return int(self.centers.shape[0])
+
+    @property
+    def d(self) -> int:
+        return int(self.centers.shape[1])
+
+    def lower(self, u: FloatArray) -> FloatArray:
+        """``m_i(u)`` for every direction (rows of ``u``) and region: shape ``(m, n)``."""
+        values = u @ self.centers.T
+        if np.any(self.half):
+            values -= np.abs(u) @ self.half.T
+        if np.any(self.radii):
+            values -= np.linalg.norm(u, axis=1)[:, None] * self.radii[None, :]
+        for i, verts in self.polytopes:
+            values[:, i] = np.min(u @ verts.T, axis=1)
+        return values
+
+    def vertex_sets(self) -> list[FloatArray]:
+        """The vertices of each region (balls of positive radius are not allowed here)."""
+        poly = dict(self.polytopes)
+        sets = []
+        for i in range(self.n):
+            if i in poly:
+                sets.append(poly[i])
+                continue
+            if self.radii[i] > 0:
+                raise InvalidInputError("vertex_sets() needs polytope regions, got a ball")
+            sets.append(Box(self.centers[i], self.half[i]).vertices)
+        return sets
+
+
+def batch_of(regions: Sequence[Region]) -> RegionBatch:
+    """Pack validated regions (points, boxes, balls, polytopes) into a :class:`RegionBatch`."""
+    d = regions[0].dim
+    n = len(regions)
+    centers = np.zeros((n, d))
+    half = np.zeros((n, d))
+    radii = np.zeros(n)
+    polys: list[tuple[int, FloatArray]] = []
+    for i, r in enumerate(regions):
+        if isinstance(r, Point):
+            centers[i] = r.center
+        elif isinstance(r, Box):
+            centers[i] = r.center
+            half[i] = r.half_widths
+        elif isinstance(r, Ball):
+            centers[i] = r.center
+            radii[i] = r.radius
+        else:
+            verts = r.vertices
+            if verts is None:  # pragma: no cover - user subclass without vertices
+                raise InvalidInputError(f"region {i} has no vertices and is not a Ball")
+            polys.append((i, np.asarray(verts)))
+    return RegionBatch(centers, half, radii, tuple(polys))
+
+
+def polytope_regions(regions: Sequence[Region], ball_tolerance: float | None) -> list[Region]:
+    """Replace balls of positive radius by circumscribed polytopes (the safe side)."""
+    if not any(isinstance(r, Ball) and r.radius > 0 for r in regions):
+        return list(regions)
+    d = regions[0].dim
+    tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)
+    return [r.circumscribed(tol) for r in regions]
+
+
+def default_ball_tolerance(d: int) -> float:
+    """The relative size by which a ball's stand-in polytope may exceed it, by dimension."""
+    return DEFAULT_BALL_TOLERANCE.get(d, DEFAULT_BALL_TOLERANCE_HIGH_DIM)
+
+
+def resolve_level(n: int, d: int, level: int | None) -> int:
+    """The depth level ``t``: by default ``ceil(N/(d+1))``, the paper's ``k = floor(dN/(d+1))+1``."""
+    if level is None:
+        return -(-n // (d + 1))
+    if isinstance(level, bool) or not isinstance(level, (int, np.integer)):
+        raise LevelOutOfRangeError(f"level must be an integer, got {level!r}")
+    if not 1 <= int(level) <= n:
+        raise LevelOutOfRangeError(f"level must be between 1 and N = {n}, got {level}")
+    return int(level)
+
+
+# ---------------------------------------------------------------------------------------------
+# the level function
+
+
+def level_values(u: FloatArray, batch: RegionBatch, t: int, self_index: int | None) -> FloatArray:
+    """``g_t(u)``, or with self-trust ``max(m_self(u), t-th largest m_i(u) over the others)``."""
+    out = np.empty(u.shape[0])
+    n = batch.n
+    step = max(1, _CHUNK // max(n, 1))
+    for start in range(0, u.shape[0], step):
+        m = batch.lower(u[start:start + step])
+        if self_index is None:
+            out[start:start + step] = np.partition(m, n - t, axis=1)[:, n - t]
+            continue
+        own = m[:, self_index]
+        others = np.delete(m, self_index, axis=1)
+        if t <= n - 1:
+            level = np.partition(others, n - 1 - t, axis=1)[:, n - 1 - t]
+            out[start:start + step] = np.maximum(own, level)
+        else:
+            out[start:start + step] = own
+    return out
+
+
+def axis_directions(d: int) -> FloatArray:
+    """``+-e_j``: they keep every linear piece of ``g_t`` on a pointed cone."""
+    eye = np.eye(d)
+    return np.vstack([eye, -eye])
+
+
+# ---------------------------------------------------------------------------------------------
+# candidate directions in the plane
+
+
+def _count_below(flat: FloatArray, start: NDArray[np.intp], n_valid: NDArray[np.intp],
+                 offsets: FloatArray, x: FloatArray, strict: bool) -> NDArray[np.intp]:
+    """Per query, how many angles of its row are ``< x`` (``<= x`` if not strict).
+
+    Angles are counted around the circle without wrapping: ``x`` may lie outside
+    ``[0, 2 pi)``, and every full turn adds the whole row.
+    """
+    turns = np.floor(x / TWO_PI)
+    rest = x - turns * TWO_PI
+    found = np.searchsorted(flat, offsets + rest, side="left" if strict else "right")
+    return (found - start) + turns.astype(np.intp) * n_valid
+
+
+def pair_kink_directions(points: FloatArray, t: int, scale: float,
+                         cone: tuple[float, float] | None = None) -> FloatArray:
+    """Unit normals of lines through two points that can be a bend of the t-th level.
+
+    For the points ``W_i`` and ``u`` normal to ``W_b - W_a``, ``u.W_a`` is the t-th
+    largest of ``u.W_i`` when at most ``t - 1`` points lie strictly above the line and
+    at least ``t`` on or above it. One angular sort per point decides this for all
+    pairs in ``O(n^2 log n)``. The test is loosened by a small angle so that rounding
+    can only keep extra directions (harmless: every direction gives a valid
+    constraint), never drop a needed one.
+
+    ``cone`` restricts the normals to angles in ``[lo, hi]`` (radians, ``lo < hi``).
+    """
+    n = points.shape[0]
+    if n < 2:
+        return np.zeros((0, 2))
+    eps = 1e-9
+    diff = points[None, :, :] - points[:, None, :]  # diff[a, c] = W_c - W_a
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    near = dist <= 1e-6 * scale
+    theta = np.mod(np.arctan2(diff[..., 1], diff[..., 0]), TWO_PI)
+    values = np.where(near, 7.0 * math.pi, theta)
+    values.sort(axis=1)
+    ties_at_a = near.sum(axis=1)  # a itself and every point (nearly) on top of it
+    n_valid = n - ties_at_a
+    row_offset = 8.0 * math.pi * np.arange(n)
+    flat = (values + row_offset[:, None]).ravel()
+    start = np.arange(n) * n
+
+    # Queries in sorted order per row (cache-friendly binary searches).
+    rows = np.repeat(np.arange(n), n)
+    th = values.ravel()
+    valid = th < 7.0 * math.pi
+    rows, th = rows[valid], th[valid]
+    offs, first, count = row_offset[rows], start[rows], n_valid[rows]
+    above_low = (_count_below(flat, first, count, offs, th + math.pi - eps, strict=True)
+                 - _count_below(flat, first, count, offs, th + eps, strict=False))
+    on_or_above_high = (_count_below(flat, first, count, offs, th + math.pi + eps, strict=False)
+                        - _count_below(flat, first, count, offs, th - eps, strict=True)
+                        + ties_at_a[rows])
+    keep = (above_low <= t - 1) & (on_or_above_high >= t)
+    normal_angles = th[keep] + 0.5 * math.pi
+
+    # Nearly coincident pairs: their angle is noise, keep both normals unconditionally.
+    close_a, close_b = np.nonzero(near & (dist > 1e-13 * scale))
+    if close_a.size:
+        th_close = theta[close_a, close_b]
+        normal_angles = np.concatenate([normal_angles, th_close + 0.5 * math.pi,
+                                        th_close - 0.5 * math.pi])
+    return _directions_in_cone(normal_angles, cone)
+
+
+def self_pair_directions(own: FloatArray, others: FloatArray,
+                         cone: tuple[float, float] | None = None) -> FloatArray:
+    """Both normals of every line through ``own`` and another point (self-trust bends)."""
+    diff = others - own
+    keep = np.hypot(diff[:, 0], diff[:, 1]) > 0
+    th = np.arctan2(diff[keep, 1], diff[keep, 0])
+    return _directions_in_cone(np.concatenate([th + 0.5 * math.pi, th - 0.5 * math.pi]), cone)
+
+
+def _directions_in_cone(angles: FloatArray, cone: tuple[float, float] | None) -> FloatArray:
+    angles = np.mod(angles, TWO_PI)
+    if cone is not None:
+        lo, hi = cone
+        slack = 1e-9
+        rel = np.mod(angles - lo + slack, TWO_PI)
+        angles = angles[rel <= (hi - lo) + 2 * slack]
+    return np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+# ---------------------------------------------------------------------------------------------
+# candidate directions in three and more dimensions
+
+
+def tuple_normals(points: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
+    """Unit normals (one sign) of hyperplanes through every d-tuple of ``points``.
+
+    Tuples that do not span a hyperplane are skipped. Also returns, per normal, the
+    index of the tuple's first point.
+    """
+    n, d = points.shape
+    if n < d:
+        return np.zeros((0, d)), np.zeros(0, dtype=np.intp)
+    count = math.comb(n, d)
+    idx = np.fromiter(chain.from_iterable(combinations(range(n), d)), dtype=np.intp,
+                      count=count * d).reshape(count, d)
+    out, firsts = [], []
+    step = max(1, 400_000 // d)
+    for start in range(0, count, step):
+        block = points[idx[start:start + step]]  # (m, d, d)
+        edges = block[:, 1:, :] - block[:, :1, :]  # (m, d-1, d)
+        normals = _generalised_cross(edges)
+        norms = np.linalg.norm(normals, axis=1)
+        scale = np.prod(np.linalg.norm(edges, axis=2), axis=1)
+        ok = norms > 1e-10 * np.maximum(scale, 1e-300)
+        out.append(normals[ok] / norms[ok, None])
+        firsts.append(idx[start:start + step, 0][ok])
+    return np.vstack(out), np.concatenate(firsts)
+
+
+def _generalised_cross(edges: FloatArray) -> FloatArray:
+    """Vectors orthogonal to the ``d - 1`` rows of each ``(d-1, d)`` matrix (cofactors)."""
+    m, k, d = edges.shape
+    if d == 3:
+        return np.cross(edges[:, 0, :], edges[:, 1, :])
+    if d == 2:
+        return np.column_stack([-edges[:, 0, 1], edges[:, 0, 0]])
+    out = np.empty((m, d))
+    for j in range(d):
+        minor = np.delete(edges, j, axis=2)
+        out[:, j] = (-1) ** j * np.linalg.det(minor)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# region depth of a point
+
+
+def region_depth(point: ArrayLike, regions: Sequence[Region], *,
+                 ball_tolerance: float | None = None) -> int:
+    """The number of regions inside the worst closed halfspace through ``point``.
+
+    ``p`` lies in the CPIH safe region at level ``t`` exactly when its region depth is
+    at least ``t``; for points it is the Tukey depth. Exact for point, box and polytope
+    regions in any dimension; balls of different radii are replaced by circumscribed
+    polytopes, so the depth returned for them never exceeds the true one.
+
+    Parameters
+    ----------
+    point : array_like, shape (d,)
+    regions : sequence of Region
+
+    Returns
+    -------
+    int
+        Between 0 and ``len(regions)``.
+
+    Examples
+    --------
+    >>> corners = [[0, 0], [4, 0], [0, 4], [4, 4]]
+    >>> region_depth([2.0, 2.0], [Point(c) for c in corners])
+    2
+
+    Imprecision costs depth: the line x + y = 4 cuts two of the squares.
+
+    >>> region_depth([2.0, 2.0], [Box(c, 0.5) for c in corners])
+    1
+    >>> region_depth([9.0, 9.0], [Box(c, 0.5) for c in corners])
+    0
+    """
+    d = common_dimension(regions)
+    x = as_finite_vector(point, "point")
+    if x.size != d:
+        raise DimensionMismatchError(f"point has dimension {x.size}, regions {d}")
+    approx = polytope_regions(regions, ball_tolerance)
+    sets = batch_of(approx).vertex_sets()
+    scale = max(1.0, float(np.max(np.abs(np.vstack(sets)))), float(np.max(np.abs(x))))
+    shifted = [s - x for s in sets]
+    return _min_closed_count(shifted, d, 1e-10 * scale)
+
+
+def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
+                      weights: Sequence[int] | None = None) -> int:
+    """``min over u`` of how many sets have every vector ``w`` with ``u.w >= 0``.
+
+    The count is upper semicontinuous in ``u``, so its minimum is attained on an open
+    cell of the arrangement of hyperplanes ``u.w = 0``. Every such cell has an extreme
+    ray ``q``; next to ``q`` the sets with a vector strictly below are out, those strictly
+    above are in, and the rest form the same problem one dimension lower, in ``q``'s
+    orthogonal complement. Near-ties are treated as ties, which can only lower the count.
+    """
+    if not wsets:
+        return 0
+    weight = np.ones(len(wsets), dtype=np.int64) if weights is None else np.asarray(weights)
+    if k == 1:
+        plus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] >= -tol))
+        minus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] <= tol))
+        return min(plus, minus)
+    owners = np.concatenate([np.full(len(w), i) for i, w in enumerate(wsets)])
+    allw = np.vstack(wsets)
+    norms = np.linalg.norm(allw, axis=1)
+    normals = allw[norms > tol] / norms[norms > tol, None]
+    normals = np.vstack([normals, np.eye(k)])
+    if k == 2:
+        rays = np.column_stack([-normals[:, 1], normals[:, 0]])
+    else:
+        rays = tuple_normals_of_directions(normals, k)
+    rays = np.vstack([rays, -rays])
+    signs = rays @ allw.T  # (q, total)
+    scaled_tol = tol * np.maximum(norms, 1.0)[None, :]
+    neg = signs < -scaled_tol
+    tie = ~neg & (signs <= scaled_tol)
+    n = len(wsets)
+    has_neg = np.zeros((rays.shape[0], n), dtype=bool)
+    has_tie = np.zeros((rays.shape[0], n), dtype=bool)
+    np.logical_or.at(has_neg.T, owners, neg.T)
+    np.logical_or.at(has_tie.T, owners, tie.T)
+    always = (~has_neg & ~has_tie).astype(np.int64) @ weight
+    undecided = ~has_neg & has_tie
+    best = int(weight.sum())
+    for qi in np.argsort(always, kind="stable"):
+        if always[qi] >= best:
+            break
+        cand = np.nonzero(undecided[qi])[0]
+        if cand.size == 0:
+            best = min(best, int(always[qi]))
+            continue
+        q = rays[qi]
+        basis = _orthonormal_complement(q)
+        sub = [wsets[i][tie[qi, owners == i]] @ basis for i in cand]
+        best = min(best, int(always[qi]) + _min_closed_count(sub, k - 1, tol, weight[cand]))
+    return best
+
+
+def tuple_normals_of_directions(normals: FloatArray, k: int) -> FloatArray:
+    """Unit vectors orthogonal to every ``k - 1``-subset of ``normals`` (rays of the fan)."""
+    m = normals.shape[0]
+    if m < k - 1:
+        return np.zeros((0, k))
+    count = math.comb(m, k - 1)
+    idx = np.fromiter(chain.from_iterable(combinations(range(m), k - 1)), dtype=np.intp,
+                      count=count * (k - 1)).reshape(count, k - 1)
+    rays = _generalised_cross(normals[idx])
+    norms = np.linalg.norm(rays, axis=1)
+    ok = norms > 1e-12
+    return rays[ok] / norms[ok, None]
+
+
+def _orthonormal_complement(q: FloatArray) -> FloatArray:
+    """Orthonormal basis ``(k, k-1)`` of the hyperplane orthogonal to unit vector ``q``."""
+    k = q.size
+    mat = np.column_stack([q, np.eye(k)])
+    basis, _ = np.linalg.qr(mat)
+    return basis[:, 1:k]

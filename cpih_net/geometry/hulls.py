@@ -1,0 +1,314 @@
+"""Invariant hulls and CPIH safe regions, exactly and in polynomial time.
+
+The published CPIH method intersects the invariant hulls of all ``k``-subsets of an
+agent's ``N`` neighbourhood regions. The same set is the *depth region*
+
+    S_t = {p : every closed halfspace through p contains >= t whole regions},
+    t = N - k + 1 = ceil(N / (d + 1)),
+
+(``docs/geometry.md`` and :mod:`cpih_net.geometry.depth`), an intersection of
+halfspaces ``u.p <= g_t(u)`` over finitely many directions ``u``. We find those
+directions and intersect the halfspaces; no subset is ever enumerated.
+
+Routes, chosen per instance:
+
+* **equal shapes** (all points, all boxes of one size, all balls of one radius): the
+  region is the Tukey region of the centres eroded by the shape, so the directions
+  come from the centres alone; exact, balls included.
+* **general, 2D**: the circle of directions is cut into cones in which every region
+  has one lowest vertex; inside each cone a per-point angular sweep finds the bends.
+* **general, d >= 3**: normals of hyperplanes through ``d`` region vertices.
+* inputs whose vertices span a lower-dimensional affine subspace are solved inside it.
+
+Balls of different radii are replaced by circumscribed polytopes: the region returned
+is then inside the true one (safe), by at most ``ball_tolerance`` times the radii.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cpih_net.errors import InvalidInputError
+from cpih_net.geometry.depth import (
+    RegionBatch,
+    _min_closed_count,
+    axis_directions,
+    batch_of,
+    level_values,
+    pair_kink_directions,
+    polytope_regions,
+    resolve_level,
+    self_pair_directions,
+    tuple_normals,
+)
+from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope, _affine_frame
+from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region, common_dimension
+
+__all__ = ["cpih_region", "invariant_hull"]
+
+FloatArray = NDArray[np.float64]
+
+
+def invariant_hull(regions: Sequence[Region], *, ball_tolerance: float | None = None
+                   ) -> ConvexPolytope:
+    """The invariant hull: the points inside the convex hull of every possible configuration.
+
+    Parameters
+    ----------
+    regions : sequence of Region
+        Imprecision regions, one per agent, all of the same dimension.
+    ball_tolerance : float, optional
+        For balls of different radii only: the relative amount by which the stand-in
+        polytopes may exceed the balls (the result is then inside the true hull).
+
+    Returns
+    -------
+    ConvexPolytope
+        Possibly empty or lower-dimensional.
+
+    Examples
+    --------
+    The counterexample to the paper's Theorem: four squares whose triples all have empty
+    invariant hulls, while the four together have a quadrilateral of area 3247/777.
+
+    >>> squares = [Box(c, 1.5) for c in ([3, 8], [7, 1], [8, 6], [2, 1])]
+    >>> hull = invariant_hull(squares)
+    >>> hull.dim, round(hull.volume, 9) == round(3247 / 777, 9)
+    (2, True)
+    >>> invariant_hull(squares[:3]).is_empty
+    True
+    """
+    return cpih_region(regions, level=1, ball_tolerance=ball_tolerance)
+
+
+def cpih_region(regions: Sequence[Region], *, level: int | None = None,
+                self_index: int | None = None, ball_tolerance: float | None = None
+                ) -> ConvexPolytope:
+    """The CPIH safe region: the intersection of the invariant hulls of all k-subsets.
+
+    Parameters
+    ----------
+    regions : sequence of Region
+        The ``N`` regions of an agent's neighbourhood, itself included.
+    level : int, optional
+        Depth level ``t`` (``1 <= t <= N``); default ``ceil(N / (d + 1))``, the paper's
+        ``k = floor(dN / (d + 1)) + 1`` via ``t = N - k + 1``.
+    self_index : int, optional
+        Self-trust: only the k-subsets that contain ``regions[self_index]`` (the agent
+        knows it is normal). A point qualifies when every closed halfspace through it
+        contains that region or ``t`` of the others. The region is larger and still safe.
+    ball_tolerance : float, optional
+        See :func:`invariant_hull`.
+
+    Returns
+    -------
+    ConvexPolytope
+        The safe region; empty when no point is safe.
+
+    Examples
+    --------
+    The paper's setting: six agents in the plane, one of them Byzantine, squares of
+    half-width 0.5 around what was observed.
+
+    >>> centres = [[0, 0], [4, 0], [5, 3], [2, 5], [-1, 3], [2, 2]]
+    >>> region = cpih_region([Box(c, 0.5) for c in centres])
+    >>> region.dim, bool(region.contains([2.0, 2.0]))
+    (2, True)
+    >>> region.volume < cpih_region([Point(c) for c in centres]).volume
+    True
+    """
+    d = common_dimension(regions)
+    items = list(regions)
+    n = len(items)
+    t = resolve_level(n, d, level)
+    own = _resolve_self(self_index, n)
+    return _depth_region(items, d, t, own, ball_tolerance)
+
+
+def _resolve_self(self_index: int | None, n: int) -> int | None:
+    if self_index is None:
+        return None
+    if isinstance(self_index, bool) or not isinstance(self_index, (int, np.integer)):
+        raise InvalidInputError(f"self_index must be an integer, got {self_index!r}")
+    if not -n <= int(self_index) < n:
+        raise InvalidInputError(f"self_index {self_index} is out of range for {n} regions")
+    return int(self_index) % n
+
+
+# ---------------------------------------------------------------------------------------------
+# assembly
+
+
+def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
+                  ball_tolerance: float | None) -> ConvexPolytope:
+    shape = _common_shape(regions)
+    approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
+    batch = batch_of(approx)
+    scale = _coordinate_scale(batch)
+    tol = RELATIVE_TOLERANCE * scale if scale > 0 else 1e-12
+
+    flat = _flat_frame(batch, tol)
+    if flat is not None:
+        return _solve_in_subspace(approx, flat, d, t, own, tol)
+
+    if d == 1:
+        directions = axis_directions(1)
+    elif d == 2:
+        directions = (_equal_shape_directions_2d(batch.centers, t, own, scale)
+                      if shape is not None else _cone_directions_2d(batch, t, own, scale))
+    elif shape is not None:
+        directions = _tuple_directions(batch.centers, batch_of([Point(c) for c in batch.centers]),
+                                       t, own, tol)
+    else:
+        directions = _tuple_directions(np.vstack(batch.vertex_sets()), batch, t, own, tol)
+    region = _intersect(directions, batch, t, own, tol)
+    if d >= 3 and 0 <= region.dim < d:
+        sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()
+        region = _verified(region, sets, t, own, tol)
+    return region
+
+
+def _coordinate_scale(batch: RegionBatch) -> float:
+    """The largest coordinate magnitude any region reaches."""
+    extent = np.abs(batch.centers) + batch.half + batch.radii[:, None]
+    scale = float(np.max(extent))
+    for _, verts in batch.polytopes:
+        scale = max(scale, float(np.max(np.abs(verts))))
+    return scale
+
+
+def _common_shape(regions: list[Region]) -> str | None:
+    """``"point"``, ``"box"`` or ``"ball"`` when all regions are translates of one shape."""
+    first = regions[0]
+    if all(isinstance(r, Point) for r in regions):
+        return "point"
+    if isinstance(first, Box) and all(isinstance(r, Box) for r in regions):
+        h = first.half_widths
+        if all(np.array_equal(r.half_widths, h) for r in regions):  # type: ignore[attr-defined]
+            return "box"
+    if isinstance(first, Ball) and all(isinstance(r, Ball) for r in regions):
+        if all(r.radius == first.radius for r in regions):  # type: ignore[attr-defined]
+            return "ball"
+    return None
+
+
+def _intersect(directions: FloatArray, batch: RegionBatch, t: int, own: int | None,
+               tol: float) -> ConvexPolytope:
+    d = batch.d
+    axes = axis_directions(d)
+    u = np.vstack([axes, directions]) if directions.size else axes
+    values = level_values(u, batch, t, own)
+    hi, lo = values[:d], -values[d:2 * d]
+    if np.any(lo > hi + 4 * tol):
+        return ConvexPolytope.empty(d, tol)
+    return ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=(lo, np.maximum(hi, lo)))
+
+
+def _equal_shape_directions_2d(centres: FloatArray, t: int, own: int | None,
+                               scale: float) -> FloatArray:
+    if own is None:
+        return pair_kink_directions(centres, t, scale)
+    others = np.delete(centres, own, axis=0)
+    return np.vstack([pair_kink_directions(others, t, scale),
+                      self_pair_directions(centres[own], others)])
+
+
+def _cone_directions_2d(batch: RegionBatch, t: int, own: int | None, scale: float
+                        ) -> FloatArray:
+    """Bends of ``g_t`` cone by cone, where each region has a single lowest vertex."""
+    critical = [0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi]
+    for _, verts in batch.polytopes:
+        critical.extend(_inward_normal_angles(verts))
+    angles = np.unique(np.round(np.mod(critical, 2 * math.pi), 12))
+    out = [np.column_stack([np.cos(angles), np.sin(angles)])]
+    sets = batch.vertex_sets()
+    for lo, hi in zip(angles, np.append(angles[1:], angles[0] + 2 * math.pi), strict=True):
+        mid = 0.5 * (lo + hi)
+        u = np.array([math.cos(mid), math.sin(mid)])
+        lowest = np.array([s[np.argmin(s @ u)] for s in sets])
+        cone = (float(lo), float(hi))
+        if own is None:
+            out.append(pair_kink_directions(lowest, t, scale, cone))
+        else:
+            others = np.delete(lowest, own, axis=0)
+            out.append(pair_kink_directions(others, t, scale, cone))
+            out.append(self_pair_directions(lowest[own], others, cone))
+    return np.vstack(out)
+
+
+def _inward_normal_angles(verts: FloatArray) -> list[float]:
+    if verts.shape[0] < 2:
+        return []
+    centre = verts.mean(axis=0)
+    order = np.argsort(np.arctan2(verts[:, 1] - centre[1], verts[:, 0] - centre[0]))
+    ring = verts[order]
+    edges = np.roll(ring, -1, axis=0) - ring
+    # Counter-clockwise ring: the inward normal of edge e is (-e_y, e_x).
+    return list(np.arctan2(edges[:, 0], -edges[:, 1]))
+
+
+def _tuple_directions(generators: FloatArray, probe: RegionBatch, t: int, own: int | None,
+                      tol: float) -> FloatArray:
+    """Normals of hyperplanes through ``d`` generators, kept where they can bend the level.
+
+    At a bend, the ``d`` generators of the hyperplane all lie on the level, so the first
+    one attains it; the test is loose, so rounding only ever keeps extra directions.
+    """
+    normals, first = tuple_normals(generators)
+    if normals.size == 0:
+        return normals
+    u = np.vstack([normals, -normals])
+    first = np.concatenate([first, first])
+    level = level_values(u, probe, t, own)
+    gap = np.abs(np.einsum("ij,ij->i", u, generators[first]) - level)
+    return u[gap <= 1e3 * tol]
+
+
+def _flat_frame(batch: RegionBatch, tol: float) -> tuple[FloatArray, FloatArray] | None:
+    """The affine hull of all regions when it is lower-dimensional, else ``None``."""
+    if np.any(batch.radii > 0) or np.any(np.all(batch.half > 0, axis=1)):
+        return None  # some region is full-dimensional
+    points = np.vstack(batch.vertex_sets())
+    origin, basis = _affine_frame(points, tol)
+    return (origin, basis) if basis.shape[1] < batch.d else None
+
+
+def _solve_in_subspace(regions: list[Region], frame: tuple[FloatArray, FloatArray], d: int,
+                       t: int, own: int | None, tol: float) -> ConvexPolytope:
+    origin, basis = frame
+    k = basis.shape[1]
+    if k == 0:
+        return ConvexPolytope.from_vertices(origin.reshape(1, d), tol=tol)
+    local: list[Region] = []
+    for r in regions:
+        verts = r.vertices
+        assert verts is not None
+        y = (verts - origin) @ basis
+        local.append(Point(y[0]) if y.shape[0] == 1 else Polytope(y))
+    sub = _depth_region(local, k, t, own, None)
+    if sub.is_empty:
+        return ConvexPolytope.empty(d, tol)
+    return ConvexPolytope.from_vertices(origin + sub.vertices @ basis.T, tol=tol)
+
+
+def _verified(region: ConvexPolytope, sets: list[FloatArray], t: int, own: int | None,
+              tol: float) -> ConvexPolytope:
+    """Keep a lower-dimensional result in d >= 3 only if every vertex has the depth required.
+
+    The hyperplane normals are provably complete for full-dimensional results; for a flat
+    one we check its vertices against the exact depth and return the empty region (staying
+    put is always safe) when one falls short.
+    """
+    d = region.ambient_dim
+    weights = [1] * len(sets)
+    if own is not None:
+        weights[own] = t
+    for v in region.vertices:
+        shifted = [s - v for s in sets]
+        if _min_closed_count(shifted, d, tol, weights) < t:
+            return ConvexPolytope.empty(d, tol)
+    return region

@@ -1,0 +1,651 @@
+"""Convex polytopes as results: H- and V-representation, empty and flat cases.
+
+A :class:`ConvexPolytope` is what the geometry returns: an invariant hull, a CPIH
+safe region, a Tukey region. It keeps both representations,
+
+* ``A x <= b`` with unit-norm rows (lower-dimensional polytopes carry their
+  affine hull as pairs of opposite rows), and
+* ``vertices``, an ``(k, d)`` array (counter-clockwise in 2D),
+
+and its affine dimension ``dim``: ``-1`` when empty, ``0`` for a single point,
+``1`` for a segment, up to ``d`` when full-dimensional.
+
+Numerical tolerance: every polytope carries ``tol``, an absolute length scaled
+to the input's coordinates (by default ``1e-9`` times the largest coordinate
+magnitude). Constraints are satisfied to within ``tol``; faces thinner than a few
+``tol`` collapse to lower dimension.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import combinations, product
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, QhullError
+
+from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
+
+__all__ = ["ConvexPolytope", "default_tolerance"]
+
+FloatArray = NDArray[np.float64]
+
+#: Relative tolerance: the absolute tolerance is this times the coordinate scale.
+RELATIVE_TOLERANCE = 1e-9
+
+
+def default_tolerance(*arrays: ArrayLike) -> float:
+    """Absolute tolerance for geometry on inputs with these coordinates.
+
+    Examples
+    --------
+    >>> default_tolerance(np.array([[1000.0, -5.0]]))
+    1e-06
+    """
+    scale = 0.0
+    for a in arrays:
+        arr = np.asarray(a, dtype=np.float64)
+        if arr.size:
+            scale = max(scale, float(np.max(np.abs(arr))))
+    return RELATIVE_TOLERANCE * scale if scale > 0 else 1e-12
+
+
+# ---------------------------------------------------------------------------------------------
+# affine hulls
+
+
+def _affine_frame(points: FloatArray, tol: float) -> tuple[FloatArray, FloatArray]:
+    """Origin and orthonormal basis ``(d, k)`` of the affine hull of ``points`` (to ``tol``)."""
+    origin = points.mean(axis=0)
+    centred = points - origin
+    if points.shape[0] == 1:
+        return origin, np.zeros((points.shape[1], 0))
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    # s[j] / sqrt(n) bounds the spread along direction j; compare the largest deviation instead.
+    spread = np.max(np.abs(centred @ vt.T), axis=0)
+    k = int(np.sum(spread > 4 * tol))
+    return origin, vt[:k].T.copy()
+
+
+def _complement(basis: FloatArray) -> FloatArray:
+    """Orthonormal basis ``(d, d - k)`` of the orthogonal complement of ``basis``."""
+    d, k = basis.shape
+    if k == 0:
+        return np.eye(d)
+    q, _ = np.linalg.qr(np.hstack([basis, np.eye(d)]))
+    return q[:, k:d]
+
+
+# ---------------------------------------------------------------------------------------------
+# low-dimensional hulls in local coordinates
+
+
+def _hull_local(y: FloatArray, tol: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Vertices, facet normals and offsets of the full-dimensional hull of ``y`` (k >= 1)."""
+    k = y.shape[1]
+    if k == 1:
+        lo, hi = float(y.min()), float(y.max())
+        return np.array([[lo], [hi]]), np.array([[-1.0], [1.0]]), np.array([-lo, hi])
+    try:
+        hull = ConvexHull(y)
+    except QhullError:
+        hull = ConvexHull(y, qhull_options="QJ")
+    idx = hull.vertices  # counter-clockwise in 2D
+    normals = hull.equations[:, :-1]
+    offsets = -hull.equations[:, -1]
+    normals, offsets = _merge_facets(normals, offsets, tol)
+    return y[idx], normals, offsets
+
+
+def _merge_facets(normals: FloatArray, offsets: FloatArray, tol: float) -> tuple[FloatArray, FloatArray]:
+    """Drop duplicate facets (qhull splits a facet into simplices in 3D and above)."""
+    if normals.shape[0] <= 1:
+        return normals, offsets
+    key = np.round(np.hstack([normals, offsets[:, None] / max(tol, 1e-300) * 1e-6]), 9)
+    _, keep = np.unique(key, axis=0, return_index=True)
+    keep.sort()
+    return normals[keep], offsets[keep]
+
+
+# ---------------------------------------------------------------------------------------------
+# halfspace intersection
+
+
+def _clip_polygon(poly: FloatArray, a: FloatArray, b: float, tol: float) -> FloatArray:
+    """Clip a convex polygon (vertices in cyclic order) by ``a.x <= b``.
+
+    Vertices within ``tol`` of the line count as inside and stay where they are, so a
+    polygon that has collapsed onto the line (a segment, a point) survives rounding; the
+    others are cut exactly at the line.
+    """
+    s = poly @ a - b
+    inside = s <= tol
+    if inside.all():
+        return poly
+    if not inside.any():
+        return poly[:0]
+    nxt = np.roll(poly, -1, axis=0)
+    s_next = np.roll(s, -1)
+    crossing = inside != np.roll(inside, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.clip(np.where(crossing, s / (s - s_next), 0.0), 0.0, 1.0)
+    cuts = poly + w[:, None] * (nxt - poly)
+    stacked = np.stack([poly, cuts], axis=1).reshape(-1, 2)
+    mask = np.stack([inside, crossing], axis=1).reshape(-1)
+    out = stacked[mask]
+    if out.shape[0] > 1:
+        step = np.abs(out - np.roll(out, -1, axis=0)).max(axis=1)
+        out = out[step > tol] if np.any(step > tol) else out[:1]
+    return out
+
+
+def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray,
+                             tol: float) -> FloatArray:
+    """Intersect halfplanes by repeated clipping, always by the most violated one.
+
+    After each cut, every constraint the polygon already satisfies is dropped for good
+    (the polygon only shrinks), so the number of cuts is close to the number of edges.
+    """
+    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    while A.shape[0]:
+        excess = (poly @ A.T - b).max(axis=0)
+        violated = excess > tol
+        if not violated.any():
+            break
+        A, b, excess = A[violated], b[violated], excess[violated]
+        j = int(np.argmax(excess))
+        poly = _clip_polygon(poly, A[j], float(b[j]), tol)
+        if poly.shape[0] == 0:
+            break
+        A, b = np.delete(A, j, axis=0), np.delete(b, j)
+    return poly
+
+
+def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:
+    a = a.reshape(-1)
+    pos, neg = a > 0.5, a < -0.5  # rows are unit norm: +1 or -1 (near-zero rows were removed)
+    hi = float(np.min(b[pos] / a[pos])) if pos.any() else math.inf
+    lo = float(np.max(b[neg] / a[neg])) if neg.any() else -math.inf
+    if not (math.isfinite(hi) and math.isfinite(lo)):
+        raise InvalidInputError("the halfspaces do not bound a polytope")
+    if lo > hi + 2 * tol:
+        return np.zeros((0, 1))
+    if lo > hi:
+        lo = hi = 0.5 * (lo + hi)
+    return np.array([[lo], [hi]])
+
+
+def _normalise_rows(A: FloatArray, b: FloatArray, tol: float) -> tuple[FloatArray, FloatArray, bool]:
+    """Scale rows to unit norm; rows with a (near) zero normal only say ``0 <= b``."""
+    norms = np.linalg.norm(A, axis=1)
+    null = norms <= 1e-12
+    feasible = bool(np.all(b[null] >= -tol))
+    keep = ~null
+    return A[keep] / norms[keep, None], b[keep] / norms[keep], feasible
+
+
+def _chebyshev_lp(A: FloatArray, b: FloatArray, cap: float) -> tuple[FloatArray, float] | None:
+    """Largest inscribed ball of ``A x <= b`` (unit rows), radius capped; ``None`` if empty."""
+    m, d = A.shape
+    c = np.zeros(d + 1)
+    c[-1] = -1.0
+    res = linprog(
+        c,
+        A_ub=np.hstack([A, np.ones((m, 1))]),
+        b_ub=b,
+        bounds=[(None, None)] * d + [(None, cap)],
+        method="highs",
+    )
+    if res.status == 2:
+        return None
+    if res.status != 0:
+        raise NumericalError(f"Chebyshev-centre linear program failed: {res.message}")
+    return res.x[:d], float(res.x[-1])
+
+
+def _box_corners(lo: FloatArray, hi: FloatArray) -> FloatArray:
+    return np.array([np.where(mask, hi, lo) for mask in product((False, True), repeat=lo.size)])
+
+
+def _vertices_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray,
+                              tol: float) -> FloatArray:
+    """Vertices of ``{A x <= b} within [lo, hi]`` in any dimension, flat and empty cases included."""
+    d = A.shape[1]
+    A, b, feasible = _normalise_rows(A, b, tol)
+    if not feasible:
+        return np.zeros((0, d))
+    A = np.vstack([A, np.eye(d), -np.eye(d)])
+    b = np.concatenate([b, hi, -lo])
+    if d == 1:
+        return _interval_from_halfspaces(A, b, tol)
+    if d == 2:
+        return _polygon_from_halfspaces(A, b, lo, hi, tol)
+    cap = float(np.max(hi - lo)) + 1.0
+    found = _chebyshev_lp(A, b + tol, cap)
+    if found is None:
+        return np.zeros((0, d))
+    x0, radius = found
+    if radius < 0:
+        return np.zeros((0, d))
+    if radius > 8 * tol:
+        try:
+            hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), x0)
+        except QhullError as exc:  # pragma: no cover - qhull failing on a strict interior point
+            raise NumericalError(f"halfspace intersection failed: {exc}") from exc
+        return np.asarray(hs.intersections)
+    return _flat_vertices(A, b, x0, lo, hi, tol)
+
+
+def _flat_vertices(A: FloatArray, b: FloatArray, x0: FloatArray, lo: FloatArray, hi: FloatArray,
+                   tol: float) -> FloatArray:
+    """Vertices of a (near) lower-dimensional polytope: find its affine hull, recurse inside it."""
+    m, d = A.shape
+    # One LP finds a point where every constraint that is not an implicit equality is slack.
+    c = np.concatenate([np.zeros(d), -np.ones(m)])
+    res = linprog(
+        c,
+        A_ub=np.hstack([A, np.eye(m)]),
+        b_ub=b + tol,
+        bounds=[(None, None)] * d + [(0.0, 1.0)] * m,
+        method="highs",
+    )
+    if res.status != 0:
+        raise NumericalError(f"affine-hull linear program failed: {res.message}")
+    x, slack = res.x[:d], res.x[d:]
+    tight = slack <= 4 * tol
+    _, s, vt = np.linalg.svd(A[tight], full_matrices=True)
+    rank = int(np.sum(s > 1e-6))
+    normals = vt[:rank]
+    basis = vt[rank:].T  # (d, k)
+    # Project x onto the affine hull {normals . x = value} defined by the tight rows.
+    rows, values = A[tight], b[tight]
+    correction, *_ = np.linalg.lstsq(rows, values - rows @ x, rcond=None)
+    x = x + normals.T @ (normals @ correction)
+    k = basis.shape[1]
+    if k == 0:
+        if np.all(A @ x <= b + 4 * tol):
+            return x.reshape(1, d)
+        return np.zeros((0, d))
+    loose = ~tight
+    A_loc, b_loc = A[loose] @ basis, b[loose] - A[loose] @ x
+    corners = (_box_corners(lo, hi) - x) @ basis
+    local = _vertices_from_halfspaces(A_loc, b_loc, corners.min(axis=0), corners.max(axis=0), tol)
+    return x + local @ basis.T
+
+
+# ---------------------------------------------------------------------------------------------
+# nearest points
+
+
+def _nearest_on_simplices(simplices: FloatArray, y: FloatArray) -> FloatArray:
+    """Nearest point to ``y`` over a batch of simplices ``(s, k+1, k')`` (any face may win)."""
+    best = None
+    best_dist = math.inf
+    npts = simplices.shape[1]
+    for size in range(1, npts + 1):
+        for subset in combinations(range(npts), size):
+            verts = simplices[:, list(subset), :]  # (s, size, k)
+            base = verts[:, 0, :]
+            if size == 1:
+                cand = base
+            else:
+                edges = verts[:, 1:, :] - base[:, None, :]  # (s, size-1, k)
+                gram = edges @ edges.transpose(0, 2, 1)
+                rhs = np.einsum("sij,sj->si", edges, y - base)
+                lam = np.linalg.solve(gram + 1e-300 * np.eye(size - 1), rhs[..., None])[..., 0]
+                ok = np.all(lam >= -1e-12, axis=1) & (lam.sum(axis=1) <= 1 + 1e-12)
+                cand = base + np.einsum("si,sij->sj", lam, edges)
+                cand = np.where(ok[:, None], cand, np.nan)
+            dist = np.linalg.norm(cand - y, axis=1)
+            if np.all(np.isnan(dist)):
+                continue
+            j = int(np.nanargmin(dist))
+            if dist[j] < best_dist:
+                best_dist, best = float(dist[j]), cand[j]
+    assert best is not None
+    return best
+
+
+# ---------------------------------------------------------------------------------------------
+# the result type
+
+
+@dataclass(frozen=True, eq=False)
+class ConvexPolytope:
+    """A convex polytope in R^d, possibly empty or lower-dimensional.
+
+    Build one with :meth:`from_vertices` or :meth:`from_halfspaces`; the geometry
+    functions return them.
+
+    Attributes
+    ----------
+    A, b : ndarray
+        H-representation ``A x <= b``; rows of ``A`` have unit norm.
+    vertices : ndarray, shape (k, d)
+        The vertices (counter-clockwise in 2D); empty when the polytope is.
+    dim : int
+        Affine dimension: -1 empty, 0 point, 1 segment, ..., d full.
+    tol : float
+        Absolute numerical tolerance the polytope was computed with.
+
+    Examples
+    --------
+    >>> square = ConvexPolytope.from_vertices([[0, 0], [2, 0], [2, 2], [0, 2], [1, 1]])
+    >>> square.dim, square.volume, square.vertices.shape
+    (2, 4.0, (4, 2))
+    >>> bool(square.contains([1.0, 1.5])), bool(square.contains([3.0, 0.0]))
+    (True, False)
+    >>> ConvexPolytope.from_vertices([[0, 0], [1, 1], [2, 2]]).dim
+    1
+    """
+
+    A: FloatArray
+    b: FloatArray
+    vertices: FloatArray
+    dim: int
+    tol: float
+    _origin: FloatArray = field(repr=False)
+    _basis: FloatArray = field(repr=False)
+    _local_A: FloatArray = field(repr=False)
+    _local_b: FloatArray = field(repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("A", "b", "vertices", "_origin", "_basis", "_local_A", "_local_b"):
+            getattr(self, name).flags.writeable = False
+
+    # -- construction --------------------------------------------------------------------------
+
+    @classmethod
+    def empty(cls, d: int, tol: float = RELATIVE_TOLERANCE) -> ConvexPolytope:
+        """The empty polytope in R^d (``0 . x <= -1`` has no solution).
+
+        Examples
+        --------
+        >>> ConvexPolytope.empty(2).is_empty
+        True
+        """
+        e = np.zeros((0, d))
+        return cls(
+            A=np.zeros((1, d)), b=np.array([-1.0]), vertices=e, dim=-1, tol=tol,
+            _origin=np.zeros(d), _basis=np.zeros((d, 0)), _local_A=np.zeros((0, 0)),
+            _local_b=np.zeros(0),
+        )
+
+    @classmethod
+    def from_vertices(cls, points: ArrayLike, tol: float | None = None) -> ConvexPolytope:
+        """The convex hull of ``points`` (``(n, d)``; ``n = 0`` gives the empty polytope)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        if pts.ndim != 2:
+            raise InvalidInputError(f"points must have shape (n, d), got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise InvalidInputError("points have NaN or infinite coordinates")
+        d = pts.shape[1]
+        tol = default_tolerance(pts) if tol is None else float(tol)
+        if pts.shape[0] == 0:
+            return cls.empty(d, tol)
+        origin, basis = _affine_frame(pts, tol)
+        k = basis.shape[1]
+        comp = _complement(basis)
+        eq_A = np.vstack([comp.T, -comp.T])
+        eq_b = np.concatenate([comp.T @ origin, -(comp.T @ origin)])
+        if k == 0:
+            point = origin.reshape(1, d)
+            return cls(A=eq_A, b=eq_b, vertices=point, dim=0, tol=tol, _origin=origin,
+                       _basis=basis, _local_A=np.zeros((0, 0)), _local_b=np.zeros(0))
+        y = (pts - origin) @ basis
+        local_v, local_A, local_b = _hull_local(y, tol)
+        A = np.vstack([local_A @ basis.T, eq_A])
+        b = np.concatenate([local_b + local_A @ basis.T @ origin, eq_b])
+        return cls(A=A, b=b, vertices=origin + local_v @ basis.T, dim=k, tol=tol, _origin=origin,
+                   _basis=basis, _local_A=local_A, _local_b=local_b)
+
+    @classmethod
+    def from_halfspaces(cls, A: ArrayLike, b: ArrayLike, *, tol: float | None = None,
+                        bounds: tuple[ArrayLike, ArrayLike] | None = None) -> ConvexPolytope:
+        """The polytope ``{x : A x <= b}``, which must be bounded.
+
+        Parameters
+        ----------
+        A, b : array_like
+            Constraint matrix ``(m, d)`` and right-hand side ``(m,)``.
+        tol : float, optional
+            Absolute tolerance; by default scaled to ``b``.
+        bounds : (lo, hi), optional
+            A box known to contain the polytope (speeds up the computation); by default
+            found with linear programs.
+
+        Examples
+        --------
+        >>> tri = ConvexPolytope.from_halfspaces([[-1, 0], [0, -1], [1, 1]], [0, 0, 1])
+        >>> round(tri.volume, 12)
+        0.5
+        >>> ConvexPolytope.from_halfspaces([[1.0], [-1.0]], [0.0, -1.0]).is_empty
+        True
+        """
+        A_ = np.atleast_2d(np.asarray(A, dtype=np.float64))
+        b_ = np.asarray(b, dtype=np.float64).reshape(-1)
+        if A_.shape[0] != b_.shape[0]:
+            raise DimensionMismatchError(f"A has {A_.shape[0]} rows but b has {b_.shape[0]}")
+        if not (np.all(np.isfinite(A_)) and np.all(np.isfinite(b_))):
+            raise InvalidInputError("A and b must be finite")
+        d = A_.shape[1]
+        if bounds is None:
+            lo, hi = _bounding_box(A_, b_)
+        else:
+            lo = np.asarray(bounds[0], dtype=np.float64).reshape(d)
+            hi = np.asarray(bounds[1], dtype=np.float64).reshape(d)
+        if tol is None:
+            tol = default_tolerance(lo, hi)
+        if np.any(lo > hi + tol):
+            return cls.empty(d, tol)
+        verts = _vertices_from_halfspaces(A_, b_, lo, hi, tol)
+        if d == 2:
+            return cls._from_convex_polygon(verts, tol)
+        return cls.from_vertices(verts, tol=tol)
+
+    @classmethod
+    def _from_convex_polygon(cls, ring: FloatArray, tol: float) -> ConvexPolytope:
+        """Fast path for a counter-clockwise ring of vertices of a convex polygon."""
+        if ring.shape[0] < 3:
+            return cls.from_vertices(ring, tol=tol)
+        edges = np.roll(ring, -1, axis=0) - ring
+        lengths = np.hypot(edges[:, 0], edges[:, 1])
+        if np.any(lengths <= tol):
+            return cls.from_vertices(ring, tol=tol)
+        normals = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
+        offsets = np.einsum("ij,ij->i", normals, ring)
+        depth = offsets[:, None] - normals @ ring.T  # distance of each vertex inside each edge
+        if depth.max(axis=1).min() <= 4 * tol or depth.min() < -4 * tol:
+            return cls.from_vertices(ring, tol=tol)  # thin (a segment or a point) or not convex
+        turn = np.einsum("ij,ij->i", np.roll(normals, 1, axis=0), normals)
+        keep = turn < 1.0 - 1e-15  # drop vertices between two collinear edges
+        ring_kept = ring[np.roll(keep, 0)]
+        if not keep.all():
+            return cls.from_vertices(ring, tol=tol)
+        origin = ring.mean(axis=0)
+        return cls(A=normals, b=offsets, vertices=ring_kept, dim=2, tol=tol, _origin=origin,
+                   _basis=np.eye(2), _local_A=normals, _local_b=offsets - normals @ origin)
+
+    # -- queries -------------------------------------------------------------------------------
+
+    @property
+    def ambient_dim(self) -> int:
+        """The dimension d of the space the polytope lives in."""
+        return int(self.A.shape[1])
+
+    @property
+    def is_empty(self) -> bool:
+        """Whether the polytope has no points."""
+        return self.dim < 0
+
+    @property
+    def is_full_dimensional(self) -> bool:
+        """Whether the polytope has positive d-dimensional volume."""
+        return self.dim == self.ambient_dim
+
+    def contains(self, x: ArrayLike, tol: float | None = None) -> bool | NDArray[np.bool_]:
+        """Whether ``x`` (one point ``(d,)`` or a batch ``(m, d)``) lies in the polytope.
+
+        ``tol`` (default: the polytope's own) is the slack allowed in each constraint.
+        """
+        pts = np.asarray(x, dtype=np.float64)
+        if pts.shape[-1] != self.ambient_dim:
+            raise DimensionMismatchError(
+                f"point dimension {pts.shape[-1]} != polytope dimension {self.ambient_dim}"
+            )
+        slack = self.tol if tol is None else float(tol)
+        inside = np.all(pts @ self.A.T <= self.b + slack, axis=-1)
+        return bool(inside) if pts.ndim == 1 else inside
+
+    @property
+    def volume(self) -> float:
+        """The d-dimensional volume (0 for empty or lower-dimensional polytopes)."""
+        if not self.is_full_dimensional:
+            return 0.0
+        return _local_volume(self._local_vertices())
+
+    @property
+    def measure(self) -> float:
+        """The volume within the polytope's own affine hull (length of a segment, ...)."""
+        if self.dim <= 0:
+            return 0.0
+        return _local_volume(self._local_vertices())
+
+    def _local_vertices(self) -> FloatArray:
+        return np.asarray((self.vertices - self._origin) @ self._basis)
+
+    def _lift(self, y: FloatArray) -> FloatArray:
+        return np.asarray(self._origin + self._basis @ y)
+
+    def chebyshev_center(self) -> FloatArray | None:
+        """Centre of the largest ball inside the polytope, within its own affine hull.
+
+        Returns ``None`` for the empty polytope.
+
+        Examples
+        --------
+        >>> box = ConvexPolytope.from_vertices([[0, 0], [4, 0], [4, 2], [0, 2]])
+        >>> float(box.chebyshev_center()[1])  # any x in [1, 3] is a centre
+        1.0
+        """
+        if self.dim < 0:
+            return None
+        if self.dim == 0:
+            return self.vertices[0].copy()
+        if self.dim == 1:
+            return np.asarray(self.vertices.mean(axis=0))
+        found = _chebyshev_lp(self._local_A, self._local_b, cap=math.inf)
+        if found is None:  # pragma: no cover - a non-empty hull always has a centre
+            raise NumericalError("Chebyshev centre of a non-empty polytope not found")
+        return self._lift(found[0])
+
+    def centroid(self) -> FloatArray | None:
+        """The centre of mass of the polytope within its own affine hull (``None`` if empty).
+
+        Examples
+        --------
+        >>> ConvexPolytope.from_vertices([[0, 0], [3, 0], [0, 3]]).centroid()
+        array([1., 1.])
+        """
+        if self.dim < 0:
+            return None
+        if self.dim == 0:
+            return self.vertices[0].copy()
+        return self._lift(_local_centroid(self._local_vertices()))
+
+    def nearest(self, x: ArrayLike) -> FloatArray:
+        """The point of the polytope nearest to ``x`` (Euclidean).
+
+        Examples
+        --------
+        >>> square = ConvexPolytope.from_vertices([[0, 0], [1, 0], [1, 1], [0, 1]])
+        >>> square.nearest([3.0, 0.5])
+        array([1. , 0.5])
+        """
+        p = np.asarray(x, dtype=np.float64).reshape(-1)
+        if p.shape[0] != self.ambient_dim:
+            raise DimensionMismatchError(f"point dimension {p.shape[0]} != {self.ambient_dim}")
+        if self.dim < 0:
+            raise InvalidInputError("the empty polytope has no nearest point")
+        if self.dim == 0:
+            return self.vertices[0].copy()
+        y = (p - self._origin) @ self._basis
+        if np.all(self._local_A @ y <= self._local_b):
+            return self._lift(y)
+        local = self._local_vertices()
+        if self.dim == 1:
+            lo, hi = local.min(), local.max()
+            return self._lift(np.clip(y, lo, hi))
+        faces = _boundary_simplices(local)
+        return self._lift(_nearest_on_simplices(faces, y))
+
+    def hausdorff_distance(self, other: ConvexPolytope) -> float:
+        """Hausdorff distance to another non-empty polytope (attained at vertices)."""
+        if self.is_empty or other.is_empty:
+            raise InvalidInputError("Hausdorff distance needs two non-empty polytopes")
+        there = max(float(np.linalg.norm(other.nearest(v) - v)) for v in self.vertices)
+        back = max(float(np.linalg.norm(self.nearest(v) - v)) for v in other.vertices)
+        return max(there, back)
+
+    def __repr__(self) -> str:
+        if self.is_empty:
+            return f"ConvexPolytope(empty, d={self.ambient_dim})"
+        return (f"ConvexPolytope(dim={self.dim}, d={self.ambient_dim}, "
+                f"vertices={self.vertices.shape[0]})")
+
+
+def _local_volume(y: FloatArray) -> float:
+    k = y.shape[1]
+    if k == 1:
+        return float(y.max() - y.min())
+    if k == 2:
+        x0, x1 = y[:, 0], y[:, 1]
+        return float(0.5 * abs(np.dot(x0, np.roll(x1, -1)) - np.dot(x1, np.roll(x0, -1))))
+    return float(ConvexHull(y).volume)
+
+
+def _local_centroid(y: FloatArray) -> FloatArray:
+    k = y.shape[1]
+    if k == 1:
+        return np.array([0.5 * (y.min() + y.max())])
+    if k == 2:
+        x0, x1 = y[:, 0], y[:, 1]
+        x0n, x1n = np.roll(x0, -1), np.roll(x1, -1)
+        cross = x0 * x1n - x0n * x1
+        area = 0.5 * cross.sum()
+        cx = ((x0 + x0n) * cross).sum() / (6 * area)
+        cy = ((x1 + x1n) * cross).sum() / (6 * area)
+        return np.array([cx, cy])
+    tri = Delaunay(y)
+    simplices = y[tri.simplices]  # (s, k+1, k)
+    vols = np.abs(np.linalg.det(simplices[:, 1:, :] - simplices[:, :1, :])) / math.factorial(k)
+    centres = simplices.mean(axis=1)
+    return np.asarray((vols[:, None] * centres).sum(axis=0) / vols.sum())
+
+
+def _boundary_simplices(y: FloatArray) -> FloatArray:
+    k = y.shape[1]
+    if k == 2:
+        return np.stack([y, np.roll(y, -1, axis=0)], axis=1)
+    hull = ConvexHull(y)
+    return np.asarray(hull.points[hull.simplices])
+
+
+def _bounding_box(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
+    d = A.shape[1]
+    lo, hi = np.empty(d), np.empty(d)
+    for j in range(d):
+        for sign, target in ((1.0, hi), (-1.0, lo)):
+            c = np.zeros(d)
+            c[j] = -sign
+            res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * d, method="highs")
+            if res.status == 2:
+                zero = np.zeros(d)
+                return zero, zero - 1.0  # infeasible: an empty box
+            if res.status != 0:
+                raise InvalidInputError("the halfspaces do not bound a polytope")
+            target[j] = res.x[j]
+    return lo, hi
