@@ -30,7 +30,6 @@ from cpih_net.geometry.regions import (
     Ball,
     Box,
     Point,
-    Polytope,
     Region,
     as_finite_vector,
     common_dimension,
@@ -184,8 +183,8 @@ def axis_directions(d: int) -> FloatArray:
 # candidate directions in the plane
 
 
-def _count_below(flat: FloatArray, start: NDArray[np.intp], n_valid: NDArray[np.intp],
-                 offsets: FloatArray, x: FloatArray, strict: bool) -> NDArray[np.intp]:
+def _count_below(flat: np.ndarray, start: np.ndarray, n_valid: np.ndarray,
+                 offsets: np.ndarray, x: np.ndarray, strict: bool) -> np.ndarray:
     """Per query, how many angles of its row are ``< x`` (``<= x`` if not strict).
 
     Angles are counted around the circle without wrapping: ``x`` may lie outside
@@ -300,7 +299,7 @@ def tuple_normals(points: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
 
 def _generalised_cross(edges: FloatArray) -> FloatArray:
     """Vectors orthogonal to the ``d - 1`` rows of each ``(d-1, d)`` matrix (cofactors)."""
-    m, k, d = edges.shape
+    m, _, d = edges.shape
     if d == 3:
         return np.cross(edges[:, 0, :], edges[:, 1, :])
     if d == 2:
@@ -360,7 +359,7 @@ def region_depth(point: ArrayLike, regions: Sequence[Region], *,
 
 
 def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
-                      weights: Sequence[int] | None = None) -> int:
+                      weights: Sequence[int] | np.ndarray | None = None) -> int:
     """``min over u`` of how many sets have every vector ``w`` with ``u.w >= 0``.
 
     The count is upper semicontinuous in ``u``, so its minimum is attained on an open

@@ -183,16 +183,15 @@ def _coordinate_scale(batch: RegionBatch) -> float:
 
 def _common_shape(regions: list[Region]) -> str | None:
     """``"point"``, ``"box"`` or ``"ball"`` when all regions are translates of one shape."""
-    first = regions[0]
     if all(isinstance(r, Point) for r in regions):
         return "point"
-    if isinstance(first, Box) and all(isinstance(r, Box) for r in regions):
-        h = first.half_widths
-        if all(np.array_equal(r.half_widths, h) for r in regions):  # type: ignore[attr-defined]
-            return "box"
-    if isinstance(first, Ball) and all(isinstance(r, Ball) for r in regions):
-        if all(r.radius == first.radius for r in regions):  # type: ignore[attr-defined]
-            return "ball"
+    boxes = [r for r in regions if isinstance(r, Box)]
+    if len(boxes) == len(regions) and all(
+            np.array_equal(r.half_widths, boxes[0].half_widths) for r in boxes):
+        return "box"
+    balls = [r for r in regions if isinstance(r, Ball)]
+    if len(balls) == len(regions) and all(r.radius == balls[0].radius for r in balls):
+        return "ball"
     return None
 
 

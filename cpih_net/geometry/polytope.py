@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from itertools import combinations, product
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -63,8 +64,7 @@ def _affine_frame(points: FloatArray, tol: float) -> tuple[FloatArray, FloatArra
     centred = points - origin
     if points.shape[0] == 1:
         return origin, np.zeros((points.shape[1], 0))
-    _, s, vt = np.linalg.svd(centred, full_matrices=False)
-    # s[j] / sqrt(n) bounds the spread along direction j; compare the largest deviation instead.
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
     spread = np.max(np.abs(centred @ vt.T), axis=0)
     k = int(np.sum(spread > 4 * tol))
     return origin, vt[:k].T.copy()
@@ -187,18 +187,21 @@ def _normalise_rows(A: FloatArray, b: FloatArray, tol: float) -> tuple[FloatArra
     return A[keep] / norms[keep, None], b[keep] / norms[keep], feasible
 
 
+_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+
+
+def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[float | None, float | None]]
+        ) -> object:
+    """HiGHS with feasibility tolerances well below the geometry's own."""
+    return linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs", options=_LP_OPTIONS)
+
+
 def _chebyshev_lp(A: FloatArray, b: FloatArray, cap: float) -> tuple[FloatArray, float] | None:
     """Largest inscribed ball of ``A x <= b`` (unit rows), radius capped; ``None`` if empty."""
     m, d = A.shape
     c = np.zeros(d + 1)
     c[-1] = -1.0
-    res = linprog(
-        c,
-        A_ub=np.hstack([A, np.ones((m, 1))]),
-        b_ub=b,
-        bounds=[(None, None)] * d + [(None, cap)],
-        method="highs",
-    )
+    res: Any = _lp(c, np.hstack([A, np.ones((m, 1))]), b, [(None, None)] * d + [(None, cap)])
     if res.status == 2:
         return None
     if res.status != 0:
@@ -223,55 +226,72 @@ def _vertices_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: 
         return _interval_from_halfspaces(A, b, tol)
     if d == 2:
         return _polygon_from_halfspaces(A, b, lo, hi, tol)
-    cap = float(np.max(hi - lo)) + 1.0
-    found = _chebyshev_lp(A, b + tol, cap)
-    if found is None:
+    # Work in coordinates centred on the box and of unit size: the LP tolerances are absolute.
+    centre = 0.5 * (lo + hi)
+    size = max(float(np.max(hi - lo)), tol, 1e-300)
+    local = _vertices_in_unit_frame(A, (b - A @ centre) / size, tol / size)
+    return centre + size * local
+
+
+def _vertices_in_unit_frame(A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
+    d = A.shape[1]
+    found = _chebyshev_lp(A, b + tol, cap=4.0)
+    if found is None or found[1] < 0:
         return np.zeros((0, d))
     x0, radius = found
-    if radius < 0:
-        return np.zeros((0, d))
     if radius > 8 * tol:
-        try:
-            hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), x0)
-        except QhullError as exc:  # pragma: no cover - qhull failing on a strict interior point
-            raise NumericalError(f"halfspace intersection failed: {exc}") from exc
-        return np.asarray(hs.intersections)
-    return _flat_vertices(A, b, x0, lo, hi, tol)
+        return _qhull_vertices(A, b, x0)
+    implicit = _implicit_equalities(A, b, tol)
+    if not implicit.any():
+        # Thin but with no face to collapse onto: intersect the slightly relaxed constraints.
+        return _qhull_vertices(A, b + tol, x0) if radius > 0 else x0.reshape(1, d)
+    return _flat_vertices(A, b, implicit, tol)
 
 
-def _flat_vertices(A: FloatArray, b: FloatArray, x0: FloatArray, lo: FloatArray, hi: FloatArray,
-                   tol: float) -> FloatArray:
-    """Vertices of a (near) lower-dimensional polytope: find its affine hull, recurse inside it."""
+def _qhull_vertices(A: FloatArray, b: FloatArray, interior: FloatArray) -> FloatArray:
+    try:
+        hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
+    except QhullError as exc:  # pragma: no cover - qhull failing on a strict interior point
+        raise NumericalError(f"halfspace intersection failed: {exc}") from exc
+    return np.asarray(hs.intersections)
+
+
+def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float) -> NDArray[np.bool_]:
+    """Rows that no point of ``{A x <= b + tol}`` satisfies with slack beyond ``16 tol``.
+
+    One LP (maximise the capped slacks) leaves a point where every other row has some
+    slack, maybe little; each row still within ``1e3 tol`` there gets its own LP.
+    """
     m, d = A.shape
-    # One LP finds a point where every constraint that is not an implicit equality is slack.
-    c = np.concatenate([np.zeros(d), -np.ones(m)])
-    res = linprog(
-        c,
-        A_ub=np.hstack([A, np.eye(m)]),
-        b_ub=b + tol,
-        bounds=[(None, None)] * d + [(0.0, 1.0)] * m,
-        method="highs",
-    )
+    res: Any = _lp(np.concatenate([np.zeros(d), -np.ones(m)]), np.hstack([A, np.eye(m)]), b + tol,
+                   [(None, None)] * d + [(0.0, 1.0)] * m)
     if res.status != 0:
         raise NumericalError(f"affine-hull linear program failed: {res.message}")
-    x, slack = res.x[:d], res.x[d:]
-    tight = slack <= 4 * tol
-    _, s, vt = np.linalg.svd(A[tight], full_matrices=True)
-    rank = int(np.sum(s > 1e-6))
-    normals = vt[:rank]
+    implicit = np.zeros(m, dtype=bool)
+    for i in np.nonzero(res.x[d:] <= 1e3 * tol)[0]:
+        row: Any = _lp(A[i], A, b + tol, [(None, None)] * d)
+        if row.status != 0:
+            raise NumericalError(f"slack linear program failed: {row.message}")
+        implicit[i] = b[i] + tol - row.fun <= 16 * tol
+    return implicit
+
+
+def _flat_vertices(A: FloatArray, b: FloatArray, implicit: NDArray[np.bool_], tol: float
+                   ) -> FloatArray:
+    """Vertices of a polytope lying in the affine subspace where the ``implicit`` rows are tight."""
+    d = A.shape[1]
+    rows, values = A[implicit], b[implicit]
+    _, s, vt = np.linalg.svd(rows, full_matrices=True)
+    rank = int(np.sum(s > 1e-6 * s[0]))
     basis = vt[rank:].T  # (d, k)
-    # Project x onto the affine hull {normals . x = value} defined by the tight rows.
-    rows, values = A[tight], b[tight]
-    correction, *_ = np.linalg.lstsq(rows, values - rows @ x, rcond=None)
-    x = x + normals.T @ (normals @ correction)
+    x, *_ = np.linalg.lstsq(rows, values, rcond=None)  # a point of the subspace
     k = basis.shape[1]
     if k == 0:
-        if np.all(A @ x <= b + 4 * tol):
-            return x.reshape(1, d)
-        return np.zeros((0, d))
-    loose = ~tight
+        feasible = bool(np.all(A @ x <= b + 16 * tol))
+        return np.asarray(x.reshape(1, d)) if feasible else np.zeros((0, d))
+    loose = ~implicit
     A_loc, b_loc = A[loose] @ basis, b[loose] - A[loose] @ x
-    corners = (_box_corners(lo, hi) - x) @ basis
+    corners = (_box_corners(-np.ones(d), np.ones(d)) - x) @ basis  # the unit frame's box
     local = _vertices_from_halfspaces(A_loc, b_loc, corners.min(axis=0), corners.max(axis=0), tol)
     return x + local @ basis.T
 
@@ -641,7 +661,7 @@ def _bounding_box(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]
         for sign, target in ((1.0, hi), (-1.0, lo)):
             c = np.zeros(d)
             c[j] = -sign
-            res = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * d, method="highs")
+            res: Any = _lp(c, A, b, [(None, None)] * d)
             if res.status == 2:
                 zero = np.zeros(d)
                 return zero, zero - 1.0  # infeasible: an empty box

@@ -11,6 +11,7 @@ The geometry only ever needs two things of a region: its *support function*
 
 from __future__ import annotations
 
+import contextlib
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -371,10 +372,9 @@ class Polytope(Region):
         v = _dedupe_rows(as_finite_points(vertices, "Polytope vertices"))
         n, d = v.shape
         if n > d + 1:
-            try:
+            # A flat or tiny set keeps every point: the support function is unaffected.
+            with contextlib.suppress(QhullError, ValueError):
                 v = v[np.sort(ConvexHull(v).vertices)]
-            except (QhullError, ValueError):
-                pass  # flat or tiny: keep every point, the support function is unaffected
         v.flags.writeable = False
         self._v = v
 

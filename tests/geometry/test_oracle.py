@@ -150,7 +150,7 @@ SQUARES = [Box(c, 1.5) for c in ([3, 8], [7, 1], [8, 6], [2, 1])]
 
 def exact_area(vertices: np.ndarray) -> Fraction:
     pts = [tuple(Fraction(v).limit_denominator(10_000) for v in row) for row in vertices]
-    twice = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1]))
+    twice = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1], strict=True))
     return abs(twice) / 2
 
 
