@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import chain, combinations
+from functools import lru_cache
+from itertools import chain, combinations, product
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,6 +45,9 @@ TWO_PI = 2.0 * math.pi
 #: a ball lies within ``(1 + tolerance) * radius`` of its centre.
 DEFAULT_BALL_TOLERANCE = {2: 1e-3}
 DEFAULT_BALL_TOLERANCE_HIGH_DIM = 5e-2
+
+#: Up to this many points, every pair's normals are taken without the angular sweep.
+DENSE_PAIRS = 24
 
 #: How many direction-by-region values one evaluation chunk may hold.
 _CHUNK = 2_000_000
@@ -86,17 +90,26 @@ class RegionBatch:
         return values
 
     def vertex_sets(self) -> list[FloatArray]:
-        """The vertices of each region (balls of positive radius are not allowed here)."""
-        poly = dict(self.polytopes)
-        sets = []
-        for i in range(self.n):
-            if i in poly:
-                sets.append(poly[i])
-                continue
-            if self.radii[i] > 0:
-                raise InvalidInputError("vertex_sets() needs polytope regions, got a ball")
-            sets.append(Box(self.centers[i], self.half[i]).vertices)
+        """The vertices of each region (balls of positive radius are not allowed here).
+
+        A box lists all ``2^d`` corners, repeated where a half-width is zero.
+        """
+        if np.any(self.radii > 0):
+            raise InvalidInputError("vertex_sets() needs polytope regions, got a ball")
+        corners = self.centers[:, None, :] + _corner_signs(self.d)[None, :, :] * self.half[:, None, :]
+        sets = list(corners)
+        for p in np.nonzero(~np.any(self.half, axis=1))[0].tolist():
+            sets[p] = self.centers[p:p + 1]  # a point
+        for q, verts in self.polytopes:
+            sets[q] = verts
         return sets
+
+
+@lru_cache(maxsize=8)
+def _corner_signs(d: int) -> FloatArray:
+    signs = np.array(list(product((-1.0, 1.0), repeat=d)))
+    signs.flags.writeable = False
+    return signs
 
 
 def batch_of(regions: Sequence[Region]) -> RegionBatch:
@@ -212,6 +225,8 @@ def pair_kink_directions(points: FloatArray, t: int, scale: float,
     n = points.shape[0]
     if n < 2:
         return np.zeros((0, 2))
+    if n <= DENSE_PAIRS:
+        return all_pair_normals(points, cone)
     eps = 1e-9
     diff = points[None, :, :] - points[:, None, :]  # diff[a, c] = W_c - W_a
     dist = np.hypot(diff[..., 0], diff[..., 1])
@@ -246,6 +261,24 @@ def pair_kink_directions(points: FloatArray, t: int, scale: float,
         normal_angles = np.concatenate([normal_angles, th_close + 0.5 * math.pi,
                                         th_close - 0.5 * math.pi])
     return _directions_in_cone(normal_angles, cone)
+
+
+def all_pair_normals(points: FloatArray, cone: tuple[float, float] | None = None) -> FloatArray:
+    """Both unit normals of the line through every pair of distinct points (no filtering).
+
+    For a few points this is cheaper than the sweep, and it is a superset of its output.
+    """
+    i, j = _pair_indices(points.shape[0])
+    diff = points[j] - points[i]
+    keep = np.hypot(diff[:, 0], diff[:, 1]) > 0
+    th = np.arctan2(diff[keep, 1], diff[keep, 0])
+    return _directions_in_cone(np.concatenate([th + 0.5 * math.pi, th - 0.5 * math.pi]), cone)
+
+
+@lru_cache(maxsize=64)
+def _pair_indices(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    i, j = np.triu_indices(n, 1)
+    return i, j
 
 
 def self_pair_directions(own: FloatArray, others: FloatArray,

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry.depth import (
+    DENSE_PAIRS,
     RegionBatch,
     _min_closed_count,
     axis_directions,
@@ -157,14 +158,18 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
 
     if d == 1:
         directions = axis_directions(1)
-    elif d == 2:
-        directions = (_equal_shape_directions_2d(batch.centers, t, own, scale)
-                      if shape is not None else _cone_directions_2d(batch, t, own, scale))
     elif shape is not None:
-        directions = _tuple_directions(batch.centers, batch_of([Point(c) for c in batch.centers]),
-                                       t, own, tol)
+        centres = batch.centers
+        if d == 2 and centres.shape[0] > DENSE_PAIRS:
+            directions = _equal_shape_directions_2d(centres, t, own, scale)
+        else:
+            directions = _tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, tol)
     else:
-        directions = _tuple_directions(np.vstack(batch.vertex_sets()), batch, t, own, tol)
+        vertices = np.vstack(batch.vertex_sets())
+        if d == 2 and vertices.shape[0] > 3 * DENSE_PAIRS:
+            directions = _cone_directions_2d(batch, t, own, scale)
+        else:
+            directions = _tuple_directions(vertices, batch, t, own, tol)
     region = _intersect(directions, batch, t, own, tol)
     if d >= 3 and 0 <= region.dim < d:
         sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()

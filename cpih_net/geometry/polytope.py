@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from itertools import combinations, product
 from typing import Any
 
@@ -114,31 +115,35 @@ def _merge_facets(normals: FloatArray, offsets: FloatArray, tol: float) -> tuple
 # halfspace intersection
 
 
-def _clip_polygon(poly: FloatArray, a: FloatArray, b: float, tol: float) -> FloatArray:
+def _clip_polygon(poly: list[tuple[float, float]], a: FloatArray, b: float, tol: float
+                  ) -> list[tuple[float, float]]:
     """Clip a convex polygon (vertices in cyclic order) by ``a.x <= b``.
 
     Vertices within ``tol`` of the line count as inside and stay where they are, so a
     polygon that has collapsed onto the line (a segment, a point) survives rounding; the
-    others are cut exactly at the line.
+    others are cut exactly at the line. Plain Python: the polygons are small and this is
+    many times faster than array operations on them.
     """
-    s = poly @ a - b
-    inside = s <= tol
-    if inside.all():
-        return poly
-    if not inside.any():
-        return poly[:0]
-    nxt = np.roll(poly, -1, axis=0)
-    s_next = np.roll(s, -1)
-    crossing = inside != np.roll(inside, -1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.clip(np.where(crossing, s / (s - s_next), 0.0), 0.0, 1.0)
-    cuts = poly + w[:, None] * (nxt - poly)
-    stacked = np.stack([poly, cuts], axis=1).reshape(-1, 2)
-    mask = np.stack([inside, crossing], axis=1).reshape(-1)
-    out = stacked[mask]
-    if out.shape[0] > 1:
-        step = np.abs(out - np.roll(out, -1, axis=0)).max(axis=1)
-        out = out[step > tol] if np.any(step > tol) else out[:1]
+    ax, ay = float(a[0]), float(a[1])
+    side = [ax * x + ay * y - b for x, y in poly]
+    n = len(poly)
+    out: list[tuple[float, float]] = []
+    for i in range(n):
+        x0, y0 = poly[i]
+        s0 = side[i]
+        j = i + 1 if i + 1 < n else 0
+        s1 = side[j]
+        inside = s0 <= tol
+        if inside:
+            out.append((x0, y0))
+        if inside != (s1 <= tol):
+            x1, y1 = poly[j]
+            w = min(1.0, max(0.0, s0 / (s0 - s1)))
+            out.append((x0 + w * (x1 - x0), y0 + w * (y1 - y0)))
+    if len(out) > 1:  # drop consecutive duplicates (cuts through a vertex)
+        kept = [p for p, q in zip(out, out[1:] + out[:1], strict=True)
+                if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
+        out = kept or out[:1]
     return out
 
 
@@ -149,19 +154,20 @@ def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: F
     After each cut, every constraint the polygon already satisfies is dropped for good
     (the polygon only shrinks), so the number of cuts is close to the number of edges.
     """
-    poly = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+    poly = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
     while A.shape[0]:
-        excess = (poly @ A.T - b).max(axis=0)
-        violated = excess > tol
-        if not violated.any():
-            break
-        A, b, excess = A[violated], b[violated], excess[violated]
+        excess = (np.array(poly) @ A.T - b).max(axis=0)
         j = int(np.argmax(excess))
-        poly = _clip_polygon(poly, A[j], float(b[j]), tol)
-        if poly.shape[0] == 0:
+        if excess[j] <= tol:
             break
-        A, b = np.delete(A, j, axis=0), np.delete(b, j)
-    return poly
+        poly = _clip_polygon(poly, A[j], float(b[j]), tol)
+        if not poly:
+            return np.zeros((0, 2))
+        violated = excess > tol  # a satisfied constraint stays satisfied: the polygon shrinks
+        violated[j] = False
+        A, b = A[violated], b[violated]
+    return np.array(poly)
 
 
 def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:
@@ -557,6 +563,8 @@ class ConvexPolytope:
             return self.vertices[0].copy()
         if self.dim == 1:
             return np.asarray(self.vertices.mean(axis=0))
+        if self.dim == 2 and self._local_A.shape[0] <= 30:
+            return self._lift(_chebyshev_polygon(self._local_A, self._local_b))
         found = _chebyshev_lp(self._local_A, self._local_b, cap=math.inf)
         if found is None:  # pragma: no cover - a non-empty hull always has a centre
             raise NumericalError("Chebyshev centre of a non-empty polytope not found")
@@ -615,6 +623,29 @@ class ConvexPolytope:
             return f"ConvexPolytope(empty, d={self.ambient_dim})"
         return (f"ConvexPolytope(dim={self.dim}, d={self.ambient_dim}, "
                 f"vertices={self.vertices.shape[0]})")
+
+
+def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Chebyshev centre of a small polygon (unit rows ``A``), without an LP solver.
+
+    The optimum of ``max r : A x + r <= b`` is attained where three constraints are tight;
+    trying every triple is cheaper than calling a solver for a dozen edges.
+    """
+    i, j, k = _triples(A.shape[0])
+    system = np.stack([np.column_stack([A[idx], np.ones(len(idx))]) for idx in (i, j, k)], axis=1)
+    rhs = np.stack([b[i], b[j], b[k]], axis=1)
+    regular = np.abs(np.linalg.det(system)) > 1e-12
+    solutions = np.linalg.solve(system[regular], rhs[regular][..., None])[..., 0]  # (m, 3)
+    slack = b[None, :] - solutions[:, :2] @ A.T - solutions[:, 2:3]
+    feasible = np.all(slack >= -1e-9 * max(1.0, float(np.max(np.abs(b)))), axis=1)
+    best = solutions[feasible][np.argmax(solutions[feasible, 2])]
+    return np.asarray(best[:2])
+
+
+@lru_cache(maxsize=64)
+def _triples(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    idx = np.array(list(combinations(range(k), 3)), dtype=np.intp).reshape(-1, 3)
+    return idx[:, 0], idx[:, 1], idx[:, 2]
 
 
 def _local_volume(y: FloatArray) -> float:
