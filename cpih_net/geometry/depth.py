@@ -203,10 +203,10 @@ def _count_below(flat: np.ndarray, start: np.ndarray, n_valid: np.ndarray,
     Angles are counted around the circle without wrapping: ``x`` may lie outside
     ``[0, 2 pi)``, and every full turn adds the whole row.
     """
-    turns = np.floor(x / TWO_PI)
-    rest = x - turns * TWO_PI
-    found = np.searchsorted(flat, offsets + rest, side="left" if strict else "right")
-    return (found - start) + turns.astype(np.intp) * n_valid
+    over, under = x >= TWO_PI, x < 0.0  # the queries stay within one turn of [0, 2 pi)
+    rest = x - TWO_PI * over + TWO_PI * under
+    found = np.searchsorted(flat, (offsets + rest).ravel(), side="left" if strict else "right")
+    return found.reshape(x.shape) - start + (over.astype(np.intp) - under) * n_valid
 
 
 def pair_kink_directions(points: FloatArray, t: int, scale: float,
@@ -228,34 +228,34 @@ def pair_kink_directions(points: FloatArray, t: int, scale: float,
     if n <= DENSE_PAIRS:
         return all_pair_normals(points, cone)
     eps = 1e-9
-    diff = points[None, :, :] - points[:, None, :]  # diff[a, c] = W_c - W_a
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    near = dist <= 1e-6 * scale
-    theta = np.mod(np.arctan2(diff[..., 1], diff[..., 0]), TWO_PI)
+    dx = points[None, :, 0] - points[:, None, 0]  # dx[a, c] = x_c - x_a
+    dy = points[None, :, 1] - points[:, None, 1]
+    dist2 = dx * dx + dy * dy
+    near = dist2 <= (1e-6 * scale) ** 2
+    theta = np.arctan2(dy, dx)
+    theta += TWO_PI * (theta < 0)
     values = np.where(near, 7.0 * math.pi, theta)
     values.sort(axis=1)
     ties_at_a = near.sum(axis=1)  # a itself and every point (nearly) on top of it
-    n_valid = n - ties_at_a
     row_offset = 8.0 * math.pi * np.arange(n)
     flat = (values + row_offset[:, None]).ravel()
-    start = np.arange(n) * n
+    offs = row_offset[:, None]
+    first = (np.arange(n) * n)[:, None]
+    count = (n - ties_at_a)[:, None]
 
-    # Queries in sorted order per row (cache-friendly binary searches).
-    rows = np.repeat(np.arange(n), n)
-    th = values.ravel()
-    valid = th < 7.0 * math.pi
-    rows, th = rows[valid], th[valid]
-    offs, first, count = row_offset[rows], start[rows], n_valid[rows]
-    above_low = (_count_below(flat, first, count, offs, th + math.pi - eps, strict=True)
+    # Queries in sorted order per row (cache-friendly binary searches); the rows' padding
+    # entries (7 pi) give garbage counts and are masked out at the end.
+    th = values
+    above_low = (_count_below(flat, first, count, offs, th + (math.pi - eps), strict=True)
                  - _count_below(flat, first, count, offs, th + eps, strict=False))
-    on_or_above_high = (_count_below(flat, first, count, offs, th + math.pi + eps, strict=False)
+    on_or_above_high = (_count_below(flat, first, count, offs, th + (math.pi + eps), strict=False)
                         - _count_below(flat, first, count, offs, th - eps, strict=True)
-                        + ties_at_a[rows])
-    keep = (above_low <= t - 1) & (on_or_above_high >= t)
+                        + ties_at_a[:, None])
+    keep = (above_low <= t - 1) & (on_or_above_high >= t) & (th < 7.0 * math.pi)
     normal_angles = th[keep] + 0.5 * math.pi
 
     # Nearly coincident pairs: their angle is noise, keep both normals unconditionally.
-    close_a, close_b = np.nonzero(near & (dist > 1e-13 * scale))
+    close_a, close_b = np.nonzero(near & (dist2 > (1e-13 * scale) ** 2))
     if close_a.size:
         th_close = theta[close_a, close_b]
         normal_angles = np.concatenate([normal_angles, th_close + 0.5 * math.pi,

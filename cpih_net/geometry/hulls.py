@@ -191,9 +191,10 @@ def _common_shape(regions: list[Region]) -> str | None:
     if all(isinstance(r, Point) for r in regions):
         return "point"
     boxes = [r for r in regions if isinstance(r, Box)]
-    if len(boxes) == len(regions) and all(
-            np.array_equal(r.half_widths, boxes[0].half_widths) for r in boxes):
-        return "box"
+    if len(boxes) == len(regions):
+        half = np.array([r.half_widths for r in boxes])
+        if np.all(half == half[0]):
+            return "box"
     balls = [r for r in regions if isinstance(r, Ball)]
     if len(balls) == len(regions) and all(r.radius == balls[0].radius for r in balls):
         return "ball"

@@ -101,6 +101,20 @@ def _hull_local(y: FloatArray, tol: float) -> tuple[FloatArray, FloatArray, Floa
     return y[idx], normals, offsets
 
 
+def _merge_close(y: FloatArray, tol: float) -> FloatArray:
+    """Drop points within ``tol`` (max-norm) of an earlier one: no zero-length hull edges."""
+    if y.shape[0] <= 1:
+        return y
+    keys = np.floor(y / max(4 * tol, 1e-300))
+    _, first = np.unique(keys, axis=0, return_index=True)
+    y = y[np.sort(first)]
+    gap = np.abs(y[:, None, :] - y[None, :, :]).max(axis=2) if y.shape[0] <= 256 else None
+    if gap is None:
+        return y
+    keep = ~np.any(np.triu(gap <= tol, 1), axis=0)
+    return y[keep]
+
+
 def _merge_facets(normals: FloatArray, offsets: FloatArray, tol: float) -> tuple[FloatArray, FloatArray]:
     """Drop duplicate facets (qhull splits a facet into simplices in 3D and above)."""
     if normals.shape[0] <= 1:
@@ -321,7 +335,7 @@ def _nearest_on_simplices(simplices: FloatArray, y: FloatArray) -> FloatArray:
                 edges = verts[:, 1:, :] - base[:, None, :]  # (s, size-1, k)
                 gram = edges @ edges.transpose(0, 2, 1)
                 rhs = np.einsum("sij,sj->si", edges, y - base)
-                lam = np.linalg.solve(gram + 1e-300 * np.eye(size - 1), rhs[..., None])[..., 0]
+                lam = np.einsum("sij,sj->si", np.linalg.pinv(gram), rhs)
                 ok = np.all(lam >= -1e-12, axis=1) & (lam.sum(axis=1) <= 1 + 1e-12)
                 cand = base + np.einsum("si,sij->sj", lam, edges)
                 cand = np.where(ok[:, None], cand, np.nan)
@@ -421,7 +435,7 @@ class ConvexPolytope:
             point = origin.reshape(1, d)
             return cls(A=eq_A, b=eq_b, vertices=point, dim=0, tol=tol, _origin=origin,
                        _basis=basis, _local_A=np.zeros((0, 0)), _local_b=np.zeros(0))
-        y = (pts - origin) @ basis
+        y = _merge_close(((pts - origin) @ basis), tol)
         local_v, local_A, local_b = _hull_local(y, tol)
         A = np.vstack([local_A @ basis.T, eq_A])
         b = np.concatenate([local_b + local_A @ basis.T @ origin, eq_b])

@@ -194,3 +194,18 @@ def test_tukey_region_of_a_square() -> None:
     assert tukey_region(pts, 1).volume == pytest.approx(16.0)
     np.testing.assert_allclose(tukey_region(pts, 2).vertices, [[2.0, 2.0]])
     assert tukey_region(pts, 3).is_empty
+
+
+def test_nearest_point_on_many_3d_hulls() -> None:
+    """Near-duplicate vertices once produced degenerate boundary simplices (singular solves)."""
+    rng = np.random.default_rng(27)
+    for _ in range(60):
+        regions = [Box(c, h) for c, h in zip(rng.uniform(0, 5, (5, 3)), rng.uniform(0.05, 0.5, (5, 3)),
+                                             strict=True)]
+        hull = invariant_hull(regions)
+        if hull.is_empty:
+            continue
+        far = np.array([10.0, 10.0, 10.0])
+        near = hull.nearest(far)
+        assert hull.contains(near, tol=1e-7)
+        assert np.linalg.norm(near - far) <= np.min(np.linalg.norm(hull.vertices - far, axis=1)) + 1e-9

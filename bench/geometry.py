@@ -1,0 +1,501 @@
+"""Safe-region speed: ``cpih_net.cpih_region`` against k-subset enumeration, same run.
+
+Run from the repository root::
+
+    python bench/geometry.py            # the full table (about 1.5 minutes)
+    python bench/geometry.py --quick    # a reduced set in a few seconds
+
+For every case (dimension, equal or unequal boxes, N) the script builds one seeded
+random instance (centres uniform in [0, 10]^d; half-width 0.3 on every axis for equal
+boxes, uniform in [0.05, 0.5] per axis and per box for unequal ones) and times
+
+* **ours**: ``cpih_region(boxes)`` at the default level ``t = ceil(N / (d + 1))``;
+* **baseline**: the paper's method, the intersection of the invariant hulls of all
+  ``k``-subsets (``k = floor(dN / (d + 1)) + 1``), with each subset's invariant hull
+  computed the fast way (below) and one halfspace intersection at the end.
+
+Times are medians of repeated runs (``time.perf_counter``; runs repeat until about
+0.3 s have passed, at least 3 runs). When ``C(N, k)`` exceeds the enumeration limit
+(50,000 subsets; 2,000 with ``--quick``) the baseline is timed on a random sample of
+subsets and extrapolated linearly in the number of subsets (the final intersection
+is added once, as measured on the sample, which can only under-estimate the
+baseline); such cells are marked ``~``.
+
+Where the baseline was enumerated in full, the Hausdorff distance between the two
+regions is printed as a correctness check; a separate table checks N = 6..9 in 2D
+on several seeds. The exit status is 1 when a correctness check fails (and, with
+``--strict``, when a timing target is missed), else 0.
+
+The baseline's invariant hull of a subset C
+--------------------------------------------
+* Equal boxes ``c_i + [-delta, delta]^d``: IHull(C) is conv(centres of C) eroded by
+  the box: every facet ``a.x <= b`` of the centres' hull (scipy ``ConvexHull``) moves
+  to ``a.x <= b - sum_j |a_j| delta_j``.
+* Boxes of different sizes: in the closed orthant of directions with sign pattern
+  ``s`` every box has one lowest corner ``c_i - s * h_i``, so ``max_i m_i(u)`` is the
+  support function of the hull of those corners there. IHull(C) is the intersection,
+  over the orthants, of the facets of that hull whose normals lie in the orthant, plus
+  the cone's extreme rays: the axes and, in 3D, the edges of the projected (2D) hulls
+  on each coordinate plane, with normals in the quadrant. This is exact: the level
+  function is linear between those directions.
+
+Only numpy, scipy and the standard library (and ``cpih_net`` for "ours").
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from itertools import combinations, product
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy
+from numpy.typing import NDArray
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+
+from cpih_net import Box, ConvexPolytope, cpih_region
+
+FloatArray = np.ndarray
+
+# ---------------------------------------------------------------------------------------------
+# instances
+
+
+def make_instance(d: int, n: int, equal: bool, seed: int) -> tuple[FloatArray, FloatArray]:
+    """Seeded random boxes: centres ``(n, d)`` and half-widths ``(n, d)``."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0.0, 10.0, size=(n, d))
+    half = np.full((n, d), 0.3) if equal else rng.uniform(0.05, 0.5, size=(n, d))
+    return centres, half
+
+
+def case_seed(d: int, equal: bool, n: int, base: int) -> int:
+    return base * 100_003 + d * 10_007 + (0 if equal else 5_003) + n
+
+
+def level_and_k(n: int, d: int) -> tuple[int, int]:
+    k = (d * n) // (d + 1) + 1
+    return n - k + 1, k
+
+
+# ---------------------------------------------------------------------------------------------
+# baseline: k-subset enumeration, each subset's invariant hull the fast way
+
+
+def _hull_equations(points: FloatArray) -> FloatArray:
+    """qhull's facet rows ``[a, -b]`` of ``conv(points) = {a.x <= b}`` (``a`` unit, outward)."""
+    try:
+        return ConvexHull(points).equations
+    except QhullError:  # a degenerate subset (never happens on these random instances)
+        return ConvexHull(points, qhull_options="QJ").equations
+
+
+def subset_rows_equal(centres: FloatArray, delta: FloatArray, idx: NDArray[np.intp]
+                      ) -> FloatArray:
+    """Rows ``[a, b]`` of every subset's IHull, equal boxes: each centres' hull, eroded.
+
+    One qhull call per subset (``idx`` is ``(m, k)``); the erosion
+    ``b - sum_j |a_j| delta_j`` is applied to all facets at once.
+    """
+    eq = np.vstack([_hull_equations(pts) for pts in centres[idx]])
+    a = eq[:, :-1]
+    return np.column_stack([a, -eq[:, -1] - np.abs(a) @ delta])
+
+
+_SIGNS = {d: np.array(list(product((1.0, -1.0), repeat=d))) for d in (2, 3)}
+_PLANES_3D = [[1, 2], [0, 2], [0, 1]]  # the coordinate planes u_j = 0, by remaining axes
+
+
+def _rows_in_orthant(eq: FloatArray, signs: FloatArray, axes: list[int], d: int
+                     ) -> FloatArray:
+    """Facets ``[a, b]`` whose normal lies in the closed orthant ``signs``, lifted to R^d."""
+    a = eq[:, :-1]
+    keep = np.all(a * signs >= -1e-12, axis=1)
+    out = np.zeros((int(keep.sum()), d + 1))
+    out[:, axes] = a[keep]
+    out[:, d] = -eq[keep, -1]
+    return out
+
+
+def subset_rows_boxes(centres: FloatArray, half: FloatArray, idx: NDArray[np.intp]
+                      ) -> FloatArray:
+    """Rows ``[a, b]`` of every subset's IHull, boxes of different sizes, orthant by orthant.
+
+    For directions with sign pattern ``s`` the lowest point of box i is the corner
+    ``c_i - s * h_i``; ``max_i m_i(u)`` is there the support function of those corners'
+    hull, linear between the hull's facet normals and the orthant's edges. So IHull(C) is
+    cut out by: the axes; per orthant, the facets of the corners' hull with normals in the
+    orthant; in 3D also, per coordinate plane and quadrant, the edges of the projected
+    corners' 2D hull with normals in the quadrant. One qhull call per subset and orthant
+    (4 in 2D, 8 + 12 in 3D); the filtering is done for all subsets at once.
+    """
+    d = centres.shape[1]
+    c, h = centres[idx], half[idx]  # (m, k, d)
+    eye = np.eye(d)
+    low, high = (c - h).max(axis=1), (c + h).min(axis=1)  # (m, d)
+    rows = [np.column_stack([np.tile(eye, (len(idx), 1)), low.reshape(-1)]),
+            np.column_stack([np.tile(-eye, (len(idx), 1)), -high.reshape(-1)])]
+    groups = [(list(range(d)), _SIGNS[d])]
+    if d == 3:
+        groups += [(axes, _SIGNS[2]) for axes in _PLANES_3D]
+    for axes, signs in groups:
+        cg, hg = c[:, :, axes], h[:, :, axes]
+        for s in signs:
+            corners = cg - s * hg
+            eq = np.vstack([_hull_equations(w) for w in corners])
+            rows.append(_rows_in_orthant(eq, s, axes, d))
+    return np.vstack(rows)
+
+
+def subset_rows(centres: FloatArray, half: FloatArray, equal: bool, subsets: Iterable[Any]
+                ) -> FloatArray:
+    """The part of the baseline that is linear in the number of subsets."""
+    idx = np.array(list(subsets), dtype=np.intp)
+    if equal:
+        return subset_rows_equal(centres, half[0], idx)
+    return subset_rows_boxes(centres, half, idx)
+
+
+def intersect_rows(rows: FloatArray, d: int) -> FloatArray | None:
+    """Vertices of ``{a.x <= b}`` (rows ``[a, b]``), or ``None`` when empty or flat.
+
+    Facets shared by many subsets are merged first (the same centres give the same
+    facet); the interior point is the Chebyshev centre (one HiGHS LP), the vertices
+    come from qhull's halfspace intersection.
+    """
+    _, first = np.unique(np.round(rows, 10), axis=0, return_index=True)
+    rows = rows[first]
+    a, b = rows[:, :d], rows[:, d]
+    norms = np.linalg.norm(a, axis=1)
+    c = np.zeros(d + 1)
+    c[-1] = -1.0
+    res = linprog(c, A_ub=np.column_stack([a, norms]), b_ub=b,
+                  bounds=[(None, None)] * d + [(0.0, None)], method="highs")
+    if res.status != 0 or res.x[-1] <= 1e-9:
+        return None
+    hs = HalfspaceIntersection(np.column_stack([a, -b]), res.x[:d])
+    return np.asarray(hs.intersections)
+
+
+def baseline_full(centres: FloatArray, half: FloatArray, k: int, equal: bool
+                  ) -> FloatArray | None:
+    """The paper's safe region: intersect IHull(C) over all k-subsets C."""
+    n, d = centres.shape
+    return intersect_rows(subset_rows(centres, half, equal, combinations(range(n), k)), d)
+
+
+# ---------------------------------------------------------------------------------------------
+# timing
+
+
+def median_time(fn: Callable[[], Any], budget: float, min_runs: int = 3) -> tuple[float, Any]:
+    """Median wall time of ``fn()`` over runs repeated until ``budget`` s (>= ``min_runs``)."""
+    wall, _, out = median_times(fn, budget, min_runs)
+    return wall, out
+
+
+def median_times(fn: Callable[[], Any], budget: float, min_runs: int = 3
+                 ) -> tuple[float, float, Any]:
+    """Median wall time (``perf_counter``) and CPU time (``process_time``) of ``fn()``."""
+    walls: list[float] = []
+    cpus: list[float] = []
+    out = None
+    start = time.perf_counter()
+    while len(walls) < min_runs or time.perf_counter() - start < budget:
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return float(np.median(walls)), float(np.median(cpus)), out
+
+
+@dataclass
+class Row:
+    d: int
+    equal: bool
+    n: int
+    t: int
+    k: int
+    subsets: int
+    ours: float
+    ours_cpu: float
+    base: float
+    extrapolated: bool
+    sample: int
+    hausdorff: float | None
+    note: str
+
+    @property
+    def ratio(self) -> float:
+        return self.base / self.ours
+
+
+def time_baseline(centres: FloatArray, half: FloatArray, k: int, equal: bool, limit: int,
+                  budget: float, rng: np.random.Generator
+                  ) -> tuple[float, bool, int, FloatArray | None]:
+    """Baseline time: full enumeration, or a sample extrapolated linearly."""
+    n = centres.shape[0]
+    total = math.comb(n, k)
+    if total <= limit:
+        secs, verts = median_time(lambda: baseline_full(centres, half, k, equal), budget)
+        return secs, False, total, verts
+    # Size the sample so that one pass takes about a quarter of the budget.
+    d = centres.shape[1]
+    probe = [rng.choice(n, size=k, replace=False) for _ in range(20)]
+    t0 = time.perf_counter()
+    subset_rows(centres, half, equal, probe)
+    per = (time.perf_counter() - t0) / len(probe)
+    m = int(min(limit, max(200, 0.25 * budget / max(per, 1e-9))))
+    sample = [rng.choice(n, size=k, replace=False) for _ in range(m)]
+    per_pass, rows = median_time(lambda: subset_rows(centres, half, equal, sample), budget)
+    final, _ = median_time(lambda: intersect_rows(rows, d), min(budget, 0.1))
+    return per_pass * (total / m) + final, True, m, None
+
+
+def compare(ours: ConvexPolytope, verts: FloatArray | None, d: int) -> tuple[float | None, str]:
+    """Hausdorff distance between our region and the baseline's (None if not comparable)."""
+    if verts is None:
+        if ours.is_empty or ours.dim < d:
+            return 0.0, "both empty/flat"
+        return math.inf, "baseline empty, ours not"
+    if ours.is_empty:
+        return math.inf, "ours empty, baseline not"
+    # Both sides rebuilt from merged vertices: ConvexPolytope keeps near-duplicate vertices
+    # (qhull returns them), and nearest() then raises LinAlgError on the sliver simplices
+    # (reported with the benchmark; cpih_net is not changed here).
+    theirs = ConvexPolytope.from_vertices(merge_close(verts))
+    mine = ConvexPolytope.from_vertices(merge_close(ours.vertices))
+    try:
+        return mine.hausdorff_distance(theirs), ""
+    except np.linalg.LinAlgError as exc:
+        return math.inf, f"hausdorff_distance raised LinAlgError: {exc}"
+
+
+def merge_close(verts: FloatArray, rel: float = 1e-7) -> FloatArray:
+    """Drop vertices within ``rel * scale`` of an earlier one (qhull's near-duplicates).
+
+    ``HalfspaceIntersection`` returns one vertex per simplex of the dual hull, so a
+    vertex where more than ``d`` planes (nearly) meet comes back several times, a few
+    ulps or nanometres apart.
+    """
+    tol = rel * max(1.0, float(np.max(np.abs(verts))))
+    kept: list[FloatArray] = []
+    for v in verts:
+        if all(np.max(np.abs(v - w)) > tol for w in kept):
+            kept.append(v)
+    return np.array(kept)
+
+
+def run_case(d: int, equal: bool, n: int, *, seed: int, limit: int, budget: float) -> Row:
+    centres, half = make_instance(d, n, equal, case_seed(d, equal, n, seed))
+    boxes = [Box(c, h) for c, h in zip(centres, half, strict=True)]
+    t, k = level_and_k(n, d)
+    ours_s, ours_cpu, region = median_times(lambda: cpih_region(boxes), budget)
+    rng = np.random.default_rng(case_seed(d, equal, n, seed) + 1)
+    base_s, extrap, sample, verts = time_baseline(centres, half, k, equal, limit, budget, rng)
+    haus, note = (None, "") if extrap else compare(region, verts, d)
+    if region.is_empty and not note:
+        note = "empty region"
+    return Row(d, equal, n, t, k, math.comb(n, k), ours_s, ours_cpu, base_s, extrap, sample,
+               haus, note)
+
+
+# ---------------------------------------------------------------------------------------------
+# targets (issue 2, "Speed")
+
+TIME_TARGETS = {  # (d, equal, N) -> seconds
+    (2, True, 6): 2e-3,
+    (2, True, 100): 20e-3,
+    (2, True, 1000): 0.5,
+    (2, False, 100): 0.5,
+    (3, True, 50): 0.5,
+}
+# N = 20 in 2D (38,760 subsets): the issue states it for the erosion baseline (equal boxes);
+# the unequal row is held to the same bar.
+RATIO_TARGETS = {(2, True, 20): 1000.0, (2, False, 20): 1000.0}
+HAUSDORFF_TOL = 1e-7
+
+
+def target_of(row: Row) -> tuple[str, bool | None]:
+    key = (row.d, row.equal, row.n)
+    parts, ok = [], None
+    if key in TIME_TARGETS:
+        limit = TIME_TARGETS[key]
+        parts.append(f"< {_fmt_time(limit)}")
+        ok = row.ours < limit
+    if key in RATIO_TARGETS:
+        want = RATIO_TARGETS[key]
+        parts.append(f"ratio >= {want:,.0f}")
+        ok = (ok is not False) and row.ratio >= want
+    return " & ".join(parts), ok
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+
+
+def _fmt_time(s: float) -> str:
+    if s < 1e-3:
+        return f"{s * 1e6:.0f} us"
+    if s < 1.0:
+        return f"{s * 1e3:.3g} ms"
+    if s < 1e5:
+        return f"{s:.3g} s"
+    return f"{s:.1e} s"
+
+
+def _fmt_count(c: int) -> str:
+    return f"{c:,}" if c < 10**7 else f"{c:.1e}"
+
+
+def _fmt_ratio(r: float) -> str:
+    if r < 10:
+        return f"{r:.2g}"
+    return f"{r:,.0f}" if r < 1e7 else f"{r:.1e}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    line = "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)) + " |"
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    body = ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) + " |"
+            for r in rows]
+    return "\n".join([line, sep, *body])
+
+
+def format_rows(rows: list[Row]) -> str:
+    header = ["d", "boxes", "N", "t", "k", "C(N,k)", "ours", "ours cpu", "baseline", "ratio",
+              "hausdorff", "target", "pass"]
+    out = []
+    for r in rows:
+        target, ok = target_of(r)
+        mark = "~" if r.extrapolated else ""
+        haus = "-" if r.hausdorff is None else f"{r.hausdorff:.1e}"
+        if r.note:
+            haus = f"{haus} ({r.note})"
+        out.append([
+            str(r.d), "equal" if r.equal else "unequal", str(r.n), str(r.t), str(r.k),
+            _fmt_count(r.subsets), _fmt_time(r.ours), _fmt_time(r.ours_cpu),
+            mark + _fmt_time(r.base),
+            mark + _fmt_ratio(r.ratio), haus, target or "-",
+            {None: "-", True: "PASS", False: "FAIL"}[ok],
+        ])
+    return _table(header, out)
+
+
+# ---------------------------------------------------------------------------------------------
+# main
+
+FULL_CASES = [
+    (2, True, [6, 20, 100, 1000]),
+    (2, False, [6, 20, 100]),
+    (3, True, [6, 20, 50]),
+    (3, False, [6, 12]),
+]
+QUICK_CASES = [
+    (2, True, [6, 20, 100]),
+    (2, False, [6, 20]),
+    (3, True, [6, 20]),
+    (3, False, [6]),
+]
+
+
+def correctness_table(ns: list[int], seeds: int, base_seed: int) -> tuple[str, bool]:
+    """Ours against full enumeration, 2D, N = 6..9: the largest Hausdorff distance."""
+    out, fine = [], True
+    for equal in (True, False):
+        for n in ns:
+            _, k = level_and_k(n, 2)
+            worst, empty, bad = 0.0, 0, []
+            for s in range(seeds):
+                seed = case_seed(2, equal, n, base_seed) * 31 + s
+                centres, half = make_instance(2, n, equal, seed)
+                region = cpih_region([Box(c, h) for c, h in zip(centres, half, strict=True)])
+                haus, note = compare(region, baseline_full(centres, half, k, equal), 2)
+                assert haus is not None
+                empty += int(note == "both empty/flat")
+                worst = max(worst, haus)
+                if not haus <= HAUSDORFF_TOL:
+                    bad.append(f"seed {seed}: {note or haus}")
+            fine &= not bad
+            out.append(["equal" if equal else "unequal", str(n), str(k), str(seeds), str(empty),
+                        f"{worst:.1e}", "PASS" if not bad else "FAIL " + "; ".join(bad)])
+    header = ["boxes", "N", "k", "instances", "both empty", "max hausdorff",
+              f"<= {HAUSDORFF_TOL:g}"]
+    return _table(header, out), fine
+
+
+def source_state() -> str:
+    """The commit measured, and whether ``cpih_net/`` differs from it (uncommitted edits)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=True,
+                              capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "cpih_net/geometry"], cwd=root,
+                               check=True, capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "commit unknown"
+    return f"commit {head}" + (" + uncommitted changes in cpih_net/geometry/" if dirty else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a reduced set in a few seconds")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of the instances")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 when a timing target is missed")
+    args = parser.parse_args(argv)
+
+    cases = QUICK_CASES if args.quick else FULL_CASES
+    limit = 2_000 if args.quick else 50_000
+    budget = 0.05 if args.quick else 0.3
+    print(f"# cpih_region vs k-subset enumeration  ({time.strftime('%Y-%m-%d %H:%M')}, "
+          f"python {platform.python_version()}, numpy {np.__version__}, "
+          f"scipy {scipy.__version__}, {'quick' if args.quick else 'full'}, seed {args.seed})")
+    print(f"# {source_state()}; {os.cpu_count()} CPUs, load average "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()))
+    print("# times are wall-clock medians (the targets apply to 'ours'); 'ours cpu' is the median"
+          " process CPU time of the same runs; '~' = baseline timed on a sample of subsets and"
+          " extrapolated", flush=True)
+    rows: list[Row] = []
+    for d, equal, ns in cases:
+        for n in ns:
+            rows.append(run_case(d, equal, n, seed=args.seed, limit=limit, budget=budget))
+            r = rows[-1]
+            print(f"#   d={d} {'equal' if equal else 'unequal'} N={n}: ours {_fmt_time(r.ours)}, "
+                  f"baseline {'~' if r.extrapolated else ''}{_fmt_time(r.base)}",
+                  file=sys.stderr, flush=True)
+    print()
+    print(format_rows(rows))
+    sampled = [r for r in rows if r.extrapolated]
+    if sampled:
+        print("\n~ extrapolated from a random sample of subsets: "
+              + ", ".join(f"d={r.d} {'eq' if r.equal else 'uneq'} N={r.n}: {r.sample:,}"
+                          for r in sampled))
+
+    ns, seeds = ([6, 7], 2) if args.quick else ([6, 7, 8, 9], 20)
+    table, correct = correctness_table(ns, seeds, args.seed)
+    print("\nCorrectness, 2D: ours against full enumeration (Hausdorff distance)\n")
+    print(table)
+
+    haus_ok = all(r.hausdorff is None or r.hausdorff <= HAUSDORFF_TOL for r in rows)
+    timing_ok = all(target_of(r)[1] is not False for r in rows)
+    print(f"\ncorrectness: {'PASS' if correct and haus_ok else 'FAIL'}; "
+          f"targets: {'all met' if timing_ok else 'some missed'}")
+    if not (correct and haus_ok):
+        return 1
+    return 1 if args.strict and not timing_ok else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
