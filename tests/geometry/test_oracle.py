@@ -177,3 +177,22 @@ def test_polytope_regions_of_different_shapes() -> None:
     ]
     for level in (1, 2):
         assert_matches_oracle(regions, level)
+
+
+@settings(max_examples=examples(8), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(5, 7), level=st.integers(1, 3))
+def test_4d_points_and_a_box_match_brute_force(seed: int, n: int, level: int) -> None:
+    """The tuple-normal route works in any dimension; checked here in d = 4."""
+    rng = np.random.default_rng(seed)
+    regions: list[Region] = [Point(p) for p in rng.uniform(0, 10, (n - 1, 4))]
+    regions.append(Box(rng.uniform(0, 10, 4), 0.5))
+    assert_matches_oracle(regions, min(level, n))
+
+
+@settings(max_examples=examples(10), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(5, 8))
+def test_3d_points_at_every_level_including_flat_and_empty(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    regions: list[Region] = [Point(p) for p in rng.uniform(0, 10, (n, 3))]
+    for level in range(1, n // 2 + 2):
+        assert_matches_oracle(regions, level)
