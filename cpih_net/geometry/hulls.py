@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import product
 
 import numpy as np
 from numpy.typing import NDArray
@@ -156,14 +157,16 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
     if flat is not None:
         return _solve_in_subspace(approx, flat, d, t, own, tol)
 
-    if d == 1:
-        directions = axis_directions(1)
-    elif shape is not None:
+    if shape is not None:
         centres = batch.centers
         if d == 2 and centres.shape[0] > DENSE_PAIRS:
             directions = _equal_shape_directions_2d(centres, t, own, scale)
+        elif d == 1:
+            directions = axis_directions(1)
         else:
             directions = _tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, tol)
+    elif not batch.polytopes:
+        directions = _box_directions(batch, t, own, tol, scale)
     else:
         vertices = np.vstack(batch.vertex_sets())
         if d == 2 and vertices.shape[0] > 3 * DENSE_PAIRS:
@@ -184,6 +187,46 @@ def _coordinate_scale(batch: RegionBatch) -> float:
     for _, verts in batch.polytopes:
         scale = max(scale, float(np.max(np.abs(verts))))
     return scale
+
+
+def _box_directions(batch: RegionBatch, t: int, own: int | None, tol: float, scale: float
+                    ) -> FloatArray:
+    """Candidate directions for points and boxes of any sizes, orthant by orthant.
+
+    For ``u`` in the open orthant with signs ``s``, box ``i`` has the single lowest vertex
+    ``c_i - s * h_i``; a facet normal there is normal to ``d`` such vertices on the level.
+    A facet normal on a coordinate hyperplane ``u_j = 0`` belongs to the same problem with
+    coordinate ``j`` dropped (the boxes project to boxes), solved one dimension down.
+    """
+    d = batch.d
+    if d == 1:
+        return axis_directions(1)
+    if d == 2:
+        vertices = np.vstack(batch.vertex_sets())
+        if vertices.shape[0] > 3 * DENSE_PAIRS:
+            return _cone_directions_2d(batch, t, own, scale)
+        return _tuple_directions(vertices, batch, t, own, tol)
+    out = [axis_directions(d)]
+    for signs in product((-1.0, 1.0), repeat=d):
+        lowest = batch.centers - np.asarray(signs) * batch.half
+        normals, first = tuple_normals(lowest)
+        if normals.size == 0:
+            continue
+        u = np.vstack([normals, -normals])
+        first = np.concatenate([first, first])
+        inside = np.all(u * np.asarray(signs) >= -1e-12, axis=1)
+        u, first = u[inside], first[inside]
+        level = level_values(u, batch, t, own)
+        gap = np.abs(np.einsum("ij,ij->i", u, lowest[first]) - level)
+        out.append(u[gap <= 1e3 * tol])
+    for j in range(d):
+        rest = [k for k in range(d) if k != j]
+        face = RegionBatch(batch.centers[:, rest], batch.half[:, rest], batch.radii, ())
+        sub = _box_directions(face, t, own, tol, scale)
+        lifted = np.zeros((sub.shape[0], d))
+        lifted[:, rest] = sub
+        out.append(lifted)
+    return np.vstack(out)
 
 
 def _common_shape(regions: list[Region]) -> str | None:

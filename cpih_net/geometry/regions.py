@@ -141,6 +141,11 @@ class Region(ABC):
         return self
 
 
+@lru_cache(maxsize=8)
+def _signs(d: int) -> FloatArray:
+    return np.array(list(product((-1.0, 1.0), repeat=d)))
+
+
 def _dedupe_rows(points: FloatArray) -> FloatArray:
     return np.unique(points, axis=0)
 
@@ -199,7 +204,7 @@ class Box(Region):
     True
     """
 
-    __slots__ = ("_c", "_h")
+    __slots__ = ("_c", "_h", "_v")
 
     def __init__(self, center: ArrayLike, half_widths: ArrayLike) -> None:
         c = as_finite_vector(center, "Box center")
@@ -217,6 +222,7 @@ class Box(Region):
         h.flags.writeable = False
         self._c = c
         self._h = h
+        self._v: FloatArray | None = None
 
     def __repr__(self) -> str:
         return f"Box({self._c.tolist()}, {self._h.tolist()})"
@@ -236,8 +242,11 @@ class Box(Region):
 
     @property
     def vertices(self) -> FloatArray:
-        signs = np.array(list(product((-1.0, 1.0), repeat=self.dim)))
-        return _dedupe_rows(self._c + signs * self._h)
+        if self._v is None:
+            corners = _dedupe_rows(self._c + _signs(self.dim) * self._h)
+            corners.flags.writeable = False
+            self._v = corners
+        return self._v
 
     def _support(self, u: FloatArray) -> FloatArray:
         return u @ self._c + np.abs(u) @ self._h

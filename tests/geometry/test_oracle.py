@@ -68,7 +68,8 @@ def test_2d_equal_squares_at_the_paper_level(seed: int, n: int) -> None:
 
 @settings(max_examples=examples(25), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 5),
-       kinds=st.sampled_from([("point",), ("point", "cube"), ("cube",), ("point", "poly")]),
+       kinds=st.sampled_from([("point",), ("point", "cube"), ("cube",), ("point", "poly"),
+                              ("point", "box"), ("box",)]),
        self_trust=st.booleans())
 def test_3d_random_instances_match_brute_force(seed: int, n: int, kinds: tuple[str, ...],
                                                self_trust: bool) -> None:
@@ -196,3 +197,16 @@ def test_3d_points_at_every_level_including_flat_and_empty(seed: int, n: int) ->
     regions: list[Region] = [Point(p) for p in rng.uniform(0, 10, (n, 3))]
     for level in range(1, n // 2 + 2):
         assert_matches_oracle(regions, level)
+
+
+@settings(max_examples=examples(2), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), self_trust=st.booleans())
+def test_3d_unequal_boxes_match_brute_force(seed: int, self_trust: bool) -> None:
+    """The orthant-by-orthant route for boxes of different sizes, against enumeration."""
+    rng = np.random.default_rng(seed)
+    regions: list[Region] = [Box(c, h) for c, h in zip(rng.uniform(0, 6, (4, 3)),
+                                                       rng.uniform(0.05, 1.0, (4, 3)), strict=True)]
+    regions.append(Point(rng.uniform(0, 6, 3)))
+    own = 4 if self_trust else None
+    for level in (1, 2):
+        assert_matches_oracle(regions, level, own)
