@@ -14,6 +14,8 @@ __all__ = [
     "InvalidRegionError",
     "LevelOutOfRangeError",
     "NumericalError",
+    "ProtocolError",
+    "ScenarioError",
 ]
 
 
@@ -39,3 +41,31 @@ class LevelOutOfRangeError(InvalidInputError):
 
 class NumericalError(CpihError, ArithmeticError):
     """A numerical routine (linear program, hull) failed on input it should handle."""
+
+
+class ProtocolError(CpihError, ValueError):
+    """A wire message that breaks the protocol; receivers count it by :attr:`reason` and drop it.
+
+    Parameters
+    ----------
+    reason : str
+        A short, stable, machine-readable label (for example ``"version"`` or ``"signature"``)
+        under which receivers count rejections; :mod:`cpih_net.wire.messages` lists them.
+    detail : str
+        A human-readable explanation of what exactly was wrong.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+    def __reduce__(self) -> tuple[type[ProtocolError], tuple[str, str]]:
+        return (type(self), (self.reason, self.detail))
+
+
+class ScenarioError(InvalidInputError):
+    """A scenario that cannot be run: an unknown field, a wrong type or an invalid value.
+
+    The message starts with the dotted name of the offending field (``rule.alpha: ...``).
+    """

@@ -1,0 +1,555 @@
+"""Byzantine strategies behind one small interface.
+
+A strategy is any object with a method ``value(ctx) -> ndarray`` that returns the value the
+Byzantine agent ``ctx.sender`` sends to ``ctx.receiver`` in ``ctx.round`` (it may differ per
+receiver: equivocation). Strategies are plain classes, constructed with keyword parameters from
+the scenario's ``[adversary.params]``, and should be pure functions of the context: all their
+randomness comes from :meth:`AdversaryContext.rng`, so the distributed agents, which call the
+same classes, send the same values as the simulator. One instance serves every Byzantine agent
+of a run.
+
+=================  ================================================================================
+name               value sent to receiver ``i``
+=================  ================================================================================
+``static``         one fixed outlier point (default: beyond the normal agents' initial hull)
+``drift``          starts at its own state and drifts away from the normal agents, ``speed``
+                   per round
+``hull_escape``    just outside the current normal hull, on receiver ``i``'s side, to drag what
+                   ``i`` computes (its observed centerpoint) out of the hull
+``equivocate``     a different value for every receiver: ``i``'s own state pushed away from
+                   the normal centroid, so receivers are pulled apart
+``collude``        every Byzantine agent converges on one shared fake point
+``mimic``          behaves like a converging normal agent until ``defect_round``, then switches to
+                   another strategy
+``omniscient``     sees every true state and what ``i`` observes, simulates ``i``'s rule on
+                   candidate values and sends the worst (expensive: one rule call per candidate)
+``random``         uniform in the normal agents' initial bounding box, inflated by ``scale``
+=================  ================================================================================
+
+Any other name is a dotted path ``package.module:Class`` (or ``package.module.Class``) to a
+user-supplied strategy class.
+
+Examples
+--------
+>>> import numpy as np
+>>> ctx = AdversaryContext(
+...     round=1, sender=2, receiver=0, seed=0,
+...     states=np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.0]]),
+...     initial_states=np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.0]]),
+...     byzantine=frozenset({2}), neighbours=(0, 1, 2), sizes=np.zeros(3))
+>>> make_strategy("static", point=[5.0, 5.0]).value(ctx)
+array([5., 5.])
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import InvalidInputError
+from cpih_net.sim.random import StreamKind, stream
+from cpih_net.sim.rules import UpdateRule
+from cpih_net.sim.step import agent_step
+
+__all__ = [
+    "STRATEGIES",
+    "AdversaryContext",
+    "Collude",
+    "DriftAway",
+    "Equivocate",
+    "HullEscape",
+    "InitialSummary",
+    "MimicThenDefect",
+    "Omniscient",
+    "RandomValue",
+    "StaticOutlier",
+    "Strategy",
+    "make_strategy",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class InitialSummary:
+    """What every strategy derives from the initial states: computed once per run.
+
+    Attributes
+    ----------
+    normal : ndarray of int
+        Ids of the normal agents.
+    anchor : ndarray, shape (d,)
+        Centroid of the normal agents' initial states.
+    spread : float
+        Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9).
+    """
+
+    normal: NDArray[np.intp]
+    anchor: FloatArray
+    spread: float
+
+    @classmethod
+    def of(cls, initial_states: FloatArray, byzantine: frozenset[int]) -> InitialSummary:
+        """Summarise ``initial_states`` given the Byzantine ids."""
+        normal = np.array(
+            [i for i in range(len(initial_states)) if i not in byzantine], dtype=np.intp
+        )
+        anchor = np.asarray(initial_states[normal].mean(axis=0))
+        gaps = np.linalg.norm(initial_states[normal] - anchor, axis=1)
+        return cls(normal=normal, anchor=anchor, spread=max(float(gaps.max()), 1e-9))
+
+
+@dataclass(frozen=True, eq=False)
+class AdversaryContext:
+    """Everything a strategy may look at when choosing one value for one receiver.
+
+    Attributes
+    ----------
+    round, sender, receiver, seed : int
+        Who sends to whom, when, in which run.
+    states : ndarray, shape (n, d)
+        Every agent's true state at the start of the round (omniscient knowledge; Byzantine
+        agents keep their initial states).
+    initial_states : ndarray, shape (n, d)
+        Every agent's state at round 0 (known from the scenario and seed).
+    byzantine : frozenset of int
+        The Byzantine agents.
+    neighbours : tuple of int
+        The receiver's neighbourhood (itself included), in the order of :attr:`observed`.
+    sizes : ndarray, shape (n,)
+        Each agent's imprecision size: the receiver will build a region of size
+        ``sizes[sender]`` around the value.
+    kind : str
+        Region shape, ``"box"`` or ``"ball"``.
+    observed : ndarray, shape (len(neighbours), d), optional
+        What the receiver observes of its neighbours this round (its own state exact, NaN
+        rows for Byzantine neighbours); only the simulator and an omniscient orchestrator know it.
+    rule : UpdateRule, optional
+        The receiver's update rule; ``alpha`` its step size this round.
+    initial : InitialSummary, optional
+        :meth:`InitialSummary.of` the initial states (computed on demand when not given).
+    """
+
+    round: int
+    sender: int
+    receiver: int
+    seed: int
+    states: FloatArray
+    initial_states: FloatArray
+    byzantine: frozenset[int]
+    neighbours: tuple[int, ...]
+    sizes: FloatArray
+    kind: str = "box"
+    observed: FloatArray | None = None
+    rule: UpdateRule | None = None
+    alpha: float = 0.5
+    initial: InitialSummary | None = None
+
+    def rng(self) -> np.random.Generator:
+        """This (round, sender, receiver)'s random stream."""
+        return stream(self.seed, StreamKind.ADVERSARY, self.round, self.sender, self.receiver)
+
+    @cached_property
+    def summary(self) -> InitialSummary:
+        """:attr:`initial`, or the same computed from :attr:`initial_states` when not given."""
+        if self.initial is not None:
+            return self.initial
+        return InitialSummary.of(self.initial_states, self.byzantine)
+
+    @property
+    def normal(self) -> NDArray[np.intp]:
+        """Ids of the normal agents."""
+        return self.summary.normal
+
+    @property
+    def anchor(self) -> FloatArray:
+        """Centroid of the normal agents' initial states."""
+        return self.summary.anchor
+
+    @property
+    def spread(self) -> float:
+        """Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9)."""
+        return self.summary.spread
+
+    @property
+    def dim(self) -> int:
+        """The dimension of the states."""
+        return int(self.states.shape[1])
+
+    @property
+    def own_size(self) -> float:
+        """The imprecision size receivers assume for this sender."""
+        return float(self.sizes[self.sender])
+
+
+@runtime_checkable
+class Strategy(Protocol):
+    """The interface every Byzantine strategy implements."""
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        """The value ``ctx.sender`` sends to ``ctx.receiver`` in ``ctx.round``."""
+        ...
+
+
+def _unit(v: FloatArray, fallback: FloatArray | None = None) -> FloatArray:
+    norm = float(np.linalg.norm(v))
+    if norm > 1e-12:
+        return np.asarray(v / norm)
+    if fallback is not None:
+        return fallback
+    e = np.zeros(v.size)
+    e[0] = 1.0
+    return e
+
+
+def _vector(value: ArrayLike | None, name: str) -> FloatArray | None:
+    if value is None:
+        return None
+    v = np.asarray(value, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(v)):
+        raise InvalidInputError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _direction(ctx: AdversaryContext, direction: FloatArray | None) -> FloatArray:
+    if direction is None:
+        return _unit(np.ones(ctx.dim))
+    if direction.size != ctx.dim:
+        raise InvalidInputError(
+            f"direction has {direction.size} coordinates, states have {ctx.dim}"
+        )
+    return _unit(direction)
+
+
+class StaticOutlier:
+    """Always send one fixed point.
+
+    Parameters
+    ----------
+    point : array_like, optional
+        The point; by default ``anchor + (1 + distance) * spread * u`` with ``u`` the unit
+        :attr:`direction`, that is ``distance`` hull radii beyond the normal initial hull.
+    distance : float
+        See ``point``.
+    direction : array_like, optional
+        Default ``(1, ..., 1)``.
+    """
+
+    def __init__(
+        self,
+        point: ArrayLike | None = None,
+        distance: float = 2.0,
+        direction: ArrayLike | None = None,
+    ) -> None:
+        self.point = _vector(point, "point")
+        self.distance = float(distance)
+        self.direction = _vector(direction, "direction")
+        self._derived: tuple[InitialSummary, FloatArray] | None = None
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        if self.point is not None:
+            if self.point.size != ctx.dim:
+                raise InvalidInputError(
+                    f"point has {self.point.size} coordinates, states have {ctx.dim}"
+                )
+            return self.point.copy()
+        summary = ctx.summary
+        if self._derived is None or self._derived[0] is not summary:  # once per run
+            u = _direction(ctx, self.direction)
+            self._derived = (summary, ctx.anchor + (1.0 + self.distance) * ctx.spread * u)
+        return self._derived[1].copy()
+
+
+class DriftAway:
+    """Start at the own initial state and drift away from the normal agents.
+
+    The value in round ``r`` is ``x0 + speed * r * u`` with ``u`` the unit vector from the
+    normal agents' initial centroid to the sender's initial state ``x0``.
+    """
+
+    def __init__(self, speed: float = 0.05) -> None:
+        self.speed = float(speed)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        x0 = ctx.initial_states[ctx.sender]
+        u = _unit(x0 - ctx.anchor)
+        return np.asarray(x0 + self.speed * ctx.round * u)
+
+
+class HullEscape:
+    """Sit just outside the current normal hull, on the receiver's side.
+
+    With ``c`` the centroid of the current normal states and ``u`` the unit vector from ``c`` to
+    the receiver, the value is ``c + (h(u) + margin) u`` where ``h(u)`` is the normal states'
+    support in direction ``u``. Under imprecision this drags the receiver's observed centerpoint
+    out of the hull; ``margin`` defaults to the sender's imprecision size (0 gives a value on
+    the hull's boundary).
+    """
+
+    def __init__(self, margin: float | None = None, scale: float = 1.0) -> None:
+        self.margin = margin
+        self.scale = float(scale)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        normal_states = ctx.states[ctx.normal]
+        c = normal_states.mean(axis=0)
+        fallback = _unit(ctx.initial_states[ctx.receiver] - ctx.anchor)
+        u = _unit(ctx.states[ctx.receiver] - c, fallback)
+        support = float(np.max((normal_states - c) @ u))
+        margin = ctx.own_size if self.margin is None else float(self.margin)
+        return np.asarray(c + self.scale * (support + margin) * u)
+
+
+class Equivocate:
+    """A different value for every receiver, pulling the receivers apart.
+
+    Receiver ``i`` gets its own current state pushed ``distance`` hull radii away from the
+    centroid of the current normal states.
+    """
+
+    def __init__(self, distance: float = 1.0) -> None:
+        self.distance = float(distance)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        c = ctx.states[ctx.normal].mean(axis=0)
+        x = ctx.states[ctx.receiver]
+        # a receiver-dependent fallback direction when it sits on the centroid
+        angle = 2.0 * math.pi * ctx.receiver / max(len(ctx.states), 1)
+        fallback = np.zeros(ctx.dim)
+        fallback[0] = math.cos(angle)
+        if ctx.dim > 1:
+            fallback[1] = math.sin(angle)
+        u = _unit(x - c, _unit(fallback))
+        return np.asarray(x + self.distance * ctx.spread * u)
+
+
+class Collude:
+    """Every Byzantine agent converges on one shared fake point.
+
+    The value in round ``r`` is ``x0 + min(1, r / ramp) (fake - x0)``, from the sender's own
+    initial state ``x0`` to ``fake`` in ``ramp`` rounds. ``fake`` defaults to the
+    :class:`StaticOutlier` point for ``distance`` and ``direction``.
+    """
+
+    def __init__(
+        self,
+        point: ArrayLike | None = None,
+        distance: float = 0.5,
+        direction: ArrayLike | None = None,
+        ramp: int = 20,
+    ) -> None:
+        self.target = StaticOutlier(point=point, distance=distance, direction=direction)
+        self.ramp = max(int(ramp), 1)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        x0 = ctx.initial_states[ctx.sender]
+        fake = self.target.value(ctx)
+        return np.asarray(x0 + min(1.0, ctx.round / self.ramp) * (fake - x0))
+
+
+def _params(value: Mapping[str, Any] | None) -> dict[str, Any]:
+    return dict(value or {})
+
+
+class MimicThenDefect:
+    """Look normal until ``defect_round``, then attack with another strategy.
+
+    Until then it sends the centroid of the current normal states in the receiver's
+    neighbourhood: what a perfectly converging normal agent would report.
+
+    Parameters
+    ----------
+    defect_round : int
+        The first round of the attack.
+    then : str
+        The strategy used from ``defect_round`` on (a name or dotted path).
+    then_params : mapping, optional
+        Its parameters.
+    """
+
+    def __init__(
+        self,
+        defect_round: int = 50,
+        then: str = "hull_escape",
+        then_params: Mapping[str, Any] | None = None,
+    ) -> None:
+        self.defect_round = int(defect_round)
+        self.then = make_strategy(then, **_params(then_params))
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        if ctx.round >= self.defect_round:
+            return self.then.value(ctx)
+        hood = [j for j in ctx.neighbours if j not in ctx.byzantine]
+        return np.asarray(ctx.states[hood].mean(axis=0))
+
+
+class RandomValue:
+    """A value drawn uniformly from the normal initial bounding box, inflated by ``scale``."""
+
+    def __init__(self, scale: float = 2.0) -> None:
+        self.scale = float(scale)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        pts = ctx.initial_states[ctx.normal]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        mid, half = (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-9) * self.scale
+        return np.asarray(mid + half * (2.0 * ctx.rng().random(ctx.dim) - 1.0))
+
+
+def _spread_directions(dim: int, count: int) -> FloatArray:
+    if dim == 1:
+        return np.array([[1.0], [-1.0]])
+    if dim == 2:
+        angles = 2.0 * math.pi * np.arange(count) / count
+        return np.column_stack([np.cos(angles), np.sin(angles)])
+    i = np.arange(count) + 0.5
+    phi = np.arccos(1.0 - 2.0 * i / count)
+    theta = math.pi * (1.0 + 5.0**0.5) * i
+    return np.column_stack(
+        [np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    )
+
+
+@dataclass
+class _Cache:
+    key: tuple[int, int] | None = None
+    value: FloatArray | None = None
+    hits: int = field(default=0)
+
+
+class Omniscient:
+    """Simulate the receiver's rule on candidate values and send the most damaging.
+
+    Candidates sit outside the current normal hull in ``directions`` evenly spread directions,
+    at ``margins`` multiples of the sender's imprecision size (plus one far point per direction).
+    All Byzantine neighbours of the receiver are assumed to send the same candidate (they
+    collude). A candidate's damage is, lexicographically, how far outside the normal *initial*
+    hull the receiver's next state lands, then how far it is from the normal centroid. The
+    choice is cached per (round, receiver), so every Byzantine agent sends the same value.
+
+    Cost: ``directions * (len(margins) + 1)`` rule evaluations per receiver and round.
+    """
+
+    def __init__(self, directions: int = 8, margins: tuple[float, ...] = (0.5, 1.0)) -> None:
+        self.directions = max(int(directions), 2)
+        self.margins = tuple(float(m) for m in margins)
+        self._cache = _Cache()
+        self._hull: Any = None
+        self._hull_key: int | None = None
+
+    def _hull_distance(self, ctx: AdversaryContext) -> Any:
+        from cpih_net.sim.checks import HullDistance
+
+        key = id(ctx.initial_states)
+        if self._hull is None or self._hull_key != key:
+            self._hull = HullDistance(ctx.initial_states[ctx.normal])
+            self._hull_key = key
+        return self._hull
+
+    def candidates(self, ctx: AdversaryContext) -> FloatArray:
+        """The candidate values for this receiver and round."""
+        normal_states = ctx.states[ctx.normal]
+        c = normal_states.mean(axis=0)
+        size = max(ctx.own_size, 1e-3 * ctx.spread)
+        out = []
+        for u in _spread_directions(ctx.dim, self.directions):
+            support = float(np.max((normal_states - c) @ u))
+            for m in self.margins:
+                out.append(c + (support + m * size) * u)
+            out.append(c + (support + 2.0 * ctx.spread) * u)
+        return np.array(out)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        key = (ctx.round, ctx.receiver)
+        if self._cache.key == key and self._cache.value is not None:
+            self._cache.hits += 1
+            return self._cache.value.copy()
+        blind = ctx.observed is None or ctx.rule is None
+        chosen = HullEscape().value(ctx) if blind else self._worst(ctx)
+        self._cache = _Cache(key=key, value=chosen)
+        return chosen.copy()
+
+    def _worst(self, ctx: AdversaryContext) -> FloatArray:
+        assert ctx.observed is not None and ctx.rule is not None
+        rule = ctx.rule
+        hood = ctx.neighbours
+        own_row = hood.index(ctx.receiver)
+        byz_rows = [k for k, j in enumerate(hood) if j in ctx.byzantine]
+        x = ctx.states[ctx.receiver]
+        distance = self._hull_distance(ctx)
+        best: tuple[float, float] = (-math.inf, -math.inf)
+        chosen = self.candidates(ctx)[0]
+        for candidate in self.candidates(ctx):
+            values = ctx.observed.copy()
+            values[byz_rows] = candidate
+            nxt = agent_step(rule, x, values, own_row, sizes=ctx.sizes[list(hood)],
+                             kind=ctx.kind, alpha=ctx.alpha).state
+            score = (round(distance.one(nxt), 12), float(np.linalg.norm(nxt - ctx.anchor)))
+            if score > best:
+                best, chosen = score, candidate
+        return np.asarray(chosen)
+
+
+#: strategy name -> class
+STRATEGIES: dict[str, type[Any]] = {
+    "static": StaticOutlier,
+    "drift": DriftAway,
+    "hull_escape": HullEscape,
+    "equivocate": Equivocate,
+    "collude": Collude,
+    "mimic": MimicThenDefect,
+    "omniscient": Omniscient,
+    "random": RandomValue,
+}
+
+
+def _load_dotted(path: str) -> type[Any]:
+    module_name, sep, attr = path.partition(":")
+    if not sep:
+        module_name, _, attr = path.rpartition(".")
+    if not module_name or not attr:
+        raise InvalidInputError(f"strategy {path!r} is not a dotted path 'package.module:Class'")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise InvalidInputError(f"strategy {path!r}: cannot import {module_name!r}: {exc}") from exc
+    try:
+        obj: type[Any] = getattr(module, attr)
+    except AttributeError:
+        raise InvalidInputError(f"strategy {path!r}: {module_name!r} has no {attr!r}") from None
+    return obj
+
+
+def make_strategy(name: str, **params: Any) -> Strategy:
+    """Build the strategy called ``name`` (or found at a dotted path) with ``params``.
+
+    Raises
+    ------
+    InvalidInputError
+        For an unknown name, a path that cannot be imported, parameters the class does not
+        take, or an object without a ``value`` method.
+    """
+    factory = STRATEGIES.get(name)
+    if factory is None:
+        if "." not in name and ":" not in name:
+            raise InvalidInputError(
+                f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)} "
+                "or give a dotted path 'package.module:Class')"
+            )
+        factory = _load_dotted(name)
+    try:
+        strategy = factory(**params)
+    except TypeError as exc:
+        raise InvalidInputError(
+            f"strategy {name!r}: bad parameters {sorted(params)}: {exc}"
+        ) from exc
+    if not callable(getattr(strategy, "value", None)):
+        raise InvalidInputError(f"strategy {name!r} has no value(ctx) method")
+    return strategy

@@ -1,0 +1,274 @@
+"""Safety and agreement checks, every round.
+
+The orchestrator of the distributed runtime runs this same code online: feed a
+:class:`RunMonitor` the normal agents' true states after every round and ask it for the reports
+and the verdict at the end.
+
+*Safety*: every normal state stays inside the convex hull of the normal agents' initial states.
+The violation of a state is its Euclidean distance outside that hull (0 inside).
+
+*Agreement*: the diameter of the normal states shrinks to at most a threshold. Under imprecision
+the agents cluster rather than meet, so the threshold is the scenario's choice; without one,
+agreement is measured and reported but not judged.
+
+Examples
+--------
+>>> monitor = RunMonitor([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]], max_final_diameter=0.5)
+>>> monitor.record(1, [[0.5, 0.5], [1.0, 0.5], [0.5, 1.0]])
+>>> monitor.record(2, [[0.6, 0.6], [0.7, 0.6], [3.0, 0.6]])
+>>> s = monitor.safety()
+>>> s.held, s.first_violation_round, round(s.max_violation, 6)
+(False, 2, 1.16619)
+>>> monitor.verdict()
+'fail'
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
+
+from cpih_net.geometry import ConvexPolytope
+
+__all__ = [
+    "AgreementReport",
+    "HullDistance",
+    "RunMonitor",
+    "SafetyReport",
+    "diameter",
+    "normal_rows",
+    "verdict",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+def diameter(points: ArrayLike) -> float:
+    """The largest distance between two of ``points`` (0 for fewer than two).
+
+    Examples
+    --------
+    >>> diameter([[0, 0], [3, 4], [1, 1]])
+    5.0
+    """
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim == 1:
+        x = x.reshape(-1, 1)
+    if len(x) < 2:
+        return 0.0
+    if len(x) > 64 and x.shape[1] > 1:
+        with contextlib.suppress(QhullError, ValueError):  # attained at hull vertices
+            x = x[ConvexHull(x).vertices]
+    return float(pdist(x).max())
+
+
+class HullDistance:
+    """Euclidean distance outside the convex hull of a fixed point set.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d)
+        The points spanning the hull (any affine dimension).
+    """
+
+    def __init__(self, points: ArrayLike) -> None:
+        self.hull = ConvexPolytope.from_vertices(points)
+        # A full-dimensional polygon: the distance from outside is the distance to the nearest
+        # edge, computed for all points and edges at once.
+        self._edges: tuple[FloatArray, FloatArray] | None = None
+        if self.hull.ambient_dim == 2 and self.hull.dim == 2:
+            start = self.hull.vertices
+            self._edges = (start, np.roll(start, -1, axis=0) - start)
+
+    def __call__(self, states: ArrayLike) -> FloatArray:
+        """Distance of each row of ``states`` outside the hull (0 inside or on it)."""
+        x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        out = np.zeros(len(x))
+        # Rows of A have unit norm, so A x - b is a lower bound on the distance; points with no
+        # positive slack are inside. Only the others need the exact distance.
+        slack = (x @ self.hull.A.T - self.hull.b).max(axis=1)
+        outside = np.flatnonzero(slack > 0)
+        if outside.size and self._edges is not None:
+            start, edge = self._edges
+            rel = x[outside, None, :] - start[None, :, :]  # (points, edges, 2)
+            t = np.clip(np.einsum("pek,ek->pe", rel, edge) / np.einsum("ek,ek->e", edge, edge),
+                        0.0, 1.0)
+            gap = rel - t[:, :, None] * edge[None, :, :]
+            out[outside] = np.sqrt(np.einsum("pek,pek->pe", gap, gap).min(axis=1))
+            return out
+        for k in outside:
+            out[k] = float(np.linalg.norm(self.hull.nearest(x[k]) - x[k]))
+        return out
+
+    def one(self, state: ArrayLike) -> float:
+        """Distance of a single state outside the hull."""
+        return float(self(np.asarray(state, dtype=np.float64).reshape(1, -1))[0])
+
+
+@dataclass(frozen=True)
+class SafetyReport:
+    """Whether the normal agents stayed inside the hull of their initial states.
+
+    Attributes
+    ----------
+    held : bool
+        No normal state was ever farther than ``tol`` outside the hull.
+    max_violation : float
+        The largest distance outside the hull over all rounds and normal agents.
+    first_violation_round : int or None
+        The first round with a violation beyond ``tol``.
+    tol : float
+    violation_history : tuple of float
+        The largest violation of each recorded round.
+    """
+
+    held: bool
+    max_violation: float
+    first_violation_round: int | None
+    tol: float
+    violation_history: tuple[float, ...]
+
+    def as_dict(self) -> dict[str, object]:
+        """The JSON fields of ``summary.json``'s ``safety``."""
+        return {
+            "held": self.held,
+            "max_violation": self.max_violation,
+            "first_violation_round": self.first_violation_round,
+            "tol": self.tol,
+        }
+
+
+@dataclass(frozen=True)
+class AgreementReport:
+    """How close the normal agents came to each other.
+
+    Attributes
+    ----------
+    initial_diameter, final_diameter : float
+        Diameter of the normal states at round 0 and at the last round.
+    final_radius : float
+        Largest distance of a final normal state from their centroid: the cluster size.
+    diameter_history : tuple of float
+        The diameter at every recorded round, round 0 first.
+    max_final_diameter : float or None
+        The threshold the scenario set.
+    held : bool or None
+        ``final_diameter <= max_final_diameter``; ``None`` when there is no threshold.
+    """
+
+    initial_diameter: float
+    final_diameter: float
+    final_radius: float
+    diameter_history: tuple[float, ...]
+    max_final_diameter: float | None
+    held: bool | None
+
+    def as_dict(self) -> dict[str, object]:
+        """The JSON fields of ``summary.json``'s ``agreement``."""
+        return {
+            "held": self.held,
+            "initial_diameter": self.initial_diameter,
+            "final_diameter": self.final_diameter,
+            "final_radius": self.final_radius,
+            "max_final_diameter": self.max_final_diameter,
+            "diameter_history": list(self.diameter_history),
+        }
+
+
+def verdict(safety: SafetyReport, agreement: AgreementReport) -> str:
+    """``"fail"`` if a property was violated, ``"pass"`` if all held, else ``"unknown"``."""
+    if not safety.held or agreement.held is False:
+        return "fail"
+    if agreement.held is None:
+        return "unknown"
+    return "pass"
+
+
+class RunMonitor:
+    """Online safety and agreement checks over the normal agents' states.
+
+    Parameters
+    ----------
+    initial_states : array_like, shape (m, d)
+        The normal agents' initial states (round 0, recorded at once).
+    safety_tol : float
+        Slack allowed outside the hull before a state counts as a violation.
+    max_final_diameter : float, optional
+        The agreement threshold (see :class:`AgreementReport`).
+    """
+
+    def __init__(
+        self,
+        initial_states: ArrayLike,
+        *,
+        safety_tol: float = 1e-7,
+        max_final_diameter: float | None = None,
+    ) -> None:
+        x0 = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
+        self.distance = HullDistance(x0)
+        self.safety_tol = float(safety_tol)
+        self.max_final_diameter = max_final_diameter
+        self._violations: list[float] = [0.0]
+        self._diameters: list[float] = [diameter(x0)]
+        self._first: int | None = None
+        self._last = x0
+        self.empty_count = 0
+
+    def record(self, round: int, states: ArrayLike, empty: int = 0) -> None:
+        """Check the normal states after ``round``; ``empty`` counts agents with no safe point."""
+        x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        worst = float(self.distance(x).max()) if len(x) else 0.0
+        if worst > self.safety_tol and self._first is None:
+            self._first = round
+        self._violations.append(worst)
+        self._diameters.append(diameter(x))
+        self._last = x
+        self.empty_count += int(empty)
+
+    @property
+    def rounds(self) -> int:
+        """How many rounds were recorded after round 0."""
+        return len(self._violations) - 1
+
+    def safety(self) -> SafetyReport:
+        """The safety report so far."""
+        worst = max(self._violations)
+        return SafetyReport(
+            held=self._first is None,
+            max_violation=worst,
+            first_violation_round=self._first,
+            tol=self.safety_tol,
+            violation_history=tuple(self._violations),
+        )
+
+    def agreement(self) -> AgreementReport:
+        """The agreement report so far."""
+        final = self._diameters[-1]
+        centre = self._last.mean(axis=0)
+        gaps = np.linalg.norm(self._last - centre, axis=1)
+        radius = float(gaps.max()) if len(gaps) else 0.0
+        threshold = self.max_final_diameter
+        return AgreementReport(
+            initial_diameter=self._diameters[0],
+            final_diameter=final,
+            final_radius=radius,
+            diameter_history=tuple(self._diameters),
+            max_final_diameter=threshold,
+            held=None if threshold is None else final <= threshold,
+        )
+
+    def verdict(self) -> str:
+        """``"pass"``, ``"fail"`` or ``"unknown"`` (see :func:`verdict`)."""
+        return verdict(self.safety(), self.agreement())
+
+
+def normal_rows(n: int, byzantine: Sequence[int]) -> NDArray[np.intp]:
+    """Indices of the normal agents among ``n``."""
+    bad = set(byzantine)
+    return np.array([i for i in range(n) if i not in bad], dtype=np.intp)

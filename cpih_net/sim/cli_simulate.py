@@ -1,0 +1,74 @@
+"""``cpih simulate SCENARIO.toml --out DIR``: run a scenario in-process and write its results.
+
+Exit codes: 0 when no property was violated (verdict ``pass``, or ``unknown`` when the scenario
+sets no agreement threshold), 1 when safety or agreement was violated, 2 on an error (bad
+scenario, unreadable file, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from cpih_net.errors import CpihError
+
+__all__ = ["configure", "run"]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declare the options of ``cpih simulate``."""
+    parser.add_argument("scenario", metavar="SCENARIO.toml", help="the scenario file")
+    parser.add_argument("--out", metavar="DIR", required=True,
+                        help="directory for summary.json, trajectories.csv and plots")
+    parser.add_argument("--rounds", type=int, metavar="N", help="override the number of rounds")
+    parser.add_argument("--seed", type=int, metavar="S", help="override the seed")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="override a scenario field by dotted key (TOML value), repeatable")
+    parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    parser.add_argument("--no-trajectories", action="store_true",
+                        help="do not write trajectories.csv")
+    parser.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``cpih simulate``; returns the exit code."""
+    from cpih_net.sim.engine import simulate
+    from cpih_net.sim.results import write_outputs
+    from cpih_net.sim.scenario import load_scenario
+
+    overrides: list[str | tuple[str, object]] = list(args.overrides)
+    if args.rounds is not None:
+        overrides.append(("rounds", args.rounds))
+    if args.seed is not None:
+        overrides.append(("seed", args.seed))
+    try:
+        scenario = load_scenario(args.scenario, overrides)
+        result = simulate(scenario)
+        written = write_outputs(
+            result,
+            args.out,
+            trajectories=False if args.no_trajectories else None,
+            plots=False if args.no_plots else None,
+        )
+    except (CpihError, OSError) as exc:
+        print(f"cpih simulate: error: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:  # matplotlib missing for plots
+        print(f"cpih simulate: error: {exc} (install cpih-net[plot] or pass --no-plots)",
+              file=sys.stderr)
+        return 2
+    if not args.quiet:
+        s, a = result.safety, result.agreement
+        print(
+            f"{scenario.name}: {result.verdict} | rule {scenario.rule.name}, seed {scenario.seed}, "
+            f"{scenario.rounds} rounds in {result.elapsed:.2f} s | safety "
+            f"{'held' if s.held else f'violated at round {s.first_violation_round}'} "
+            f"(max {s.max_violation:.3g}) | diameter {a.initial_diameter:.4g} -> "
+            f"{a.final_diameter:.4g} | empty safe regions in {result.empty_safe_region_rounds} "
+            f"rounds | wrote {len(written)} files to {args.out}"
+        )
+        if not result.resilience.all_sharp:
+            print(f"note: agents {list(result.resilience.failing)} have more Byzantine neighbours "
+                  "than the resilience bound allows", file=sys.stderr)
+    return 1 if result.verdict == "fail" else 0

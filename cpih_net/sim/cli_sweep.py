@@ -1,0 +1,128 @@
+"""``cpih sweep SCENARIO.toml --grid KEY=V1,V2 --seeds 0:10 --out TABLE.csv``.
+
+Runs the base scenario for every combination of the grid's values and every seed, on all cores
+(``--jobs``), with a progress bar, and writes one tidy table (CSV, or JSON lines for ``.jsonl``).
+
+Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerpoint``), or one
+TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
+``A:B`` (A to B-1) or a comma list.
+
+Exit codes: 0 when every run completed (whatever its verdict), 1 when some runs raised an error
+(they are in the table with verdict ``error``), 2 on bad arguments or an invalid scenario.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import tomllib
+from typing import Any
+
+from cpih_net.errors import CpihError, ScenarioError
+
+__all__ = ["configure", "parse_grid", "parse_seeds", "run"]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"5"`` -> 0..4, ``"3:6"`` -> 3, 4, 5, ``"1,4,9"`` -> 1, 4, 9.
+
+    Examples
+    --------
+    >>> parse_seeds("3"), parse_seeds("3:6"), parse_seeds("1,4")
+    ([0, 1, 2], [3, 4, 5], [1, 4])
+    """
+    try:
+        if ":" in text:
+            start, stop = text.split(":", 1)
+            seeds = list(range(int(start), int(stop)))
+        elif "," in text:
+            seeds = [int(t) for t in text.split(",")]
+        else:
+            seeds = list(range(int(text)))
+    except ValueError:
+        raise ScenarioError(f"--seeds: expected N, A:B or a comma list, got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise ScenarioError(f"--seeds: expected a non-empty list of seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw.strip()
+
+
+def parse_grid(items: list[str]) -> dict[str, list[Any]]:
+    """Parse ``KEY=V1,V2`` (or ``KEY=[TOML array]``) options into a grid.
+
+    Examples
+    --------
+    >>> parse_grid(["rule.name=cpih,mean", "imprecision.size=[0.5, 1]"])
+    {'rule.name': ['cpih', 'mean'], 'imprecision.size': [0.5, 1]}
+    """
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or not key or not raw:
+            raise ScenarioError(f"--grid: expected KEY=V1,V2,..., got {item!r}")
+        if raw.startswith("["):
+            values = _value(raw)
+            if not isinstance(values, list):
+                raise ScenarioError(f"--grid {key}: not a TOML array: {raw!r}")
+        else:
+            values = [_value(v) for v in raw.split(",")]
+        grid[key] = values
+    return grid
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declare the options of ``cpih sweep``."""
+    parser.add_argument("scenario", metavar="SCENARIO.toml", help="the base scenario")
+    parser.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                        help="a dotted scenario key and its values, repeatable")
+    parser.add_argument("--seeds", default="1", metavar="N|A:B|S1,S2",
+                        help="seeds to run for every grid point (default: 1, the seed 0)")
+    parser.add_argument("--out", required=True, metavar="TABLE.csv",
+                        help="the results table (.csv, or .jsonl for JSON lines)")
+    parser.add_argument("--jobs", type=int, default=None, metavar="J",
+                        help="worker processes (default: all cores)")
+    parser.add_argument("--rounds", type=int, metavar="N", help="override the number of rounds")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a base scenario field, repeatable")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``cpih sweep``; returns the exit code."""
+    from cpih_net.sim.scenario import load_scenario
+    from cpih_net.sim.sweep import run_sweep, write_table
+
+    overrides: list[str | tuple[str, object]] = list(args.overrides)
+    if args.rounds is not None:
+        overrides.append(("rounds", args.rounds))
+    try:
+        if args.jobs is not None and args.jobs < 1:
+            raise ScenarioError(f"--jobs: must be >= 1, got {args.jobs}")
+        scenario = load_scenario(args.scenario, overrides)
+        grid = parse_grid(args.grid)
+        seeds = parse_seeds(args.seeds)
+        started = time.perf_counter()
+        records = run_sweep(scenario, grid, seeds, jobs=args.jobs, progress=not args.no_progress)
+        path = write_table(records, args.out)
+    except (CpihError, OSError) as exc:
+        print(f"cpih sweep: error: {exc}", file=sys.stderr)
+        return 2
+    errors = [r for r in records if r.get("verdict") == "error"]
+    verdicts: dict[str, int] = {}
+    for r in records:
+        verdicts[str(r.get("verdict"))] = verdicts.get(str(r.get("verdict")), 0) + 1
+    counts = ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
+    print(f"{len(records)} runs in {time.perf_counter() - started:.1f} s ({counts}); "
+          f"wrote {path}")
+    for r in errors[:5]:
+        print(f"  error at {({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
+              f"{r['error']}", file=sys.stderr)
+    return 1 if errors else 0

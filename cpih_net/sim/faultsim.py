@@ -1,0 +1,164 @@
+"""The in-process simulator with the scenario's ``[inject]`` faults applied.
+
+The same round as :func:`cpih_net.sim.engine.simulate`, except that
+
+* a crashed or paused agent (:func:`~cpih_net.sim.faults.down_agents`) neither sends nor
+  updates in that round (its state stays what it was: a restarted agent rejoins with the state
+  it had checkpointed);
+* each message's fate comes from :func:`~cpih_net.sim.faults.link_fate`, exactly as in the
+  agent process that sends it: a dropped, corrupted or reordered message is not heard in its
+  round (a corrupted one is rejected by the receiver, a reordered one arrives a round late
+  and is rejected as a replay); delays, jitter, duplicates and slowness under the round
+  deadline change nothing the update sees;
+* a normal agent updates over the neighbours it heard through
+  :func:`~cpih_net.sim.faults.guarded_step` (CPIH keeps the level of its full neighbourhood
+  and stays put when it heard fewer regions than that level);
+* a ``router_restart`` loses every message of its first round.
+
+With no faults the result equals ``simulate(scenario)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cpih_net.sim.adversaries import AdversaryContext
+from cpih_net.sim.checks import RunMonitor
+from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
+from cpih_net.sim.faults import (
+    FaultSpec,
+    down_agents,
+    guarded_step,
+    link_fate,
+    resolve_schedule,
+)
+from cpih_net.sim.network import check_resilience, make_network
+from cpih_net.sim.observe import observe
+from cpih_net.sim.results import SimulationResult
+from cpih_net.sim.rules import step_size
+from cpih_net.sim.scenario import Scenario
+
+__all__ = ["FaultyResult", "simulate_faulty"]
+
+
+@dataclass(frozen=True, eq=False)
+class FaultyResult:
+    """A simulated run under faults.
+
+    Attributes
+    ----------
+    result : SimulationResult
+        States, checks and verdict, as :func:`~cpih_net.sim.engine.simulate` gives them.
+    faults : tuple of FaultSpec
+        The resolved schedule (explicit and random faults).
+    events : tuple of dict
+        The history: one entry per fault per round it was active, with what it hit.
+    counts : dict of str to int
+        Totals: messages hit per fault kind, agent-rounds down, starved agent-rounds.
+    """
+
+    result: SimulationResult
+    faults: tuple[FaultSpec, ...]
+    events: tuple[dict[str, Any], ...] = ()
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def simulate_faulty(scenario: Scenario) -> FaultyResult:
+    """Run ``scenario`` in-process with its faults; see the module docstring."""
+    n, d, seed = scenario.agents, scenario.dim, scenario.seed
+    imp = scenario.imprecision
+    x0 = initial_states(scenario)
+    byzantine = scenario.byzantine_ids
+    bad = frozenset(byzantine)
+    normal = [i for i in range(n) if i not in bad]
+    faults = resolve_schedule(scenario.inject, seed=seed, agents=n, rounds=scenario.rounds)
+    network = make_network(scenario.network, n, x0, seed)
+    resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
+    rule = rule_for(scenario)
+    strategy = strategy_for(scenario) if bad else None
+    sizes = agent_sizes(scenario)
+    anchor = x0[normal].mean(axis=0)
+    monitor = RunMonitor(x0[normal], safety_tol=scenario.checks.safety_tol,
+                         max_final_diameter=scenario.checks.max_final_diameter)
+    history = np.empty((scenario.rounds + 1, n, d))
+    history[0] = x0
+    empty = np.zeros((scenario.rounds, n), dtype=bool)
+    hoods = [network.neighbours[i] for i in range(n)]
+    states = x0.copy()
+    counts: Counter[str] = Counter()
+    events: list[dict[str, Any]] = []
+    outage = {s.start for s in faults if s.kind == "router_restart"}
+    started = time.perf_counter()
+    for r in range(1, scenario.rounds + 1):
+        alpha = step_size(scenario.rule.alpha, scenario.rule.schedule, r)
+        down = down_agents(faults, r)
+        hit: Counter[str] = Counter()
+        counts["agent_rounds_down"] += len(down)
+        new = states.copy()
+        for i in normal:
+            if i in down:
+                continue
+            hood = hoods[i]
+            values = np.empty((len(hood), d))
+            heard = np.ones(len(hood), dtype=bool)
+            byz_rows = []
+            for k, j in enumerate(hood):
+                if j == i:
+                    values[k] = states[i]
+                    continue
+                if j in bad:
+                    values[k] = np.nan
+                    byz_rows.append(k)
+                else:
+                    values[k] = observe(imp.model, seed, r, j, i, states[j], kind=imp.kind,
+                                        size=float(sizes[j]), anchor=anchor, sigma=imp.sigma)
+                if j in down or r in outage:
+                    heard[k] = False
+                    continue
+                fate = link_fate(faults, seed, r, j, i)
+                hit.update(fate.causes)
+                if not fate.delivered_in_round:
+                    heard[k] = False
+            if byz_rows:
+                assert strategy is not None
+                observed = values.copy()
+                for k in byz_rows:
+                    ctx = AdversaryContext(
+                        round=r, sender=hood[k], receiver=i, seed=seed, states=states,
+                        initial_states=x0, byzantine=bad, neighbours=hood, sizes=sizes,
+                        kind=imp.kind, observed=observed, rule=rule, alpha=alpha)
+                    v = np.asarray(strategy.value(ctx), dtype=np.float64).reshape(-1)
+                    if v.shape != (d,) or not np.all(np.isfinite(v)):
+                        heard[k] = False  # a garbage value is rejected by the receiver
+                        v = np.zeros(d)
+                    values[k] = v
+            keep = np.flatnonzero(heard)
+            sub = [hood[k] for k in keep]
+            outcome, starved = guarded_step(
+                rule, states[i], values[keep], sub.index(i), sizes=sizes[sub], kind=imp.kind,
+                alpha=alpha, neighbourhood=len(hood), dim=d)
+            counts["starved_agent_rounds"] += int(starved)
+            counts["silent_links"] += len(hood) - len(sub)
+            new[i] = outcome.state
+            empty[r - 1, i] = outcome.empty
+        states = new
+        history[r] = states
+        monitor.record(r, states[normal], int(np.count_nonzero(empty[r - 1])))
+        for spec in faults:
+            if spec.active(r) or (spec.kind in ("router_restart", "orchestrator_crash")
+                                  and spec.start == r):
+                events.append({"round": r, "fault": spec.describe(), "kind": spec.kind,
+                               "down": sorted(down) if spec.kind in ("crash", "pause") else [],
+                               "messages_hit": int(hit.get(spec.kind, 0))})
+        for kind, value in hit.items():
+            counts[f"messages_{kind}"] += value
+    result = SimulationResult(
+        scenario=scenario, states=history, byzantine=byzantine, network=network,
+        resilience=resilience, safety=monitor.safety(), agreement=monitor.agreement(),
+        empty=empty, elapsed=time.perf_counter() - started)
+    return FaultyResult(result, faults, tuple(events), dict(counts))

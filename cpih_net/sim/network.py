@@ -1,0 +1,354 @@
+"""Topologies and the resilience check.
+
+A :class:`Network` lists, for every agent, the agents it observes: its *neighbourhood*, which
+always includes the agent itself. All built-in topologies are undirected except ``knn`` (an agent
+observes its own k nearest) and a directed edge list.
+
+The resilience condition of CPIH for a normal agent ``v`` with ``N_v`` agents in its
+neighbourhood, ``F_v`` of them Byzantine, in dimension ``d`` is the paper's
+
+    N_v >= (d + 1) (F_v + 1),    that is  F_v <= N_v / (d + 1) - 1,
+
+and the sharp bound that safety actually needs (one all-normal subset of size
+``floor(d N_v / (d + 1)) + 1``) is ``F_v <= ceil(N_v / (d + 1)) - 1``.
+:func:`check_resilience` reports both.
+
+Examples
+--------
+>>> net = complete(6)
+>>> net.neighbours[0]
+(0, 1, 2, 3, 4, 5)
+>>> report = check_resilience(net, byzantine=[5], dim=2)
+>>> report.all_paper, report.all_sharp
+(True, True)
+>>> ring_lattice(5, 2).neighbours[0]
+(0, 1, 4)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import ScenarioError
+from cpih_net.sim.random import StreamKind, stream
+from cpih_net.sim.scenario import NetworkConfig
+
+__all__ = [
+    "Network",
+    "NodeResilience",
+    "ResilienceReport",
+    "check_resilience",
+    "complete",
+    "erdos_renyi",
+    "from_edge_list",
+    "k_nearest",
+    "make_network",
+    "paper_bound",
+    "random_geometric",
+    "ring_lattice",
+    "sharp_bound",
+]
+
+
+@dataclass(frozen=True)
+class Network:
+    """Neighbourhoods of ``n`` agents; ``neighbours[i]`` is sorted and contains ``i``.
+
+    Parameters
+    ----------
+    neighbours : tuple of tuple of int
+        For each agent, the agents whose states it observes (itself included).
+    """
+
+    neighbours: tuple[tuple[int, ...], ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.neighbours)
+        fixed = []
+        for i, hood in enumerate(self.neighbours):
+            members = {int(j) for j in hood} | {i}
+            bad = [j for j in members if not 0 <= j < n]
+            if bad:
+                raise ScenarioError(f"network: agent {i} has neighbours outside [0, {n}): {bad}")
+            fixed.append(tuple(sorted(members)))
+        object.__setattr__(self, "neighbours", tuple(fixed))
+
+    @classmethod
+    def from_adjacency(cls, adjacency: ArrayLike) -> Network:
+        """Build from a boolean matrix where ``adjacency[i, j]`` means ``i`` observes ``j``."""
+        a = np.asarray(adjacency, dtype=bool)
+        return cls(tuple(tuple(np.flatnonzero(row).tolist()) for row in a))
+
+    @property
+    def n(self) -> int:
+        """The number of agents."""
+        return len(self.neighbours)
+
+    @property
+    def adjacency(self) -> NDArray[np.bool_]:
+        """``adjacency[i, j]``: whether ``i`` observes ``j`` (the diagonal is true)."""
+        a = np.zeros((self.n, self.n), dtype=bool)
+        for i, hood in enumerate(self.neighbours):
+            a[i, list(hood)] = True
+        return a
+
+    @property
+    def is_complete(self) -> bool:
+        """Whether every agent observes every agent."""
+        return all(len(h) == self.n for h in self.neighbours)
+
+    def edges(self) -> list[tuple[int, int]]:
+        """Directed observation edges ``(observed, observer)``, self-loops excluded."""
+        return [(j, i) for i, hood in enumerate(self.neighbours) for j in hood if j != i]
+
+
+def complete(n: int) -> Network:
+    """Every agent observes every agent (the paper's case)."""
+    everyone = tuple(range(n))
+    return Network(tuple(everyone for _ in range(n)))
+
+
+def ring_lattice(n: int, k: int) -> Network:
+    """Each agent observes the ``k // 2`` nearest agents on each side of a ring (``k >= 2``)."""
+    half = max(1, k // 2)
+    return Network(
+        tuple(
+            tuple(sorted({(i + s) % n for s in range(-half, half + 1)})) for i in range(n)
+        )
+    )
+
+
+def _symmetric(upper: NDArray[np.bool_]) -> Network:
+    a = np.triu(upper, 1)
+    return Network.from_adjacency(a | a.T | np.eye(len(a), dtype=bool))
+
+
+def erdos_renyi(n: int, p: float, rng: np.random.Generator) -> Network:
+    """Each unordered pair is joined with probability ``p``, independently."""
+    return _symmetric(rng.random((n, n)) < p)
+
+
+def _distances(positions: ArrayLike) -> NDArray[np.float64]:
+    x = np.asarray(positions, dtype=np.float64)
+    diff = x[:, None, :] - x[None, :, :]
+    return np.asarray(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)))
+
+
+def random_geometric(positions: ArrayLike, radius: float) -> Network:
+    """Agents within ``radius`` of each other (Euclidean distance of ``positions``) are joined."""
+    return _symmetric(_distances(positions) <= radius)
+
+
+def k_nearest(positions: ArrayLike, k: int) -> Network:
+    """Each agent observes its ``k`` nearest other agents (ties broken by lower id)."""
+    dist = _distances(positions)
+    n = len(dist)
+    np.fill_diagonal(dist, -np.inf)  # self first
+    order = np.argsort(dist, axis=1, kind="stable")[:, : min(k, n - 1) + 1]
+    return Network(tuple(tuple(row.tolist()) for row in order))
+
+
+def from_edge_list(path: str | Path, n: int, *, directed: bool = False) -> Network:
+    """Read ``u v`` lines (0-based ids; ``#`` starts a comment; commas allowed).
+
+    With ``directed``, a line ``u v`` means ``v`` observes ``u``; otherwise both observe each
+    other.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise ScenarioError(f"network.path: cannot read {path}: {exc.strerror or exc}") from exc
+    hoods: list[set[int]] = [{i} for i in range(n)]
+    for number, line in enumerate(lines, start=1):
+        text = line.split("#", 1)[0].replace(",", " ").split()
+        if not text:
+            continue
+        try:
+            u, v = (int(t) for t in text)
+        except ValueError:
+            raise ScenarioError(
+                f"network.path: {path}:{number}: expected two agent ids, got {line.strip()!r}"
+            ) from None
+        if not (0 <= u < n and 0 <= v < n):
+            raise ScenarioError(f"network.path: {path}:{number}: agent id outside [0, {n})")
+        hoods[v].add(u)
+        if not directed:
+            hoods[u].add(v)
+    return Network(tuple(tuple(sorted(h)) for h in hoods))
+
+
+def make_network(
+    config: NetworkConfig, n: int, positions: ArrayLike, seed: int
+) -> Network:
+    """The network a scenario describes (``positions`` are the initial states)."""
+    match config.topology:
+        case "complete":
+            return complete(n)
+        case "ring":
+            return ring_lattice(n, config.k)
+        case "erdos_renyi":
+            return erdos_renyi(n, config.p, stream(seed, StreamKind.NETWORK, 0, 0, 0))
+        case "geometric":
+            return random_geometric(positions, config.radius)
+        case "knn":
+            return k_nearest(positions, config.k)
+        case "edges":
+            return from_edge_list(config.path, n, directed=config.directed)
+    raise ScenarioError(  # pragma: no cover - the scenario validated the name
+        f"network.topology: unknown topology {config.topology!r}"
+    )
+
+
+# --------------------------------------------------------------------------- resilience
+
+
+def paper_bound(size: int, dim: int) -> int:
+    """Largest ``F`` with ``size >= (dim + 1)(F + 1)``: ``floor(size / (dim + 1)) - 1``.
+
+    Examples
+    --------
+    >>> paper_bound(6, 2), paper_bound(7, 2)
+    (1, 1)
+    """
+    return size // (dim + 1) - 1
+
+
+def sharp_bound(size: int, dim: int) -> int:
+    """Largest ``F`` for which CPIH is safe: ``ceil(size / (dim + 1)) - 1``.
+
+    Examples
+    --------
+    >>> sharp_bound(6, 2), sharp_bound(7, 2)
+    (1, 2)
+    """
+    return math.ceil(size / (dim + 1)) - 1
+
+
+@dataclass(frozen=True)
+class NodeResilience:
+    """The resilience condition at one normal agent.
+
+    Attributes
+    ----------
+    agent : int
+    size : int
+        ``N_v``, the neighbourhood size (the agent included).
+    byzantine : int
+        ``F_v``, Byzantine agents in the neighbourhood.
+    worst_case : int
+        ``min(F, N_v - 1)``: Byzantine neighbours if all ``F`` declared adversaries were placed
+        next to this agent.
+    paper_bound, sharp_bound : int
+        The largest ``F_v`` that each bound allows.
+    """
+
+    agent: int
+    size: int
+    byzantine: int
+    worst_case: int
+    paper_bound: int
+    sharp_bound: int
+
+    @property
+    def meets_paper(self) -> bool:
+        """``N_v >= (d + 1)(F_v + 1)`` for the actual Byzantine neighbours."""
+        return self.byzantine <= self.paper_bound
+
+    @property
+    def meets_sharp(self) -> bool:
+        """``F_v <= ceil(N_v / (d + 1)) - 1`` for the actual Byzantine neighbours."""
+        return self.byzantine <= self.sharp_bound
+
+    @property
+    def meets_paper_worst_case(self) -> bool:
+        """The paper's bound for any placement of the declared adversaries."""
+        return self.worst_case <= self.paper_bound
+
+
+@dataclass(frozen=True)
+class ResilienceReport:
+    """The resilience condition at every normal agent."""
+
+    dim: int
+    declared: int
+    nodes: tuple[NodeResilience, ...]
+
+    @property
+    def all_paper(self) -> bool:
+        """Every normal agent meets the paper's bound."""
+        return all(n.meets_paper for n in self.nodes)
+
+    @property
+    def all_sharp(self) -> bool:
+        """Every normal agent meets the sharp bound (CPIH is then guaranteed safe)."""
+        return all(n.meets_sharp for n in self.nodes)
+
+    @property
+    def failing(self) -> tuple[int, ...]:
+        """Normal agents that do not meet the sharp bound."""
+        return tuple(n.agent for n in self.nodes if not n.meets_sharp)
+
+    def as_dict(self) -> dict[str, object]:
+        """A JSON-friendly summary."""
+        return {
+            "dim": self.dim,
+            "declared_adversaries": self.declared,
+            "all_meet_paper_bound": self.all_paper,
+            "all_meet_sharp_bound": self.all_sharp,
+            "failing_sharp": list(self.failing),
+            "failing_paper": [n.agent for n in self.nodes if not n.meets_paper],
+            "min_neighbourhood": min((n.size for n in self.nodes), default=0),
+            "nodes": [
+                {
+                    "agent": n.agent,
+                    "neighbourhood": n.size,
+                    "byzantine_neighbours": n.byzantine,
+                    "paper_bound": n.paper_bound,
+                    "sharp_bound": n.sharp_bound,
+                    "meets_paper_bound": n.meets_paper,
+                    "meets_sharp_bound": n.meets_sharp,
+                }
+                for n in self.nodes
+            ],
+        }
+
+
+def check_resilience(
+    network: Network, byzantine: Iterable[int], dim: int, *, declared: int | None = None
+) -> ResilienceReport:
+    """Check both resilience bounds at every normal agent.
+
+    Parameters
+    ----------
+    network : Network
+    byzantine : iterable of int
+        The Byzantine agents.
+    dim : int
+        The dimension ``d`` of the states.
+    declared : int, optional
+        The number of adversaries assumed for the worst-case placement (default: how many
+        ``byzantine`` lists).
+    """
+    bad = set(byzantine)
+    total = len(bad) if declared is None else declared
+    nodes = tuple(
+        NodeResilience(
+            agent=v,
+            size=len(hood),
+            byzantine=sum(1 for j in hood if j in bad),
+            worst_case=min(total, len(hood) - 1),
+            paper_bound=paper_bound(len(hood), dim),
+            sharp_bound=sharp_bound(len(hood), dim),
+        )
+        for v, hood in enumerate(network.neighbours)
+        if v not in bad
+    )
+    return ResilienceReport(dim=dim, declared=total, nodes=nodes)
+

@@ -1,0 +1,194 @@
+"""Observation models: what a receiver sees of a sender's true state.
+
+A normal sender ``j`` with true state ``s`` and imprecision ``size`` is seen by receiver ``i`` in
+round ``r`` at ``observe(model, seed, r, j, i, s, kind=..., size=...)``, a point within ``size``
+of ``s`` (in the max norm for a box, the Euclidean norm for a ball). The receiver then takes
+``region_around(kind, value, size)``, which is certain to contain ``s``. An agent sees its own
+state exactly: that region is a :class:`~cpih_net.geometry.Point`.
+
+The three models are
+
+``uniform``
+    uniform inside the region around ``s`` (the paper's simulations);
+``worst_case``
+    on the boundary of that region, on the side away from ``anchor`` (the simulator passes the
+    centre of the normal agents' initial states): observations pull every observer outward;
+``gaussian``
+    a Gaussian centred at ``s`` with standard deviation ``sigma * size``, truncated to the
+    region (exactly, by inverting the distribution function, so it costs one draw).
+
+Every draw comes from ``stream(seed, StreamKind.OBSERVE, round, sender, receiver)``.
+
+Examples
+--------
+>>> v = observe("uniform", 1, 3, 0, 1, [5.0, 5.0], kind="box", size=1.0)
+>>> bool(np.all(np.abs(v - 5.0) <= 1.0))
+True
+>>> observe("worst_case", 1, 3, 0, 1, [5.0, 5.0], kind="box", size=1.0, anchor=[0.0, 6.0])
+array([6., 4.])
+>>> region_around("box", [1.0, 2.0], 0.5)
+Box([1.0, 2.0], [0.5, 0.5])
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import special
+
+from cpih_net.errors import InvalidInputError
+from cpih_net.geometry import Ball, Box, Point, Region
+from cpih_net.sim.random import StreamKind, random_batch, stream
+
+__all__ = ["observe", "observe_many", "region_around", "sample_in_region"]
+
+FloatArray = NDArray[np.float64]
+
+
+def region_around(kind: str, value: ArrayLike, size: float) -> Region:
+    """The region a receiver builds around an observed ``value``: a box or ball of ``size``.
+
+    A size of 0 gives a :class:`~cpih_net.geometry.Point`.
+    """
+    if size == 0:
+        return Point(value)
+    if kind == "box":
+        return Box(value, size)
+    if kind == "ball":
+        return Ball(value, size)
+    raise InvalidInputError(f"unknown region kind {kind!r} (expected 'box' or 'ball')")
+
+
+def sample_in_region(
+    model: str,
+    rng: np.random.Generator,
+    center: FloatArray,
+    *,
+    kind: str,
+    size: float,
+    anchor: ArrayLike | None = None,
+    sigma: float = 0.5,
+) -> FloatArray:
+    """Draw one point within ``size`` of ``center`` following ``model`` (see the module notes)."""
+    d = center.size
+    if model == "uniform":
+        if kind == "box":
+            return center + size * (2.0 * rng.random(d) - 1.0)
+        direction = rng.standard_normal(d)
+        norm = float(np.linalg.norm(direction))
+        radius = size * rng.random() ** (1.0 / d)
+        return center + (radius / norm) * direction if norm > 0 else center.copy()
+    if model == "worst_case":
+        if anchor is None:
+            raise InvalidInputError("the worst_case observation model needs an anchor point")
+        away = center - np.asarray(anchor, dtype=np.float64)
+        if kind == "box":
+            return center + size * np.sign(away)
+        norm = float(np.linalg.norm(away))
+        return center + (size / norm) * away if norm > 0 else center.copy()
+    if model == "gaussian":
+        scale = sigma * size
+        if kind == "box":
+            edge = special.ndtr(size / scale)
+            u = rng.uniform(1.0 - edge, edge, d)
+            return center + scale * np.clip(special.ndtri(u), -size / scale, size / scale)
+        # Isotropic Gaussian truncated to the ball: a uniform direction and a radius drawn by
+        # inverting P(|z| <= rho) = P(d/2, rho^2 / (2 scale^2)) (regularised lower gamma).
+        direction = rng.standard_normal(d)
+        norm = float(np.linalg.norm(direction))
+        top = special.gammainc(d / 2.0, size**2 / (2.0 * scale**2))
+        radius = scale * math.sqrt(2.0 * special.gammaincinv(d / 2.0, rng.random() * top))
+        radius = min(radius, size)
+        return center + (radius / norm) * direction if norm > 0 else center.copy()
+    raise InvalidInputError(
+        f"unknown observation model {model!r} (expected 'uniform', 'worst_case' or 'gaussian')"
+    )
+
+
+def observe(
+    model: str,
+    seed: int,
+    round: int,
+    sender: int,
+    receiver: int,
+    true_state: ArrayLike,
+    *,
+    kind: str,
+    size: float,
+    anchor: ArrayLike | None = None,
+    sigma: float = 0.5,
+) -> FloatArray:
+    """The value ``receiver`` sees of a normal ``sender``'s ``true_state`` in ``round``.
+
+    Parameters
+    ----------
+    model : {"uniform", "worst_case", "gaussian"}
+    seed, round, sender, receiver : int
+        Name the random stream (see :func:`cpih_net.sim.random.stream`).
+    true_state : array_like, shape (d,)
+    kind : {"box", "ball"}
+        Shape of the imprecision region.
+    size : float
+        Half-width (box) or radius (ball) of the sender's imprecision; 0 means exact.
+    anchor : array_like, optional
+        The point the ``worst_case`` model pulls away from.
+    sigma : float
+        Standard deviation of the ``gaussian`` model as a fraction of ``size``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (d,)
+        ``true_state`` itself when ``size`` is 0 or the receiver is the sender.
+    """
+    x = np.array(true_state, dtype=np.float64)
+    if size == 0 or sender == receiver:
+        return x
+    rng = stream(seed, StreamKind.OBSERVE, round, sender, receiver)
+    return sample_in_region(model, rng, x, kind=kind, size=size, anchor=anchor, sigma=sigma)
+
+
+def observe_many(
+    model: str,
+    seed: int,
+    round: int,
+    senders: ArrayLike,
+    receivers: ArrayLike,
+    true_states: ArrayLike,
+    *,
+    kind: str,
+    sizes: ArrayLike,
+    anchor: ArrayLike | None = None,
+    sigma: float = 0.5,
+) -> FloatArray:
+    """:func:`observe` for many (sender, receiver) pairs of one round, exactly.
+
+    Row ``k`` equals ``observe(model, seed, round, senders[k], receivers[k], true_states[k],
+    kind=kind, size=sizes[k], ...)`` bit for bit. The paper's model (``uniform`` in a ``box``)
+    is drawn for all pairs in one vectorised pass (:func:`~cpih_net.sim.random.random_batch`);
+    the others go pair by pair.
+
+    Parameters
+    ----------
+    senders, receivers : array_like of int, shape (m,)
+    true_states : array_like, shape (m, d)
+        The sender's true state for each pair.
+    sizes : array_like, shape (m,)
+        The sender's imprecision size for each pair.
+    """
+    s = np.asarray(senders, dtype=np.int64).reshape(-1)
+    r = np.asarray(receivers, dtype=np.int64).reshape(-1)
+    x = np.array(true_states, dtype=np.float64).reshape(s.size, -1)
+    size = np.asarray(sizes, dtype=np.float64).reshape(-1)
+    if model == "uniform" and kind == "box":
+        u = random_batch(seed, StreamKind.OBSERVE, round, s, r, x.shape[1])
+        out = x + size[:, None] * (2.0 * u - 1.0)
+        exact = (size == 0) | (s == r)
+        out[exact] = x[exact]
+        return np.asarray(out)
+    out = np.empty_like(x)
+    for k in range(s.size):
+        out[k] = observe(model, seed, round, int(s[k]), int(r[k]), x[k], kind=kind,
+                         size=float(size[k]), anchor=anchor, sigma=sigma)
+    return out

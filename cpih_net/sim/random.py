@@ -1,0 +1,259 @@
+"""One seed, split per purpose, round, sender and receiver.
+
+Every random draw of a run comes from :func:`stream`. A stream is named by the run's seed and a
+key ``(kind, round, sender, receiver)``, so the value agent ``i`` sees from agent ``j`` in round
+``r`` does not depend on the order in which anything else was drawn, nor on which process draws
+it: the simulator and a distributed agent with the same seed draw exactly the same numbers.
+
+Examples
+--------
+>>> a = stream(7, StreamKind.OBSERVE, 3, 1, 2).random()
+>>> b = stream(7, StreamKind.OBSERVE, 3, 1, 2).random()
+>>> a == b
+True
+>>> a == stream(7, StreamKind.OBSERVE, 3, 2, 1).random()
+False
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import InvalidInputError
+
+__all__ = ["StreamKind", "random_batch", "stream"]
+
+
+class StreamKind(IntEnum):
+    """What a stream is used for: the first element of its spawn key.
+
+    The numbers are part of the reproducibility contract: never renumber a member.
+    """
+
+    INITIAL = 0
+    """Initial states (round 0, sender 0, receiver 0)."""
+    NETWORK = 1
+    """Random topologies (round 0, sender 0, receiver 0)."""
+    OBSERVE = 2
+    """The observation ``receiver`` makes of ``sender``'s state in ``round``."""
+    ADVERSARY = 3
+    """A Byzantine ``sender``'s draws for the value it sends ``receiver`` in ``round``."""
+    SIZES = 4
+    """Per-agent imprecision sizes drawn from a distribution (round 0, sender = the agent)."""
+
+
+def stream(seed: int, kind: int, round: int, sender: int, receiver: int) -> np.random.Generator:
+    """The random generator for one ``(kind, round, sender, receiver)`` key of a run.
+
+    Parameters
+    ----------
+    seed : int
+        The run's seed (``>= 0``).
+    kind : int
+        A :class:`StreamKind` (any non-negative integer is accepted, for plug-ins).
+    round, sender, receiver : int
+        Non-negative integers; use 0 where a key element does not apply.
+
+    Returns
+    -------
+    numpy.random.Generator
+        ``Generator(PCG64(SeedSequence(seed, spawn_key=(kind, round, sender, receiver))))``.
+
+    Raises
+    ------
+    InvalidInputError
+        If any key element is negative or not an integer.
+    """
+    key = (seed, int(kind) if isinstance(kind, StreamKind) else kind, round, sender, receiver)
+    if not all(type(v) is int and v >= 0 for v in key):  # fast path: plain ints (hot loop)
+        for name, value in zip(("seed", "kind", "round", "sender", "receiver"), key, strict=True):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                raise InvalidInputError(
+                    f"stream {name} must be a non-negative integer, got {value!r}"
+                )
+        key = tuple(int(v) for v in key)  # type: ignore[assignment]
+    sequence = np.random.SeedSequence(key[0], spawn_key=key[1:])
+    return np.random.Generator(np.random.PCG64(sequence))
+
+
+# --------------------------------------------------------------------------- many streams at once
+#
+# ``random_batch`` draws ``stream(seed, kind, round, s, r).random(count)`` for many (s, r) pairs
+# in one vectorised pass, bit for bit: it reimplements numpy's SeedSequence (the hash mixing of
+# the entropy pool, then ``generate_state(4, uint64)``), PCG64's seeding
+# (``pcg_setseq_128_srandom_r``) and its XSL-RR output with the conversion to doubles. The
+# hash constants' sequence does not depend on the data, so every pair runs the same arithmetic
+# on its own column. The tests compare it with :func:`stream` on many keys.
+
+_M32 = 0xFFFFFFFF
+_INIT_A, _MULT_A = 0x43B0D7E5, 0x931E8875
+_INIT_B, _MULT_B = 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = np.uint32(0xCA01F9DD), np.uint32(0x4973F715)
+_PCG_MULT = 0x2360ED051FC65DA44385DF649FCCF645
+_U32 = NDArray[np.uint32]
+_U64 = NDArray[np.uint64]
+
+
+def _hashmix(value: _U32, const: int) -> tuple[_U32, int]:
+    value = value ^ np.uint32(const)
+    const = (const * _MULT_A) & _M32
+    value = value * np.uint32(const)
+    return value ^ (value >> np.uint32(16)), const
+
+
+def _mix(x: _U32, y: _U32) -> _U32:
+    r = _MIX_L * x - _MIX_R * y
+    return r ^ (r >> np.uint32(16))
+
+
+def _hashmix_int(value: int, const: int) -> tuple[int, int]:
+    value ^= const
+    const = (const * _MULT_A) & _M32
+    value = (value * const) & _M32
+    return value ^ (value >> 16), const
+
+
+def _mix_int(x: int, y: int) -> int:
+    r = (int(_MIX_L) * x - int(_MIX_R) * y) & _M32
+    return r ^ (r >> 16)
+
+
+@lru_cache(maxsize=16)
+def _seed_pool(run_words: tuple[int, int, int, int]) -> tuple[tuple[int, ...], int]:
+    """The entropy pool and hash constant after mixing the run entropy (once per seed)."""
+    const = _INIT_A
+    pool = []
+    for word in run_words:
+        v, const = _hashmix_int(word, const)
+        pool.append(v)
+    for src in range(4):
+        for dst in range(4):
+            if src != dst:
+                h, const = _hashmix_int(pool[src], const)
+                pool[dst] = _mix_int(pool[dst], h)
+    return tuple(pool), const
+
+
+def _pool_prefix(prefix: tuple[int, ...]) -> tuple[list[int], int]:
+    """The entropy pool and hash constant after mixing the words shared by a whole batch.
+
+    ``prefix`` is the run entropy padded to the pool size followed by the shared spawn-key
+    words (kind, round): everything but sender and receiver.
+    """
+    start, const = _seed_pool((prefix[0], prefix[1], prefix[2], prefix[3]))
+    pool = list(start)
+    for word in prefix[4:]:
+        for dst in range(4):
+            h, const = _hashmix_int(word, const)
+            pool[dst] = _mix_int(pool[dst], h)
+    return pool, const
+
+
+def _seed_states(prefix: tuple[int, ...], words: _U32) -> list[_U64]:
+    """``SeedSequence(...).generate_state(4, uint64)`` for the entropy ``prefix + row``, for
+    each row of ``words`` (the words that differ between pairs)."""
+    start, const = _pool_prefix(prefix)
+    pool = [np.full(words.shape[0], v, dtype=np.uint32) for v in start]
+    for src in range(words.shape[1]):
+        for dst in range(4):
+            h, const = _hashmix(words[:, src], const)
+            pool[dst] = _mix(pool[dst], h)
+    const = _INIT_B
+    out = []
+    for i in range(8):
+        v = pool[i % 4] ^ np.uint32(const)
+        const = (const * _MULT_B) & _M32
+        v = v * np.uint32(const)
+        out.append(v ^ (v >> np.uint32(16)))
+    return [out[2 * k].astype(np.uint64) | (out[2 * k + 1].astype(np.uint64) << np.uint64(32))
+            for k in range(4)]
+
+
+def _mul64(a: _U64, b: int) -> tuple[_U64, _U64]:
+    """The full 128-bit product of ``a`` (uint64 array) and the 64-bit constant ``b``."""
+    m32 = np.uint64(_M32)
+    a0, a1 = a & m32, a >> np.uint64(32)
+    b0, b1 = np.uint64(b & _M32), np.uint64(b >> 32)
+    p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
+    mid = (p00 >> np.uint64(32)) + (p01 & m32) + (p10 & m32)
+    lo = (p00 & m32) | (mid << np.uint64(32))
+    hi = p11 + (p01 >> np.uint64(32)) + (p10 >> np.uint64(32)) + (mid >> np.uint64(32))
+    return hi, lo
+
+
+def _step(hi: _U64, lo: _U64, inc_hi: _U64, inc_lo: _U64) -> tuple[_U64, _U64]:
+    """``state * PCG_MULT + inc`` modulo 2^128, on (hi, lo) halves."""
+    m_hi, m_lo = _PCG_MULT >> 64, _PCG_MULT & ((1 << 64) - 1)
+    p_hi, p_lo = _mul64(lo, m_lo)
+    p_hi = p_hi + hi * np.uint64(m_lo) + lo * np.uint64(m_hi)
+    new_lo = p_lo + inc_lo
+    carry = (new_lo < p_lo).astype(np.uint64)
+    return p_hi + inc_hi + carry, new_lo
+
+
+def random_batch(
+    seed: int,
+    kind: int,
+    round: int,
+    senders: ArrayLike,
+    receivers: ArrayLike,
+    count: int,
+) -> NDArray[np.float64]:
+    """``stream(seed, kind, round, s, r).random(count)`` for every pair, in one pass.
+
+    Parameters
+    ----------
+    seed, kind, round : int
+        As for :func:`stream`.
+    senders, receivers : array_like of int, shape (m,)
+        The pairs' senders and receivers.
+    count : int
+        Doubles drawn per pair.
+
+    Returns
+    -------
+    ndarray, shape (m, count)
+        Row ``k`` equals ``stream(seed, kind, round, senders[k], receivers[k]).random(count)``
+        exactly.
+
+    Examples
+    --------
+    >>> batch = random_batch(5, StreamKind.OBSERVE, 2, [0, 3], [1, 1], 2)
+    >>> bool(np.array_equal(batch[1], stream(5, StreamKind.OBSERVE, 2, 3, 1).random(2)))
+    True
+    """
+    s = np.asarray(senders, dtype=np.int64).reshape(-1)
+    r = np.asarray(receivers, dtype=np.int64).reshape(-1)
+    if s.shape != r.shape:
+        raise InvalidInputError(f"senders {s.shape} and receivers {r.shape} differ in shape")
+    small = (0 <= seed < 2**64 and 0 <= int(kind) < 2**32 and 0 <= round < 2**32
+             and (s.size == 0 or (s.min() >= 0 and r.min() >= 0
+                                  and max(s.max(), r.max()) < 2**32)))
+    if not small:  # entropy longer than one word per key element: the general path
+        return np.array([stream(seed, kind, round, int(a), int(b)).random(count)
+                         for a, b in zip(s, r, strict=True)]).reshape(s.size, count)
+    # entropy: the seed in two 32-bit words padded to the pool size, then the spawn key
+    prefix = (seed & _M32, seed >> 32, 0, 0, int(kind), round)
+    words = np.column_stack([s, r]).astype(np.uint32)
+    with np.errstate(over="ignore"):
+        s0, s1, s2, s3 = _seed_states(prefix, words)
+        # pcg_setseq_128_srandom_r: state = 0; inc = initseq << 1 | 1; step; state += initstate;
+        # step. With initstate = (s0, s1) and initseq = (s2, s3) as (high, low) halves.
+        inc_hi = (s2 << np.uint64(1)) | (s3 >> np.uint64(63))
+        inc_lo = (s3 << np.uint64(1)) | np.uint64(1)
+        lo = inc_lo + s1
+        hi = inc_hi + s0 + (lo < inc_lo).astype(np.uint64)
+        hi, lo = _step(hi, lo, inc_hi, inc_lo)
+        out = np.empty((s.size, count))
+        for k in range(count):
+            hi, lo = _step(hi, lo, inc_hi, inc_lo)
+            x = hi ^ lo
+            rot = hi >> np.uint64(58)
+            word = (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63)))
+            out[:, k] = (word >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    return out
+

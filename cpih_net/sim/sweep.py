@@ -1,0 +1,161 @@
+"""Sweeps: one scenario over a grid of parameters and seeds, on every core.
+
+Every point of the grid is the base scenario with dotted-key overrides (as ``--set``) and a
+seed. The result is a tidy table: one flat record per run (see
+:meth:`~cpih_net.sim.results.SimulationResult.record`) with one column per grid key, in grid
+order whatever the order in which the worker processes finish. ``pandas.DataFrame(records)``
+turns it into a data frame.
+
+Examples
+--------
+>>> points = expand_grid({"rule.name": ["cpih", "mean"]}, seeds=[0, 1])
+>>> [(p.overrides, p.seed) for p in points][:2]
+[((('rule.name', 'cpih'),), 0), ((('rule.name', 'cpih'),), 1)]
+>>> from cpih_net.sim.scenario import scenario_from_dict
+>>> base = scenario_from_dict({"rounds": 3})
+>>> rows = run_sweep(base, {"rule.name": ["mean", "wmsr"]}, seeds=[0], jobs=1, progress=False)
+>>> [(r["rule.name"], r["seed"], r["rounds"]) for r in rows]
+[('mean', 0, 3), ('wmsr', 0, 3)]
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import multiprocessing
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cpih_net.errors import CpihError
+from cpih_net.sim.scenario import Scenario, scenario_to_dict, with_overrides
+
+__all__ = ["SweepPoint", "expand_grid", "run_point", "run_sweep", "write_table"]
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run of a sweep: overrides of the base scenario and a seed."""
+
+    overrides: tuple[tuple[str, Any], ...]
+    seed: int
+
+    def scenario(self, base: Scenario) -> Scenario:
+        """The base scenario with this point's overrides and seed."""
+        return with_overrides(base, [*self.overrides, ("seed", self.seed)])
+
+
+def expand_grid(grid: Mapping[str, Sequence[Any]], seeds: Iterable[int]) -> list[SweepPoint]:
+    """Every combination of the grid's values, crossed with every seed (seed varies fastest)."""
+    keys = list(grid)
+    seed_list = list(seeds)
+    return [
+        SweepPoint(overrides=tuple(zip(keys, combo, strict=True)), seed=seed)
+        for combo in itertools.product(*(list(grid[k]) for k in keys))
+        for seed in seed_list
+    ]
+
+
+def run_point(base: dict[str, Any], point: SweepPoint) -> dict[str, Any]:
+    """Run one point of a sweep (in a worker process) and return its record.
+
+    An invalid point or a failing run gives a record with ``verdict = "error"`` and the message
+    in ``error``, so one bad point does not lose the rest of the sweep.
+    """
+    from cpih_net.sim.engine import simulate
+    from cpih_net.sim.scenario import scenario_from_dict
+
+    columns = {key: value for key, value in point.overrides}
+    try:
+        scenario = point.scenario(scenario_from_dict(base))
+        record = simulate(scenario).record()
+    except (CpihError, ValueError, ArithmeticError) as exc:
+        return {**columns, "seed": point.seed, "verdict": "error", "error": str(exc)}
+    return {**columns, **record, "error": ""}
+
+
+def run_sweep(
+    scenario: Scenario,
+    grid: Mapping[str, Sequence[Any]],
+    seeds: Iterable[int],
+    *,
+    jobs: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run the grid over the seeds and return one record per run, in grid order.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The base scenario.
+    grid : mapping of str to sequence
+        Dotted keys (``"rule.name"``, ``"imprecision.size"``, ...) and the values each takes.
+    seeds : iterable of int
+    jobs : int, optional
+        Worker processes (default: the number of cores); 1 runs in this process.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    """
+    points = expand_grid(grid, seeds)
+    for point in points[:1]:  # fail fast on a bad key, before starting workers
+        point.scenario(scenario)
+    base = scenario_to_dict(scenario)
+    jobs = jobs or os.cpu_count() or 1
+    bar = _progress(len(points), progress)
+    results: list[dict[str, Any] | None] = [None] * len(points)
+    try:
+        if jobs == 1:
+            for k, point in enumerate(points):
+                results[k] = run_point(base, point)
+                bar.update(1)
+        else:
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+                futures: dict[Future[dict[str, Any]], int] = {
+                    pool.submit(run_point, base, point): k for k, point in enumerate(points)
+                }
+                for future in as_completed(futures):
+                    results[futures[future]] = future.result()
+                    bar.update(1)
+    finally:
+        bar.close()
+    return [r for r in results if r is not None]
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        del n
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="run", desc="sweep", dynamic_ncols=True)
+
+
+def write_table(records: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """Write records as CSV (``.csv``) or JSON lines (``.jsonl``, ``.json``)."""
+    path = Path(path)
+    if path.suffix in (".jsonl", ".json"):
+        with path.open("w", encoding="utf-8") as fh:
+            for row in records:
+                fh.write(json.dumps(dict(row)) + "\n")
+        return path
+    columns: list[str] = []
+    for row in records:
+        columns.extend(k for k in row if k not in columns)
+    with path.open("w", encoding="utf-8", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns)
+        writer.writeheader()
+        for row in records:
+            writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in columns})
+    return path
