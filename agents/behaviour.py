@@ -1,0 +1,215 @@
+"""What a scenario's agents compute, in a distributed run: the simulator's own code, per process.
+
+A normal agent sends every out-neighbour the value :func:`cpih_net.sim.observe.observe` draws
+for this (round, sender, receiver), and updates with :func:`cpih_net.sim.step.agent_step`,
+exactly as :func:`cpih_net.sim.engine.simulate` does; a Byzantine agent answers each receiver
+with the scenario's strategy. Both draw from the same per-(round, sender, receiver) streams, so a
+run over Zenoh reproduces the simulator's trajectories to rounding.
+
+A Byzantine process is as omniscient as the simulator's adversary: it reads every REPORT (the
+true states after the previous round) and recomputes what each receiver observes from the seed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.runtime import Update
+from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.sim.adversaries import AdversaryContext, Strategy
+from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
+from cpih_net.sim.faults import guarded_step
+from cpih_net.sim.network import Network, make_network
+from cpih_net.sim.observe import observe
+from cpih_net.sim.rules import UpdateRule, step_size
+from cpih_net.sim.scenario import Scenario
+from cpih_net.wire.accept import Acceptor
+from cpih_net.wire.messages import ReportMessage
+
+__all__ = ["ByzantineBehaviour", "NormalBehaviour", "RunSetup"]
+
+FloatArray = NDArray[np.float64]
+Vector = tuple[float, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class RunSetup:
+    """Everything every process derives identically from the scenario and its seed."""
+
+    scenario: Scenario
+
+    @cached_property
+    def x0(self) -> FloatArray:
+        return initial_states(self.scenario)
+
+    @cached_property
+    def network(self) -> Network:
+        return make_network(self.scenario.network, self.scenario.agents, self.x0,
+                            self.scenario.seed)
+
+    @cached_property
+    def byzantine(self) -> frozenset[int]:
+        return frozenset(self.scenario.byzantine_ids)
+
+    @cached_property
+    def normal(self) -> tuple[int, ...]:
+        return tuple(i for i in range(self.scenario.agents) if i not in self.byzantine)
+
+    @cached_property
+    def sizes(self) -> FloatArray:
+        return agent_sizes(self.scenario)
+
+    @cached_property
+    def anchor(self) -> FloatArray:
+        return np.asarray(self.x0[list(self.normal)].mean(axis=0))
+
+    @cached_property
+    def rule(self) -> UpdateRule:
+        return rule_for(self.scenario)
+
+    @cached_property
+    def strategy(self) -> Strategy:
+        return strategy_for(self.scenario)
+
+    def senders(self, agent: int) -> tuple[int, ...]:
+        """Whom ``agent`` observes (its in-neighbours, itself excluded)."""
+        return tuple(j for j in self.network.neighbours[agent] if j != agent)
+
+    def receivers(self, agent: int) -> tuple[int, ...]:
+        """Who observes ``agent`` (its out-neighbours, itself excluded)."""
+        return tuple(i for i, hood in enumerate(self.network.neighbours)
+                     if agent in hood and i != agent)
+
+    def alpha(self, round_: int) -> float:
+        return step_size(self.scenario.rule.alpha, self.scenario.rule.schedule, round_)
+
+    def observe(self, round_: int, sender: int, receiver: int, state: FloatArray) -> FloatArray:
+        """What ``receiver`` sees of normal ``sender``'s true ``state`` (the engine's call)."""
+        imp = self.scenario.imprecision
+        return observe(imp.model, self.scenario.seed, round_, sender, receiver, state,
+                       kind=imp.kind, size=float(self.sizes[sender]), anchor=self.anchor,
+                       sigma=imp.sigma)
+
+
+class NormalBehaviour:
+    """A normal agent: observed values out, the scenario's rule in."""
+
+    def __init__(self, setup: RunSetup, agent: int) -> None:
+        self.setup = setup
+        self.agent = agent
+        self.state: FloatArray = setup.x0[agent].copy()
+
+    async def prepare(self, round_: int) -> None:
+        return None
+
+    def outgoing(self, round_: int, receiver: int) -> Vector:
+        return tuple(self.setup.observe(round_, self.agent, receiver, self.state).tolist())
+
+    def update(self, round_: int, received: Mapping[int, Vector]) -> Update:
+        """One :func:`agent_step` over the neighbours heard (silent ones are left out)."""
+        setup, i = self.setup, self.agent
+        hood = [j for j in setup.network.neighbours[i] if j == i or j in received]
+        values = np.array([self.state if j == i else received[j] for j in hood],
+                          dtype=np.float64)
+        # guarded: with silent neighbours CPIH keeps its full-neighbourhood level, and stays
+        # put when it heard fewer regions than that (exactly agent_step when all are heard)
+        outcome, _starved = guarded_step(
+            setup.rule, self.state, values, hood.index(i), sizes=setup.sizes[hood],
+            kind=setup.scenario.imprecision.kind, alpha=setup.alpha(round_),
+            neighbourhood=len(setup.network.neighbours[i]), dim=setup.scenario.dim)
+        self.state = np.asarray(outcome.state, dtype=np.float64)
+        return Update(tuple(self.state.tolist()), outcome.empty)
+
+
+class ByzantineBehaviour:
+    """A Byzantine agent: the scenario's strategy, per receiver, from the true states.
+
+    Parameters
+    ----------
+    setup : RunSetup
+    agent : int
+    reports : AsyncSubscriber
+        Subscribed to every REPORT of the run.
+    acceptor : Acceptor
+        Validates those reports (receiver: the orchestrator).
+    timeout : float
+        How long :meth:`prepare` waits for the previous round's reports; a normal agent whose
+        report is late keeps its last known state.
+    """
+
+    def __init__(self, setup: RunSetup, agent: int, reports: AsyncSubscriber,
+                 acceptor: Acceptor, timeout: float) -> None:
+        self.setup = setup
+        self.agent = agent
+        self.reports = reports
+        self.acceptor = acceptor
+        self.timeout = timeout
+        self.states: FloatArray = setup.x0.copy()  # Byzantine rows stay initial (engine rule)
+        self._pending: dict[int, dict[int, Vector]] = {}
+        self._observed: dict[int, FloatArray] = {}
+        self.late_reports = 0
+
+    async def prepare(self, round_: int) -> None:
+        """Learn the true states at the start of ``round_`` (the reports of ``round_ - 1``)."""
+        self._observed.clear()
+        if round_ == 1:
+            return
+        wanted = set(self.setup.normal)
+        deadline = time.monotonic() + self.timeout
+        got = self._pending.setdefault(round_ - 1, {})
+        while not wanted <= got.keys():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.late_reports += len(wanted - got.keys())
+                break
+            try:
+                key, payload = await asyncio.wait_for(self.reports.queue.get(), remaining)
+            except TimeoutError:
+                continue
+            msg = self.acceptor.accept(key, payload, round_ - 1)
+            if isinstance(msg, ReportMessage):
+                self._pending.setdefault(msg.round, {})[msg.sender] = msg.state
+        for j, state in self._pending.pop(round_ - 1, {}).items():
+            self.states[j] = state
+        self.acceptor.forget_before(round_ - 1)
+
+    def _observed_by(self, round_: int, receiver: int) -> FloatArray:
+        """What ``receiver`` observes of its neighbourhood this round (the engine's array)."""
+        if receiver not in self._observed:
+            setup = self.setup
+            hood = setup.network.neighbours[receiver]
+            rows = np.empty((len(hood), setup.scenario.dim))
+            for k, j in enumerate(hood):
+                if j == receiver:
+                    rows[k] = self.states[receiver]
+                elif j in setup.byzantine:
+                    rows[k] = np.nan
+                else:
+                    rows[k] = setup.observe(round_, j, receiver, self.states[j])
+            self._observed[receiver] = rows
+        return self._observed[receiver]
+
+    def outgoing(self, round_: int, receiver: int) -> Vector | None:
+        setup = self.setup
+        if receiver in setup.byzantine:
+            return None  # Byzantine agents do not update; nothing to tell them
+        ctx = AdversaryContext(
+            round=round_, sender=self.agent, receiver=receiver, seed=setup.scenario.seed,
+            states=self.states, initial_states=setup.x0, byzantine=setup.byzantine,
+            neighbours=setup.network.neighbours[receiver], sizes=setup.sizes,
+            kind=setup.scenario.imprecision.kind, observed=self._observed_by(round_, receiver),
+            rule=setup.rule, alpha=setup.alpha(round_))
+        value = np.asarray(setup.strategy.value(ctx), dtype=np.float64).reshape(-1)
+        if value.shape != (setup.scenario.dim,) or not np.all(np.isfinite(value)):
+            return None  # a strategy that produces garbage stays silent rather than crash
+        return tuple(value.tolist())
+
+    def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
+        return None

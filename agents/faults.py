@@ -1,0 +1,125 @@
+"""An agent process under fault injection: slowness, checkpoints, and rejoining after a restart.
+
+* :class:`FaultAwareBehaviour` wraps a behaviour: it sleeps before sending in rounds where the
+  scenario makes this agent ``slow``, and after every update it writes a checkpoint (the round
+  and the state, written to a temporary file, fsynced and renamed: a crash leaves either the
+  old or the new checkpoint, never half of one).
+* :func:`latest_round` asks the router which barrier tokens are alive, so a restarted agent
+  knows the round the others are in and rejoins at the next one
+  (``AgentPlan.first_round``), reporting the rounds it missed with the state it had.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents.runtime import Behaviour, Update
+from cpih_net.errors import ProtocolError
+from cpih_net.sim.faults import FaultSpec, slow_delay
+from cpih_net.wire.keys import barrier_pattern, parse_round_key
+
+__all__ = ["Checkpoint", "FaultAwareBehaviour", "latest_round", "read_checkpoint"]
+
+Vector = tuple[float, ...]
+
+
+class Checkpoint:
+    """Where an agent persists ``(round, state)`` after each round.
+
+    Parameters
+    ----------
+    path : path-like
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    def write(self, round_: int, state: Sequence[float]) -> None:
+        """Atomically replace the checkpoint with ``(round_, state)``."""
+        tmp = self.path.with_suffix(self.path.suffix + ".tmp")
+        data = json.dumps({"round": round_, "state": [float(x) for x in state]})
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> tuple[int, tuple[float, ...]] | None:
+    """``(round, state)`` from a checkpoint file, or ``None`` if there is none (or it is bad)."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        round_ = int(doc["round"])
+        state = tuple(float(x) for x in doc["state"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if round_ < 0 or not state or not all(np.isfinite(state)):
+        return None
+    return round_, state
+
+
+class FaultAwareBehaviour:
+    """A behaviour with the scenario's ``slow`` faults applied and a checkpoint per round.
+
+    Parameters
+    ----------
+    inner : Behaviour
+        The real behaviour.
+    agent : int
+    faults : sequence of FaultSpec
+        The resolved faults of the run.
+    checkpoint : Checkpoint or None
+    """
+
+    def __init__(self, inner: Behaviour, agent: int, faults: Sequence[FaultSpec],
+                 checkpoint: Checkpoint | None) -> None:
+        self.inner = inner
+        self.agent = agent
+        self.faults = tuple(faults)
+        self.checkpoint = checkpoint
+
+    async def prepare(self, round_: int) -> None:
+        """Sleep if this agent is ``slow`` in ``round_``, then the inner ``prepare``."""
+        delay = slow_delay(self.faults, round_, self.agent)
+        if delay > 0:
+            await asyncio.sleep(delay)
+        await self.inner.prepare(round_)
+
+    def outgoing(self, round_: int, receiver: int) -> Sequence[float] | None:
+        """The inner behaviour's value (link faults act on the publisher, not here)."""
+        return self.inner.outgoing(round_, receiver)
+
+    def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
+        """The inner update, then the checkpoint of the new state (before it is reported)."""
+        update = self.inner.update(round_, received)
+        if update is not None and self.checkpoint is not None:
+            self.checkpoint.write(round_, update.state)
+        return update
+
+
+def latest_round(session: zenoh.Session, run_id: str, me: int, timeout: float = 2.0) -> int:
+    """The highest round another participant's barrier token is alive for (0: none).
+
+    Blocking; bounded by ``timeout`` seconds.
+    """
+    best = 0
+    with contextlib.suppress(zenoh.ZError):
+        for reply in session.liveliness().get(barrier_pattern(run_id), timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                round_, who = parse_round_key(str(reply.ok.key_expr), run_id)
+            except ProtocolError:
+                continue
+            if who != me:
+                best = max(best, round_)
+    return best

@@ -1,0 +1,266 @@
+"""The round loop of one agent process, independent of what the agent computes.
+
+Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of agent ``i``
+(``docs/protocol.md``, section *Rounds*):
+
+1. arrive at barrier ``r`` and wait for every agent (and, in round 1, the orchestrator), at
+   most ``barrier_timeout`` seconds; then ``behaviour.prepare(r)`` (a Byzantine agent waits
+   there for the reports it needs);
+2. publish one STATE message per out-neighbour ``k``, on ``cpih/<run>/state/<i>/<k>``, holding
+   ``behaviour.outgoing(r, k)``;
+3. collect the in-neighbours' STATE messages of round ``r`` until all have arrived or
+   ``round_timeout`` seconds have passed: a neighbour that did not deliver by then is *silent*
+   in round ``r``;
+4. ``behaviour.update(r, received)`` gives the new state, which goes to the orchestrator in a
+   REPORT message on ``cpih/<run>/report/<i>``.
+
+After the last round the agent arrives at barrier ``rounds + 1``, which the orchestrator joins once
+it has every report, and then leaves. Every wait has a deadline, so an agent never blocks
+forever; an abort token from the orchestrator ends the loop at the next wait.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import zenoh
+
+from cpih_net.net.barrier import RoundBarrier
+from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.wire.accept import Acceptor, SigningPolicy
+from cpih_net.wire.keys import report_key, state_inbox, state_key
+from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage, StateMessage
+from cpih_net.wire.signing import KeyRing, Signer, seal
+
+__all__ = ["AgentPlan", "AgentStats", "Behaviour", "Update", "run_agent"]
+
+log = logging.getLogger("cpih.agent")
+
+Vector = tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Update:
+    """The result of one round's update: the new state, and whether the rule found no point."""
+
+    state: Sequence[float]
+    empty: bool = False
+
+
+class Behaviour(Protocol):
+    """What an agent computes; the runtime only moves values around."""
+
+    async def prepare(self, round_: int) -> None:
+        """Called after barrier ``round_`` passed, before any value of the round is sent."""
+        ...
+
+    def outgoing(self, round_: int, receiver: int) -> Sequence[float] | None:
+        """The value to show ``receiver`` in ``round_`` (``None``: send nothing)."""
+        ...
+
+    def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
+        """The state after ``round_`` from the values heard (``None``: send no report)."""
+        ...
+
+
+@dataclass(frozen=True)
+class AgentPlan:
+    """Everything about a run one agent needs, besides its behaviour.
+
+    Parameters
+    ----------
+    run_id : str
+        The run.
+    agent : int
+        This agent's id.
+    n_agents : int
+        Number of agents (ids ``0 .. n_agents - 1``); all of them take part in the barrier.
+    dim : int
+        State dimension.
+    rounds : int
+        Number of rounds (numbered ``1 .. rounds``).
+    senders : tuple of int
+        In-neighbours, whose STATE messages this agent waits for (itself excluded).
+    receivers : tuple of int
+        Out-neighbours, to which it sends STATE messages (itself excluded).
+    round_timeout, barrier_timeout, join_timeout, final_timeout : float
+        Deadlines in seconds: collecting a round's messages; one barrier; the first barrier
+        (everyone joining); the last barrier (the orchestrator collecting the last reports).
+    policy : {"ed25519", "none"}
+        Signing policy of the run.
+    wait_for_senders : bool
+        Wait for the senders' values each round (``False`` for an agent that ignores them,
+        such as a Byzantine one: their messages are still validated and drained).
+    """
+
+    run_id: str
+    agent: int
+    n_agents: int
+    dim: int
+    rounds: int
+    senders: tuple[int, ...]
+    receivers: tuple[int, ...]
+    round_timeout: float = 10.0
+    barrier_timeout: float = 10.0
+    join_timeout: float = 60.0
+    final_timeout: float = 30.0
+    policy: SigningPolicy = "ed25519"
+    wait_for_senders: bool = True
+    #: rejoining after a restart: rounds ``resume_round .. first_round - 1`` were missed (the
+    #: agent reports them with its unchanged state), the loop rejoins at ``first_round``
+    resume_round: int = 1
+    first_round: int = 1
+    #: called with each piece of equivocation evidence the acceptor finds (signed runs)
+    evidence_sink: Callable[[Any], None] | None = None
+
+
+@dataclass
+class AgentStats:
+    """What happened in one agent's run (logged at the end, and useful to tests)."""
+
+    rounds_done: int = 0
+    aborted: bool = False
+    silent: Counter[int] = field(default_factory=Counter)
+    barrier_timeouts: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    round_seconds: list[float] = field(default_factory=list)
+    final_state: Vector | None = None
+
+
+async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, round_: int,
+                   pending: dict[int, dict[int, Vector]]) -> dict[int, Vector]:
+    """Gather round ``round_``'s values until every sender delivered or the deadline passed."""
+    got = pending.pop(round_, {})
+    wanted = set(plan.senders) if plan.wait_for_senders else set()
+    deadline = time.monotonic() + plan.round_timeout
+    while True:
+        if wanted <= got.keys():
+            if sub.queue.empty():
+                break
+            key, payload = sub.queue.get_nowait()  # drain: never let the queue grow
+        else:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            try:
+                key, payload = await asyncio.wait_for(sub.queue.get(), remaining)
+            except TimeoutError:
+                break
+        msg = acceptor.accept(key, payload, round_)
+        if msg is None:
+            continue
+        assert isinstance(msg, StateMessage)
+        target = got if msg.round == round_ else pending.setdefault(msg.round, {})
+        target[msg.sender] = msg.value
+    return got
+
+
+def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, acceptor: Acceptor,
+            signer: Signer | None, stats: AgentStats, heard: tuple[int, ...] = ()) -> None:
+    if update is not None:
+        stats.final_state = tuple(float(x) for x in update.state)
+        report = ReportMessage(plan.run_id, r, plan.agent, ORCHESTRATOR,
+                               state=stats.final_state, heard=heard,
+                               rejected=tuple(acceptor.rejected.items()), empty=update.empty)
+        reporter.put(seal(report, signer))
+    stats.rounds_done = r
+
+
+async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviour, *,
+                    signer: Signer | None, keyring: KeyRing | None,
+                    wrap: Callable[[int, Any], Any] | None = None) -> AgentStats:
+    """Run every round of ``plan`` on an open ``session`` (which the caller closes).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The agent's one session.
+    plan : AgentPlan
+        The run as this agent sees it.
+    behaviour : Behaviour
+        The values to send and the update.
+    signer, keyring : Signer, KeyRing or None
+        Required when ``plan.policy == "ed25519"``.
+    wrap : callable, optional
+        ``wrap(receiver, publisher)`` returns the object to publish through (receiver ``-1``:
+        the report publisher); the fault-injection layer (:mod:`cpih_net.net.faults`) uses it.
+
+    Returns
+    -------
+    AgentStats
+    """
+    if plan.policy == "ed25519" and (signer is None or keyring is None):
+        raise ValueError("a signed run needs the agent's private key and the public keys")
+    loop = asyncio.get_running_loop()
+    stats = AgentStats()
+    acceptor = Acceptor(plan.run_id, plan.agent, Kind.STATE, plan.dim, frozenset(plan.senders),
+                        keyring=keyring, policy=plan.policy, window=1,
+                        on_evidence=plan.evidence_sink)
+    stats.rejected = acceptor.rejected
+    everyone = frozenset(range(plan.n_agents))
+    publishers = {k: session.declare_publisher(
+        state_key(plan.run_id, plan.agent, k),
+        congestion_control=zenoh.CongestionControl.BLOCK) for k in plan.receivers}
+    reporter = session.declare_publisher(report_key(plan.run_id, plan.agent),
+                                         congestion_control=zenoh.CongestionControl.BLOCK)
+    if wrap is not None:
+        publishers = {k: wrap(k, pub) for k, pub in publishers.items()}
+        reporter = wrap(ORCHESTRATOR, reporter)
+    pending: dict[int, dict[int, Vector]] = {}
+    skip_to = max(plan.first_round, plan.resume_round)
+    try:
+        with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop) as sub,
+              RoundBarrier(session, plan.run_id, plan.agent, loop) as barrier):
+            for r in range(plan.resume_round, plan.rounds + 1):
+                if r < skip_to:  # missed (crashed, frozen): heard nobody, so did not move
+                    _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
+                    continue
+                start = time.monotonic()
+                if r == 1:
+                    outcome = await barrier.wait(1, everyone | {ORCHESTRATOR}, plan.join_timeout,
+                                                 excuse_departed=False)
+                else:
+                    outcome = await barrier.wait(r, everyone, plan.barrier_timeout)
+                if outcome.aborted:
+                    stats.aborted = True
+                    log.warning("round %d: the orchestrator aborted the run", r)
+                    break
+                if not outcome.complete:
+                    stats.barrier_timeouts += 1
+                    log.warning("round %d: barrier deadline passed, missing %s", r,
+                                sorted(outcome.missing))
+                await behaviour.prepare(r)
+                for k, pub in publishers.items():
+                    value = behaviour.outgoing(r, k)
+                    if value is not None:
+                        msg = StateMessage(plan.run_id, r, plan.agent, k, tuple(value))
+                        pub.put(seal(msg, signer))
+                received = await _collect(sub, acceptor, plan, r, pending)
+                acceptor.forget_before(r)
+                if plan.wait_for_senders:
+                    for j in set(plan.senders) - received.keys():
+                        stats.silent[j] += 1
+                _report(reporter, plan, r, behaviour.update(r, received), acceptor, signer,
+                        stats, heard=tuple(received))
+                stats.round_seconds.append(time.monotonic() - start)
+                if barrier.latest_round() > r + 1:  # the others went on without us (paused)
+                    skip_to = barrier.latest_round() + 1
+            if not stats.aborted:
+                final = await barrier.wait(plan.rounds + 1, everyone | {ORCHESTRATOR},
+                                           plan.final_timeout)
+                if ORCHESTRATOR in final.departed:  # crashed: wait for its successor
+                    final = await barrier.wait(plan.rounds + 1, {ORCHESTRATOR},
+                                               plan.final_timeout, excuse_departed=False)
+                if not final.complete and not final.aborted:
+                    log.warning("final barrier: deadline passed, missing %s",
+                                sorted(final.missing))
+    finally:
+        for pub in (*publishers.values(), reporter):
+            pub.undeclare()
+    return stats

@@ -1,0 +1,125 @@
+"""Benchmark of the distributed runtime: round latency, messages/s, memory, start-up time.
+
+For each size (default 6, 20 and 50 agent processes, complete graph, 2-D, loopback, client mode
+through one Python router, signed messages) two runs are made back to back:
+
+* ``cpih``: the scenario's CPIH rule with box imprecision (the real workload);
+* ``floor``: the same processes, message pattern and barrier, with rule ``mean`` and no
+  imprecision, so no geometry at all: what the transport and the barrier cost alone.
+
+Printed per run: round latency median and p95 (time between consecutive rounds closing at the
+orchestrator), STATE+REPORT messages per second, mean and max resident memory per agent (sampled
+mid-run), time from launch to the end of round 1, and lost reports. Usage::
+
+    python bench/runtime.py [--sizes 6 20 50] [--rounds 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from cpih_net.wire.messages import ORCHESTRATOR
+from cpih_net.wire.signing import generate_keys
+from orchestrator.launcher import ProcessGroup, python_command, start_router
+
+SCENARIO = """
+name = "bench-{mode}-{n}"
+seed = 1
+rounds = {rounds}
+agents = {n}
+dim = 2
+[imprecision]
+kind = "box"
+size = {size}
+[rule]
+name = "{rule}"
+[output]
+plots = false
+"""
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
+    rule, size = ("cpih", 0.3) if mode == "cpih" else ("mean", 0.0)
+    scenario = work / f"{mode}-{n}.toml"
+    scenario.write_text(SCENARIO.format(mode=mode, n=n, rounds=rounds, rule=rule, size=size))
+    keys, out = work / f"keys-{mode}-{n}", work / f"out-{mode}-{n}"
+    generate_keys(keys, [*range(n), ORCHESTRATOR])
+    run_id = f"bench-{mode}-{n}"
+    launched = time.monotonic()
+    first_round = None
+    rss: list[float] = []
+    with ProcessGroup() as group:
+        _, endpoint = start_router(group)
+        common = [str(scenario), "--run-id", run_id, "--keys", str(keys), "--connect", endpoint,
+                  "--round-timeout", "30", "--join-timeout", "120"]
+        orch = group.start("orchestrator", python_command(
+            "-m", "cpih_net.cli", "orchestrate", *common, "--out", str(out), "--progress"),
+            stdout=subprocess.PIPE, log_path=work / f"orch-{mode}-{n}.log")
+        agents = [group.start(f"agent-{i}", python_command(
+            "-m", "cpih_net.cli", "agent", "--id", str(i), *common),
+            log_path=work / f"agent-{mode}-{n}-{i}.log") for i in range(n)]
+        assert orch.process.stdout is not None
+        for raw in orch.process.stdout:
+            event = json.loads(raw)
+            if event.get("event") == "round":
+                if event["round"] == 1:
+                    first_round = time.monotonic() - launched
+                if event["round"] == max(1, rounds // 2):
+                    rss = [m for m in (rss_mb(a.pid) for a in agents) if m is not None]
+        orch.process.wait()
+    runtime = json.loads((out / "summary.json").read_text())["runtime"]
+    median = runtime["round_seconds_median"]
+    messages = n * (n - 1) + n  # STATE per ordered pair + one REPORT per agent, per round
+    return {
+        "n": n, "mode": mode, "rounds": runtime["rounds_completed"],
+        "median_ms": 1000 * median, "p95_ms": 1000 * runtime["round_seconds_p95"],
+        "msgs_per_s": messages / median,
+        "rss_mean_mb": statistics.mean(rss) if rss else float("nan"),
+        "rss_max_mb": max(rss) if rss else float("nan"),
+        "first_round_s": first_round, "lost_reports": len(runtime["lost_reports"]),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[6, 20, 50])
+    parser.add_argument("--rounds", type=int, default=50)
+    parser.add_argument("--modes", nargs="+", default=["floor", "cpih"])
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.sizes:
+            for mode in args.modes:
+                rows.append(one_run(n, args.rounds, mode, Path(tmp)))
+                print(json.dumps(rows[-1]), flush=True)
+    print()
+    print("| agents | run | rounds | median ms | p95 ms | msgs/s | RSS/agent MB (max) | "
+          "launch to round 1 s | lost | vs floor |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    floor = {r["n"]: r["median_ms"] for r in rows if r["mode"] == "floor"}
+    for r in rows:
+        ratio = r["median_ms"] / floor[r["n"]] if r["n"] in floor else float("nan")  # type: ignore[operator]
+        print(f"| {r['n']} | {r['mode']} | {r['rounds']} | {r['median_ms']:.1f} | "
+              f"{r['p95_ms']:.1f} | {r['msgs_per_s']:.0f} | {r['rss_mean_mb']:.0f} "
+              f"({r['rss_max_mb']:.0f}) | {r['first_round_s']:.2f} | {r['lost_reports']} | "
+              f"{ratio:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,202 @@
+"""Application-layer link faults, and the report cache that makes lost reports recoverable.
+
+A :class:`FaultyLink` stands in for the Zenoh publisher of one link ``sender -> receiver``
+(``agents.runtime.run_agent(..., wrap=...)``): for every message it asks
+:func:`cpih_net.sim.faults.link_fate` what happens to it, the same deterministic decision the
+in-process simulator takes, and then drops, delays (with jitter), duplicates, holds back
+(reorders) or corrupts it before it reaches Zenoh. Every fault that touched a message is
+counted in :attr:`FaultyLink.counts` (the agent logs the totals, the harness reads them).
+
+A :class:`ReportCache` wraps the report publisher: it keeps every sealed REPORT this agent
+sent and answers queries on ``cpih/<run>/reports/<agent>`` with all of them. An orchestrator
+that lost reports (it crashed and restarted, or the router restarted) fetches them from there;
+they are signed, so the cache cannot lie about them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from cpih_net.sim.faults import FaultSpec, link_fate
+from cpih_net.wire.keys import PREFIX
+from cpih_net.wire.messages import check_run_id, decode
+
+__all__ = ["FaultyLink", "ReportCache", "reports_cache_key"]
+
+
+def reports_cache_key(run_id: str, agent: int | str) -> str:
+    """The queryable on which an agent serves the reports it sent.
+
+    >>> reports_cache_key("r1", 3)
+    'cpih/r1/reports/3'
+    """
+    return f"{PREFIX}/{check_run_id(run_id)}/reports/{agent}"
+
+
+class FaultyLink:
+    """A publisher for one link that applies the scenario's link faults.
+
+    Parameters
+    ----------
+    publisher : zenoh.Publisher
+        The real publisher (``put``, ``undeclare``).
+    faults : sequence of FaultSpec
+        The run's resolved faults.
+    seed : int
+        The scenario seed (fates are drawn from it).
+    sender, receiver : int
+        The link.
+    loop : asyncio.AbstractEventLoop
+        Where delayed messages are scheduled.
+    """
+
+    def __init__(self, publisher: Any, faults: Sequence[FaultSpec], seed: int, sender: int,
+                 receiver: int, loop: asyncio.AbstractEventLoop) -> None:
+        self.publisher = publisher
+        self.faults = tuple(faults)
+        self.seed = seed
+        self.sender = sender
+        self.receiver = receiver
+        self.loop = loop
+        self.counts: Counter[str] = Counter()
+        self._held: bytes | None = None
+        self._timers: list[asyncio.TimerHandle] = []
+        self._closed = False
+
+    def _send(self, data: bytes) -> None:
+        if not self._closed:
+            with contextlib.suppress(zenoh.ZError):
+                self.publisher.put(data)
+
+    def put(self, data: bytes) -> None:
+        """Publish one sealed message, through the faults active in its round."""
+        round_ = decode(data).message.round
+        fate = link_fate(self.faults, self.seed, round_, self.sender, self.receiver)
+        held, self._held = self._held, None
+        self.counts.update(fate.causes)
+        if fate.dropped:
+            pass
+        else:
+            if fate.corrupt:
+                buf = bytearray(data)
+                for offset in fate.corrupt:
+                    buf[offset % len(buf)] ^= 0xFF
+                data = bytes(buf)
+            copies = 2 if fate.duplicated else 1
+            if fate.reordered:
+                self._held = data  # goes out after the link's next message
+            elif fate.delay_s > 0:
+                for _ in range(copies):
+                    self._timers.append(self.loop.call_later(fate.delay_s, self._send, data))
+            else:
+                for _ in range(copies):
+                    self._send(data)
+        if held is not None:
+            self._send(held)
+
+    def undeclare(self) -> None:
+        """Flush a held message, cancel pending delays, undeclare the publisher."""
+        if self._held is not None:
+            self._send(self._held)
+            self._held = None
+        self._closed = True
+        for timer in self._timers:
+            timer.cancel()
+        self.publisher.undeclare()
+
+
+class ReportCache:
+    """A report publisher that also serves every report it sent on a queryable.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    publisher : zenoh.Publisher
+        The real report publisher.
+    run_id : str
+    agent : int
+    limit : int
+        Most reports kept (the oldest are dropped first).
+    persist : path-like, optional
+        Also append every report to this file (length-prefixed, fsynced) and serve the ones
+        already there: a restarted agent still answers for what its previous process sent.
+    """
+
+    def __init__(self, session: zenoh.Session, publisher: Any, run_id: str, agent: int,
+                 limit: int = 4096, persist: str | os.PathLike[str] | None = None) -> None:
+        self.publisher = publisher
+        self.limit = limit
+        self._sent: list[bytes] = []
+        self._fd = -1
+        if persist is not None:
+            self._sent = _read_frames(Path(persist))[-limit:]
+            self._fd = os.open(persist, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        self._key = reports_cache_key(run_id, agent)
+        self._queryable: Any = session.declare_queryable(
+            self._key, zenoh.handlers.Callback(self._answer, indirect=False))
+
+    def _answer(self, query: zenoh.Query) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            for data in list(self._sent):
+                query.reply(self._key, data)
+
+    def put(self, data: bytes) -> None:
+        """Publish a sealed report and keep it."""
+        self._sent.append(data)
+        if len(self._sent) > self.limit:
+            del self._sent[0]
+        if self._fd >= 0:
+            os.write(self._fd, len(data).to_bytes(4, "big") + data)
+            os.fsync(self._fd)
+        self.publisher.put(data)
+
+    def undeclare(self) -> None:
+        """Undeclare the queryable and the publisher."""
+        with contextlib.suppress(zenoh.ZError):
+            self._queryable.undeclare()
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+        self.publisher.undeclare()
+
+
+def _read_frames(path: Path) -> list[bytes]:
+    """The length-prefixed records of a report file (a torn last record is ignored)."""
+    try:
+        raw = path.read_bytes()
+    except OSError:
+        return []
+    out, k = [], 0
+    while k + 4 <= len(raw):
+        n = int.from_bytes(raw[k:k + 4], "big")
+        if k + 4 + n > len(raw):
+            break
+        out.append(raw[k + 4:k + 4 + n])
+        k += 4 + n
+    return out
+
+
+def fetch_reports(session: zenoh.Session, run_id: str, agent: int | str = "*",
+                  timeout: float = 2.0) -> list[tuple[str, bytes]]:
+    """Ask agents' report caches for everything they sent: ``(key, payload)`` pairs.
+
+    Blocking (call it from a thread); bounded by ``timeout`` seconds.
+    """
+    out: list[tuple[str, bytes]] = []
+    with contextlib.suppress(zenoh.ZError):
+        # every reply has the same key: without NONE, consolidation keeps only the last one
+        replies = session.get(reports_cache_key(run_id, agent), timeout=timeout,
+                              consolidation=zenoh.ConsolidationMode.NONE)
+        for reply in replies:
+            if reply.ok is not None:
+                sample = reply.ok
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+    return out

@@ -1,0 +1,188 @@
+"""Ed25519 signatures over whole messages, and the key files of a run.
+
+A signature covers ``SIGNATURE_CONTEXT + signed`` where ``signed`` is the inner msgpack array of
+a message (:func:`cpih_net.wire.messages.encode_signed`), which holds the protocol version, the
+kind, the run id, the round, the sender, the receiver and the body. So a signed message cannot
+be moved to another run, round, receiver or sender without breaking its signature, and two
+different signed values from one sender for one round are evidence of equivocation.
+
+Key files
+---------
+``<dir>/public.json``
+    ``{"algorithm": "ed25519", "keys": {"<participant>": "<64 hex digits>", ...}}`` where
+    participant is an agent id or ``"orchestrator"``.
+``<dir>/<participant>.key``
+    The 32-byte raw private key in hex, mode 0600.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+from cpih_net.errors import InvalidInputError, ProtocolError
+from cpih_net.wire.messages import (
+    ORCHESTRATOR,
+    SIGNATURE_BYTES,
+    Message,
+    encode_signed,
+    pack_envelope,
+)
+
+__all__ = [
+    "SIGNATURE_CONTEXT",
+    "KeyRing",
+    "Signer",
+    "generate_keys",
+    "participant_name",
+    "seal",
+]
+
+#: Domain separation: prefixed to the signed bytes, so a cpih-net signature is never valid
+#: for anything else signed with the same key.
+SIGNATURE_CONTEXT: Final = b"cpih-net/v1/message\x00"
+
+
+def participant_name(participant: int) -> str:
+    """The name of a participant in key files: the agent id, or ``"orchestrator"``."""
+    return "orchestrator" if participant == ORCHESTRATOR else str(participant)
+
+
+@dataclass(frozen=True)
+class Signer:
+    """Signs messages as one participant.
+
+    Parameters
+    ----------
+    participant : int
+        The agent id (or :data:`~cpih_net.wire.messages.ORCHESTRATOR`) the key belongs to.
+    key : Ed25519PrivateKey
+        Its private key.
+    """
+
+    participant: int
+    key: Ed25519PrivateKey
+
+    @classmethod
+    def generate(cls, participant: int) -> Signer:
+        """A signer with a fresh random key."""
+        return cls(participant, Ed25519PrivateKey.generate())
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike[str], participant: int) -> Signer:
+        """Load ``<directory>/<participant>.key``."""
+        path = Path(directory) / f"{participant_name(participant)}.key"
+        try:
+            raw = bytes.fromhex(path.read_text(encoding="ascii").strip())
+            return cls(participant, Ed25519PrivateKey.from_private_bytes(raw))
+        except (OSError, ValueError) as exc:
+            raise InvalidInputError(f"cannot read private key {path}: {exc}") from exc
+
+    def public_hex(self) -> str:
+        """The raw public key as 64 hex digits."""
+        return self.key.public_key().public_bytes_raw().hex()
+
+    def sign(self, signed: bytes) -> bytes:
+        """The 64-byte signature of ``SIGNATURE_CONTEXT + signed``."""
+        return self.key.sign(SIGNATURE_CONTEXT + signed)
+
+
+def seal(message: Message, signer: Signer | None) -> bytes:
+    """Encode ``message`` into its wire envelope, signed when ``signer`` is given.
+
+    Raises
+    ------
+    ValueError
+        If ``signer`` belongs to another participant than ``message.sender``.
+    """
+    signed = encode_signed(message)
+    if signer is None:
+        return pack_envelope(signed, b"")
+    if signer.participant != message.sender:
+        raise ValueError(f"signer {signer.participant} cannot sign for sender {message.sender}")
+    return pack_envelope(signed, signer.sign(signed))
+
+
+class KeyRing:
+    """The public keys of a run's participants; verifies signatures.
+
+    Parameters
+    ----------
+    keys : mapping of int to Ed25519PublicKey
+        Participant id -> public key.
+    """
+
+    def __init__(self, keys: Mapping[int, Ed25519PublicKey]) -> None:
+        self._keys = dict(keys)
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike[str]) -> KeyRing:
+        """Load ``<directory>/public.json``."""
+        path = Path(directory) / "public.json"
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            if doc.get("algorithm") != "ed25519":
+                raise ValueError(f"algorithm {doc.get('algorithm')!r} is not 'ed25519'")
+            keys = {
+                (ORCHESTRATOR if name == "orchestrator" else int(name)):
+                    Ed25519PublicKey.from_public_bytes(bytes.fromhex(value))
+                for name, value in doc["keys"].items()
+            }
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise InvalidInputError(f"cannot read public keys {path}: {exc}") from exc
+        return cls(keys)
+
+    def __contains__(self, participant: object) -> bool:
+        return participant in self._keys
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
+        """Check that ``signature`` is ``sender``'s signature of ``signed``.
+
+        Raises
+        ------
+        ProtocolError
+            ``reason="signature"`` when the sender has no key, the signature is missing or
+            malformed, or it does not verify.
+        """
+        key = self._keys.get(sender)
+        if key is None:
+            raise ProtocolError("signature", f"no public key for sender {sender}")
+        if len(signature) != SIGNATURE_BYTES:
+            raise ProtocolError("signature", f"message from {sender} is not signed")
+        try:
+            key.verify(signature, SIGNATURE_CONTEXT + signed)
+        except InvalidSignature:
+            raise ProtocolError("signature", f"bad signature for sender {sender}") from None
+
+
+def generate_keys(directory: str | os.PathLike[str], participants: Iterable[int]) -> KeyRing:
+    """Write a fresh key pair per participant into ``directory`` and return the key ring.
+
+    Private keys are written with mode 0600; ``public.json`` holds all public keys.
+    """
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    public: dict[str, str] = {}
+    keys: dict[int, Ed25519PublicKey] = {}
+    for participant in participants:
+        signer = Signer.generate(participant)
+        name = participant_name(participant)
+        path = root / f"{name}.key"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as fh:
+            fh.write(signer.key.private_bytes_raw().hex() + "\n")
+        public[name] = signer.public_hex()
+        keys[participant] = signer.key.public_key()
+    doc = {"algorithm": "ed25519", "keys": public}
+    (root / "public.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    return KeyRing(keys)

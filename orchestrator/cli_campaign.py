@@ -1,0 +1,79 @@
+"""``cpih campaign``: a randomised fault-injection campaign, and its verdict per update rule.
+
+::
+
+    cpih campaign --runs 500 --seed 1 --distributed 20 --out campaign-1/
+
+draws ``--runs`` scenarios (sizes, dimensions, topologies, imprecision, update rules, Byzantine
+strategies, random fault schedules) and simulates them in-process on every core, then runs
+``--distributed`` small scenarios over Zenoh with real processes (crashes, pauses, router and
+orchestrator restarts included). It prints, per update rule, how many runs kept safety, and
+writes ``OUT/campaign.json``.
+
+Exit codes: 0 no CPIH run within the resilience bound violated safety; 1 one did (a minimal
+scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["configure", "run"]
+
+
+def _non_negative(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declare ``cpih campaign``'s arguments."""
+    parser.add_argument("--runs", type=_non_negative, required=True, metavar="N",
+                        help="in-process runs")
+    parser.add_argument("--seed", type=_non_negative, required=True, metavar="S",
+                        help="the campaign's seed (every draw derives from it)")
+    parser.add_argument("--distributed", type=_non_negative, default=0, metavar="K",
+                        help="runs over Zenoh with real processes (default 0)")
+    parser.add_argument("--jobs", type=_non_negative, default=0, metavar="J",
+                        help="worker processes (default: every core)")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="where to write campaign.json and reproducers (default: a "
+                             "temporary directory)")
+    parser.add_argument("--round-timeout", type=float, default=2.0, metavar="SECONDS",
+                        help="round deadline of the distributed runs (default 2)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the campaign; see the module docstring for the exit codes."""
+    from orchestrator.campaign import run_campaign
+
+    if args.round_timeout <= 0:
+        print("cpih campaign: error: --round-timeout: must be > 0", file=sys.stderr)
+        return 2
+    report = run_campaign(args.runs, args.seed, distributed=args.distributed,
+                          jobs=args.jobs or None, out=Path(args.out) if args.out else None,
+                          progress=not args.quiet, round_timeout=args.round_timeout)
+    table = report.per_rule()
+    print(f"{'rule':<12} {'runs':>5} {'safe':>5} {'unsafe':>6} {'unknown':>7} "
+          f"{'in bound':>8} {'safe in bound':>13}")
+    for rule, row in table.items():
+        print(f"{rule:<12} {row['runs']:>5} {row['safe']:>5} {row['unsafe']:>6} "
+              f"{row['unknown']:>7} {row['within_bound']:>8} {row['safe_within_bound']:>13}")
+    doc = report.as_dict()
+    print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
+          f"{report.seconds:.0f} s; faults injected by kind: {doc['faults_by_kind']}")
+    if report.cpih_violations:
+        print(f"CPIH VIOLATED SAFETY within the resilience bound in "
+              f"{len(report.cpih_violations)} runs; reproducers: "
+              f"{', '.join(report.reproducers)}", file=sys.stderr)
+        return 1
+    print("no CPIH safety violation within the resilience bound")
+    return 0

@@ -1,0 +1,302 @@
+"""``cpih run``: a whole distributed run on this machine, over Zenoh.
+
+Starts a Zenoh router (a Python process in router mode) unless ``--connect`` names an existing
+one, then the orchestrator and one OS process per agent, all on loopback; shows a progress bar;
+prints the verdict; and stops every process it started, also on Ctrl-C, SIGTERM or failure.
+The results directory has the same format as ``cpih simulate``'s, plus ``logs/`` with one log
+per process. Keys are generated per run in a private temporary directory and deleted at the end.
+
+Exit codes: those of ``cpih orchestrate`` (0 pass, 1 fail, 2 could not be judged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import IO, TYPE_CHECKING
+
+from cpih_net.errors import CpihError
+
+if TYPE_CHECKING:
+    from orchestrator.history import JsonlWriter
+    from orchestrator.launcher import Child
+
+__all__ = ["configure", "run"]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declare ``cpih run``'s arguments."""
+    parser.add_argument("scenario", metavar="SCENARIO.toml", help="the scenario file")
+    parser.add_argument("--out", required=True, metavar="DIR", help="results directory")
+    parser.add_argument("--rounds", type=int, metavar="N", help="override the scenario's rounds")
+    parser.add_argument("--seed", type=int, metavar="S", help="override the scenario's seed")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a scenario field (repeatable)")
+    parser.add_argument("--connect", metavar="ENDPOINT",
+                        help="use the router at ENDPOINT (tcp/HOST:7447) instead of starting one")
+    parser.add_argument("--run-id", help="the run id (default: scenario name + random suffix)")
+    parser.add_argument("--unsigned", action="store_true", help="do not sign messages")
+    parser.add_argument("--round-timeout", type=float, default=10.0, metavar="SECONDS",
+                        help="deadline for one round's messages (default 10)")
+    parser.add_argument("--join-timeout", type=float, default=60.0, metavar="SECONDS",
+                        help="how long every process may take to join (default 60)")
+    parser.add_argument("--external", type=int, action="append", default=[], metavar="ID",
+                        help="do not start agent ID: it is run elsewhere (repeatable; needs "
+                             "--connect, --run-id and --unsigned)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--report", action="store_true",
+                        help="also write OUT/report.html (verdicts, timeline, figures)")
+    parser.add_argument("--deadline", type=float, default=None, metavar="SECONDS",
+                        help="judge the run unknown and stop it after this long (default: "
+                             "from the scenario's rounds and the timeouts)")
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def _on_sigterm(signum: int, _frame: FrameType | None) -> None:
+    raise _Interrupted(signal.Signals(signum).name)
+
+
+def _bar(done: int, total: int, width: int = 30) -> str:
+    filled = width * done // max(total, 1)
+    return f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total} rounds"
+
+
+def _follow(stream: IO[bytes], rounds: int, show: bool) -> dict[str, object]:
+    """Read the orchestrator's progress lines; draw the bar; return the ``done`` event."""
+    done: dict[str, object] = {}
+    tty = sys.stderr.isatty()
+    last_shown = -1
+    for raw in stream:
+        try:
+            event = json.loads(raw)
+        except ValueError:
+            continue
+        if event.get("event") == "round" and show:
+            r = int(event["round"])
+            if tty:
+                print(f"\r{_bar(r, rounds)}", end="", file=sys.stderr, flush=True)
+            elif r == rounds or r * 10 // max(rounds, 1) > last_shown:
+                last_shown = r * 10 // max(rounds, 1)
+                print(_bar(r, rounds), file=sys.stderr, flush=True)
+        elif event.get("event") == "done":
+            done = event
+    if show and tty:
+        print(file=sys.stderr)
+    return done
+
+
+def _record_link_faults(journal: JsonlWriter, logs: Path) -> None:
+    """Copy what the agents' link-fault layers did (``LINK-FAULTS`` log lines) to the history."""
+    for path in sorted(logs.glob("agent-*.log")):
+        agent = int(path.stem.split("-", 1)[1])
+        totals: dict[str, int] = {}
+        with contextlib.suppress(OSError):
+            for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+                _, sep, rest = line.partition("LINK-FAULTS ")
+                if sep:
+                    with contextlib.suppress(ValueError, AttributeError):
+                        for kind, n in json.loads(rest).items():
+                            totals[kind] = totals.get(kind, 0) + int(n)
+        for kind, n in sorted(totals.items()):
+            journal.append({"type": "fault", "round": None, "kind": kind, "action": "applied",
+                            "targets": [agent], "detail": f"{n} messages sent by agent {agent}",
+                            "t": round(time.time(), 3)})
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a scenario over Zenoh; see the module docstring."""
+    from cpih_net.net.config import check_endpoint
+    from cpih_net.sim.scenario import load_scenario
+    from cpih_net.wire.keys import new_run_id
+    from cpih_net.wire.messages import ORCHESTRATOR, check_run_id
+    from cpih_net.wire.signing import generate_keys
+    from orchestrator.launcher import ProcessGroup, python_command, start_router
+
+    overrides = list(args.set)
+    if args.rounds is not None:
+        overrides.append(f"rounds={args.rounds}")
+    if args.seed is not None:
+        overrides.append(f"seed={args.seed}")
+    try:
+        scenario = load_scenario(args.scenario, overrides)
+        run_id = check_run_id(args.run_id) if args.run_id else new_run_id(scenario.name)
+        if args.connect:
+            check_endpoint(args.connect)
+        bad = [i for i in args.external if not 0 <= i < scenario.agents]
+        if bad:
+            raise CpihError(f"--external {bad}: not agents of this scenario")
+        if args.external and not (args.connect and args.run_id and args.unsigned):
+            raise CpihError("--external needs --connect, --run-id and --unsigned, so the "
+                            "external agents can join")
+    except (CpihError, ValueError) as exc:
+        print(f"cpih run: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    keys = Path(tempfile.mkdtemp(prefix="cpih-keys-"))
+    from cpih_net.sim.faults import resolve_schedule
+    from orchestrator.faults import DRIVER_KINDS, FaultDriver, RoundWatcher
+    from orchestrator.history import JsonlWriter
+
+    faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
+                              rounds=scenario.rounds)
+    kinds = {f.kind for f in faults}
+    journal = JsonlWriter(out / "faults.jsonl") if faults else None
+    driver: FaultDriver | None = None
+    watcher: RoundWatcher | None = None
+    budget = args.deadline if args.deadline is not None else (
+        args.join_timeout + (scenario.rounds + 4) * (2 * args.round_timeout + 2)
+        + sum(f.down_ms / 1000 + 5 for f in faults))
+    timed_out = threading.Event()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    started = time.monotonic()
+    group = ProcessGroup()
+    try:
+        common = [str(Path(args.scenario)), "--run-id", run_id,
+                  "--round-timeout", str(args.round_timeout),
+                  "--join-timeout", str(args.join_timeout)]
+        for value in overrides:
+            common += ["--set", value]
+        if kinds & {"crash", "pause", "router_restart"}:
+            common += ["--lease-ms", "1000"]  # notice a frozen or cut-off process in 1 s
+        if args.unsigned:
+            common.append("--unsigned")
+        else:
+            generate_keys(keys, [*range(scenario.agents), ORCHESTRATOR])
+            common += ["--keys", str(keys)]
+        if args.connect:
+            endpoint = args.connect
+        else:
+            _, endpoint = start_router(group, log_path=logs / "router.log")
+        common += ["--connect", endpoint]
+
+        def start_orchestrator(resume: bool = False) -> Child:
+            return group.start(
+                "orchestrator",
+                python_command("-m", "cpih_net.cli", "orchestrate", *common, "--out", str(out),
+                               "--progress", *(["--resume"] if resume else [])),
+                log_path=logs / "orchestrator.log", stdout=subprocess.PIPE)
+
+        def start_agent(i: int, rejoin: bool = False) -> Child:
+            extra = ["--checkpoint", str(out / "checkpoints" / f"agent-{i}.json")] \
+                if "crash" in kinds else []
+            return group.start(f"agent-{i}",
+                               python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
+                                              *common, *extra, *(["--rejoin"] if rejoin else [])),
+                               log_path=logs / f"agent-{i}.log")
+
+        def restart_router() -> Child:
+            host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+            child, _ = start_router(group, host=host, port=int(port), attempts=20,
+                                    log_path=logs / "router.log")
+            return child
+
+        if "crash" in kinds:
+            (out / "checkpoints").mkdir(exist_ok=True)
+        orchestrator = start_orchestrator()
+        for i in sorted(set(range(scenario.agents)) - set(args.external)):
+            start_agent(i)
+        if journal is not None:
+            for spec in faults:
+                if spec.kind not in DRIVER_KINDS:  # applied inside the agents, from the seed
+                    journal.append({"type": "fault", "round": spec.start, "kind": spec.kind,
+                                    "action": "armed", "targets": list(spec.targets),
+                                    "detail": spec.describe(), "t": round(time.time(), 3)})
+        if kinds & set(DRIVER_KINDS):
+            assert journal is not None
+            watcher = RoundWatcher(endpoint, run_id, scenario.agents + 1)
+            driver = FaultDriver(faults, scenario.rounds, group, watcher, journal,
+                                 restart_agent=lambda i: start_agent(i, rejoin=True),
+                                 restart_router=restart_router,
+                                 restart_orchestrator=lambda: start_orchestrator(resume=True))
+            driver.start()
+
+        def on_deadline() -> None:
+            timed_out.set()
+            current = [c for c in group.children if c.name == "orchestrator"][-1]
+            with contextlib.suppress(ProcessLookupError):
+                current.process.send_signal(signal.SIGTERM)  # it aborts the run, writes results
+
+        watchdog = threading.Timer(budget, on_deadline)
+        watchdog.daemon = True
+        watchdog.start()
+        if not args.quiet:
+            print(f"cpih run: {scenario.agents} agents, {scenario.rounds} rounds, run {run_id}, "
+                  f"router {endpoint}", file=sys.stderr)
+        while True:
+            assert orchestrator.process.stdout is not None
+            done = _follow(orchestrator.process.stdout, scenario.rounds, not args.quiet)
+            code = orchestrator.process.wait()
+            if done or driver is None or not driver.orchestrator_restarting.is_set():
+                break
+            driver.orchestrator_ready.wait(60)  # killed by the harness: follow its successor
+            driver.orchestrator_restarting.clear()
+            orchestrator = [c for c in group.children if c.name == "orchestrator"][-1]
+        watchdog.cancel()
+        for child in group.children:
+            if child.name.startswith("agent-"):
+                try:
+                    child.process.wait(timeout=3 * args.round_timeout)
+                except subprocess.TimeoutExpired:
+                    break  # stop() below takes care of it
+        latest = {c.name: c for c in group.children}  # a process the harness killed and
+        failed = [c.name for c in latest.values()     # restarted is judged by its successor
+                  if c.name.startswith("agent-") and c.process.returncode not in (0, None)]
+    except (KeyboardInterrupt, _Interrupted):
+        print("\ncpih run: interrupted; stopping every process", file=sys.stderr)
+        return 2
+    except (CpihError, RuntimeError, OSError) as exc:
+        print(f"cpih run: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        try:
+            if driver is not None:
+                driver.stop()
+                for error in driver.errors:
+                    print(f"cpih run: the fault driver failed: {error}", file=sys.stderr)
+            if watcher is not None:
+                watcher.close()
+        finally:
+            group.stop()  # whatever happened above: nothing outlives the run
+            if journal is not None:
+                _record_link_faults(journal, logs)
+                journal.close()
+        shutil.rmtree(keys, ignore_errors=True)
+        signal.signal(signal.SIGTERM, previous)
+    verdict = str(done.get("verdict", "unknown"))
+    if timed_out.is_set():
+        verdict = "unknown"
+        print(f"cpih run: the run passed its deadline ({budget:.0f} s) and was stopped",
+              file=sys.stderr)
+    if args.report:
+        from orchestrator.report import write_report
+
+        try:
+            print(f"report: {write_report(out)}", file=sys.stderr)
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"cpih run: no report: {exc}", file=sys.stderr)
+    if code not in (0, 1, 2):
+        print(f"cpih run: the orchestrator failed (exit {code}); see {logs}", file=sys.stderr)
+        return 2
+    if failed:
+        print(f"cpih run: agents exited with an error: {', '.join(failed)}; see {logs}",
+              file=sys.stderr)
+    print(f"verdict: {verdict} ({done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh in "
+          f"{time.monotonic() - started:.1f} s); results in {out}")
+    if timed_out.is_set():
+        return 2
+    return int(code)

@@ -1,0 +1,302 @@
+"""Process, router and orchestrator faults of a distributed run, driven by the rounds.
+
+:class:`FaultDriver` runs in ``cpih run`` (which owns every process of the run). A
+:class:`RoundWatcher` (its own Zenoh session, subscribed to the barrier tokens with history)
+tells it when a round begins: the first participant arriving at barrier ``r``. At that moment
+the driver applies what the schedule says for ``r``:
+
+======================  =======================================================================
+``crash``               SIGKILL the agent's process group at ``start``; at ``stop`` start it
+                        again with ``--rejoin`` (it reads its checkpoint and rejoins)
+``pause``               SIGSTOP at ``start``, SIGCONT at ``stop`` (the others see its lease
+                        expire and go on; it skips to the current round when it wakes)
+``router_restart``      SIGKILL the router at ``start``, start it again on the same port after
+                        ``down_ms``
+``orchestrator_crash``  SIGKILL the orchestrator at ``start``, start it again with ``--resume``
+                        after ``down_ms``
+``netem``               ``tc ... netem`` in the agents' network namespaces when the kernel has
+                        netem; otherwise skipped, and the reason recorded
+======================  =======================================================================
+
+Link faults and ``slow`` are applied inside the agent processes (:mod:`cpih_net.net.faults`,
+:mod:`agents.faults`). Every action is appended to ``faults.jsonl`` (fsynced) with the round it
+was applied in, what it hit and when.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from cpih_net.sim.faults import FaultSpec
+from orchestrator.history import JsonlWriter
+from orchestrator.launcher import Child, ProcessGroup
+
+__all__ = ["DRIVER_KINDS", "FaultDriver", "NetemSupport", "RoundWatcher", "netem_support"]
+
+#: The kinds the driver applies (the rest act inside the agents).
+DRIVER_KINDS = ("crash", "pause", "router_restart", "orchestrator_crash", "netem")
+
+
+@dataclass(frozen=True)
+class NetemSupport:
+    """Whether ``tc netem`` works inside a network namespace on this machine, and why not."""
+
+    available: bool
+    reason: str
+
+
+@functools.lru_cache(maxsize=1)
+def netem_support() -> NetemSupport:
+    """Probe once: root, ``ip`` and ``tc``, a scratch namespace, a netem qdisc on its loopback.
+
+    The scratch namespace is always deleted.
+    """
+    if os.geteuid() != 0:
+        return NetemSupport(False, "not root: network namespaces need CAP_NET_ADMIN")
+    ip, tc = shutil.which("ip"), shutil.which("tc")
+    if ip is None or tc is None:
+        return NetemSupport(False, f"missing binaries: {'ip ' if ip is None else ''}"
+                                   f"{'tc' if tc is None else ''}".strip())
+    ns = f"cpih-probe-{os.getpid()}"
+    try:
+        made = subprocess.run([ip, "netns", "add", ns], capture_output=True, text=True,
+                              timeout=10, check=False)
+        if made.returncode != 0:
+            return NetemSupport(False, f"ip netns add failed: {made.stderr.strip()}")
+        probe = subprocess.run([ip, "netns", "exec", ns, tc, "qdisc", "add", "dev", "lo",
+                                "root", "netem", "delay", "1ms"], capture_output=True,
+                               text=True, timeout=10, check=False)
+        if probe.returncode != 0:
+            return NetemSupport(False, f"tc netem unavailable: {probe.stderr.strip()}")
+        return NetemSupport(True, "tc netem works inside network namespaces")
+    except (OSError, subprocess.SubprocessError) as exc:
+        return NetemSupport(False, f"probe failed: {exc}")
+    finally:
+        with contextlib.suppress(OSError, subprocess.SubprocessError):
+            subprocess.run([ip, "netns", "delete", ns], capture_output=True, timeout=10,
+                           check=False)
+
+
+class RoundWatcher:
+    """Tracks the highest round that began, from the barrier tokens.
+
+    Round ``r >= 2`` begins when the first participant arrives at barrier ``r``; round 1 when
+    *every* participant has arrived at barrier 1 (before that the run has not started, and a
+    process fault would only stop a participant from joining).
+
+    Parameters
+    ----------
+    endpoint : str
+        The router.
+    run_id : str
+    participants : int
+        How many participants arrive at barrier 1 (the agents and the orchestrator).
+    """
+
+    def __init__(self, endpoint: str, run_id: str, participants: int = 0) -> None:
+        from cpih_net.net.config import SessionSettings, open_session
+        from cpih_net.wire.keys import barrier_pattern
+
+        self.run_id = run_id
+        self.participants = participants
+        self.latest = 0
+        self._first: set[int] = set()
+        self.changed = threading.Condition()
+        self._session = open_session(SessionSettings(connect=(endpoint,),
+                                                     connect_timeout_ms=20_000))
+        self._sub: Any = self._session.liveliness().declare_subscriber(
+            barrier_pattern(run_id), self._on_token, history=True)
+
+    def _on_token(self, sample: Any) -> None:
+        from cpih_net.errors import ProtocolError
+        from cpih_net.wire.keys import parse_round_key
+
+        try:
+            round_, who = parse_round_key(str(sample.key_expr), self.run_id)
+        except ProtocolError:
+            return
+        with self.changed:
+            if round_ == 1:
+                self._first.add(who)
+                if len(self._first) < self.participants:
+                    return
+            if round_ > self.latest:
+                self.latest = round_
+                self.changed.notify_all()
+
+    def wait_beyond(self, round_: int, timeout: float) -> int:
+        """Wait until a round above ``round_`` began (or ``timeout``); return the latest."""
+        with self.changed:
+            self.changed.wait_for(lambda: self.latest > round_, timeout)
+            return self.latest
+
+    def close(self) -> None:
+        """Close the session (idempotent)."""
+        with contextlib.suppress(Exception):
+            self._sub.undeclare()
+        with contextlib.suppress(Exception):
+            self._session.close()
+
+
+class FaultDriver(threading.Thread):
+    """Applies the process and infrastructure faults of a run as its rounds begin.
+
+    Parameters
+    ----------
+    faults : sequence of FaultSpec
+        The resolved schedule (kinds other than :data:`DRIVER_KINDS` are ignored here).
+    rounds : int
+    group : ProcessGroup
+        Owns every process of the run.
+    watcher : RoundWatcher
+    journal : JsonlWriter
+        ``faults.jsonl``.
+    restart_agent : callable
+        ``restart_agent(i)`` starts agent ``i`` again with ``--rejoin``; returns its Child.
+    restart_router : callable
+        ``restart_router()`` starts the router again on its port; returns its Child.
+    restart_orchestrator : callable
+        ``restart_orchestrator()`` starts the orchestrator again with ``--resume``.
+    """
+
+    def __init__(self, faults: Sequence[FaultSpec], rounds: int, group: ProcessGroup,
+                 watcher: RoundWatcher, journal: JsonlWriter, *,
+                 restart_agent: Callable[[int], Child],
+                 restart_router: Callable[[], Child],
+                 restart_orchestrator: Callable[[], Child]) -> None:
+        super().__init__(name="fault-driver", daemon=True)
+        self.faults = [f for f in faults if f.kind in DRIVER_KINDS]
+        self.rounds = rounds
+        self.group = group
+        self.watcher = watcher
+        self.journal = journal
+        self.restart_agent = restart_agent
+        self.restart_router = restart_router
+        self.restart_orchestrator = restart_orchestrator
+        self.orchestrator_restarting = threading.Event()
+        self.orchestrator_ready = threading.Event()
+        self.applied: list[dict[str, Any]] = []
+        self._halt = threading.Event()
+        self._paused: set[int] = set()
+        self._lock = threading.Lock()
+        self.errors: list[str] = []
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _child(self, name: str) -> Child | None:
+        found = [c for c in self.group.children if c.name == name]
+        return found[-1] if found else None
+
+    def _record(self, round_: int, spec: FaultSpec, action: str, targets: Sequence[int] = (),
+                detail: str = "") -> None:
+        entry = {"type": "fault", "round": round_, "kind": spec.kind, "action": action,
+                 "targets": list(targets), "detail": detail or spec.describe(),
+                 "t": round(time.time(), 3)}
+        with self._lock:
+            self.applied.append(entry)
+            self.journal.append(entry)
+
+    @staticmethod
+    def _signal(child: Child | None, sig: signal.Signals) -> bool:
+        if child is None or child.process.poll() is not None:
+            return False
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(child.pid, sig)
+            return True
+        return False
+
+    # -- actions ----------------------------------------------------------------------------
+    def _begin(self, spec: FaultSpec, r: int) -> None:
+        if spec.kind == "crash":
+            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
+                                                           signal.SIGKILL)]
+            for i in hit:
+                child = self._child(f"agent-{i}")
+                if child is not None:
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        child.process.wait(5)
+            self._record(r, spec, "inject", hit, "SIGKILL")
+        elif spec.kind == "pause":
+            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
+                                                           signal.SIGSTOP)]
+            self._paused.update(hit)
+            self._record(r, spec, "inject", hit, "SIGSTOP")
+        elif spec.kind == "router_restart":
+            router = self._child("router")
+            self._signal(router, signal.SIGKILL)
+            if router is not None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    router.process.wait(5)
+            self._record(r, spec, "inject", (), "router SIGKILL")
+            time.sleep(spec.down_ms / 1000)
+            self.restart_router()
+            self._record(r, spec, "heal", (), "router restarted on the same endpoint")
+        elif spec.kind == "orchestrator_crash":
+            self.orchestrator_ready.clear()
+            self.orchestrator_restarting.set()
+            orch = self._child("orchestrator")
+            self._signal(orch, signal.SIGKILL)
+            if orch is not None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    orch.process.wait(5)
+            self._record(r, spec, "inject", (), "orchestrator SIGKILL")
+            time.sleep(spec.down_ms / 1000)
+            self.restart_orchestrator()
+            self.orchestrator_ready.set()
+            self._record(r, spec, "heal", (), "orchestrator restarted with --resume")
+        elif spec.kind == "netem":
+            support = netem_support()
+            reason = support.reason if not support.available else (
+                "agents of `cpih run` share the host loopback; netem would also shape the "
+                "router's other links")
+            self._record(r, spec, "skip", (), reason)
+
+    def _end(self, spec: FaultSpec, r: int) -> None:
+        if spec.kind == "crash":
+            restarted = []
+            for i in spec.targets:
+                child = self._child(f"agent-{i}")
+                if child is not None and child.process.poll() is not None:
+                    self.restart_agent(i)
+                    restarted.append(i)
+            self._record(r, spec, "heal", restarted, "restarted with --rejoin")
+        elif spec.kind == "pause":
+            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
+                                                           signal.SIGCONT)]
+            self._paused.difference_update(hit)
+            self._record(r, spec, "heal", hit, "SIGCONT")
+
+    def run(self) -> None:
+        """Follow the rounds; apply each fault when its start and stop rounds begin."""
+        done = 0
+        try:
+            while not self._halt.is_set() and done <= self.rounds:
+                latest = self.watcher.wait_beyond(done, 0.2)
+                for r in range(done + 1, min(latest, self.rounds + 1) + 1):
+                    for spec in self.faults:
+                        if spec.start == r:
+                            self._begin(spec, r)
+                        if spec.stop == r:
+                            self._end(spec, r)
+                    done = r
+                if latest > self.rounds:
+                    break
+        except Exception as exc:  # a driver bug must not hang the run: record it
+            self.errors.append(f"{type(exc).__name__}: {exc}")
+
+    def stop(self) -> None:
+        """Stop following rounds; resume paused agents (so they can be stopped)."""
+        self._halt.set()
+        self.join(10)
+        for i in sorted(self._paused):
+            self._signal(self._child(f"agent-{i}"), signal.SIGCONT)
+        self._paused.clear()

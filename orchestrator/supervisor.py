@@ -1,0 +1,315 @@
+"""The orchestrator's side of a run, independent of the scenario: joining, reports, the end.
+
+:func:`supervise` waits for every agent's alive token, opens round 1 by arriving at barrier 1,
+then collects REPORT messages round by round (rounds ``1 .. rounds``). A round is *closed* when
+every expected reporter's report for it arrived, or when its deadline passed (then the missing
+reporters are recorded);
+each closed round is handed to ``on_round`` in order, which is where the scenario layer runs
+the online checks. After the last round the orchestrator arrives at barrier ``rounds + 1``, which
+releases the agents, and waits for them to leave.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from cpih_net.errors import ProtocolError
+from cpih_net.net.barrier import RoundBarrier
+from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.net.faults import fetch_reports
+from cpih_net.wire.accept import Acceptor, SigningPolicy
+from cpih_net.wire.evidence import Evidence, evidence_pattern
+from cpih_net.wire.keys import report_key, report_pattern
+from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage
+from cpih_net.wire.signing import KeyRing
+
+__all__ = ["RoundRecord", "Supervision", "SupervisorPlan", "supervise"]
+
+log = logging.getLogger("cpih.orchestrator")
+
+#: how many times a lost report is asked for from the agents' caches (0.5 s apart)
+RECOVERY_ATTEMPTS = 6
+
+
+@dataclass(frozen=True)
+class SupervisorPlan:
+    """The run as the orchestrator supervises it.
+
+    Parameters
+    ----------
+    run_id : str
+        The run.
+    n_agents : int
+        Number of agent processes (all must join).
+    dim : int
+        State dimension.
+    rounds : int
+        Number of rounds.
+    reporters : frozenset of int
+        Agents whose report closes a round (the normal agents).
+    join_timeout : float
+        Seconds to wait for every agent to join.
+    round_timeout : float
+        Seconds a round may take, counted from when the previous round closed.
+    leave_timeout : float
+        Seconds to wait for the agents to leave after the last round.
+    policy : {"ed25519", "none"}
+        Signing policy.
+    """
+
+    run_id: str
+    n_agents: int
+    dim: int
+    rounds: int
+    reporters: frozenset[int]
+    join_timeout: float = 60.0
+    round_timeout: float = 30.0
+    leave_timeout: float = 30.0
+    policy: SigningPolicy = "ed25519"
+    #: a restarted orchestrator resumes at this round (the agents are already running)
+    start_round: int = 1
+    resume: bool = False
+
+
+@dataclass(frozen=True)
+class RoundRecord:
+    """One closed round: the reported states and what was missing.
+
+    Attributes
+    ----------
+    round : int
+        The round.
+    states : dict of int to tuple of float
+        Reported state after the round, per reporter.
+    heard : dict of int to tuple of int
+        Whom each reporter heard in the round.
+    missing : frozenset of int
+        Expected reporters without a report when the round closed.
+    empty : frozenset of int
+        Reporters whose rule found no admissible point (they kept their state).
+    closed_at : float
+        ``time.monotonic()`` when the round closed.
+    """
+
+    round: int
+    states: dict[int, tuple[float, ...]]
+    heard: dict[int, tuple[int, ...]]
+    missing: frozenset[int]
+    empty: frozenset[int]
+    closed_at: float
+    down: frozenset[int] = frozenset()
+    recovered: frozenset[int] = frozenset()
+
+
+@dataclass
+class Supervision:
+    """The outcome of :func:`supervise`."""
+
+    joined: bool = False
+    missing_at_join: frozenset[int] = frozenset()
+    aborted: bool = False
+    records: list[RoundRecord] = field(default_factory=list)
+    rejected: dict[str, int] = field(default_factory=dict)
+    agent_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
+    started_at: float = 0.0
+    join_seconds: float = 0.0
+    #: verified equivocation evidence: dicts with culprit, round, receiver, reported_by
+    evidence: list[dict[str, object]] = field(default_factory=list)
+    #: evidence messages that did not verify (a receiver cannot frame an honest sender)
+    bad_evidence: int = 0
+
+
+async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
+                    keyring: KeyRing | None,
+                    on_round: Callable[[RoundRecord], None] | None = None,
+                    stop: asyncio.Event | None = None) -> Supervision:
+    """Supervise one run on an open ``session`` (which the caller closes).
+
+    A round closes as soon as every expected reporter's report arrived. Under faults it also
+    closes when each reporter still awaited has either *departed* (its alive token vanished
+    while others are still visible: it crashed or froze; it keeps its last state) or *moved
+    on* (a report of a later round arrived, so this one was lost); reports still missing then
+    are fetched from the agents' report caches (:class:`cpih_net.net.faults.ReportCache`)
+    before the round is closed with them missing. Every wait is bounded by
+    ``plan.round_timeout``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The orchestrator's session.
+    plan : SupervisorPlan
+        The run.
+    keyring : KeyRing or None
+        Public keys (required for signed runs).
+    on_round : callable, optional
+        Called with each closed round, in order.
+    stop : asyncio.Event, optional
+        Set it (e.g. from a SIGTERM handler) to abort the run: the abort token is declared and
+        every agent stops at its next wait.
+    """
+    loop = asyncio.get_running_loop()
+    result = Supervision()
+    stop = stop or asyncio.Event()
+    agents = frozenset(range(plan.n_agents))
+    acceptor = Acceptor(plan.run_id, ORCHESTRATOR, Kind.REPORT, plan.dim, agents,
+                        keyring=keyring, policy=plan.policy, window=plan.rounds)
+    t0 = time.monotonic()
+    with (AsyncSubscriber(session, report_pattern(plan.run_id), loop) as sub,
+          AsyncSubscriber(session, evidence_pattern(plan.run_id), loop) as evidence,
+          RoundBarrier(session, plan.run_id, ORCHESTRATOR, loop) as barrier):
+        try:
+            return await _supervise(session, plan, keyring, on_round, stop, result, acceptor,
+                                    sub, barrier, agents, t0)
+        finally:
+            _check_evidence(evidence, keyring, result)
+
+
+def _check_evidence(sub: AsyncSubscriber, keyring: KeyRing | None, result: Supervision) -> None:
+    seen: set[tuple[int, int, int]] = set()
+    while not sub.queue.empty():
+        key, payload = sub.queue.get_nowait()
+        if keyring is None:
+            result.bad_evidence += 1
+            continue
+        try:
+            ev = Evidence.from_bytes(payload, keyring)
+        except ProtocolError:
+            result.bad_evidence += 1
+            continue
+        if (ev.culprit, ev.round, ev.receiver) not in seen:
+            seen.add((ev.culprit, ev.round, ev.receiver))
+            result.evidence.append({"culprit": ev.culprit, "round": ev.round,
+                                    "receiver": ev.receiver,
+                                    "reported_by": key.rsplit("/", 1)[-1]})
+
+
+async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRing | None,
+                     on_round: Callable[[RoundRecord], None] | None, stop: asyncio.Event,
+                     result: Supervision, acceptor: Acceptor, sub: AsyncSubscriber,
+                     barrier: RoundBarrier, agents: frozenset[int], t0: float) -> Supervision:
+    if plan.resume:
+        await barrier.wait_alive(agents, min(plan.join_timeout, 2.0))
+        if plan.start_round == 1:  # killed before round 1 opened: open it now
+            barrier.arrive(1)
+    else:
+        join = asyncio.ensure_future(barrier.wait_alive(agents, plan.join_timeout))
+        stopper = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({join, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        if not join.done() or join.result():
+            join.cancel()
+            stopper.cancel()
+            result.missing_at_join = agents if not join.done() else join.result()
+            result.aborted = True
+            log.error("agents %s did not join within %.0f s",
+                      sorted(result.missing_at_join), plan.join_timeout)
+            barrier.abort()
+            await asyncio.sleep(0.2)  # let the abort token propagate before closing
+            return result
+        stopper.cancel()
+        barrier.arrive(1)
+    result.joined = True
+    result.join_seconds = time.monotonic() - t0
+    result.started_at = time.monotonic()
+    by_round: dict[int, dict[int, ReportMessage]] = {}
+    latest: dict[int, int] = {}
+    cached: set[tuple[int, int]] = set()  # (round, sender) fetched from a report cache
+    current, opened = plan.start_round, time.monotonic()
+    if plan.resume:  # what happened while no orchestrator was listening: from the caches
+        await _recover(session, plan, keyring, current, by_round, plan.reporters, cached)
+    while current <= plan.rounds and not stop.is_set():
+        got = by_round.get(current, {})
+        timed_out = time.monotonic() - opened >= plan.round_timeout
+        visible = barrier.alive - {ORCHESTRATOR}
+        down = (plan.reporters - barrier.alive) if visible else frozenset()
+        waiting = plan.reporters - got.keys() - down
+        moved_on = {s for s in waiting if latest.get(s, 0) > current}
+        if not waiting or timed_out or waiting <= moved_on:
+            if waiting:
+                await _recover(session, plan, keyring, current, by_round, waiting, cached)
+                got = by_round.get(current, {})
+            record = RoundRecord(
+                current, {s: m.state for s, m in sorted(got.items())},
+                {s: m.heard for s, m in sorted(got.items())},
+                plan.reporters - got.keys() - down,
+                frozenset(s for s, m in got.items() if m.empty), time.monotonic(),
+                down=frozenset(down - got.keys()),
+                recovered=frozenset(s for s in got if (current, s) in cached))
+            if record.missing:
+                log.warning("round %d closed without reports from %s", current,
+                            sorted(record.missing))
+            for s, m in got.items():
+                result.agent_rejected[s] = dict(m.rejected)
+            result.records.append(record)
+            if on_round is not None:
+                on_round(record)
+            by_round.pop(current, None)
+            current, opened = current + 1, time.monotonic()
+            continue
+        getter = asyncio.ensure_future(sub.queue.get())
+        stopper = asyncio.ensure_future(stop.wait())
+        # wake up now and then: liveliness changes do not arrive on the report queue
+        left = max(0.0, min(0.25, plan.round_timeout - (time.monotonic() - opened)))
+        done, _ = await asyncio.wait({getter, stopper}, timeout=left,
+                                     return_when=asyncio.FIRST_COMPLETED)
+        stopper.cancel()
+        if getter not in done:
+            getter.cancel()
+            continue
+        key, payload = getter.result()
+        msg = acceptor.accept(key, payload, current)
+        if isinstance(msg, ReportMessage):
+            by_round.setdefault(msg.round, {})[msg.sender] = msg
+            latest[msg.sender] = max(latest.get(msg.sender, 0), msg.round)
+    result.rejected = dict(acceptor.rejected)
+    if stop.is_set():
+        result.aborted = True
+        barrier.abort()
+        await asyncio.sleep(0.2)
+        return result
+    # release the agents, then wait until they have left (so none misses the token)
+    await barrier.wait(plan.rounds + 1, agents, plan.leave_timeout)
+    deadline = time.monotonic() + plan.leave_timeout
+    while barrier.alive & agents and time.monotonic() < deadline:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.05)
+    return result
+
+
+async def _recover(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRing | None,
+                   current: int, by_round: dict[int, dict[int, ReportMessage]],
+                   wanted: frozenset[int] | set[int], cached: set[tuple[int, int]]) -> set[int]:
+    """Fetch lost reports from the agents' caches; return who was recovered for ``current``."""
+    loop = asyncio.get_running_loop()
+    found: set[int] = set()
+    for attempt in range(RECOVERY_ATTEMPTS):  # the router may be coming back: retry a little
+        if attempt:
+            await asyncio.sleep(0.5)
+        replies = await loop.run_in_executor(None, fetch_reports, session, plan.run_id, "*",
+                                             1.0)
+        # a fresh acceptor: these are second copies of messages, not duplicates or replays
+        checker = Acceptor(plan.run_id, ORCHESTRATOR, Kind.REPORT, plan.dim,
+                           frozenset(range(plan.n_agents)), keyring=keyring,
+                           policy=plan.policy, window=plan.rounds)
+        for key, payload in replies:
+            chunk = key.rsplit("/", 1)[-1]
+            if not chunk.isdigit():
+                continue
+            msg = checker.accept(report_key(plan.run_id, int(chunk)), payload, current)
+            if isinstance(msg, ReportMessage) and msg.sender not in by_round.get(msg.round, {}):
+                by_round.setdefault(msg.round, {})[msg.sender] = msg
+                cached.add((msg.round, msg.sender))
+                if msg.round == current and msg.sender in wanted:
+                    found.add(msg.sender)
+        if found >= set(wanted):
+            break
+    if found:
+        log.warning("round %d: recovered the reports of %s from their caches", current,
+                    sorted(found))
+    return found

@@ -1,0 +1,160 @@
+"""Deployment: the compose file is valid and every command it runs parses with the real CLI;
+a run across Linux network namespaces, where the router is reachable only over veth links."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import json
+import os
+import shutil
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cpih_net.cli import COMMANDS
+from cpih_net.sim.engine import simulate
+from cpih_net.sim.results import read_trajectories
+from cpih_net.sim.scenario import load_scenario
+from orchestrator.launcher import ProcessGroup, free_port, python_command
+from tests.runtime.conftest import HERE
+
+ROOT = HERE.parents[1]
+COMPOSE = ROOT / "docker-compose.yml"
+
+
+def parse_command(argv: list[str]) -> argparse.Namespace:
+    """Parse ``cpih ARGV`` exactly as the dispatcher does (argparse exits 2 on errors)."""
+    module_name, _ = COMMANDS[argv[0]]
+    parser = argparse.ArgumentParser(prog=f"cpih {argv[0]}")
+    importlib.import_module(module_name).configure(parser)
+    return parser.parse_args(argv[1:])
+
+
+def test_compose_file_is_valid_for_docker_compose() -> None:
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        pytest.skip("docker-compose is not installed (Debian: apt-get install docker-compose)")
+    done = subprocess.run([exe, "-f", str(COMPOSE), "config", "--quiet"], capture_output=True,
+                          text=True, check=False, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+
+
+def test_every_compose_command_parses_with_the_real_cli() -> None:
+    doc = yaml.safe_load(COMPOSE.read_text())
+    services = doc["services"]
+    router = services["router"]
+    assert router["image"].startswith("eclipse/zenoh:")
+    assert not router["image"].endswith(":latest")
+    config = ROOT / router["volumes"][0].split(":")[0]
+    assert config.is_file(), f"router config {config} missing"
+    parsed = {name: parse_command(svc["command"]) for name, svc in services.items()
+              if svc.get("image", "").startswith("cpih-net")}
+    agents = {name: ns for name, ns in parsed.items() if name.startswith("agent-")}
+    assert len(agents) >= 1
+    assert sorted(ns.agent for ns in agents.values()) == list(range(len(agents)))
+    assert {ns.run_id for ns in parsed.values()} == {"compose-paper"}
+    assert all(ns.connect == ["tcp/router:7447"] for name, ns in parsed.items() if name != "keys")
+    assert parsed["keys"].init_keys and not parsed["orchestrator"].init_keys
+    scenarios = {ns.scenario for ns in parsed.values()}
+    assert len(scenarios) == 1
+    scenario = ROOT / scenarios.pop()
+    if scenario.exists():  # the paper's scenario file, once examples/paper/ has it
+        assert load_scenario(scenario).agents == len(agents)
+
+
+# --------------------------------------------------------------------------- namespaces
+def _ip(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=False)
+
+
+@contextlib.contextmanager
+def namespaces(count: int) -> Iterator[list[tuple[str, str]]]:
+    """``count`` namespaces, each joined to this one by a veth pair on its own /30 subnet.
+
+    Yields ``(namespace, host_address)`` pairs and removes everything afterwards, also when the
+    test fails. Only addresses of these links are ever used.
+    """
+    if shutil.which("ip") is None:
+        pytest.skip("the ip command (iproute2) is not installed")
+    tag = f"cpt{os.getpid() % 100000}"
+    made: list[str] = []
+    spaces: list[tuple[str, str]] = []
+    try:
+        for i in range(count):
+            ns, host_if, ns_if = f"{tag}n{i}", f"{tag}h{i}", f"{tag}p{i}"
+            host_ip, ns_ip = f"10.213.{i}.1", f"10.213.{i}.2"
+            first = _ip("netns", "add", ns)
+            if first.returncode != 0:
+                if i == 0:
+                    pytest.skip(f"cannot create network namespaces here: {first.stderr.strip()}")
+                raise RuntimeError(f"ip netns add {ns}: {first.stderr.strip()}")
+            made.append(ns)
+            for step in [("link", "add", host_if, "type", "veth", "peer", "name", ns_if),
+                         ("link", "set", ns_if, "netns", ns),
+                         ("addr", "add", f"{host_ip}/30", "dev", host_if),
+                         ("link", "set", host_if, "up"),
+                         ("-n", ns, "addr", "add", f"{ns_ip}/30", "dev", ns_if),
+                         ("-n", ns, "link", "set", ns_if, "up"),
+                         ("-n", ns, "link", "set", "lo", "up")]:
+                done = _ip(*step)
+                if done.returncode != 0:
+                    if i == 0:
+                        pytest.skip(f"cannot set up veth links: {done.stderr.strip()}")
+                    raise RuntimeError(f"ip {' '.join(step)}: {done.stderr.strip()}")
+            spaces.append((ns, host_ip))
+        yield spaces
+    finally:
+        for i, ns in enumerate(made):
+            _ip("link", "del", f"{tag}h{i}")  # removes both ends of the pair
+            _ip("netns", "del", ns)
+
+
+def test_run_across_network_namespaces(tmp_path: Path) -> None:
+    n = 4
+    scenario = tmp_path / "ns.toml"
+    scenario.write_text(f"""
+name = "netns"
+seed = 2
+rounds = 4
+agents = {n}
+dim = 2
+[imprecision]
+size = 0.3
+[rule]
+name = "cpih"
+""")
+    with namespaces(n) as spaces, ProcessGroup() as group:
+        port = free_port()
+        # the router listens on loopback (for the orchestrator) and on each veth host address
+        # only: each agent reaches it solely over its own link
+        listen = ["--listen", f"tcp/127.0.0.1:{port}"]
+        for _, host_ip in spaces:
+            listen += ["--listen", f"tcp/{host_ip}:{port}"]
+        router = group.start("router", python_command("-m", "cpih_net.net.router", *listen),
+                             log_path=tmp_path / "router.log", stdout=subprocess.PIPE)
+        assert router.process.stdout is not None
+        assert router.process.stdout.readline().startswith(b"READY")
+        common = [str(scenario), "--run-id", "netns-run", "--unsigned", "--join-timeout", "60"]
+        orch = group.start("orchestrator", python_command(
+            "-m", "cpih_net.cli", "orchestrate", *common, "--connect", f"tcp/127.0.0.1:{port}",
+            "--out", str(tmp_path / "out")), log_path=tmp_path / "orchestrator.log")
+        agents = [group.start(f"agent-{i}", python_command(
+            "-m", "cpih_net.cli", "agent", "--id", str(i), *common,
+            "--connect", f"tcp/{host_ip}:{port}"), prefix=["ip", "netns", "exec", ns],
+            log_path=tmp_path / f"agent-{i}.log") for i, (ns, host_ip) in enumerate(spaces)]
+        code = orch.process.wait(180)
+        logs = {p.name: p.read_text() for p in tmp_path.glob("*.log")}
+        assert code == 2, logs  # no agreement threshold: judged "unknown", but complete
+        for child in agents:
+            assert child.process.wait(60) == 0, logs
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["runtime"]["rounds_completed"] == 4
+    assert summary["runtime"]["lost_reports"] == []
+    states, _ = read_trajectories(tmp_path / "out" / "trajectories.csv")
+    expected = simulate(load_scenario(scenario)).states
+    assert abs(states - expected).max() <= 1e-9

@@ -1,0 +1,221 @@
+"""Whole distributed runs: ``cpih run`` end to end, equivalence with ``cpih simulate``, an agent
+written from the protocol document alone, and cleanup on Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cpih_net.sim.engine import simulate
+from cpih_net.sim.results import read_trajectories
+from cpih_net.sim.scenario import load_scenario
+from orchestrator.launcher import ProcessGroup, python_command
+from tests.runtime.conftest import HERE
+
+ROOT = HERE.parents[1]
+
+
+def processes_mentioning(token: str) -> list[int]:
+    """Live processes whose command line contains ``token`` (the run id makes it unique)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ")
+                state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if token.encode() in cmd and state != "Z":
+                found.append(int(entry))
+    return found
+
+
+def write_scenario(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+SMALL = """
+name = "small"
+seed = 11
+rounds = 4
+agents = 5
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.4
+[rule]
+name = "cpih"
+[adversary]
+count = 1
+strategy = "equivocate"
+[checks]
+max_final_diameter = 100.0
+"""
+
+EQUIVOCATING = """
+name = "equivocating"
+seed = 5
+rounds = 6
+agents = 10
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.3
+[rule]
+name = "cpih"
+[adversary]
+count = 2
+strategy = "equivocate"
+"""
+
+
+def cpih_run(scenario: Path, out: Path, run_id: str, *extra: str,
+             timeout: float = 240) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run(
+            python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(out),
+                           "--run-id", run_id, *extra),
+            capture_output=True, text=True, timeout=timeout, check=False)
+    finally:
+        assert processes_mentioning(run_id) == [], "cpih run left processes behind"
+
+
+def assert_same_as_simulator(scenario: Path, out: Path, overrides: tuple[str, ...] = ()
+                             ) -> None:
+    expected = simulate(load_scenario(scenario, overrides))
+    states, byzantine = read_trajectories(out / "trajectories.csv")
+    assert byzantine == expected.byzantine
+    assert states.shape == expected.states.shape
+    np.testing.assert_allclose(states, expected.states, rtol=0, atol=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == expected.verdict
+    assert summary["safety"]["held"] == expected.safety.held
+    assert summary["agreement"]["final_diameter"] == pytest.approx(
+        expected.agreement.final_diameter, abs=1e-9)
+
+
+def test_cpih_run_small_scenario(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "small.toml", SMALL)
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "runtest-small")
+    assert done.returncode == 0, done.stderr
+    assert "verdict: pass" in done.stdout
+    assert "4/4 rounds" in done.stderr  # the progress bar
+    summary = json.loads((out / "summary.json").read_text())
+    runtime = summary["runtime"]
+    assert runtime["transport"] == "zenoh" and runtime["signing"] == "ed25519"
+    assert runtime["rounds_completed"] == 4 and runtime["lost_reports"] == []
+    assert runtime["rejected_by_orchestrator"] == {}
+    assert all(v == {} for v in runtime["rejected_by_agents"].values())
+    assert {p.name for p in (out / "logs").iterdir()} == {
+        "router.log", "orchestrator.log", *(f"agent-{i}.log" for i in range(5))}
+    assert_same_as_simulator(scenario, out)
+
+
+def test_equivalence_with_several_equivocating_adversaries(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "eq.toml", EQUIVOCATING)
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "runtest-equiv", "--seed", "9", "--quiet")
+    assert done.returncode == 2, done.stderr  # no agreement threshold: "unknown"
+    assert_same_as_simulator(scenario, out, ("seed=9",))
+
+
+def paper_scenarios() -> list[Path]:
+    return sorted((ROOT / "examples" / "paper").glob("*.toml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", paper_scenarios() or [None])
+def test_equivalence_paper_scenario(scenario: Path | None, tmp_path: Path) -> None:
+    if scenario is None:
+        pytest.skip("examples/paper/ has no scenario file yet")
+    out = tmp_path / "out"
+    rounds = min(load_scenario(scenario).rounds, 30)
+    done = cpih_run(scenario, out, "runtest-paper", "--rounds", str(rounds), "--quiet",
+                    timeout=600)
+    assert done.returncode in (0, 1, 2), done.stderr
+    assert_same_as_simulator(scenario, out, (f"rounds={rounds}",))
+
+
+def test_conformance_agent_written_from_the_protocol_document(
+        tmp_path: Path, router: str, group: ProcessGroup) -> None:
+    """Agent 2 is tests/runtime/conformance_agent.py: zenoh + msgpack, no project code."""
+    n, rounds, alpha = 4, 3, 0.5
+    x0 = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0], [4.0, 4.0]]
+    states_toml = ", ".join(f"[{a}, {b}]" for a, b in x0)
+    scenario = write_scenario(tmp_path / "c.toml", f"""
+name = "conformance"
+rounds = {rounds}
+agents = {n}
+dim = 2
+[initial]
+distribution = "explicit"
+states = [{states_toml}]
+[rule]
+name = "mean"
+alpha = {alpha}
+""")
+    text = (HERE / "conformance_agent.py").read_text()
+    assert "cpih_net" not in text.replace("no cpih_net import", "")
+    external = group.start("doc-agent", python_command(
+        str(HERE / "conformance_agent.py"), router, "runtest-conf", "2", str(n), str(rounds),
+        str(alpha), *map(str, x0[2])), log_path=tmp_path / "doc-agent.log")
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "runtest-conf", "--connect", router, "--unsigned",
+                    "--external", "2", "--quiet")
+    assert external.process.wait(60) == 0, (tmp_path / "doc-agent.log").read_text()
+    assert done.returncode == 2, done.stderr  # judged "unknown": no agreement threshold
+    summary = json.loads((out / "summary.json").read_text())
+    runtime = summary["runtime"]
+    assert runtime["rounds_completed"] == rounds and runtime["lost_reports"] == []
+    assert runtime["rejected_by_orchestrator"] == {}
+    assert all(v == {} for v in runtime["rejected_by_agents"].values())
+    assert_same_as_simulator(scenario, out)
+
+
+def test_ctrl_c_stops_every_process(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "long.toml", SMALL.replace("rounds = 4", "rounds = 100000"))
+    run_id = "runtest-ctrlc"
+    proc = subprocess.Popen(
+        python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(tmp_path / "o"),
+                       "--run-id", run_id), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+        start_new_session=True)
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # wait until rounds are running
+            if b"rounds" in line and b"/100000" in line:
+                break
+        assert len(processes_mentioning(run_id)) >= 7  # cpih run, router?, orchestrator, 5 agents
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 2
+        deadline = time.monotonic() + 10
+        while processes_mentioning(run_id) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert processes_mentioning(run_id) == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for pid in processes_mentioning(run_id):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_bad_arguments_exit_2(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "s.toml", SMALL)
+    done = subprocess.run(python_command("-m", "cpih_net.cli", "run", str(scenario), "--out",
+                                         str(tmp_path / "o"), "--connect", "nonsense"),
+                          capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 2 and "endpoint" in done.stderr
+    done = subprocess.run(python_command("-m", "cpih_net.cli", "run", str(scenario), "--out",
+                                         str(tmp_path / "o"), "--external", "1"),
+                          capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 2 and "--external needs" in done.stderr
+
