@@ -171,19 +171,31 @@ def level_values(u: FloatArray, batch: RegionBatch, t: int, self_index: int | No
     out = np.empty(u.shape[0])
     n = batch.n
     step = max(1, _CHUNK // max(n, 1))
+    # Translates of one box or ball: the order statistic of the centres, shifted once.
+    shared = (not batch.polytopes and bool(np.all(batch.half == batch.half[0]))
+              and bool(np.all(batch.radii == batch.radii[0])))
+    centres = RegionBatch(batch.centers, np.zeros_like(batch.half), np.zeros_like(batch.radii), ())
     for start in range(0, u.shape[0], step):
-        m = batch.lower(u[start:start + step])
-        if self_index is None:
-            out[start:start + step] = np.partition(m, n - t, axis=1)[:, n - t]
+        chunk = u[start:start + step]
+        m = centres.lower(chunk) if shared else batch.lower(chunk)
+        if shared:
+            shift = np.abs(chunk) @ batch.half[0] + np.linalg.norm(chunk, axis=1) * batch.radii[0]
+            out[start:start + step] = _level(m, t, self_index) - shift
             continue
-        own = m[:, self_index]
-        others = np.delete(m, self_index, axis=1)
-        if t <= n - 1:
-            level = np.partition(others, n - 1 - t, axis=1)[:, n - 1 - t]
-            out[start:start + step] = np.maximum(own, level)
-        else:
-            out[start:start + step] = own
+        out[start:start + step] = _level(m, t, self_index)
     return out
+
+
+def _level(m: FloatArray, t: int, self_index: int | None) -> FloatArray:
+    """Per row, the t-th largest entry (with self-trust: ``max(own, t-th of the others)``)."""
+    n = m.shape[1]
+    if self_index is None:
+        return np.asarray(np.partition(m, n - t, axis=1)[:, n - t])
+    own = m[:, self_index]
+    if t > n - 1:
+        return np.asarray(own)
+    others = np.delete(m, self_index, axis=1)
+    return np.maximum(own, np.partition(others, n - 1 - t, axis=1)[:, n - 1 - t])
 
 
 def axis_directions(d: int) -> FloatArray:
