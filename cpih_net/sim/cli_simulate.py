@@ -44,7 +44,16 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(("seed", args.seed))
     try:
         scenario = load_scenario(args.scenario, overrides)
-        result = simulate(scenario)
+        if scenario.inject.empty:
+            result = simulate(scenario)
+        else:  # the scenario declares faults: the fault-aware simulator applies them
+            from cpih_net.sim.faultsim import simulate_faulty
+
+            faulty = simulate_faulty(scenario)
+            result = faulty.result
+            if not args.quiet:
+                hits = ", ".join(f"{k} {v}" for k, v in sorted(faulty.counts.items()) if v)
+                print(f"faults: {len(faulty.faults)} injected ({hits or 'nothing hit'})")
         written = write_outputs(
             result,
             args.out,
