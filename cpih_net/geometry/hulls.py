@@ -149,6 +149,8 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
                   ball_tolerance: float | None) -> ConvexPolytope:
     shape = _common_shape(regions)
     approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
+    if d >= 3 and shape is None and _too_many_tuples(approx, d):
+        approx = [_bounding_box(r) for r in regions]
     batch = batch_of(approx)
     scale = _coordinate_scale(batch)
     tol = RELATIVE_TOLERANCE * scale if scale > 0 else 1e-12
@@ -178,6 +180,31 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
         sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()
         region = _verified(region, sets, t, own, tol)
     return region
+
+
+#: Beyond this many d-tuples of vertices (d >= 3), polytope and ball regions are replaced by
+#: their bounding boxes: a larger region only shrinks the safe region, so the result stays safe,
+#: and boxes go orthant by orthant in polynomial time with a small constant.
+MAX_TUPLES = 2_000_000
+
+
+def _too_many_tuples(regions: list[Region], d: int) -> bool:
+    count = 0
+    for r in regions:
+        v = r.vertices
+        count += 1 if v is None else int(v.shape[0])
+    return any(isinstance(r, Polytope) for r in regions) and math.comb(count, d) > MAX_TUPLES
+
+
+def _bounding_box(region: Region) -> Region:
+    """The smallest axis-aligned box containing ``region`` (points and boxes unchanged)."""
+    if isinstance(region, (Point, Box)):
+        return region
+    if isinstance(region, Ball):
+        return Box(region.center, region.radius)
+    verts = np.asarray(region.vertices)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    return Box(0.5 * (lo + hi), 0.5 * (hi - lo))
 
 
 def _coordinate_scale(batch: RegionBatch) -> float:

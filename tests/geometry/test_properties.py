@@ -315,3 +315,22 @@ def test_tukey_depth_matches_the_definition() -> None:
             counts.append(int(np.sum((pts - x) @ w >= 0)))
             counts.append(int(np.sum((pts - x) @ -w >= 0)))
     assert region_depth(x, [Point(p) for p in pts]) == min(counts)
+
+
+def test_3d_balls_fall_back_to_bounding_boxes_on_the_safe_side() -> None:
+    """Many ball vertices in 3D: the boxes around the balls give a region inside the true one."""
+    rng = np.random.default_rng(8)
+    phi = (1 + 5**0.5) / 2
+    ico = np.array([[0, s1, s2 * phi] for s1 in (-1, 1) for s2 in (-1, 1)], dtype=float)
+    ico = np.vstack([ico, np.roll(ico, 1, axis=1), np.roll(ico, 2, axis=1)])
+    ico /= np.linalg.norm(ico[0])  # vertices on the unit sphere: an inscribed polytope
+    for _ in range(3):
+        centres, radii = rng.uniform(0, 10, (8, 3)), rng.uniform(0.1, 0.6, 8)
+        balls: list[Region] = [Point(centres[0])]
+        balls += [Ball(c, r) for c, r in zip(centres[1:], radii[1:], strict=True)]
+        inner: list[Region] = [Point(centres[0])]
+        inner += [Polytope(c + r * ico) for c, r in zip(centres[1:], radii[1:], strict=True)]
+        ours = cpih_region(balls, self_index=0)
+        outer = cpih_region(inner, self_index=0)  # contains the true region
+        if not ours.is_empty:
+            assert np.all(outer.contains(ours.vertices, tol=1e-7))
