@@ -2,7 +2,7 @@
 
 ::
 
-    python -m orchestrator.reliability --fuzz 20000 --seed 1 --campaign DIR [DIR ...]
+    python bench/reliability.py --fuzz 20000 --seed 1 --campaign DIR [DIR ...]
 
 * **bad inputs**: ``--fuzz`` messages drawn from ``--seed`` (random bytes, truncations, byte
   flips of valid signed messages, wrong types, NaN and infinity, wrong dimensions, oversized
@@ -134,7 +134,7 @@ def survival_table(campaigns: Sequence[Path]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the figures as JSON."""
-    parser = argparse.ArgumentParser(prog="python -m orchestrator.reliability")
+    parser = argparse.ArgumentParser(prog="bench/reliability.py")
     parser.add_argument("--fuzz", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--campaign", nargs="*", default=[], type=Path)
