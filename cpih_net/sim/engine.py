@@ -25,7 +25,7 @@ True
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -183,15 +183,12 @@ def simulate(
             byz_rows = plan.byz_rows[i]
             if byz_rows:
                 assert strategy is not None
-                observed = values.copy()
-                for k in byz_rows:
-                    ctx = AdversaryContext(
-                        round=r, sender=hood[k], receiver=i, seed=seed, states=states,
-                        initial_states=x0, byzantine=bad, neighbours=hood, sizes=sizes,
-                        kind=imp.kind, observed=observed, rule=rule, alpha=alpha,
-                        initial=summary,
-                    )
-                    values[k] = _checked(strategy.value(ctx), d, scenario.adversary.strategy)
+                lies = byzantine_values(strategy, byz_rows, round_=r, receiver=i, hood=hood,
+                                        seed=seed, states=states, x0=x0, bad=bad, sizes=sizes,
+                                        kind=imp.kind, values=values, rule=rule, alpha=alpha,
+                                        initial=summary)
+                for k, lie in zip(byz_rows, lies, strict=True):
+                    values[k] = _checked(lie, d, scenario.adversary.strategy)
                     if i == normal[0]:
                         sent[r - 1, hood[k]] = values[k]
             outcome = agent_step(rule, states[i], values, plan.own_row[i], sizes=hood_sizes[i],
@@ -252,6 +249,22 @@ class _Plan:
             byz_rows[i] = [k for k, j in enumerate(hood) if j in bad]
         return cls(np.array(senders, dtype=np.int64), np.array(receivers, dtype=np.int64),
                    slices, own_row, normal_rows, byz_rows)
+
+
+def byzantine_values(strategy: Strategy, rows: Sequence[int], *, round_: int, receiver: int,
+                     hood: tuple[int, ...], seed: int, states: FloatArray, x0: FloatArray,
+                     bad: frozenset[int], sizes: FloatArray, kind: str, values: FloatArray,
+                     rule: UpdateRule, alpha: float, initial: InitialSummary) -> list[object]:
+    """What each Byzantine neighbour in ``rows`` of ``hood`` tells ``receiver`` this round.
+
+    Every strategy sees the same snapshot of the receiver's observations (``values``, with the
+    Byzantine rows still unset); the raw values are returned unchecked, for the caller's policy.
+    """
+    observed = values.copy()
+    return [strategy.value(AdversaryContext(
+        round=round_, sender=hood[k], receiver=receiver, seed=seed, states=states,
+        initial_states=x0, byzantine=bad, neighbours=hood, sizes=sizes, kind=kind,
+        observed=observed, rule=rule, alpha=alpha, initial=initial)) for k in rows]
 
 
 def _checked(value: object, d: int, name: str) -> FloatArray:

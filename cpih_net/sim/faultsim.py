@@ -27,9 +27,15 @@ from typing import Any
 
 import numpy as np
 
-from cpih_net.sim.adversaries import AdversaryContext
+from cpih_net.sim.adversaries import InitialSummary
 from cpih_net.sim.checks import RunMonitor
-from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
+from cpih_net.sim.engine import (
+    agent_sizes,
+    byzantine_values,
+    initial_states,
+    rule_for,
+    strategy_for,
+)
 from cpih_net.sim.faults import (
     FaultSpec,
     down_agents,
@@ -76,6 +82,7 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     byzantine = scenario.byzantine_ids
     bad = frozenset(byzantine)
     normal = [i for i in range(n) if i not in bad]
+    summary = InitialSummary.of(x0, bad)
     faults = resolve_schedule(scenario.inject, seed=seed, agents=n, rounds=scenario.rounds)
     network = make_network(scenario.network, n, x0, seed)
     resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
@@ -126,13 +133,12 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
                     heard[k] = False
             if byz_rows:
                 assert strategy is not None
-                observed = values.copy()
-                for k in byz_rows:
-                    ctx = AdversaryContext(
-                        round=r, sender=hood[k], receiver=i, seed=seed, states=states,
-                        initial_states=x0, byzantine=bad, neighbours=hood, sizes=sizes,
-                        kind=imp.kind, observed=observed, rule=rule, alpha=alpha)
-                    v = np.asarray(strategy.value(ctx), dtype=np.float64).reshape(-1)
+                lies = byzantine_values(strategy, byz_rows, round_=r, receiver=i, hood=hood,
+                                        seed=seed, states=states, x0=x0, bad=bad, sizes=sizes,
+                                        kind=imp.kind, values=values, rule=rule, alpha=alpha,
+                                        initial=summary)
+                for k, lie in zip(byz_rows, lies, strict=True):
+                    v = np.asarray(lie, dtype=np.float64).reshape(-1)
                     if v.shape != (d,) or not np.all(np.isfinite(v)):
                         heard[k] = False  # a garbage value is rejected by the receiver
                         v = np.zeros(d)

@@ -269,23 +269,27 @@ def test_unequal_balls_give_a_region_inside_the_true_one() -> None:
     # Sandwich: the circumscribed approximation (ours) lies inside the region computed with
     # inscribed polygons, which contains the true one.
     rng = np.random.default_rng(11)
+    compared = 0
     for _ in range(10):
         centres = rng.uniform(0, 10, (7, 2))
-        radii = rng.uniform(0.1, 1.0, 7)
-        ours = cpih_region([Ball(c, r) for c, r in zip(centres, radii, strict=True)])
+        radii = rng.uniform(0.05, 0.5, 7)
+        ours = cpih_region([Ball(c, r) for c, r in zip(centres, radii, strict=True)], level=2)
         angles = np.linspace(0, 2 * math.pi, 256, endpoint=False)
         ring = np.column_stack([np.cos(angles), np.sin(angles)])
-        outer = cpih_region([Polytope(c + r * ring) for c, r in zip(centres, radii, strict=True)])
+        outer = cpih_region([Polytope(c + r * ring) for c, r in zip(centres, radii, strict=True)],
+                            level=2)
         if ours.is_empty:
             continue
+        compared += 1
         assert np.all(outer.contains(ours.vertices, tol=1e-7))
         loose = cpih_region([Ball(c, r) for c, r in zip(centres, radii, strict=True)],
-                            ball_tolerance=1e-1)
+                            level=2, ball_tolerance=1e-1)
         if not loose.is_empty:  # a looser approximation is smaller still
             assert np.all(ours.contains(loose.vertices, tol=1e-7))
             assert loose.volume <= ours.volume + 1e-9
-        # The approximation error is small: ours is within 1e-3 * max radius of the outer.
+        # The approximation error is small: ours is within 2e-2 * max radius of the outer.
         assert outer.hausdorff_distance(ours) <= 2e-3 * radii.max() * 10
+    assert compared > 0, "every instance was empty: the test compared nothing"
 
 
 def test_equal_balls_are_exact_erosions_of_the_centres_tukey_region() -> None:
@@ -324,6 +328,7 @@ def test_3d_balls_fall_back_to_bounding_boxes_on_the_safe_side() -> None:
     ico = np.array([[0, s1, s2 * phi] for s1 in (-1, 1) for s2 in (-1, 1)], dtype=float)
     ico = np.vstack([ico, np.roll(ico, 1, axis=1), np.roll(ico, 2, axis=1)])
     ico /= np.linalg.norm(ico[0])  # vertices on the unit sphere: an inscribed polytope
+    checked = 0
     for _ in range(3):
         centres, radii = rng.uniform(0, 10, (8, 3)), rng.uniform(0.1, 0.6, 8)
         balls: list[Region] = [Point(centres[0])]
@@ -333,4 +338,6 @@ def test_3d_balls_fall_back_to_bounding_boxes_on_the_safe_side() -> None:
         ours = cpih_region(balls, self_index=0)
         outer = cpih_region(inner, self_index=0)  # contains the true region
         if not ours.is_empty:
+            checked += 1
             assert np.all(outer.contains(ours.vertices, tol=1e-7))
+    assert checked > 0, "every instance was empty: the test compared nothing"
