@@ -3,6 +3,7 @@
 Everything here is a pure function over numpy arrays (numpy and scipy only).
 """
 
+from cpih_net.geometry.boxes import cpih_region_of_boxes, cpih_regions_of_boxes
 from cpih_net.geometry.depth import region_depth
 from cpih_net.geometry.hulls import cpih_region, invariant_hull
 from cpih_net.geometry.polytope import ConvexPolytope, default_tolerance
@@ -28,6 +29,8 @@ __all__ = [
     "centerpoint_region",
     "choose_point",
     "cpih_region",
+    "cpih_region_of_boxes",
+    "cpih_regions_of_boxes",
     "deepest_point",
     "default_tolerance",
     "invariant_hull",

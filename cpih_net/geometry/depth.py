@@ -222,7 +222,8 @@ def _count_below(flat: np.ndarray, start: np.ndarray, n_valid: np.ndarray,
 
 
 def pair_kink_directions(points: FloatArray, t: int, scale: float,
-                         cone: tuple[float, float] | None = None) -> FloatArray:
+                         cone: tuple[float, float] | None = None,
+                         lowest: int | None = None) -> FloatArray:
     """Unit normals of lines through two points that can be a bend of the t-th level.
 
     For the points ``W_i`` and ``u`` normal to ``W_b - W_a``, ``u.W_a`` is the t-th
@@ -233,6 +234,9 @@ def pair_kink_directions(points: FloatArray, t: int, scale: float,
     constraint), never drop a needed one.
 
     ``cone`` restricts the normals to angles in ``[lo, hi]`` (radians, ``lo < hi``).
+    ``lowest`` (default ``t``) widens the window: lines with at most ``t - 1`` points
+    strictly above and at least ``lowest`` on or above are kept, the bends of every level
+    from ``lowest`` to ``t`` at once.
     """
     n = points.shape[0]
     if n < 2:
@@ -263,7 +267,8 @@ def pair_kink_directions(points: FloatArray, t: int, scale: float,
     on_or_above_high = (_count_below(flat, first, count, offs, th + (math.pi + eps), strict=False)
                         - _count_below(flat, first, count, offs, th - eps, strict=True)
                         + ties_at_a[:, None])
-    keep = (above_low <= t - 1) & (on_or_above_high >= t) & (th < 7.0 * math.pi)
+    keep = ((above_low <= t - 1) & (on_or_above_high >= (t if lowest is None else lowest))
+            & (th < 7.0 * math.pi))
     normal_angles = th[keep] + 0.5 * math.pi
 
     # Nearly coincident pairs: their angle is noise, keep both normals unconditionally.

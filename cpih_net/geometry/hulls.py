@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
+from cpih_net.geometry.boxes import regions_of_boxes
 from cpih_net.geometry.depth import (
     DENSE_PAIRS,
     RegionBatch,
@@ -147,6 +148,10 @@ def _resolve_self(self_index: int | None, n: int) -> int | None:
 
 def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
                   ball_tolerance: float | None) -> ConvexPolytope:
+    if d == 2:
+        point = _point_among_boxes(regions)
+        if point is not None and own in (None, point):
+            return _boxes_region(regions, point, t, own is not None)
     shape = _common_shape(regions)
     approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
     if d >= 3 and shape is None and _too_many_tuples(approx, d):
@@ -254,6 +259,27 @@ def _box_directions(batch: RegionBatch, t: int, own: int | None, tol: float, sca
         lifted[:, rest] = sub
         out.append(lifted)
     return np.vstack(out)
+
+
+def _point_among_boxes(regions: list[Region]) -> int | None:
+    """The index of the one Point when every other region is a box of one size (> 0)."""
+    points = [i for i, r in enumerate(regions) if isinstance(r, Point)]
+    if len(points) != 1 or len(regions) < 2:
+        return None
+    boxes = [r for r in regions if isinstance(r, Box)]
+    if len(boxes) != len(regions) - 1:
+        return None
+    half = boxes[0].half_widths
+    if not np.all(half > 0) or any(not np.array_equal(b.half_widths, half) for b in boxes):
+        return None
+    return points[0]
+
+
+def _boxes_region(regions: list[Region], point: int, t: int, self_trust: bool) -> ConvexPolytope:
+    centres = np.array([r.center for i, r in enumerate(regions) if i != point])
+    half = next(r for r in regions if isinstance(r, Box)).half_widths
+    return regions_of_boxes(regions[point].center[None, :], centres[None, :, :], half[None, :],
+                            t, self_trust)[0]
 
 
 def _common_shape(regions: list[Region]) -> str | None:

@@ -163,25 +163,30 @@ def _clip_polygon(poly: list[tuple[float, float]], a: FloatArray, b: float, tol:
 
 def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray,
                              tol: float) -> FloatArray:
-    """Intersect halfplanes by repeated clipping, always by the most violated one.
-
-    After each cut, every constraint the polygon already satisfies is dropped for good
-    (the polygon only shrinks), so the number of cuts is close to the number of edges.
-    """
+    """Intersect halfplanes (unit rows) within the box ``[lo, hi]``."""
     x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-    poly = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-    while A.shape[0]:
+    return clip_polygon(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]), A, b, tol)
+
+
+def clip_polygon(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
+    """Cut a convex polygon (counter-clockwise ring) by the halfplanes ``A x <= b`` (unit rows).
+
+    The polygon is clipped by the most violated halfplane again and again. After each cut,
+    every constraint the polygon already satisfies is dropped for good (the polygon only
+    shrinks), so the number of cuts is close to the number of edges. Returns the ring, with
+    zero rows when the intersection is empty.
+    """
+    poly = [(float(p[0]), float(p[1])) for p in ring]
+    while A.shape[0] and poly:
         excess = (np.array(poly) @ A.T - b).max(axis=0)
         j = int(np.argmax(excess))
         if excess[j] <= tol:
             break
         poly = _clip_polygon(poly, A[j], float(b[j]), tol)
-        if not poly:
-            return np.zeros((0, 2))
         violated = excess > tol  # a satisfied constraint stays satisfied: the polygon shrinks
         violated[j] = False
         A, b = A[violated], b[violated]
-    return np.array(poly)
+    return np.array(poly).reshape(-1, 2)
 
 
 def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:
@@ -485,6 +490,15 @@ class ConvexPolytope:
         if d == 2:
             return cls._from_convex_polygon(verts, tol)
         return cls.from_vertices(verts, tol=tol)
+
+    @classmethod
+    def polygon(cls, ring: ArrayLike, tol: float) -> ConvexPolytope:
+        """A convex polygon from its vertices in counter-clockwise order (as clipping gives).
+
+        Thin rings (a segment, a point) and rings that are not strictly convex go through
+        :meth:`from_vertices`.
+        """
+        return cls._from_convex_polygon(np.asarray(ring, dtype=np.float64).reshape(-1, 2), tol)
 
     @classmethod
     def _from_convex_polygon(cls, ring: FloatArray, tol: float) -> ConvexPolytope:

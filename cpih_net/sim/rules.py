@@ -57,6 +57,8 @@ from cpih_net.geometry import (
     safe_point,
     tukey_region,
 )
+from cpih_net.geometry.boxes import chebyshev_centres, rings_of_boxes, tolerances_of_boxes
+from cpih_net.geometry.depth import resolve_level
 
 __all__ = [
     "RULES",
@@ -158,6 +160,26 @@ class CpihRule:
             level=self.level,
         )
         return None if point is None else np.asarray(point, dtype=np.float64)
+
+    def targets_among_boxes(
+        self, own_states: FloatArray, centres: FloatArray, half_widths: FloatArray
+    ) -> list[FloatArray | None]:
+        """:meth:`target` for a batch of planar agents whose neighbours are boxes of one size.
+
+        ``own_states (B, 2)``, ``centres (B, M, 2)`` (the other neighbours' observed values),
+        ``half_widths (B, 2)`` positive. The same regions as :meth:`target` on the region
+        objects, computed together (:func:`~cpih_net.geometry.cpih_regions_of_boxes`).
+        """
+        level = resolve_level(centres.shape[1] + 1, 2, self.level)
+        tol = tolerances_of_boxes(own_states, centres, half_widths)
+        rings = rings_of_boxes(own_states, centres, half_widths, level, self.self_trust, tol,
+                               snap=True)
+        if self.safe_point == "chebyshev":
+            return chebyshev_centres(rings, tol)
+        return [None if ring.shape[0] == 0 else
+                choose_point(ConvexPolytope.polygon(ring, float(tol[b])), own_states[b],
+                             self.safe_point)
+                for b, ring in enumerate(rings)]
 
 
 class CenterpointRule:

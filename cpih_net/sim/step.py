@@ -25,9 +25,9 @@ from numpy.typing import ArrayLike, NDArray
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
 from cpih_net.sim.observe import region_around
-from cpih_net.sim.rules import UpdateRule
+from cpih_net.sim.rules import CpihRule, UpdateRule
 
-__all__ = ["StepOutcome", "agent_step", "build_regions"]
+__all__ = ["StepOutcome", "agent_step", "agent_steps", "build_regions"]
 
 FloatArray = NDArray[np.float64]
 
@@ -105,6 +105,13 @@ def agent_step(
     if not np.all(np.isfinite(vals)):
         raise InvalidInputError("received values must be finite")
     vals[self_index] = x
+    size = np.asarray(sizes, dtype=np.float64).reshape(1, -1)
+    idx = np.array([self_index], dtype=np.intp)
+    if _among_boxes(rule, vals[None, :, :], idx, size, kind):
+        target = _targets_among_boxes(rule, x[None, :], vals[None, :, :], idx, size)[0]
+        if target is None:
+            return StepOutcome(state=x, target=None)
+        return StepOutcome(state=x + alpha * (target - x), target=target)
     regions: Sequence[Region] | None = None
     if rule.uses_regions:
         regions = build_regions(vals, self_index, sizes, kind)
@@ -113,3 +120,103 @@ def agent_step(
         return StepOutcome(state=x, target=None)
     target = np.asarray(target, dtype=np.float64)
     return StepOutcome(state=x + alpha * (target - x), target=target)
+
+
+def agent_steps(
+    rule: UpdateRule,
+    own_states: ArrayLike,
+    values: ArrayLike,
+    self_index: ArrayLike,
+    *,
+    sizes: ArrayLike,
+    kind: str = "box",
+    alpha: float,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """:func:`agent_step` for a batch of agents with neighbourhoods of one size.
+
+    Each agent's new state is exactly ``agent_step(...).state`` for its row: the batch only
+    shares the work (CPIH among boxes in the plane goes through
+    :meth:`~cpih_net.sim.rules.CpihRule.targets_among_boxes` for the whole batch).
+
+    Parameters
+    ----------
+    rule : UpdateRule
+    own_states : array_like, shape (B, d)
+    values : array_like, shape (B, m, d)
+        Row ``b`` is what agent ``b`` received, as for :func:`agent_step`.
+    self_index : array_like of int, shape (B,)
+    sizes : array_like, shape (B, m)
+    kind : {"box", "ball"}
+    alpha : float
+
+    Returns
+    -------
+    states : ndarray, shape (B, d)
+        The new states.
+    empty : ndarray of bool, shape (B,)
+        Which agents found no admissible point and stayed.
+
+    Examples
+    --------
+    >>> from cpih_net.sim.rules import make_rule
+    >>> states, empty = agent_steps(make_rule("mean"), np.zeros((2, 2)), np.ones((2, 3, 2)),
+    ...                             [0, 1], sizes=np.zeros((2, 3)), alpha=0.5)
+    >>> states[0], empty
+    (array([0.33333333, 0.33333333]), array([False, False]))
+    """
+    x = np.array(own_states, dtype=np.float64)
+    vals = np.array(values, dtype=np.float64)
+    idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
+    size = np.asarray(sizes, dtype=np.float64)
+    batch = x.shape[0]
+    if vals.ndim != 3 or vals.shape[0] != batch or vals.shape[2] != x.shape[1]:
+        raise DimensionMismatchError(f"values have shape {vals.shape}, own states {x.shape}")
+    if idx.shape != (batch,) or size.shape != vals.shape[:2]:
+        raise DimensionMismatchError(
+            f"self_index {idx.shape} and sizes {size.shape} do not match values {vals.shape}")
+    if np.any(idx < 0) or np.any(idx >= vals.shape[1]):
+        raise InvalidInputError(f"self_index outside the {vals.shape[1]} values")
+    if not np.all(np.isfinite(vals)):
+        raise InvalidInputError("received values must be finite")
+    vals[np.arange(batch), idx] = x
+    if not _among_boxes(rule, vals, idx, size, kind):
+        out = np.empty_like(x)
+        empty = np.zeros(batch, dtype=bool)
+        for b in range(batch):
+            outcome = agent_step(rule, x[b], vals[b], int(idx[b]), sizes=size[b], kind=kind,
+                                 alpha=alpha)
+            out[b] = outcome.state
+            empty[b] = outcome.empty
+        return out, empty
+    targets = _targets_among_boxes(rule, x, vals, idx, size)
+    empty = np.array([t is None for t in targets], dtype=bool)
+    out = x.copy()
+    for b, target in enumerate(targets):
+        if target is not None:
+            out[b] = x[b] + alpha * (target - x[b])
+    return out, empty
+
+
+def _among_boxes(rule: UpdateRule, vals: FloatArray, idx: NDArray[np.intp], size: FloatArray,
+                 kind: str) -> bool:
+    """Whether every agent of the batch is CPIH in the plane with neighbours' boxes of one
+    positive size (its own region a point): the fast exact route."""
+    if (not isinstance(rule, CpihRule) or kind != "box" or vals.shape[0] == 0
+            or vals.shape[2] != 2 or vals.shape[1] < 2):
+        return False
+    others = _others(size, idx)
+    return bool(np.all(others > 0) and np.all(others == others[:, :1]))
+
+
+def _others(rows: FloatArray, idx: NDArray[np.intp]) -> FloatArray:
+    """Each row of ``rows (B, m, ...)`` without its entry ``idx[b]``: shape ``(B, m - 1, ...)``."""
+    batch, m = rows.shape[0], rows.shape[1]
+    keep = np.arange(m)[None, :] != idx[:, None]
+    return rows[keep].reshape(batch, m - 1, *rows.shape[2:])
+
+
+def _targets_among_boxes(rule: UpdateRule, x: FloatArray, vals: FloatArray,
+                         idx: NDArray[np.intp], size: FloatArray) -> list[FloatArray | None]:
+    assert isinstance(rule, CpihRule)
+    half = _others(size, idx)[:, 0]
+    return rule.targets_among_boxes(x, _others(vals, idx), np.column_stack([half, half]))

@@ -1,0 +1,652 @@
+"""The planar safe region of one exact point among translates of one box, from arrays.
+
+This is the shape of every CPIH step in the paper's setting: an agent knows its own state
+``x`` exactly (a :class:`~cpih_net.geometry.Point`) and sees each of its ``M`` neighbours
+inside a box of the same half-widths ``h`` around what it observed, ``c_j + [-h, h]``.
+:func:`cpih_region_of_boxes` computes the same region as the general route of
+:func:`~cpih_net.geometry.cpih_region` (which hands such inputs over to this module), exactly,
+from plain arrays, for a whole batch of agents at once, with far fewer candidate directions.
+
+Why the candidate set is complete. Inside an open quadrant of directions with signs ``s``,
+box ``j`` has the single lowest vertex ``c_j - s*h`` and the point has ``x``, so
+``g_t(u) = t-th largest of u.(lowest vertices)`` bends only where two lowest vertices tie at
+the t-th place. Two boxes tie along the normal of ``c_j - c_k`` (the shift ``s*h`` is common
+to both); the point and box ``j`` along the normal of ``x - c_j + s*h``; at the quadrant
+borders (the axes) the lowest vertices change. So the axes, the normals of the lines through
+``x`` and a box corner (kept in the quadrant where that corner is the lowest), and the normals
+of the lines through two centres that can sit at the t-th place are all the bends there are.
+
+A box pair ties at the t-th place among all ``M + 1`` values only if, among the centres
+alone, at most ``t - 1`` lie strictly above its line and at least ``t - 1`` on or above
+(the point adds at most one); with self-trust the others' own t-th level is what bends. For
+many neighbours one angular sweep over the centres applies that window
+(:func:`~cpih_net.geometry.depth.pair_kink_directions`); for a few, every pair is kept.
+
+For many neighbours the region is first cut by the cheap directions alone (the axes, the
+point's lines and a fan of fixed directions): every direction gives a valid constraint, so
+when that intersection is already empty the safe region is empty, exactly, and the sweep is
+skipped. Empty safe regions are common: plain CPIH has one in most steps once the agents have
+gathered.
+
+For a few neighbours (up to 24) every pair's normals and every line through the point and a
+box corner are candidates; a candidate whose generating pair does not sit at the level there is
+not a bend and is dropped before clipping. Two opposite candidates whose constraints leave no
+room between them certify an empty region at once, with no clipping. For the update rule (and
+only there, ``snap=True``), a region that contains the own state and whose constraints tight
+there surround it (no angular gap of ``pi - 0.01``) lies within ``SNAP`` tolerances of it and
+is taken as that point: the agent stays, as it would up to ``1e-6`` of the coordinates' scale.
+
+The halfplanes are intersected by clipping every agent's polygon at once (always by its most
+violated halfplane), and every value is computed elementwise, so an agent's region does not
+depend on which other agents share its batch: one agent alone (a distributed agent process)
+and the same agent in a simulator's batch get the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import DimensionMismatchError, InvalidInputError
+from cpih_net.geometry.depth import DENSE_PAIRS, pair_kink_directions, resolve_level
+from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope
+from cpih_net.geometry.regions import as_finite_points, as_finite_vector
+
+__all__ = ["cpih_region_of_boxes", "cpih_regions_of_boxes"]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Fixed directions of the cheap first cut for many neighbours (a fan: emptiness shows early).
+FAN = 256
+
+_QUADRANTS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+_AXES = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+def cpih_region_of_boxes(own: ArrayLike, centres: ArrayLike, half_widths: ArrayLike | float, *,
+                         level: int | None = None, self_trust: bool = False) -> ConvexPolytope:
+    """The CPIH safe region of an exact point and boxes of common half-widths, in the plane.
+
+    Parameters
+    ----------
+    own : array_like, shape (2,)
+        The agent's exact state (a point region).
+    centres : array_like, shape (M, 2)
+        The centres of the neighbours' boxes (what the agent observed).
+    half_widths : float or array_like, shape (2,)
+        The boxes' common half-widths, all positive.
+    level : int, optional
+        Depth level ``t`` among the ``M + 1`` regions; default ``ceil((M + 1) / 3)``.
+    self_trust : bool
+        Only the subsets that contain the point (see :func:`~cpih_net.geometry.cpih_region`).
+
+    Returns
+    -------
+    ConvexPolytope
+        The same region as :func:`~cpih_net.geometry.cpih_region` on the region objects.
+
+    Examples
+    --------
+    >>> from cpih_net.geometry import Point, Polytope, cpih_region
+    >>> centres = [[4, 0], [5, 3], [2, 5], [-1, 3], [2, 2]]
+    >>> fast = cpih_region_of_boxes([0, 0], centres, 0.5, self_trust=True)
+    >>> square = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]
+    >>> general = cpih_region([Point([0, 0])] + [Polytope(c + np.array(square)) for c in centres],
+    ...                       self_index=0)
+    >>> fast.hausdorff_distance(general) < 1e-12
+    True
+    """
+    x = as_finite_vector(own, "own")
+    c = np.asarray(centres, dtype=np.float64)
+    c = c.reshape(0, 2) if c.size == 0 else as_finite_points(c, "centres")
+    if x.size != 2 or c.ndim != 2 or c.shape[1] != 2:
+        raise DimensionMismatchError(f"expected planar inputs, got own {x.shape} and centres "
+                                     f"{c.shape}")
+    h = _half_widths(half_widths, 1)
+    t = resolve_level(c.shape[0] + 1, 2, level)
+    return cpih_regions_of_boxes(x[None, :], c[None, :, :], h, level=t, self_trust=self_trust)[0]
+
+
+def cpih_regions_of_boxes(own: ArrayLike, centres: ArrayLike, half_widths: ArrayLike | float, *,
+                          level: int | None = None, self_trust: bool = False
+                          ) -> list[ConvexPolytope]:
+    """:func:`cpih_region_of_boxes` for a batch of agents with ``M`` neighbours each.
+
+    Parameters
+    ----------
+    own : array_like, shape (B, 2)
+    centres : array_like, shape (B, M, 2)
+    half_widths : float or array_like, shape (2,) or (B, 2)
+        Per agent, its neighbours' common half-widths.
+    level, self_trust
+        As for :func:`cpih_region_of_boxes` (one level for the batch).
+
+    Returns
+    -------
+    list of ConvexPolytope
+        Agent ``b``'s region, the same bits as alone.
+
+    Examples
+    --------
+    Two of the paper's six agents, each seeing the other five in squares of half-width 0.5:
+
+    >>> own = np.array([[2.0, 2.0], [4.0, 0.0]])
+    >>> centres = np.array([[[4, 0], [5, 3], [2, 5], [-1, 3], [0, 0]],
+    ...                     [[0, 0], [5, 3], [2, 5], [-1, 3], [2, 2]]], dtype=float)
+    >>> [(r.dim, bool(r.contains([2.0, 2.0]))) for r in cpih_regions_of_boxes(own, centres, 0.5)]
+    [(2, True), (2, True)]
+    """
+    x = np.asarray(own, dtype=np.float64)
+    c = np.asarray(centres, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 2 or c.ndim != 3 or c.shape[0] != x.shape[0] or c.shape[2] != 2:
+        raise DimensionMismatchError(f"expected own (B, 2) and centres (B, M, 2), got {x.shape} "
+                                     f"and {c.shape}")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(c))):
+        raise InvalidInputError("own states and centres must be finite")
+    h = _half_widths(half_widths, x.shape[0])
+    t = resolve_level(c.shape[1] + 1, 2, level)
+    return regions_of_boxes(x, c, h, t, self_trust)
+
+
+def _half_widths(value: ArrayLike | float, batch: int) -> FloatArray:
+    h = np.asarray(value, dtype=np.float64)
+    if h.ndim == 0:
+        h = np.full((batch, 2), float(h))
+    elif h.shape == (2,):
+        h = np.broadcast_to(h, (batch, 2)).copy()
+    elif h.shape != (batch, 2):
+        raise DimensionMismatchError(f"half_widths must be a number, (2,) or ({batch}, 2), "
+                                     f"got shape {h.shape}")
+    if not (np.all(np.isfinite(h)) and np.all(h > 0)):
+        raise InvalidInputError(f"half_widths must be positive and finite, got {value!r}")
+    return h
+
+
+# ---------------------------------------------------------------------------------------------
+# the batch pipeline on validated arrays
+
+
+def regions_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool
+                     ) -> list[ConvexPolytope]:
+    """The safe regions of a batch on validated arrays: ``x (B, 2)``, ``c (B, M, 2)``,
+    ``h (B, 2)`` positive, ``1 <= t <= M + 1`` (the simulator's hot path)."""
+    tol = tolerances_of_boxes(x, c, h)
+    rings = rings_of_boxes(x, c, h, t, self_trust, tol)
+    return [ConvexPolytope.polygon(ring, float(tol[b])) if ring.shape[0]
+            else ConvexPolytope.empty(2, float(tol[b])) for b, ring in enumerate(rings)]
+
+
+def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                   tol: FloatArray | None = None, snap: bool = False) -> list[FloatArray]:
+    """Each agent's safe region as a counter-clockwise ring of vertices (zero rows if empty).
+
+    With ``snap``, a region that contains the agent's own state and provably lies within
+    ``SNAP`` tolerances of it is returned as that one point without being clipped (the
+    simulator's rule: moving by less than that is below the model's resolution, and the
+    point is safe). Without it the region is exact.
+    """
+    if tol is None:
+        tol = tolerances_of_boxes(x, c, h)
+    if c.shape[1] > DENSE_PAIRS:
+        return _rings_of_many_boxes(x, c, h, t, self_trust, tol)
+    batch, m = c.shape[0], c.shape[1]
+    ax, ay = _axes_of(batch)
+    if not m:
+        return _clip_from_axes(ax, ay, level_of_boxes(ax, ay, x, c, h, t, self_trust), tol)
+    corner_x, corner_y = _corner_lines(x, c, h)
+    pair_x, pair_y = _all_pair_normals(c)
+    ux = np.concatenate([ax, corner_x, pair_x], axis=1)
+    uy = np.concatenate([ay, corner_y, pair_y], axis=1)
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    first = np.concatenate([_pairs_of(m)[0]] * 2)
+    # the value each candidate's generating pair shares there: a bend only at the level
+    ties = np.concatenate([
+        np.full((batch, 4), np.nan),
+        corner_x * x[:, 0, None] + corner_y * x[:, 1, None],
+        pair_x * c[:, first, 0] + pair_y * c[:, first, 1]
+        - (np.abs(pair_x) * h[:, 0, None] + np.abs(pair_y) * h[:, 1, None])], axis=1)
+    # certified empty: two opposite constraints leave no room between them
+    pairs = pair_x.shape[1] // 2
+    opposite = g[:, 4 + corner_x.shape[1]:]
+    empty = np.any(opposite[:, :pairs] + opposite[:, pairs:] < -4 * tol[:, None], axis=1)
+    empty |= (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+    settled = _settled_at_own(ux, uy, g, x, tol) & ~empty if snap else np.zeros(batch, bool)
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    for b in np.nonzero(settled)[0]:
+        rings[b] = x[b:b + 1].copy()
+    rest = np.nonzero(~empty & ~settled)[0]
+    if rest.size == batch:
+        return _clip_from_axes(ux, uy, g, tol, ties)
+    if rest.size:
+        for b, ring in zip(rest, _clip_from_axes(ux[rest], uy[rest], g[rest], tol[rest],
+                                                 ties[rest]), strict=True):
+            rings[b] = ring
+    return rings
+
+
+#: With ``snap``, how many tolerances a region may reach beyond the own state it contains
+#: and still be taken as that point (see :func:`_settled_at_own`).
+SNAP = 800
+
+
+def _settled_at_own(ux: FloatArray, uy: FloatArray, g: FloatArray, x: FloatArray,
+                    tol: FloatArray) -> BoolArray:
+    """Agents whose own state satisfies every constraint and whose constraints tight there
+    (within ``4 tol``) leave no angular gap of ``pi - 0.01`` or more.
+
+    Then every direction ``w`` is within ``(pi - 0.01) / 2`` of a tight normal ``u``, so
+    ``u.w >= sin(0.005) > 1 / 201``, and a point ``x + r w`` of the region has
+    ``r <= 201 * 4 tol < SNAP * tol``.
+    """
+    reach = ux * x[:, 0, None] + uy * x[:, 1, None] - g
+    slack = 4 * tol[:, None]
+    inside = (reach <= slack).all(axis=1)
+    tight = np.abs(reach) <= slack
+    angle = np.where(tight, np.arctan2(uy, ux), 10.0)  # past every angle: sorts last
+    angle.sort(axis=1)
+    count = tight.sum(axis=1)
+    steps = angle[:, 1:] - angle[:, :-1]
+    steps[_SLOTS[None, :steps.shape[1]] >= (count - 1)[:, None]] = 0.0
+    wrap = angle[:, 0] + 2.0 * math.pi - angle[np.arange(x.shape[0]), np.maximum(count - 1, 0)]
+    widest = np.maximum(steps.max(axis=1, initial=0.0), wrap)
+    return np.asarray(inside & (count >= 3) & (widest < math.pi - 0.01))
+
+
+def _rings_of_many_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                         tol: FloatArray) -> list[FloatArray]:
+    """Many neighbours: the axes, then the cheap directions, then the sweep, each only for the
+    agents whose region is not empty yet."""
+    batch = x.shape[0]
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    ax, ay = _axes_of(batch)
+    g = level_of_boxes(ax, ay, x, c, h, t, self_trust)
+    alive = np.nonzero((g[:, 2] + g[:, 0] >= -4 * tol) & (g[:, 3] + g[:, 1] >= -4 * tol))[0]
+    if alive.size == 0:
+        return rings
+    x, c, h, tol = x[alive], c[alive], h[alive], tol[alive]
+    corner_x, corner_y = _point_corner_directions(x, c, h, compact=True)
+    fan_x, fan_y = _fan_of(FAN, alive.size)
+    ux = np.concatenate([_axes_of(alive.size)[0], corner_x, fan_x], axis=1)
+    uy = np.concatenate([_axes_of(alive.size)[1], corner_y, fan_y], axis=1)
+    cheap = _clip_from_axes(ux, uy, level_of_boxes(ux, uy, x, c, h, t, self_trust), tol)
+    scale = _scales(x, c, h)
+    lowest = max(t if self_trust else t - 1, 0)
+    for k, ring in enumerate(cheap):
+        if ring.shape[0] == 0:
+            continue
+        kinks = pair_kink_directions(c[k], t, float(scale[k]), lowest=lowest)
+        if kinks.shape[0]:
+            kx, ky = kinks[None, :, 0], kinks[None, :, 1]
+            values = level_of_boxes(kx, ky, x[k:k + 1], c[k:k + 1], h[k:k + 1], t, self_trust)
+            ring = clip_rings(ring[None], np.array([ring.shape[0]]), kx, ky, values,
+                              tol[k:k + 1])[0]
+        rings[int(alive[k])] = ring
+    return rings
+
+
+def _clip_from_axes(ux: FloatArray, uy: FloatArray, g: FloatArray, tol: FloatArray,
+                    ties: FloatArray | None = None) -> list[FloatArray]:
+    """Clip the bounding box that the four axes (``u[:, :4]``) give by the other directions.
+
+    ``g`` is the level on ``u``. ``ties``, when given, holds per direction the value its two
+    generating vertices share there (NaN: keep the direction whatever it is). A direction
+    whose tie is not at the level is not a bend of ``g``: between two bends ``g`` is linear,
+    so its constraint follows from theirs and is left out (loosely: rounding only keeps extra
+    ones).
+    """
+    active = None
+    if ties is not None:
+        gap = np.abs(ties[:, 4:] - g[:, 4:])
+        active = ~(gap > 1e3 * tol[:, None])  # NaN ties stay
+    lo_x, lo_y, hi_x, hi_y = -g[:, 2], -g[:, 3], g[:, 0], g[:, 1]
+    bounded = (lo_x <= hi_x + 4 * tol) & (lo_y <= hi_y + 4 * tol)
+    hi_x, hi_y = np.maximum(hi_x, lo_x), np.maximum(hi_y, lo_y)
+    start = np.stack([np.column_stack([lo_x, lo_y]), np.column_stack([hi_x, lo_y]),
+                      np.column_stack([hi_x, hi_y]), np.column_stack([lo_x, hi_y])], axis=1)
+    return clip_rings(start, np.where(bounded, 4, 0), ux[:, 4:], uy[:, 4:], g[:, 4:], tol,
+                      active)
+
+
+def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray, h: FloatArray,
+                   t: int, self_trust: bool) -> FloatArray:
+    """``g_t(u)`` for every agent's directions ``u = (ux, uy)``, each ``(B, K)``.
+
+    ``m_j(u) = u.c_j - |u|.h`` for the boxes and ``u.x`` for the point, elementwise.
+    """
+    batch, k, m = ux.shape[0], ux.shape[1], c.shape[1]
+    shift = np.abs(ux) * h[:, 0, None] + np.abs(uy) * h[:, 1, None]  # (B, K)
+    point = ux * x[:, 0, None] + uy * x[:, 1, None]
+    every = np.empty((batch, k, m + 1))
+    boxes = every[:, :, 1:]
+    np.multiply(ux[:, :, None], c[:, None, :, 0], out=boxes)
+    boxes += uy[:, :, None] * c[:, None, :, 1]
+    boxes -= shift[:, :, None]  # (B, K, M)
+    if self_trust:
+        if t > m:
+            return point
+        others = np.partition(boxes, m - t, axis=2)[:, :, m - t]
+        return np.asarray(np.maximum(point, others))
+    every[:, :, 0] = point
+    return np.asarray(np.partition(every, m + 1 - t, axis=2)[:, :, m + 1 - t])
+
+
+def _scales(x: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
+    """The largest coordinate magnitude any region of each agent reaches."""
+    scale = np.abs(x).max(axis=1)
+    if c.shape[1]:
+        scale = np.maximum(scale, (np.abs(c).max(axis=1) + h).max(axis=1))
+    return np.asarray(scale)
+
+
+def tolerances_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
+    """Each agent's absolute tolerance: ``1e-9`` times the largest coordinate it meets."""
+    scale = _scales(x, c, h)
+    return np.asarray(np.where(scale > 0, RELATIVE_TOLERANCE * scale, 1e-12))
+
+
+Directions = tuple[FloatArray, FloatArray]
+
+
+@lru_cache(maxsize=64)
+def _axes_of(batch: int) -> Directions:
+    ux = np.broadcast_to(_AXES[:, 0], (batch, 4))
+    uy = np.broadcast_to(_AXES[:, 1], (batch, 4))
+    return ux, uy
+
+
+def _point_corner_directions(x: FloatArray, c: FloatArray, h: FloatArray, compact: bool
+                             ) -> Directions:
+    """Unit normals of the lines through ``x`` and a box corner, each in its own quadrant.
+
+    In the quadrant of signs ``s`` box ``j``'s lowest vertex is ``c_j - s*h``; of the two
+    normals of the line through it and ``x`` only one lying in that (closed) quadrant can be a
+    bend there. The others are replaced by the axis ``(1, 0)`` (a duplicate constraint, never a
+    new one) or, with ``compact``, moved to the end of the row and the row cut to the longest
+    count of kept ones.
+    """
+    batch = x.shape[0]
+    dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
+    dy = (c[:, None, :, 1] - _QUADRANTS[None, :, 1, None] * h[:, 1, None, None]) - x[:, 1, None, None]
+    length = np.hypot(dx, dy)  # (B, 4, M)
+    sx, sy = _QUADRANTS[None, :, 0, None], _QUADRANTS[None, :, 1, None]
+    slack = 1e-12 * length
+    # the normal (-dy, dx) or its negative (dy, -dx), whichever lies in the quadrant
+    plus = (-dy * sx >= -slack) & (dx * sy >= -slack)
+    minus = (dy * sx >= -slack) & (-dx * sy >= -slack)
+    good = length > 0
+    safe = np.where(good, length, 1.0)
+    nx, ny = -dy / safe, dx / safe
+    ux = np.concatenate([np.where(plus & good, nx, 1.0), np.where(minus & good, -nx, 1.0)],
+                        axis=1).reshape(batch, -1)
+    uy = np.concatenate([np.where(plus & good, ny, 0.0), np.where(minus & good, -ny, 0.0)],
+                        axis=1).reshape(batch, -1)
+    if not compact:
+        return ux, uy
+    keep = np.concatenate([plus & good, minus & good], axis=1).reshape(batch, -1)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :max(int(keep.sum(axis=1).max()), 1)]
+    rows = np.arange(batch)[:, None]
+    return ux[rows, order], uy[rows, order]
+
+
+def _corner_lines(x: FloatArray, c: FloatArray, h: FloatArray) -> Directions:
+    """Both unit normals of the line through ``x`` and every corner of every box.
+
+    A superset of :func:`_point_corner_directions` for few neighbours, where the tie test
+    (a bend only where the generating pair sits at the level) does the filtering instead.
+    A corner on top of ``x`` gives the axis ``(1, 0)``, a duplicate constraint.
+    """
+    batch = x.shape[0]
+    dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
+    dy = (c[:, None, :, 1] - _QUADRANTS[None, :, 1, None] * h[:, 1, None, None]) - x[:, 1, None, None]
+    length = np.hypot(dx, dy).reshape(batch, -1)
+    zero = length == 0
+    length[zero] = 1.0
+    nx, ny = -dy.reshape(batch, -1) / length, dx.reshape(batch, -1) / length
+    nx[zero], ny[zero] = 1.0, 0.0
+    return (np.concatenate([nx, np.where(zero, 1.0, -nx)], axis=1),
+            np.concatenate([ny, -ny], axis=1))
+
+
+@lru_cache(maxsize=64)
+def _pairs_of(m: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    return np.triu_indices(m, 1)
+
+
+def _all_pair_normals(c: FloatArray) -> Directions:
+    """Both unit normals of the line through every pair of centres (a coincident pair gives
+    the axis ``(1, 0)``, a duplicate constraint)."""
+    i, j = _pairs_of(c.shape[1])
+    dx = c[:, j, 0] - c[:, i, 0]
+    dy = c[:, j, 1] - c[:, i, 1]
+    length = np.hypot(dx, dy)
+    zero = length == 0
+    length[zero] = 1.0
+    nx, ny = -dy / length, dx / length
+    nx[zero], ny[zero] = 1.0, 0.0
+    ux = np.concatenate([nx, np.where(zero, 1.0, -nx)], axis=1)
+    uy = np.concatenate([ny, -ny], axis=1)
+    return ux, uy
+
+
+@lru_cache(maxsize=16)
+def _fan_of(count: int, batch: int) -> Directions:
+    angles = (np.arange(count) + 0.5) * (2.0 * math.pi / count)
+    return (np.broadcast_to(np.cos(angles), (batch, count)),
+            np.broadcast_to(np.sin(angles), (batch, count)))
+
+
+# ---------------------------------------------------------------------------------------------
+# clipping many polygons at once
+
+
+def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], ux: FloatArray,
+               uy: FloatArray, g: FloatArray, tol: FloatArray,
+               active: BoolArray | None = None) -> list[FloatArray]:
+    """Cut every agent's convex polygon by its halfplanes ``u.p <= g`` (unit ``u = (ux, uy)``).
+
+    ``rings (B, V, 2)`` holds counter-clockwise polygons of ``counts[b]`` vertices (0: empty).
+    Each agent is clipped by its most violated halfplane again and again; after each cut the
+    halfplanes its polygon satisfies are dropped for good (the polygon only shrinks). A vertex
+    within ``tol`` of a line counts as inside and stays where it is, so polygons that collapse
+    to a segment or a point survive rounding. Consecutive vertices closer than ``tol`` (per
+    coordinate) are merged at the end. ``active`` (default all) masks halfplanes out.
+    """
+    n = np.asarray(counts, dtype=np.intp).copy()
+    if g.shape[1] == 0 or rings.shape[1] == 0:
+        return _merged_rings(rings[:, :, 0], rings[:, :, 1], n, tol)
+    rows = np.arange(rings.shape[0])
+    px, py = _pad_with_first(np.ascontiguousarray(rings[:, :, 0]),
+                             np.ascontiguousarray(rings[:, :, 1]), n)
+    active = np.ones(g.shape, dtype=bool) if active is None else active.copy()
+    active[n == 0] = False
+    if active.sum() < 0.7 * active.size:
+        keep = np.nonzero(active.any(axis=0))[0]
+        ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    tol_col = tol[:, None]
+    while active.shape[1]:
+        # the padding repeats vertex 0, so the largest reach over all slots is the polygon's
+        reach = px[:, :, None] * ux[:, None, :]
+        reach += py[:, :, None] * uy[:, None, :]
+        excess = reach.max(axis=1)
+        excess -= g
+        excess[~active] = -np.inf
+        j = excess.argmax(axis=1)
+        worst = excess[rows, j]
+        cut = worst > tol
+        if not cut.any():
+            break
+        active &= excess > tol_col
+        active[rows, j] = False
+        b = g[rows, j]
+        b[~cut] = 1e300  # agents that are done are "cut" by a halfplane that keeps everything
+        px, py, n = _clip_once(px, py, n, ux[rows, j], uy[rows, j], b, tol_col)
+        active[n == 0] = False
+        alive = active.any(axis=0)
+        if alive.sum() < 0.7 * alive.size:  # drop the columns no agent needs any more
+            if not alive.any():
+                break
+            keep = np.nonzero(alive)[0]
+            ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    return _merged_rings(px, py, n, tol)
+
+
+#: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).
+_SLOTS = np.arange(1 << 16)
+
+
+def _pad_with_first(px: FloatArray, py: FloatArray, n: NDArray[np.intp]
+                    ) -> tuple[FloatArray, FloatArray]:
+    """Fill every ring's unused slots with its first vertex (the largest reach is unchanged)."""
+    unused = _SLOTS[None, :px.shape[1]] >= n[:, None]
+    return np.where(unused, px[:, :1], px), np.where(unused, py[:, :1], py)
+
+
+def _clip_once(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ax: FloatArray,
+               ay: FloatArray, b: FloatArray, tol_col: FloatArray
+               ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+    """One Sutherland-Hodgman step: every agent's ring cut by its own halfplane.
+
+    Vertex ``i`` emits itself if inside and the crossing point on edge ``(i, i + 1)`` if that
+    edge crosses the line: two slots per vertex, compacted by one stable sort; the slots past
+    a ring's end repeat its first vertex.
+    """
+    batch, cap = px.shape
+    rows = np.arange(batch)[:, None]
+    valid = _SLOTS[None, :cap] < n[:, None]
+    nxt = _SLOTS[None, 1:cap + 1] % np.maximum(n, 1)[:, None]
+    s0 = px * ax[:, None]
+    s0 += py * ay[:, None]
+    s0 -= b[:, None]
+    in0 = s0 <= tol_col
+    cross = (in0 != in0[rows, nxt]) & valid
+    w = np.divide(s0, s0 - s0[rows, nxt], out=np.zeros_like(s0), where=cross)
+    np.maximum(w, 0.0, out=w)
+    np.minimum(w, 1.0, out=w)
+    emit = np.empty((batch, 2 * cap), dtype=bool)
+    emit[:, 0::2] = in0 & valid
+    emit[:, 1::2] = cross
+    total = emit.sum(axis=1)
+    width = max(int(total.max()), 1)
+    order = np.argsort(~emit, axis=1, kind="stable")[:, :width]
+    order = np.where(_SLOTS[None, :width] < total[:, None], order, order[:, :1])
+    both = np.empty((batch, 2 * cap))
+    both[:, 0::2] = px
+    both[:, 1::2] = px + w * (px[rows, nxt] - px)
+    qx = both[rows, order]
+    both[:, 0::2] = py
+    both[:, 1::2] = py + w * (py[rows, nxt] - py)
+    qy = both[rows, order]
+    return qx, qy, total
+
+
+def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: FloatArray
+                  ) -> list[FloatArray]:
+    """Each ring with vertices within ``tol`` (per coordinate) of their successor dropped;
+    a ring whose vertices all merge keeps its first."""
+    cap = px.shape[1]
+    if cap == 0:
+        return [np.zeros((0, 2)) for _ in range(px.shape[0])]
+    slots = _SLOTS[None, :cap]
+    nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
+    rows = np.arange(px.shape[0])[:, None]
+    tol_col = tol[:, None]
+    apart = (np.abs(px - px[rows, nxt]) > tol_col) | (np.abs(py - py[rows, nxt]) > tol_col)
+    apart &= slots < n[:, None]
+    none = ~apart.any(axis=1) & (n > 0)
+    apart[none, 0] = True  # all merged: keep the first
+    both = np.empty((px.shape[0], cap, 2))
+    both[:, :, 0], both[:, :, 1] = px, py
+    return [both[b][apart[b]] for b in range(px.shape[0])]
+
+
+# ---------------------------------------------------------------------------------------------
+# Chebyshev centres of many polygons
+
+
+def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArray | None]:
+    """The centre of the largest disc inside each ring, ``None`` for an empty one.
+
+    The same point as ``ConvexPolytope.polygon(ring, tol).chebyshev_center()`` up to rounding:
+    well-formed polygons (edges longer than ``tol``, thicker than ``4 tol``, no two edges in
+    line) are solved together, by trying every triple of edges as the tight ones in each
+    polygon's own centred frame; anything thinner goes through :class:`ConvexPolytope`.
+
+    Examples
+    --------
+    >>> square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    >>> chebyshev_centres([square, np.zeros((0, 2))], np.array([1e-9, 1e-9]))
+    [array([1., 1.]), None]
+    """
+    out: list[FloatArray | None] = [None] * len(rings)
+    sizes = np.array([r.shape[0] for r in rings], dtype=np.intp)
+    batch = np.nonzero(sizes >= 3)[0]
+    for b in np.nonzero((sizes > 0) & (sizes < 3))[0]:  # a point, or a segment's midpoint
+        out[b] = rings[b][0].copy() if sizes[b] == 1 else rings[b].mean(axis=0)
+    if batch.size == 0:
+        return out
+    cap = int(sizes[batch].max())
+    n = sizes[batch]
+    slots = _SLOTS[None, :cap]
+    valid = slots < n[:, None]
+    # pad every ring by repeating its first vertex: padded edges repeat the last real edge's
+    # start, so they are dropped below by the validity mask
+    R = np.stack([np.vstack([rings[b], np.repeat(rings[b][:1], cap - rings[b].shape[0], axis=0)])
+                  for b in batch])
+    rows = np.arange(batch.size)[:, None]
+    nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
+    origin = np.array([rings[b].mean(axis=0) for b in batch])  # per ring: the same bits alone
+    ex = R[rows, nxt, 0] - R[:, :, 0]
+    ey = R[rows, nxt, 1] - R[:, :, 1]
+    length = np.hypot(ex, ey)
+    length = np.where(valid, length, 1.0)
+    ax, ay = ey / length, -ex / length  # outward normals of a counter-clockwise ring
+    offset = ax * R[:, :, 0] + ay * R[:, :, 1]
+    local = offset - (ax * origin[:, 0, None] + ay * origin[:, 1, None])
+    tol_b = tol[batch]
+    depth = offset[:, :, None] - (ax[:, :, None] * R[:, None, :, 0] + ay[:, :, None] * R[:, None, :, 1])
+    pair = valid[:, :, None] & valid[:, None, :]
+    prev = np.where(slots > 0, slots - 1, n[:, None] - 1)
+    turn = ax[rows, prev] * ax + ay[rows, prev] * ay
+    good = (np.all((length > tol_b[:, None]) | ~valid, axis=1)
+            & np.all(np.where(pair, depth, np.inf) >= -4 * tol_b[:, None, None], axis=(1, 2))
+            & (np.where(valid, np.where(pair, depth, -np.inf).max(axis=2), np.inf).min(axis=1)
+               > 4 * tol_b)
+            & np.all((turn < 1.0 - 1e-15) | ~valid, axis=1))
+    i, j, k = _triples_of(cap)
+    live = valid[:, i] & valid[:, j] & valid[:, k]
+    # Cramer's rule for [a 1] (p, r) = b over the three edges of every triple
+    a1x, a1y, b1 = ax[:, i], ay[:, i], local[:, i]
+    a2x, a2y, b2 = ax[:, j], ay[:, j], local[:, j]
+    a3x, a3y, b3 = ax[:, k], ay[:, k], local[:, k]
+    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
+    live &= np.abs(det) > 1e-12
+    safe = np.where(live, det, 1.0)
+    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
+    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
+    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
+    slack = (local[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
+             - r[:, :, None])
+    bound = 1e-9 * np.maximum(1.0, np.where(valid, np.abs(local), 0.0).max(axis=1))
+    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
+    best = np.where(feasible, r, -np.inf).argmax(axis=1)
+    found = feasible[np.arange(batch.size), best]
+    pick = np.arange(batch.size)
+    centre_x = origin[:, 0] + px[pick, best]
+    centre_y = origin[:, 1] + py[pick, best]
+    for q, b in enumerate(batch):
+        if good[q] and found[q]:
+            out[b] = np.array([centre_x[q], centre_y[q]])
+        else:
+            out[b] = ConvexPolytope.polygon(rings[b], float(tol[b])).chebyshev_center()
+    return out
+
+
+@lru_cache(maxsize=32)
+def _triples_of(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    idx = np.array([(a, b, c) for a in range(k) for b in range(a + 1, k) for c in range(b + 1, k)],
+                   dtype=np.intp).reshape(-1, 3)
+    return idx[:, 0], idx[:, 1], idx[:, 2]
