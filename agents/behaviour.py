@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -27,7 +27,7 @@ from cpih_net.sim.adversaries import AdversaryContext, Strategy
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
 from cpih_net.sim.faults import guarded_step
 from cpih_net.sim.network import Network, make_network
-from cpih_net.sim.observe import observe
+from cpih_net.sim.observe import observe, observe_many
 from cpih_net.sim.rules import UpdateRule, step_size
 from cpih_net.sim.scenario import Scenario
 from cpih_net.wire.accept import Acceptor
@@ -37,6 +37,9 @@ __all__ = ["ByzantineBehaviour", "NormalBehaviour", "RunSetup"]
 
 FloatArray = NDArray[np.float64]
 Vector = tuple[float, ...]
+
+#: from this many receivers on, a normal agent draws its observations in one vectorised call
+MANY_FROM = 12
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +93,23 @@ class RunSetup:
     def alpha(self, round_: int) -> float:
         return step_size(self.scenario.rule.alpha, self.scenario.rule.schedule, round_)
 
+    def observe_all(self, round_: int, sender: int, receivers: Sequence[int],
+                    state: FloatArray) -> FloatArray:
+        """:meth:`observe` for several receivers: row ``k`` is what ``receivers[k]`` sees.
+
+        Bit for bit the same as one :meth:`observe` per receiver
+        (:func:`cpih_net.sim.observe.observe_many`), in one vectorised draw.
+        """
+        imp = self.scenario.imprecision
+        size = float(self.sizes[sender])
+        m = len(receivers)
+        x = np.asarray(state, dtype=np.float64)
+        if size == 0 or m == 0:  # exact: observe returns the state itself
+            return np.repeat(x[None, :], m, axis=0)
+        return observe_many(imp.model, self.scenario.seed, round_, [sender] * m, list(receivers),
+                            np.repeat(x[None, :], m, axis=0), kind=imp.kind, sizes=[size] * m,
+                            anchor=self.anchor, sigma=imp.sigma)
+
     def observe(self, round_: int, sender: int, receiver: int, state: FloatArray) -> FloatArray:
         """What ``receiver`` sees of normal ``sender``'s true ``state`` (the engine's call)."""
         imp = self.scenario.imprecision
@@ -101,6 +121,10 @@ class RunSetup:
 class NormalBehaviour:
     """A normal agent: observed values out, the scenario's rule in."""
 
+    #: what it shows in round r + 1 depends only on its state after round r (see
+    #: :class:`agents.runtime.Behaviour`): the runtime seals those messages early
+    outgoing_ahead = True
+
     def __init__(self, setup: RunSetup, agent: int) -> None:
         self.setup = setup
         self.agent = agent
@@ -111,6 +135,19 @@ class NormalBehaviour:
 
     def outgoing(self, round_: int, receiver: int) -> Vector:
         return tuple(self.setup.observe(round_, self.agent, receiver, self.state).tolist())
+
+    def outgoing_many(self, round_: int, receivers: Sequence[int]) -> dict[int, Vector]:
+        """:meth:`outgoing` for several receivers at once, exactly.
+
+        From :data:`MANY_FROM` receivers on in one vectorised draw
+        (:meth:`RunSetup.observe_all`): it has a fixed cost of a few hundred microseconds and
+        then costs a few per receiver, against about 70 per receiver one by one (measured on
+        the 2-core test machine).
+        """
+        if len(receivers) < MANY_FROM:
+            return {k: self.outgoing(round_, k) for k in receivers}
+        rows = self.setup.observe_all(round_, self.agent, receivers, self.state)
+        return {k: tuple(row) for k, row in zip(receivers, rows.tolist(), strict=True)}
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update:
         """One :func:`agent_step` over the neighbours heard (silent ones are left out)."""

@@ -87,6 +87,11 @@ class FaultAwareBehaviour:
         self.faults = tuple(faults)
         self.checkpoint = checkpoint
 
+    @property
+    def outgoing_ahead(self) -> bool:
+        """As the inner behaviour (slowness delays sending, not what is sent)."""
+        return bool(getattr(self.inner, "outgoing_ahead", False))
+
     async def prepare(self, round_: int) -> None:
         """Sleep if this agent is ``slow`` in ``round_``, then the inner ``prepare``."""
         delay = slow_delay(self.faults, round_, self.agent)
@@ -97,6 +102,14 @@ class FaultAwareBehaviour:
     def outgoing(self, round_: int, receiver: int) -> Sequence[float] | None:
         """The inner behaviour's value (link faults act on the publisher, not here)."""
         return self.inner.outgoing(round_, receiver)
+
+    def outgoing_many(self, round_: int,
+                      receivers: Sequence[int]) -> Mapping[int, Sequence[float] | None]:
+        """The inner behaviour's values for several receivers (its ``outgoing_many`` if any)."""
+        many = getattr(self.inner, "outgoing_many", None)
+        if many is not None:
+            return dict(many(round_, receivers))
+        return {k: self.inner.outgoing(round_, k) for k in receivers}
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
         """The inner update, then the checkpoint of the new state (before it is reported)."""

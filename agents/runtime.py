@@ -3,9 +3,11 @@
 Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of agent ``i``
 (``docs/protocol.md``, section *Rounds*):
 
-1. arrive at barrier ``r`` and wait for every agent (and, in round 1, the orchestrator), at
-   most ``barrier_timeout`` seconds; then ``behaviour.prepare(r)`` (a Byzantine agent waits
-   there for the reports it needs);
+1. wait at barrier ``r`` for the orchestrator's barrier token of round ``r`` (it declares it
+   once round ``r - 1`` is closed: the rounds are led by the orchestrator), at most
+   ``barrier_timeout`` seconds (``join_timeout`` in round 1, where the agent also declares its
+   own token); then ``behaviour.prepare(r)`` (a Byzantine agent waits there for the reports it
+   needs);
 2. publish one STATE message per out-neighbour ``k``, on ``cpih/<run>/state/<i>/<k>``, holding
    ``behaviour.outgoing(r, k)``;
 3. collect the in-neighbours' STATE messages of round ``r`` until all have arrived or
@@ -13,6 +15,11 @@ Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of age
    in round ``r``;
 4. ``behaviour.update(r, received)`` gives the new state, which goes to the orchestrator in a
    REPORT message on ``cpih/<run>/report/<i>``.
+
+A behaviour whose ``outgoing_ahead`` attribute is true (a normal agent: what it shows in round
+``r + 1`` depends only on its state after round ``r``) has its round ``r + 1`` messages encoded
+and signed right after its round ``r`` report, while the orchestrator is still closing the
+round, so that opening round ``r + 1`` costs it only the puts.
 
 After the last round the agent arrives at barrier ``rounds + 1``, which the orchestrator joins once
 it has every report, and then leaves. Every wait has a deadline, so an agent never blocks
@@ -34,7 +41,7 @@ import zenoh
 from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.wire.accept import Acceptor, SigningPolicy
-from cpih_net.wire.keys import report_key, state_inbox, state_key
+from cpih_net.wire.keys import leader_barrier_pattern, report_key, state_inbox, state_key
 from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage, StateMessage
 from cpih_net.wire.signing import KeyRing, Signer, seal
 
@@ -54,7 +61,13 @@ class Update:
 
 
 class Behaviour(Protocol):
-    """What an agent computes; the runtime only moves values around."""
+    """What an agent computes; the runtime only moves values around.
+
+    An optional attribute ``outgoing_ahead`` (default false) declares that
+    ``outgoing(r + 1, k)`` may be called as soon as ``update(r, ...)`` returned, before
+    ``prepare(r + 1)``; an optional method ``outgoing_many(r, receivers)`` returns the values
+    for several receivers at once (a mapping; equal to one ``outgoing`` call each).
+    """
 
     async def prepare(self, round_: int) -> None:
         """Called after barrier ``round_`` passed, before any value of the round is sent."""
@@ -80,7 +93,7 @@ class AgentPlan:
     agent : int
         This agent's id.
     n_agents : int
-        Number of agents (ids ``0 .. n_agents - 1``); all of them take part in the barrier.
+        Number of agents (ids ``0 .. n_agents - 1``).
     dim : int
         State dimension.
     rounds : int
@@ -139,19 +152,16 @@ async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, ro
     got = pending.pop(round_, {})
     wanted = set(plan.senders) if plan.wait_for_senders else set()
     deadline = time.monotonic() + plan.round_timeout
+    queue = sub.queue
     while True:
-        if wanted <= got.keys():
-            if sub.queue.empty():
-                break
-            key, payload = sub.queue.get_nowait()  # drain: never let the queue grow
+        if not queue.empty():  # what is already here first (drain: never let it grow)
+            key, payload = queue.get_nowait()
+        elif wanted <= got.keys():
+            break
         else:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
-            try:
-                key, payload = await asyncio.wait_for(sub.queue.get(), remaining)
-            except TimeoutError:
-                break
+            if not await sub.wait_nonempty(deadline - time.monotonic()):
+                break  # the deadline passed
+            continue
         msg = acceptor.accept(key, payload, round_)
         if msg is None:
             continue
@@ -159,6 +169,20 @@ async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, ro
         target = got if msg.round == round_ else pending.setdefault(msg.round, {})
         target[msg.sender] = msg.value
     return got
+
+
+def _seal_round(behaviour: Behaviour, plan: AgentPlan, r: int, receivers: Sequence[int],
+                signer: Signer | None) -> dict[int, bytes]:
+    """The sealed STATE envelopes of round ``r``, per receiver (none for ``None`` values)."""
+    out: dict[int, bytes] = {}
+    many = getattr(behaviour, "outgoing_many", None)  # optional: all receivers at once
+    values = many(r, receivers) if many is not None else \
+        {k: behaviour.outgoing(r, k) for k in receivers}
+    for k in receivers:
+        value = values.get(k)
+        if value is not None:
+            out[k] = seal(StateMessage(plan.run_id, r, plan.agent, k, tuple(value)), signer)
+    return out
 
 
 def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, acceptor: Acceptor,
@@ -203,7 +227,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                         keyring=keyring, policy=plan.policy, window=1,
                         on_evidence=plan.evidence_sink)
     stats.rejected = acceptor.rejected
-    everyone = frozenset(range(plan.n_agents))
+    leader = frozenset({ORCHESTRATOR})
     publishers = {k: session.declare_publisher(
         state_key(plan.run_id, plan.agent, k),
         congestion_control=zenoh.CongestionControl.BLOCK) for k in plan.receivers}
@@ -214,19 +238,24 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
         reporter = wrap(ORCHESTRATOR, reporter)
     pending: dict[int, dict[int, Vector]] = {}
     skip_to = max(plan.first_round, plan.resume_round)
+    ahead = bool(getattr(behaviour, "outgoing_ahead", False))
+    sealed: tuple[int, dict[int, bytes]] | None = None  # next round's envelopes, made early
     try:
         with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop) as sub,
-              RoundBarrier(session, plan.run_id, plan.agent, loop) as barrier):
+              RoundBarrier(session, plan.run_id, plan.agent, loop,
+                           watch=leader_barrier_pattern(plan.run_id)) as barrier):
             for r in range(plan.resume_round, plan.rounds + 1):
                 if r < skip_to:  # missed (crashed, frozen): heard nobody, so did not move
                     _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
                     continue
                 start = time.monotonic()
-                if r == 1:
-                    outcome = await barrier.wait(1, everyone | {ORCHESTRATOR}, plan.join_timeout,
-                                                 excuse_departed=False)
-                else:
-                    outcome = await barrier.wait(r, everyone, plan.barrier_timeout)
+                # the orchestrator opens round r once round r-1 is closed; if it is gone, wait
+                # for its successor, bounded by the deadline. An agent's own token only matters
+                # at the first and the last barrier (joining, leaving): in between it would be
+                # n declarations per round that nobody waits for
+                outcome = await barrier.wait(
+                    r, leader, plan.join_timeout if r == 1 else plan.barrier_timeout,
+                    excuse_departed=False, declare=r == 1)
                 if outcome.aborted:
                     stats.aborted = True
                     log.warning("round %d: the orchestrator aborted the run", r)
@@ -236,11 +265,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     log.warning("round %d: barrier deadline passed, missing %s", r,
                                 sorted(outcome.missing))
                 await behaviour.prepare(r)
+                envelopes = sealed[1] if sealed is not None and sealed[0] == r else \
+                    _seal_round(behaviour, plan, r, tuple(publishers), signer)
+                sealed = None
                 for k, pub in publishers.items():
-                    value = behaviour.outgoing(r, k)
-                    if value is not None:
-                        msg = StateMessage(plan.run_id, r, plan.agent, k, tuple(value))
-                        pub.put(seal(msg, signer))
+                    if k in envelopes:
+                        pub.put(envelopes[k])
                 received = await _collect(sub, acceptor, plan, r, pending)
                 acceptor.forget_before(r)
                 if plan.wait_for_senders:
@@ -251,12 +281,14 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 stats.round_seconds.append(time.monotonic() - start)
                 if barrier.latest_round() > r + 1:  # the others went on without us (paused)
                     skip_to = barrier.latest_round() + 1
+                elif ahead and r < plan.rounds:  # while the orchestrator closes round r
+                    sealed = (r + 1, _seal_round(behaviour, plan, r + 1, tuple(publishers),
+                                                 signer))
             if not stats.aborted:
-                final = await barrier.wait(plan.rounds + 1, everyone | {ORCHESTRATOR},
-                                           plan.final_timeout)
-                if ORCHESTRATOR in final.departed:  # crashed: wait for its successor
-                    final = await barrier.wait(plan.rounds + 1, {ORCHESTRATOR},
-                                               plan.final_timeout, excuse_departed=False)
+                # released once the orchestrator holds every report; if it crashed, its
+                # successor releases us
+                final = await barrier.wait(plan.rounds + 1, leader, plan.final_timeout,
+                                           excuse_departed=False)
                 if not final.complete and not final.aborted:
                     log.warning("final barrier: deadline passed, missing %s",
                                 sorted(final.missing))

@@ -53,6 +53,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from itertools import combinations, product
 from pathlib import Path
 from typing import Any
@@ -63,7 +64,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-from cpih_net import Box, ConvexPolytope, cpih_region
+from cpih_net import Box, ConvexPolytope, Point, Polytope, cpih_region
 
 FloatArray = np.ndarray
 
@@ -448,6 +449,41 @@ def source_state() -> str:
     return f"commit {head}" + (" + uncommitted changes in cpih_net/geometry/" if dirty else "")
 
 
+def point_among_boxes_table(ns: list[int], seed: int, budget: float) -> str:
+    """The paper's CPIH step: one exact point among N - 1 squares of half-width 0.5.
+
+    ``general`` is the general 2D route (the squares given as polytopes, which the fast route
+    never takes); ``fast`` is :func:`cpih_region` on Point and Box objects (it hands them to
+    the batched route); ``batch/agent`` is one whole round of N agents through
+    :func:`cpih_net.geometry.boxes.rings_of_boxes`, per agent. Hausdorff distance of fast
+    against general.
+    """
+    from cpih_net.geometry.boxes import rings_of_boxes
+
+    out = []
+    for n in ns:
+        rng = np.random.default_rng(seed + n)
+        states = rng.uniform(0.0, 40.0, (n, 2))
+        own, centres = states[0], states[1:] + rng.uniform(-0.5, 0.5, (n - 1, 2))
+        corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+        general_regions = [Point(own)] + [Polytope(c + corners) for c in centres]
+        fast_regions = [Point(own)] + [Box(c, 0.5) for c in centres]
+        t_general, general = median_time(partial(cpih_region, general_regions), budget)
+        t_fast, fast = median_time(partial(cpih_region, fast_regions), budget)
+        x = states.copy()
+        c = np.stack([np.delete(states, i, axis=0) + rng.uniform(-0.5, 0.5, (n - 1, 2))
+                      for i in range(n)])
+        h = np.full((n, 2), 0.5)
+        t = -(-n // 3)
+        t_batch, _ = median_time(partial(rings_of_boxes, x, c, h, t, False), budget)
+        haus = "-" if general.is_empty or fast.is_empty else f"{fast.hausdorff_distance(general):.1e}"
+        both = "both empty" if general.is_empty and fast.is_empty else haus
+        out.append([str(n), _fmt_time(t_general), _fmt_time(t_fast), _fmt_time(t_batch / n),
+                    _fmt_ratio(t_general / t_fast), _fmt_ratio(t_general * n / t_batch), both])
+    return _table(["N", "general", "fast", "batch/agent", "fast ratio", "batch ratio",
+                   "hausdorff"], out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a reduced set in a few seconds")
@@ -487,6 +523,11 @@ def main(argv: list[str] | None = None) -> int:
     table, correct = correctness_table(ns, seeds, args.seed)
     print("\nCorrectness, 2D: ours against full enumeration (Hausdorff distance)\n")
     print(table)
+
+    print("\nOne exact point among N - 1 squares (the paper's CPIH step): the fast route against "
+          "the general one\n")
+    print(point_among_boxes_table([6, 25, 100] if args.quick else [6, 12, 25, 50, 100],
+                                  args.seed, budget))
 
     haus_ok = all(r.hausdorff is None or r.hausdorff <= HAUSDORFF_TOL for r in rows)
     timing_ok = all(target_of(r)[1] is not False for r in rows)

@@ -9,9 +9,13 @@ through one Python router, signed messages) two runs are made back to back:
 
 Printed per run: round latency median and p95 (time between consecutive rounds closing at the
 orchestrator), STATE+REPORT messages per second, mean and max resident memory per agent (sampled
-mid-run), time from launch to the end of round 1, and lost reports. Usage::
+mid-run), time from launch (router, orchestrator and agents) to the end of round 1, and lost
+messages: reports the orchestrator never got plus STATE messages a normal agent did not hear
+within the round (from the reports' ``heard`` lists). Agents are forked from the zygote
+(:mod:`orchestrator.zygote`), as ``cpih run`` does; ``CPIH_ZYGOTE=0`` starts them with
+``subprocess``. Usage::
 
-    python bench/runtime.py [--sizes 6 20 50] [--rounds 50]
+    python bench/runtime.py [--sizes 6 20 50] [--rounds 100]
 """
 
 from __future__ import annotations
@@ -64,7 +68,8 @@ def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
     launched = time.monotonic()
     first_round = None
     rss: list[float] = []
-    with ProcessGroup() as group:
+    with ProcessGroup(label=run_id) as group:
+        group.warm_up()  # the zygote starts importing now, alongside the router and the orchestrator
         _, endpoint = start_router(group)
         common = [str(scenario), "--run-id", run_id, "--keys", str(keys), "--connect", endpoint,
                   "--round-timeout", "30", "--join-timeout", "120"]
@@ -73,7 +78,7 @@ def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
             stdout=subprocess.PIPE, log_path=work / f"orch-{mode}-{n}.log")
         agents = [group.start(f"agent-{i}", python_command(
             "-m", "cpih_net.cli", "agent", "--id", str(i), *common),
-            log_path=work / f"agent-{mode}-{n}-{i}.log") for i in range(n)]
+            log_path=work / f"agent-{mode}-{n}-{i}.log", preloaded=True) for i in range(n)]
         assert orch.process.stdout is not None
         for raw in orch.process.stdout:
             event = json.loads(raw)
@@ -92,14 +97,17 @@ def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
         "msgs_per_s": messages / median,
         "rss_mean_mb": statistics.mean(rss) if rss else float("nan"),
         "rss_max_mb": max(rss) if rss else float("nan"),
-        "first_round_s": first_round, "lost_reports": len(runtime["lost_reports"]),
+        "first_round_s": first_round,
+        # lost: reports the orchestrator never got, plus STATE messages a normal agent did not
+        # hear in time (from the reports' ``heard`` lists)
+        "lost": len(runtime["lost_reports"]) + int(runtime.get("unheard_states", 0)),
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[6, 20, 50])
-    parser.add_argument("--rounds", type=int, default=50)
+    parser.add_argument("--rounds", type=int, default=100)
     parser.add_argument("--modes", nargs="+", default=["floor", "cpih"])
     args = parser.parse_args()
     rows = []
@@ -117,7 +125,7 @@ def main() -> None:
         ratio = r["median_ms"] / floor[r["n"]] if r["n"] in floor else float("nan")  # type: ignore[operator]
         print(f"| {r['n']} | {r['mode']} | {r['rounds']} | {r['median_ms']:.1f} | "
               f"{r['p95_ms']:.1f} | {r['msgs_per_s']:.0f} | {r['rss_mean_mb']:.0f} "
-              f"({r['rss_max_mb']:.0f}) | {r['first_round_s']:.2f} | {r['lost_reports']} | "
+              f"({r['rss_max_mb']:.0f}) | {r['first_round_s']:.2f} | {r['lost']} | "
               f"{ratio:.2f} |")
 
 

@@ -102,6 +102,9 @@ async def _main(args: argparse.Namespace) -> int:
     lost: list[tuple[int, int]] = []
     down_rounds: list[tuple[int, int]] = []
     recovered: list[tuple[int, int]] = []
+    # STATE messages a normal agent expected and did not get in time (lost or late), per round
+    expected = {i: frozenset(j for j in network.neighbours[i] if j != i) for i in normal}
+    unheard = [0]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start_round, resumed_from = 1, None
@@ -129,7 +132,7 @@ async def _main(args: argparse.Namespace) -> int:
             recovered.extend((r, i) for i in rec.get("recovered", []))
             monitor.record(r, states[normal], len(rec.get("empty", [])))
         start_round = resumed_from = past.last_round + 1
-    journal = JsonlWriter(out / "history.jsonl")
+    journal = JsonlWriter(out / "history.jsonl", background_sync=True)
     if resumed_from is None:
         journal.append({"type": "run", "run_id": run_id, "agents": n, "dim": d,
                         "rounds": rounds, "normal": normal, "x0": x0.tolist()})
@@ -140,6 +143,8 @@ async def _main(args: argparse.Namespace) -> int:
         r = record.round
         for i, state in record.states.items():
             states[i] = state
+        for i, heard in record.heard.items():
+            unheard[0] += len(expected.get(i, frozenset()) - set(heard))
         lost.extend((r, i) for i in sorted(record.missing))  # those keep their last state
         down_rounds.extend((r, i) for i in sorted(record.down))
         recovered.extend((r, i) for i in sorted(record.recovered))
@@ -193,6 +198,7 @@ async def _main(args: argparse.Namespace) -> int:
         "missing_at_join": sorted(result.missing_at_join),
         "rounds_completed": completed,
         "lost_reports": [list(x) for x in lost],
+        "unheard_states": unheard[0],
         "down_agent_rounds": [list(x) for x in down_rounds],
         "recovered_reports": [list(x) for x in recovered],
         "resumed_at_round": resumed_from,

@@ -164,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     timed_out = threading.Event()
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     started = time.monotonic()
-    group = ProcessGroup()
+    group = ProcessGroup(label=run_id)  # preloaded agents show the run id
     try:
         common = [str(Path(args.scenario)), "--run-id", run_id,
                   "--round-timeout", str(args.round_timeout),
@@ -178,6 +178,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             generate_keys(keys, [*range(scenario.agents), ORCHESTRATOR])
             common += ["--keys", str(keys)]
+        if set(range(scenario.agents)) - set(args.external):
+            group.warm_up()  # the zygote starts importing now, alongside the router and the orchestrator
         if args.connect:
             endpoint = args.connect
         else:
@@ -197,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
             return group.start(f"agent-{i}",
                                python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
                                               *common, *extra, *(["--rejoin"] if rejoin else [])),
-                               log_path=logs / f"agent-{i}.log")
+                               log_path=logs / f"agent-{i}.log", preloaded=True)
 
         def restart_router() -> Child:
             host, _, port = endpoint.split("/", 1)[1].rpartition(":")

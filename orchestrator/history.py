@@ -5,7 +5,11 @@ results directory, and the harness appends one ``fault`` record per fault action
 ``faults.jsonl`` (two files, so the two processes never write to the same one). Each record is
 one line, written with a single ``write`` and followed by ``fsync``, so after a crash the file
 holds every record that was completely written, and at worst a truncated last line, which
-:func:`read_history` skips and reports.
+:func:`read_history` skips and reports. The orchestrator's writer fsyncs on a background
+thread (``background_sync=True``): the ``write`` itself is done before :meth:`JsonlWriter.append`
+returns, so a crashed *process* loses nothing, and the fsync that protects against a crashed
+*machine* follows within milliseconds without stalling the round loop (an fsync took up to 4 ms
+on the shared test machine).
 
 Record types
 ------------
@@ -23,8 +27,10 @@ Record types
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,9 +46,12 @@ class JsonlWriter:
     ----------
     path : path-like
         Created if missing; never truncated.
+    background_sync : bool
+        Fsync on a background thread (coalescing records written meanwhile) instead of
+        before :meth:`append` returns; :meth:`close` waits for the last fsync.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, background_sync: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -52,16 +61,43 @@ class JsonlWriter:
                 fh.seek(-1, os.SEEK_END)
                 if fh.read(1) != b"\n":
                     os.write(self._fd, b"\n")
+        self._dirty = threading.Event()
+        self._closing = False
+        self._syncer: threading.Thread | None = None
+        if background_sync:
+            self._syncer = threading.Thread(target=self._sync_loop, name="jsonl-fsync",
+                                            daemon=True)
+            self._syncer.start()
+
+    def _sync_loop(self) -> None:
+        while True:
+            self._dirty.wait()
+            self._dirty.clear()
+            fd = self._fd
+            if fd >= 0:
+                with contextlib.suppress(OSError):  # closed meanwhile: close() synced it
+                    os.fsync(fd)
+            if self._closing:
+                return
 
     def append(self, record: dict[str, Any]) -> None:
-        """Write one record and fsync it."""
+        """Write one record and fsync it (or have it fsynced, with ``background_sync``)."""
         line = json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n"
         os.write(self._fd, line.encode("utf-8"))
-        os.fsync(self._fd)
+        if self._syncer is None:
+            os.fsync(self._fd)
+        else:
+            self._dirty.set()
 
     def close(self) -> None:
-        """Close the file (idempotent)."""
+        """Fsync and close the file (idempotent)."""
+        if self._syncer is not None:
+            self._closing = True
+            self._dirty.set()
+            self._syncer.join()
+            self._syncer = None
         if self._fd >= 0:
+            os.fsync(self._fd)
             os.close(self._fd)
             self._fd = -1
 

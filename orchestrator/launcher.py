@@ -1,10 +1,14 @@
 """Starting and always stopping the processes of a run.
 
-Every child is started with ``subprocess`` (never ``fork``: a forked child of a process that
-opened a Zenoh session hangs in ``zenoh.open``) in a new session, so it leads its own process
-group, and :meth:`ProcessGroup.stop` can signal the child *and everything it started*: SIGTERM
-first, SIGKILL after a grace period. Use a :class:`ProcessGroup` as a context manager and
-nothing outlives it, whether the run ends normally, fails, or is interrupted with Ctrl-C.
+Every child is started in a new session, so it leads its own process group, and
+:meth:`ProcessGroup.stop` can signal the child *and everything it started*: SIGTERM first,
+SIGKILL after a grace period. Children are started with ``subprocess`` (never a plain ``fork``
+of the launcher: a forked child of a process that opened a Zenoh session hangs in
+``zenoh.open``), or, with ``preloaded=True``, forked from the group's *zygote*, a process that
+has already imported the project (:mod:`orchestrator.zygote`: the same command, without the
+0.65 CPU-s of imports per process). The zygote is started on first use and stopped last.
+Use a :class:`ProcessGroup` as a context manager and nothing outlives it, whether the run ends
+normally, fails, or is interrupted with Ctrl-C.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
+
+from orchestrator.zygote import ForkedProcess, Zygote, zygote_command, zygote_enabled
 
 __all__ = ["Child", "ProcessGroup", "free_port", "python_command", "start_router"]
 
@@ -42,7 +48,7 @@ class Child:
     """One started process."""
 
     name: str
-    process: subprocess.Popen[bytes]
+    process: subprocess.Popen[bytes] | ForkedProcess
     log_path: Path | None
 
     @property
@@ -57,21 +63,55 @@ class ProcessGroup:
     ----------
     grace : float
         Seconds between SIGTERM and SIGKILL in :meth:`stop`.
+    label : str
+        Put in the zygote's command line, hence in every preloaded child's (use the run id, so
+        the run's processes can be found by it).
     """
 
-    def __init__(self, grace: float = 3.0) -> None:
+    def __init__(self, grace: float = 3.0, *, label: str = "") -> None:
         self.grace = grace
+        self.label = label
         self.children: list[Child] = []
         self._lock = threading.Lock()
+        self._zygote: Zygote | None = None
+        self._zygote_lock = threading.Lock()
+
+    def warm_up(self) -> None:
+        """Start the zygote now (if preloaded children are forked), so it imports meanwhile."""
+        if zygote_enabled():
+            self.zygote()
+
+    def zygote(self) -> Zygote:
+        """The group's zygote, started on first use (a child of the group, stopped last)."""
+        with self._zygote_lock:
+            if self._zygote is None:
+                process = subprocess.Popen(
+                    zygote_command(self.label),
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                    start_new_session=True)
+                self._zygote = Zygote(process)
+            return self._zygote
 
     def start(self, name: str, argv: Sequence[str], *, log_path: Path | None = None,
               stdout: int | IO[bytes] | None = None, env: Mapping[str, str] | None = None,
               cwd: str | os.PathLike[str] | None = None,
-              prefix: Sequence[str] = ()) -> Child:
+              prefix: Sequence[str] = (), preloaded: bool = False) -> Child:
         """Start ``prefix + argv`` in a new process group; stderr goes to ``log_path``.
 
-        ``prefix`` wraps the command, e.g. ``["ip", "netns", "exec", "ns1"]``.
+        ``prefix`` wraps the command, e.g. ``["ip", "netns", "exec", "ns1"]``. With
+        ``preloaded``, a ``python -m MODULE ...`` command (:func:`python_command`) without
+        prefix, environment or stdout is forked from the pre-loaded fork server instead
+        (unless ``CPIH_FORKSERVER=0``).
         """
+        if (preloaded and not prefix and env is None and stdout is None and len(argv) >= 3
+                and argv[0] == sys.executable and argv[1] == "-m" and zygote_enabled()):
+            if log_path is not None:
+                log_path.parent.mkdir(parents=True, exist_ok=True)
+            forked = self.zygote().start(argv[2], argv[3:], log_path=log_path, cwd=cwd)
+            child = Child(name, forked, log_path)
+            with self._lock:
+                self.children.append(child)
+            return child
         err: int | IO[bytes] = subprocess.DEVNULL
         if log_path is not None:
             log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -108,6 +148,16 @@ class ProcessGroup:
             _signal_group(child.process, signal.SIGKILL)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 child.process.wait(5.0)
+        with self._zygote_lock:  # last: it reports its children's exit codes until here
+            zygote, self._zygote, self._zygote_child = self._zygote, None, None
+        if zygote is not None:
+            _signal_group(zygote.process, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                zygote.process.wait(5.0)
+            for pipe in (zygote.process.stdin, zygote.process.stdout):
+                with contextlib.suppress(OSError):
+                    if pipe is not None:
+                        pipe.close()
 
     def __enter__(self) -> ProcessGroup:
         return self
@@ -116,7 +166,7 @@ class ProcessGroup:
         self.stop()
 
 
-def _signal_group(process: subprocess.Popen[bytes], sig: signal.Signals) -> None:
+def _signal_group(process: subprocess.Popen[bytes] | ForkedProcess, sig: signal.Signals) -> None:
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(process.pid, sig)  # start_new_session: pgid == pid
 

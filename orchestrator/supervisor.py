@@ -3,10 +3,11 @@
 :func:`supervise` waits for every agent's alive token, opens round 1 by arriving at barrier 1,
 then collects REPORT messages round by round (rounds ``1 .. rounds``). A round is *closed* when
 every expected reporter's report for it arrived, or when its deadline passed (then the missing
-reporters are recorded);
-each closed round is handed to ``on_round`` in order, which is where the scenario layer runs
-the online checks. After the last round the orchestrator arrives at barrier ``rounds + 1``, which
-releases the agents, and waits for them to leave.
+reporters are recorded). The orchestrator leads the rounds (protocol version 2): closing round
+``r`` it arrives at barrier ``r + 1`` at once, which is what the agents wait for, and only then
+hands the closed round to ``on_round`` (where the scenario layer runs the online checks and
+writes its history), so that work overlaps the agents' next round. Arriving at barrier
+``rounds + 1`` releases the agents; it then waits for them to leave.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,7 +28,7 @@ from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.faults import fetch_reports
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.evidence import Evidence, evidence_pattern
-from cpih_net.wire.keys import report_key, report_pattern
+from cpih_net.wire.keys import report_key, report_pattern, round_barrier_pattern
 from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage
 from cpih_net.wire.signing import KeyRing
 
@@ -36,6 +38,9 @@ log = logging.getLogger("cpih.orchestrator")
 
 #: how many times a lost report is asked for from the agents' caches (0.5 s apart)
 RECOVERY_ATTEMPTS = 6
+#: a round open this long (seconds; or ten times the recent median round, if longer) makes the
+#: orchestrator ask the agents' caches for the reports it still waits for
+PROBE_AFTER = 1.0
 
 
 @dataclass(frozen=True)
@@ -163,7 +168,8 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
     t0 = time.monotonic()
     with (AsyncSubscriber(session, report_pattern(plan.run_id), loop) as sub,
           AsyncSubscriber(session, evidence_pattern(plan.run_id), loop) as evidence,
-          RoundBarrier(session, plan.run_id, ORCHESTRATOR, loop) as barrier):
+          RoundBarrier(session, plan.run_id, ORCHESTRATOR, loop,  # only the last barrier
+                       watch=round_barrier_pattern(plan.run_id, plan.rounds + 1)) as barrier):
         try:
             return await _supervise(session, plan, keyring, on_round, stop, result, acceptor,
                                     sub, barrier, agents, t0)
@@ -196,8 +202,9 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                      barrier: RoundBarrier, agents: frozenset[int], t0: float) -> Supervision:
     if plan.resume:
         await barrier.wait_alive(agents, min(plan.join_timeout, 2.0))
-        if plan.start_round == 1:  # killed before round 1 opened: open it now
-            barrier.arrive(1)
+        # (re)open the round to continue: the predecessor may have died before its token of
+        # that round left the process (agents already in it ignore a second one)
+        barrier.arrive(min(plan.start_round, plan.rounds + 1))
     else:
         join = asyncio.ensure_future(barrier.wait_alive(agents, plan.join_timeout))
         stopper = asyncio.ensure_future(stop.wait())
@@ -221,15 +228,36 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
     latest: dict[int, int] = {}
     cached: set[tuple[int, int]] = set()  # (round, sender) fetched from a report cache
     current, opened = plan.start_round, time.monotonic()
+    latencies: list[float] = []
+    probed = opened
     if plan.resume:  # what happened while no orchestrator was listening: from the caches
         await _recover(session, plan, keyring, current, by_round, plan.reporters, cached)
+
+    def take(key: str, payload: bytes) -> None:
+        msg = acceptor.accept(key, payload, current)
+        if isinstance(msg, ReportMessage):
+            by_round.setdefault(msg.round, {})[msg.sender] = msg
+            latest[msg.sender] = max(latest.get(msg.sender, 0), msg.round)
+
     while current <= plan.rounds and not stop.is_set():
+        while not sub.queue.empty():  # everything already here, before deciding anything
+            take(*sub.queue.get_nowait())
         got = by_round.get(current, {})
         timed_out = time.monotonic() - opened >= plan.round_timeout
         visible = barrier.alive - {ORCHESTRATOR}
         down = (plan.reporters - barrier.alive) if visible else frozenset()
         waiting = plan.reporters - got.keys() - down
         moved_on = {s for s in waiting if latest.get(s, 0) > current}
+        now = time.monotonic()
+        # a round far slower than usual: reports may have been lost (router restart), and the
+        # agents cannot move on before this round closes, so ask their caches now and then
+        patience = max(PROBE_AFTER, 10 * statistics.median(latencies[-20:])) if latencies \
+            else PROBE_AFTER
+        if waiting and not timed_out and now - opened >= patience and now - probed >= patience:
+            probed = now
+            await _recover(session, plan, keyring, current, by_round, waiting, cached,
+                           attempts=1)
+            continue
         if not waiting or timed_out or waiting <= moved_on:
             if waiting:
                 await _recover(session, plan, keyring, current, by_round, waiting, cached)
@@ -241,6 +269,9 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                 frozenset(s for s, m in got.items() if m.empty), time.monotonic(),
                 down=frozenset(down - got.keys()),
                 recovered=frozenset(s for s in got if (current, s) in cached))
+            if not stop.is_set():
+                barrier.arrive(current + 1)  # opens the next round (releases: after the last)
+            next_opened = time.monotonic()
             if record.missing:
                 log.warning("round %d closed without reports from %s", current,
                             sorted(record.missing))
@@ -250,23 +281,13 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
             if on_round is not None:
                 on_round(record)
             by_round.pop(current, None)
-            current, opened = current + 1, time.monotonic()
+            latencies.append(record.closed_at - opened)
+            current, opened = current + 1, next_opened
+            probed = opened
             continue
-        getter = asyncio.ensure_future(sub.queue.get())
-        stopper = asyncio.ensure_future(stop.wait())
-        # wake up now and then: liveliness changes do not arrive on the report queue
+        # wake up now and then: liveliness changes (and ``stop``) do not arrive on the queue
         left = max(0.0, min(0.25, plan.round_timeout - (time.monotonic() - opened)))
-        done, _ = await asyncio.wait({getter, stopper}, timeout=left,
-                                     return_when=asyncio.FIRST_COMPLETED)
-        stopper.cancel()
-        if getter not in done:
-            getter.cancel()
-            continue
-        key, payload = getter.result()
-        msg = acceptor.accept(key, payload, current)
-        if isinstance(msg, ReportMessage):
-            by_round.setdefault(msg.round, {})[msg.sender] = msg
-            latest[msg.sender] = max(latest.get(msg.sender, 0), msg.round)
+        await sub.wait_nonempty(left)
     result.rejected = dict(acceptor.rejected)
     if stop.is_set():
         result.aborted = True
@@ -284,11 +305,16 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
 
 async def _recover(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRing | None,
                    current: int, by_round: dict[int, dict[int, ReportMessage]],
-                   wanted: frozenset[int] | set[int], cached: set[tuple[int, int]]) -> set[int]:
-    """Fetch lost reports from the agents' caches; return who was recovered for ``current``."""
+                   wanted: frozenset[int] | set[int], cached: set[tuple[int, int]], *,
+                   attempts: int = 0) -> set[int]:
+    """Fetch lost reports from the agents' caches; return who was recovered for ``current``.
+
+    ``attempts`` (default :data:`RECOVERY_ATTEMPTS`) queries, 0.5 s apart, until every wanted
+    report was found.
+    """
     loop = asyncio.get_running_loop()
     found: set[int] = set()
-    for attempt in range(RECOVERY_ATTEMPTS):  # the router may be coming back: retry a little
+    for attempt in range(attempts or RECOVERY_ATTEMPTS):  # the router may be coming back: retry a little
         if attempt:
             await asyncio.sleep(0.5)
         replies = await loop.run_in_executor(None, fetch_reports, session, plan.run_id, "*",

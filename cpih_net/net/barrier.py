@@ -1,17 +1,23 @@
 """A round barrier built from Zenoh liveliness tokens.
 
-Protocol (``docs/protocol.md``, section *Barrier*): a participant ready for round ``r``
-declares the token ``cpih/<run>/barrier/<r>/<participant>``, and passes the barrier once it has
-seen the token of round ``r`` of every participant it waits for. Arrival is sticky: a token
-that is undeclared later still counts for its round. A participant undeclares its round ``r-2``
-token when it declares ``r``, so at most two of its tokens are alive; keeping ``r-1`` alive is
-what lets a slow participant, still waiting in ``r-1``, see that the others arrived there.
-Subscribing with ``history=True`` replays tokens declared before the subscriber existed, so a
-late joiner sees everything it needs.
+Protocol (``docs/protocol.md``, section *Rounds and the barrier*, version 2): a participant ready
+for round ``r`` declares the token ``cpih/<run>/barrier/<r>/<participant>``, and passes the
+barrier once it has seen the token of round ``r`` of every participant it waits for. Arrival is
+sticky: a token that is undeclared later still counts for its round. A participant undeclares
+its round ``r-2`` token when it declares ``r``, so at most two of its tokens are alive; keeping
+``r-1`` alive is what lets a slow participant, still waiting in ``r-1``, see that the others
+arrived there. Subscribing with ``history=True`` replays tokens declared before the subscriber
+existed, so a late joiner sees everything it needs.
+
+Which tokens a participant *watches* is a parameter: in a run (protocol version 2) the
+orchestrator leads, so an agent watches only ``cpih/<run>/barrier/*/orchestrator`` (one event
+per round instead of one per participant), and the orchestrator watches only the last barrier.
 
 Departures are seen through the ``alive`` tokens: a participant whose alive token vanished
 (crash: 1-2 ms; frozen: when its lease expires) is not waited for, and waited for again when
 its alive token reappears. Every wait also has a deadline: the barrier never blocks forever.
+The subscriptions are declared before the alive token, so whoever sees this participant's alive
+token can rely on its subscriptions being in place at the router.
 """
 
 from __future__ import annotations
@@ -67,6 +73,11 @@ class BarrierOutcome:
     aborted: bool = False
 
 
+def _wake(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_result(None)
+
+
 class RoundBarrier:
     """Liveliness-token barrier of one participant in one run.
 
@@ -80,6 +91,10 @@ class RoundBarrier:
         This participant's id (``-1``: the orchestrator).
     loop : asyncio.AbstractEventLoop
         The event loop :meth:`wait` runs on.
+    watch : str, optional
+        Key expression of the barrier tokens to follow (default: every barrier token of the
+        run, :func:`~cpih_net.wire.keys.barrier_pattern`). Tokens outside it are never seen, so
+        only wait for participants it covers.
 
     Notes
     -----
@@ -87,7 +102,7 @@ class RoundBarrier:
     """
 
     def __init__(self, session: zenoh.Session, run_id: str, me: int,
-                 loop: asyncio.AbstractEventLoop) -> None:
+                 loop: asyncio.AbstractEventLoop, *, watch: str | None = None) -> None:
         self.run_id = run_id
         self.me = me
         self._session = session
@@ -95,23 +110,25 @@ class RoundBarrier:
         self._alive: set[int] = set()
         self._departed: set[int] = set()
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
-        self._changed = asyncio.Event()
+        self._loop = loop
+        self._waiters: list[asyncio.Future[None]] = []  # woken by any change
         self._floor = 0  # rounds below this are forgotten
         self._abort_token: zenoh.LivelinessToken | None = None
         self.aborted = False
         self.malformed = 0
         liveliness = session.liveliness()
-        self._alive_token: zenoh.LivelinessToken | None = liveliness.declare_token(
-            alive_key(run_id, me))
         self._subs = [
             liveliness.declare_subscriber(
-                barrier_pattern(run_id), threadsafe_callback(loop, self._on_barrier),
+                watch or barrier_pattern(run_id), threadsafe_callback(loop, self._on_barrier),
                 history=True),
             liveliness.declare_subscriber(
                 alive_pattern(run_id), threadsafe_callback(loop, self._on_alive), history=True),
             liveliness.declare_subscriber(
                 abort_key(run_id), threadsafe_callback(loop, self._on_abort), history=True),
         ]
+        # last: seeing it means this participant's subscriptions are in place
+        self._alive_token: zenoh.LivelinessToken | None = liveliness.declare_token(
+            alive_key(run_id, me))
 
     # -- callbacks, on the loop -------------------------------------------------------------
     def _on_barrier(self, key: str, _payload: bytes, is_put: bool) -> None:
@@ -124,7 +141,7 @@ class RoundBarrier:
             return
         if round_ >= self._floor:
             self._arrived.setdefault(round_, set()).add(who)
-            self._changed.set()
+            self._notify()
 
     def _on_alive(self, key: str, _payload: bytes, is_put: bool) -> None:
         try:
@@ -138,12 +155,30 @@ class RoundBarrier:
         else:
             self._alive.discard(who)
             self._departed.add(who)
-        self._changed.set()
+        self._notify()
 
     def _on_abort(self, _key: str, _payload: bytes, is_put: bool) -> None:
         if is_put:
             self.aborted = True
-            self._changed.set()
+            self._notify()
+
+    def _notify(self) -> None:
+        waiters, self._waiters = self._waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(None)
+
+    async def _change(self, timeout: float) -> None:
+        """Return at the next change of what the barrier saw, or after ``timeout`` seconds."""
+        if timeout <= 0:
+            return
+        waiter: asyncio.Future[None] = self._loop.create_future()
+        self._waiters.append(waiter)
+        handle = self._loop.call_later(timeout, _wake, waiter)
+        try:
+            await waiter
+        finally:
+            handle.cancel()
 
     # -- API --------------------------------------------------------------------------------
     @property
@@ -167,9 +202,13 @@ class RoundBarrier:
         """Participants seen arriving at ``round_`` so far."""
         return frozenset(self._arrived.get(round_, ()))
 
-    def arrive(self, round_: int) -> None:
-        """Declare this participant's token for ``round_`` and drop its ``round_ - 2`` token."""
-        if round_ not in self._tokens:
+    def arrive(self, round_: int, *, declare: bool = True) -> None:
+        """Declare this participant's token for ``round_`` and drop its ``round_ - 2`` token.
+
+        With ``declare=False`` the token is not declared (the older ones are still dropped):
+        the participant only follows the rounds.
+        """
+        if declare and round_ not in self._tokens:
             self._tokens[round_] = self._session.liveliness().declare_token(
                 barrier_key(self.run_id, round_, self.me))
         for old in [r for r in self._tokens if r <= round_ - 2]:
@@ -187,12 +226,10 @@ class RoundBarrier:
             remaining = deadline - time.monotonic()
             if not missing or remaining <= 0:
                 return missing
-            self._changed.clear()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(), remaining)
+            await self._change(remaining)
 
     async def wait(self, round_: int, participants: Collection[int], timeout: float, *,
-                   excuse_departed: bool = True) -> BarrierOutcome:
+                   excuse_departed: bool = True, declare: bool = True) -> BarrierOutcome:
         """Arrive at ``round_`` and wait for ``participants`` (this one need not be listed).
 
         Parameters
@@ -206,9 +243,11 @@ class RoundBarrier:
         excuse_departed : bool
             Do not wait for participants whose alive token vanished (seen at least once, then
             gone). Never excuses a participant that was never seen.
+        declare : bool
+            Declare this participant's own token for ``round_`` (see :meth:`arrive`).
         """
         start = time.monotonic()
-        self.arrive(round_)
+        self.arrive(round_, declare=declare)
         awaited = frozenset(participants) - {self.me}
         while True:
             # excuse departures only while this session still reaches the router (or sees
@@ -220,9 +259,7 @@ class RoundBarrier:
             if not missing or elapsed >= timeout or self.aborted:
                 return BarrierOutcome(round_, not missing, missing, departed, elapsed,
                                       self.aborted)
-            self._changed.clear()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(), timeout - elapsed)
+            await self._change(timeout - elapsed)
 
     def abort(self) -> None:
         """Declare the run's abort token (the orchestrator's way to stop every participant)."""

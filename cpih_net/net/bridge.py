@@ -4,12 +4,17 @@ zenoh-python 1.x has no async API. Its callbacks run on Zenoh's threads, and a s
 stalls every other subscriber of the session, so the callbacks here do one thing only: hand the
 sample's key and bytes to the event loop with ``loop.call_soon_threadsafe``. Everything else
 (decoding, validation, bookkeeping) happens on the loop.
+
+:class:`AsyncSubscriber` batches the hand-over: samples that arrive while the loop has not yet
+picked up the previous ones join them, so a burst of messages costs one wake-up of the loop
+instead of one each (every ``call_soon_threadsafe`` writes to the loop's self-pipe).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -34,6 +39,11 @@ def threadsafe_callback(loop: asyncio.AbstractEventLoop,
             loop.call_soon_threadsafe(handle, key, payload, is_put)
 
     return zenoh.handlers.Callback(on_sample, indirect=False)
+
+
+def _resolve(waiter: asyncio.Future[bool], value: bool) -> None:
+    if not waiter.done():
+        waiter.set_result(value)
 
 
 class AsyncSubscriber:
@@ -61,13 +71,53 @@ class AsyncSubscriber:
         self.key_expr = key_expr
         self.queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
         self.received = 0
+        self._loop = loop
+        self._lock = threading.Lock()
+        self._batch: list[tuple[str, bytes]] = []  # handed over, not yet on the queue
+        self._waiters: list[asyncio.Future[bool]] = []
         self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
-            key_expr, threadsafe_callback(loop, self._deliver))
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=False))
 
-    def _deliver(self, key: str, payload: bytes, is_put: bool) -> None:
-        if is_put:
-            self.received += 1
-            self.queue.put_nowait((key, payload))
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        item = (str(sample.key_expr), sample.payload.to_bytes())
+        with self._lock:
+            self._batch.append(item)
+            first = len(self._batch) == 1
+        if first:
+            with contextlib.suppress(RuntimeError):  # loop closed: the receiver is gone
+                self._loop.call_soon_threadsafe(self._flush)
+
+    def _flush(self) -> None:
+        with self._lock:
+            batch, self._batch = self._batch, []
+        self.received += len(batch)
+        for item in batch:
+            self.queue.put_nowait(item)
+        waiters, self._waiters = self._waiters, []
+        for waiter in waiters:
+            if not waiter.done():
+                waiter.set_result(True)
+
+    async def wait_nonempty(self, timeout: float) -> bool:
+        """Wait until :attr:`queue` holds something (``True``) or ``timeout`` seconds passed.
+
+        Cheaper than ``asyncio.wait_for(queue.get(), timeout)`` per sample (no task each time):
+        drain with ``queue.get_nowait()`` afterwards.
+        """
+        if not self.queue.empty():
+            return True
+        if timeout <= 0:
+            return False
+        waiter: asyncio.Future[bool] = self._loop.create_future()
+        self._waiters.append(waiter)
+        handle = self._loop.call_later(timeout, _resolve, waiter, False)
+        try:
+            return await waiter
+        finally:
+            handle.cancel()
 
     def close(self) -> None:
         """Undeclare the subscriber (idempotent)."""

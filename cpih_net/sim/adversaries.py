@@ -29,6 +29,12 @@ name               value sent to receiver ``i``
 Any other name is a dotted path ``package.module:Class`` (or ``package.module.Class``) to a
 user-supplied strategy class.
 
+A strategy may also have a method ``values(batch) -> ndarray`` answering many (sender,
+receiver) pairs of one round at once (an :class:`AdversaryBatch`), which must equal ``value``
+on each pair's :meth:`AdversaryBatch.context` exactly; the simulator asks through
+:func:`batch_values`, which falls back to one ``value`` call per pair. Every built-in but
+``omniscient`` has one.
+
 Examples
 --------
 >>> import numpy as np
@@ -45,22 +51,24 @@ from __future__ import annotations
 
 import importlib
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import InvalidInputError
-from cpih_net.sim.random import StreamKind, stream
+from cpih_net.sim.random import StreamKind, random_batch, stream
 from cpih_net.sim.rules import UpdateRule
 from cpih_net.sim.step import agent_step
 
 __all__ = [
     "STRATEGIES",
+    "AdversaryBatch",
     "AdversaryContext",
+    "BatchStrategy",
     "Collude",
     "DriftAway",
     "Equivocate",
@@ -71,6 +79,7 @@ __all__ = [
     "RandomValue",
     "StaticOutlier",
     "Strategy",
+    "batch_values",
     "make_strategy",
 ]
 
@@ -198,6 +207,171 @@ class Strategy(Protocol):
         ...
 
 
+@dataclass(frozen=True, eq=False)
+class AdversaryBatch:
+    """Many (sender, receiver) pairs of one round: the input of a strategy's ``values``.
+
+    Pair ``k`` is Byzantine ``senders[k]`` sending to normal ``receivers[k]``;
+    :meth:`context` gives the :class:`AdversaryContext` that ``value`` would see for it, so
+    ``values(batch)[k]`` must equal ``value(batch.context(k))`` exactly.
+
+    Attributes
+    ----------
+    round, seed, states, initial_states, byzantine, sizes, kind, rule, alpha, initial
+        As for :class:`AdversaryContext` (shared by every pair).
+    senders, receivers : ndarray of int, shape (K,)
+        The pairs, in the order the values are wanted.
+    neighbours : sequence of tuple of int, length K
+        ``neighbours[k]`` is the neighbourhood of ``receivers[k]`` (itself included).
+    observed : callable, optional
+        ``observed(receiver)`` is what that receiver observes this round, in the order of its
+        neighbourhood (its own state exact, NaN rows for Byzantine neighbours); every pair of
+        one receiver sees one copy of it. ``None`` when unknown (the distributed agents).
+    """
+
+    round: int
+    seed: int
+    states: FloatArray
+    initial_states: FloatArray
+    byzantine: frozenset[int]
+    senders: NDArray[np.intp]
+    receivers: NDArray[np.intp]
+    neighbours: Sequence[tuple[int, ...]]
+    sizes: FloatArray
+    kind: str = "box"
+    observed: Callable[[int], FloatArray] | None = None
+    rule: UpdateRule | None = None
+    alpha: float = 0.5
+    initial: InitialSummary | None = None
+
+    @classmethod
+    def of_contexts(cls, contexts: Sequence[AdversaryContext]) -> AdversaryBatch:
+        """The batch of contexts that share everything but sender, receiver and neighbours.
+
+        Their ``observed`` arrays are passed on per receiver (the last context of each
+        receiver wins).
+        """
+        if not contexts:
+            raise InvalidInputError("a batch needs at least one context")
+        first = contexts[0]
+        seen = {c.receiver: c.observed for c in contexts}
+        observed = None if any(v is None for v in seen.values()) else seen
+        return cls(
+            round=first.round, seed=first.seed, states=first.states,
+            initial_states=first.initial_states, byzantine=first.byzantine,
+            senders=np.array([c.sender for c in contexts], dtype=np.intp),
+            receivers=np.array([c.receiver for c in contexts], dtype=np.intp),
+            neighbours=[c.neighbours for c in contexts], sizes=first.sizes, kind=first.kind,
+            observed=None if observed is None else observed.__getitem__,  # type: ignore[arg-type]
+            rule=first.rule, alpha=first.alpha, initial=first.initial)
+
+    def __len__(self) -> int:
+        return int(self.senders.size)
+
+    @property
+    def summary(self) -> InitialSummary:
+        """:attr:`initial`, or the same computed from :attr:`initial_states` when not given
+        (once per batch)."""
+        if self.initial is not None:
+            return self.initial
+        computed: InitialSummary | None = self.__dict__.get("_summary")
+        if computed is None:
+            computed = InitialSummary.of(self.initial_states, self.byzantine)
+            object.__setattr__(self, "_summary", computed)
+        return computed
+
+    @property
+    def normal(self) -> NDArray[np.intp]:
+        """Ids of the normal agents."""
+        return self.summary.normal
+
+    @property
+    def anchor(self) -> FloatArray:
+        """Centroid of the normal agents' initial states."""
+        return self.summary.anchor
+
+    @property
+    def spread(self) -> float:
+        """Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9)."""
+        return self.summary.spread
+
+    @property
+    def dim(self) -> int:
+        """The dimension of the states."""
+        return int(self.states.shape[1])
+
+    def _observed_for(self, receiver: int) -> FloatArray | None:
+        if self.observed is None:
+            return None
+        copies: dict[int, FloatArray] | None = self.__dict__.get("_copies")
+        if copies is None:
+            copies = {}
+            object.__setattr__(self, "_copies", copies)
+        if receiver not in copies:
+            copies[receiver] = np.array(self.observed(receiver), dtype=np.float64)
+        return copies[receiver]
+
+    def context(self, k: int) -> AdversaryContext:
+        """The context of pair ``k``, as :meth:`Strategy.value` sees it."""
+        receiver = int(self.receivers[k])
+        return AdversaryContext(
+            round=self.round, sender=int(self.senders[k]), receiver=receiver, seed=self.seed,
+            states=self.states, initial_states=self.initial_states, byzantine=self.byzantine,
+            neighbours=self.neighbours[k], sizes=self.sizes, kind=self.kind,
+            observed=self._observed_for(receiver), rule=self.rule, alpha=self.alpha,
+            initial=self.summary)
+
+    def contexts(self) -> list[AdversaryContext]:
+        """Every pair's context, in order."""
+        return [self.context(k) for k in range(len(self))]
+
+    def by_receiver(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """The distinct receivers, each one's first pair, and each pair's receiver position."""
+        uniq, first, inverse = np.unique(self.receivers, return_index=True,
+                                         return_inverse=True)
+        return uniq, first, inverse.reshape(-1)
+
+
+@runtime_checkable
+class BatchStrategy(Strategy, Protocol):
+    """A strategy that also answers many pairs of one round at once."""
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """``value(batch.context(k))`` for every pair ``k``, shape ``(len(batch), d)``."""
+        ...
+
+
+def _defining_class(cls: type[Any], name: str) -> type[Any] | None:
+    for klass in cls.__mro__:
+        if name in vars(klass):
+            return klass
+    return None
+
+
+@lru_cache(maxsize=256)
+def _batches(cls: type[Any]) -> bool:
+    """Whether ``cls`` has a ``values`` method defined at or below its ``value``'s class."""
+    many = _defining_class(cls, "values")
+    one = _defining_class(cls, "value")
+    return many is not None and callable(vars(many)["values"]) and (
+        one is None or issubclass(many, one))
+
+
+def batch_values(strategy: Strategy, batch: AdversaryBatch) -> list[object] | FloatArray:
+    """What every pair of ``batch`` is sent: ``strategy.values(batch)`` when the strategy has
+    one, else ``strategy.value`` called on each pair's context, in order.
+
+    A ``values`` method inherited from a class above the one that defines ``value`` is
+    ignored (a subclass that changes ``value`` only keeps working). The raw values are
+    returned unchecked, for the caller's policy.
+    """
+    own = getattr(strategy, "__dict__", {})
+    if _batches(type(strategy)) and "value" not in own and "values" not in own:
+        out: list[object] | FloatArray = strategy.values(batch)  # type: ignore[attr-defined]
+        return out
+    return [strategy.value(ctx) for ctx in batch.contexts()]
+
+
 def _unit(v: FloatArray, fallback: FloatArray | None = None) -> FloatArray:
     norm = float(np.linalg.norm(v))
     if norm > 1e-12:
@@ -218,14 +392,30 @@ def _vector(value: ArrayLike | None, name: str) -> FloatArray | None:
     return v
 
 
-def _direction(ctx: AdversaryContext, direction: FloatArray | None) -> FloatArray:
+def _direction(dim: int, direction: FloatArray | None) -> FloatArray:
     if direction is None:
-        return _unit(np.ones(ctx.dim))
-    if direction.size != ctx.dim:
+        return _unit(np.ones(dim))
+    if direction.size != dim:
         raise InvalidInputError(
-            f"direction has {direction.size} coordinates, states have {ctx.dim}"
+            f"direction has {direction.size} coordinates, states have {dim}"
         )
     return _unit(direction)
+
+
+def _rows(row: FloatArray, count: int) -> FloatArray:
+    """``count`` copies of ``row``, shape ``(count, d)``."""
+    out = np.empty((count, row.size))
+    out[...] = row
+    return out
+
+
+def _per_receiver(batch: AdversaryBatch,
+                  one: Callable[[int, int], FloatArray]) -> FloatArray:
+    """``one(receiver, first_pair)`` for each distinct receiver, spread over its pairs."""
+    uniq, first, inverse = batch.by_receiver()
+    table = np.array([one(int(i), int(k)) for i, k in zip(uniq, first, strict=True)],
+                     dtype=np.float64).reshape(uniq.size, batch.dim)
+    return np.asarray(table[inverse])
 
 
 class StaticOutlier:
@@ -253,18 +443,25 @@ class StaticOutlier:
         self.direction = _vector(direction, "direction")
         self._derived: tuple[InitialSummary, FloatArray] | None = None
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
+    def _target(self, dim: int, summary: InitialSummary) -> FloatArray:
+        """The point (not a copy: callers copy it)."""
         if self.point is not None:
-            if self.point.size != ctx.dim:
+            if self.point.size != dim:
                 raise InvalidInputError(
-                    f"point has {self.point.size} coordinates, states have {ctx.dim}"
+                    f"point has {self.point.size} coordinates, states have {dim}"
                 )
-            return self.point.copy()
-        summary = ctx.summary
+            return self.point
         if self._derived is None or self._derived[0] is not summary:  # once per run
-            u = _direction(ctx, self.direction)
-            self._derived = (summary, ctx.anchor + (1.0 + self.distance) * ctx.spread * u)
-        return self._derived[1].copy()
+            u = _direction(dim, self.direction)
+            self._derived = (summary, summary.anchor + (1.0 + self.distance) * summary.spread * u)
+        return self._derived[1]
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        return self._target(ctx.dim, ctx.summary).copy()
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch`` (one point for all)."""
+        return _rows(self._target(batch.dim, batch.summary), len(batch))
 
 
 class DriftAway:
@@ -276,11 +473,25 @@ class DriftAway:
 
     def __init__(self, speed: float = 0.05) -> None:
         self.speed = float(speed)
+        self._units: tuple[object, object, dict[int, FloatArray]] | None = None
 
     def value(self, ctx: AdversaryContext) -> FloatArray:
         x0 = ctx.initial_states[ctx.sender]
         u = _unit(x0 - ctx.anchor)
         return np.asarray(x0 + self.speed * ctx.round * u)
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch`` (one direction per sender and run)."""
+        x0, summary = batch.initial_states, batch.summary
+        if self._units is None or self._units[0] is not summary or self._units[1] is not x0:
+            self._units = (summary, x0, {})
+        units = self._units[2]
+        uniq, inverse = np.unique(batch.senders, return_inverse=True)
+        for j in uniq.tolist():
+            if j not in units:
+                units[j] = _unit(x0[j] - summary.anchor)
+        u = np.array([units[j] for j in uniq.tolist()]).reshape(uniq.size, batch.dim)
+        return np.asarray(x0[batch.senders] + (self.speed * batch.round) * u[inverse.reshape(-1)])
 
 
 class HullEscape:
@@ -306,6 +517,26 @@ class HullEscape:
         margin = ctx.own_size if self.margin is None else float(self.margin)
         return np.asarray(c + self.scale * (support + margin) * u)
 
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch`` (the direction once per receiver)."""
+        normal_states = batch.states[batch.normal]
+        c = normal_states.mean(axis=0)
+        centred = normal_states - c
+        uniq, _first, inverse = batch.by_receiver()
+        units = np.empty((uniq.size, batch.dim))
+        supports = np.empty(uniq.size)
+        for t, i in enumerate(uniq.tolist()):
+            fallback = _unit(batch.initial_states[i] - batch.anchor)
+            units[t] = u = _unit(batch.states[i] - c, fallback)
+            supports[t] = float(np.max(centred @ u))
+        inverse = inverse.reshape(-1)
+        if self.margin is None:
+            margins = batch.sizes[batch.senders].astype(np.float64)
+        else:
+            margins = np.full(len(batch), float(self.margin))
+        coef = self.scale * (supports[inverse] + margins)
+        return np.asarray(c + coef[:, None] * units[inverse])
+
 
 class Equivocate:
     """A different value for every receiver, pulling the receivers apart.
@@ -319,15 +550,26 @@ class Equivocate:
 
     def value(self, ctx: AdversaryContext) -> FloatArray:
         c = ctx.states[ctx.normal].mean(axis=0)
-        x = ctx.states[ctx.receiver]
+        return self._push(ctx.states, c, ctx.receiver, ctx.spread)
+
+    def _push(self, states: FloatArray, c: FloatArray, receiver: int,
+              spread: float) -> FloatArray:
+        x = states[receiver]
+        dim = states.shape[1]
         # a receiver-dependent fallback direction when it sits on the centroid
-        angle = 2.0 * math.pi * ctx.receiver / max(len(ctx.states), 1)
-        fallback = np.zeros(ctx.dim)
+        angle = 2.0 * math.pi * receiver / max(len(states), 1)
+        fallback = np.zeros(dim)
         fallback[0] = math.cos(angle)
-        if ctx.dim > 1:
+        if dim > 1:
             fallback[1] = math.sin(angle)
         u = _unit(x - c, _unit(fallback))
-        return np.asarray(x + self.distance * ctx.spread * u)
+        return np.asarray(x + self.distance * spread * u)
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch`` (once per receiver)."""
+        c = batch.states[batch.normal].mean(axis=0)
+        spread = batch.spread
+        return _per_receiver(batch, lambda i, _k: self._push(batch.states, c, i, spread))
 
 
 class Collude:
@@ -352,6 +594,12 @@ class Collude:
         x0 = ctx.initial_states[ctx.sender]
         fake = self.target.value(ctx)
         return np.asarray(x0 + min(1.0, ctx.round / self.ramp) * (fake - x0))
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch``."""
+        x0 = batch.initial_states[batch.senders]
+        fake = self.target._target(batch.dim, batch.summary)
+        return np.asarray(x0 + min(1.0, batch.round / self.ramp) * (fake - x0))
 
 
 def _params(value: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -389,6 +637,18 @@ class MimicThenDefect:
         hood = [j for j in ctx.neighbours if j not in ctx.byzantine]
         return np.asarray(ctx.states[hood].mean(axis=0))
 
+    def values(self, batch: AdversaryBatch) -> list[object] | FloatArray:
+        """:meth:`value` for every pair of ``batch`` (the mimicry once per receiver)."""
+        if batch.round >= self.defect_round:
+            return batch_values(self.then, batch)
+        bad = batch.byzantine
+
+        def mimic(_i: int, k: int) -> FloatArray:
+            hood = [j for j in batch.neighbours[k] if j not in bad]
+            return np.asarray(batch.states[hood].mean(axis=0))
+
+        return _per_receiver(batch, mimic)
+
 
 class RandomValue:
     """A value drawn uniformly from the normal initial bounding box, inflated by ``scale``."""
@@ -397,10 +657,19 @@ class RandomValue:
         self.scale = float(scale)
 
     def value(self, ctx: AdversaryContext) -> FloatArray:
-        pts = ctx.initial_states[ctx.normal]
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        mid, half = (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-9) * self.scale
+        mid, half = self._box(ctx.initial_states[ctx.normal])
         return np.asarray(mid + half * (2.0 * ctx.rng().random(ctx.dim) - 1.0))
+
+    def _box(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-9) * self.scale
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`value` for every pair of ``batch`` (the draws in one vectorised pass)."""
+        mid, half = self._box(batch.initial_states[batch.normal])
+        u = random_batch(batch.seed, StreamKind.ADVERSARY, batch.round, batch.senders,
+                         batch.receivers, batch.dim)
+        return np.asarray(mid + half * (2.0 * u - 1.0))
 
 
 def _spread_directions(dim: int, count: int) -> FloatArray:

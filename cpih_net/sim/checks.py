@@ -26,12 +26,14 @@ Examples
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import distance as _distance
 from scipy.spatial.distance import pdist
 
 from cpih_net.geometry import ConvexPolytope
@@ -49,6 +51,35 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+def _euclidean_kernel() -> Callable[..., Any] | None:
+    """The compiled function behind ``pdist(x)`` (Euclidean), without the array-API dispatch
+    that costs most of a call on a few points; ``None`` if this SciPy hides it elsewhere."""
+    try:
+        info = _distance._METRICS["euclidean"]
+        kernel = info.pdist_func
+    except (AttributeError, KeyError):
+        return None
+    return kernel if callable(kernel) else None
+
+
+_PDIST = _euclidean_kernel()
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _is_matrix(x: object) -> TypeGuard[FloatArray]:
+    """Whether ``x`` is already what ``np.atleast_2d(np.asarray(x, float64))`` would give."""
+    return type(x) is np.ndarray and x.ndim == 2 and x.dtype is _F64
+
+
+def _pdist(x: FloatArray) -> FloatArray:
+    """``scipy.spatial.distance.pdist(x)``, exactly (the same compiled function)."""
+    if _PDIST is not None and x.dtype is _F64 and x.ndim == 2:
+        return np.asarray(_PDIST(np.ascontiguousarray(x)))
+    return np.asarray(pdist(x))
+
+
 def diameter(points: ArrayLike) -> float:
     """The largest distance between two of ``points`` (0 for fewer than two).
 
@@ -57,7 +88,7 @@ def diameter(points: ArrayLike) -> float:
     >>> diameter([[0, 0], [3, 4], [1, 1]])
     5.0
     """
-    x = np.asarray(points, dtype=np.float64)
+    x = points if _is_matrix(points) else np.asarray(points, dtype=np.float64)
     if x.ndim == 1:
         x = x.reshape(-1, 1)
     if len(x) < 2:
@@ -65,7 +96,7 @@ def diameter(points: ArrayLike) -> float:
     if len(x) > 64 and x.shape[1] > 1:
         with contextlib.suppress(QhullError, ValueError):  # attained at hull vertices
             x = x[ConvexHull(x).vertices]
-    return float(pdist(x).max())
+    return float(_pdist(x).max())
 
 
 class HullDistance:
@@ -84,27 +115,52 @@ class HullDistance:
         self._edges: tuple[FloatArray, FloatArray] | None = None
         if self.hull.ambient_dim == 2 and self.hull.dim == 2:
             start = self.hull.vertices
-            self._edges = (start, np.roll(start, -1, axis=0) - start)
+            edge = np.roll(start, -1, axis=0) - start
+            self._edges = (start, edge)
+            self._edge_norms = np.einsum("ek,ek->e", edge, edge)
 
     def __call__(self, states: ArrayLike) -> FloatArray:
         """Distance of each row of ``states`` outside the hull (0 inside or on it)."""
         x = np.atleast_2d(np.asarray(states, dtype=np.float64))
         out = np.zeros(len(x))
+        outside = self._outside(x)
+        if outside is not None:
+            out[outside] = self._exact(x, outside)
+        return out
+
+    def _outside(self, x: FloatArray) -> NDArray[np.intp] | None:
+        """The rows that may be outside (``None`` when none is)."""
         # Rows of A have unit norm, so A x - b is a lower bound on the distance; points with no
         # positive slack are inside. Only the others need the exact distance.
-        slack = (x @ self.hull.A.T - self.hull.b).max(axis=1)
-        outside = np.flatnonzero(slack > 0)
-        if outside.size and self._edges is not None:
+        slack = x @ self.hull.A.T - self.hull.b
+        if not len(x) or np.maximum.reduce(slack, axis=None) <= 0:  # the usual case: all inside (not NaN)
+            return None
+        positive = np.maximum.reduce(slack, axis=1) > 0
+        if not np.count_nonzero(positive):
+            return None
+        return np.flatnonzero(positive)
+
+    def _exact(self, x: FloatArray, outside: NDArray[np.intp]) -> FloatArray:
+        """The distances of the rows ``outside`` of ``x``."""
+        if self._edges is not None:
             start, edge = self._edges
             rel = x[outside, None, :] - start[None, :, :]  # (points, edges, 2)
-            t = np.clip(np.einsum("pek,ek->pe", rel, edge) / np.einsum("ek,ek->e", edge, edge),
-                        0.0, 1.0)
+            # clip to [0, 1] (maximum then minimum: the same numbers as np.clip, without
+            # its dispatch; at most the sign of a zero t differs, which no distance sees)
+            t = np.minimum(np.maximum(np.einsum("pek,ek->pe", rel, edge) / self._edge_norms,
+                                      0.0), 1.0)
             gap = rel - t[:, :, None] * edge[None, :, :]
-            out[outside] = np.sqrt(np.einsum("pek,pek->pe", gap, gap).min(axis=1))
-            return out
-        for k in outside:
-            out[k] = float(np.linalg.norm(self.hull.nearest(x[k]) - x[k]))
-        return out
+            return np.asarray(np.sqrt(np.einsum("pek,pek->pe", gap, gap).min(axis=1)))
+        return np.array([float(np.linalg.norm(self.hull.nearest(x[k]) - x[k]))
+                         for k in outside.tolist()])
+
+    def worst(self, states: ArrayLike) -> float:
+        """``float(self(states).max())``, computed without the array of zeros (0 for none)."""
+        x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
+        if not len(x):
+            return 0.0
+        outside = self._outside(x)
+        return 0.0 if outside is None else max(float(self._exact(x, outside).max()), 0.0)
 
     def one(self, state: ArrayLike) -> float:
         """Distance of a single state outside the hull."""
@@ -222,8 +278,8 @@ class RunMonitor:
 
     def record(self, round: int, states: ArrayLike, empty: int = 0) -> None:
         """Check the normal states after ``round``; ``empty`` counts agents with no safe point."""
-        x = np.atleast_2d(np.asarray(states, dtype=np.float64))
-        worst = float(self.distance(x).max()) if len(x) else 0.0
+        x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
+        worst = self.distance.worst(x)
         if worst > self.safety_tol and self._first is None:
             self._first = round
         self._violations.append(worst)

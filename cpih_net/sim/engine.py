@@ -8,6 +8,14 @@ the states at the start of the round):
    strategy, which may answer each receiver differently;
 2. :func:`~cpih_net.sim.step.agent_step` builds the regions and applies the rule.
 
+The loop computes exactly that in batches: a :class:`RoundPlan` (built once per run) groups
+the normal receivers by neighbourhood size, an :class:`ObservationSource` assembles each
+group's values as one ``(B, m, d)`` array (the paper's noise drawn ahead for blocks of rounds),
+every Byzantine value of the round comes from one :func:`~cpih_net.sim.adversaries.batch_values`
+call over one shared snapshot, and each group moves in one
+:func:`~cpih_net.sim.step.agent_steps` call. ``tests/sim/test_engine_reference.py`` keeps the
+receiver-by-receiver loop and checks that the results are bit-identical.
+
 Byzantine agents keep their initial states as their "true" states (they are reported with role
 ``byzantine`` in the trajectories). After every round a :class:`~cpih_net.sim.checks.RunMonitor`
 checks safety and records the diameter.
@@ -24,28 +32,47 @@ True
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cpih_net.errors import ScenarioError
-from cpih_net.sim.adversaries import AdversaryContext, InitialSummary, Strategy, make_strategy
+from cpih_net.sim.adversaries import (
+    AdversaryBatch,
+    InitialSummary,
+    Strategy,
+    batch_values,
+    make_strategy,
+)
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.network import check_resilience, make_network
-from cpih_net.sim.observe import observe_many
+from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
 from cpih_net.sim.scenario import Scenario
-from cpih_net.sim.step import agent_step
+from cpih_net.sim.step import agent_steps
 
-__all__ = ["agent_sizes", "initial_states", "rule_for", "simulate", "strategy_for"]
+__all__ = [
+    "ObservationSource",
+    "ReceiverGroup",
+    "RoundPlan",
+    "agent_sizes",
+    "byzantine_values",
+    "checked_values",
+    "initial_states",
+    "rule_for",
+    "simulate",
+    "strategy_for",
+]
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)
 
 
 def _read_states(path: str) -> FloatArray:
@@ -142,70 +169,71 @@ def simulate(
     x0 = initial_states(scenario)
     byzantine = scenario.byzantine_ids
     bad = frozenset(byzantine)
-    normal = [i for i in range(n) if i not in bad]
+    normal = np.array([i for i in range(n) if i not in bad], dtype=np.intp)
     network = make_network(scenario.network, n, x0, seed)
     resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
     rule = rule_for(scenario)
     strategy = strategy_for(scenario) if bad else None
+    name = scenario.adversary.strategy
     sizes = agent_sizes(scenario)
     summary = InitialSummary.of(x0, bad)
-    anchor = summary.anchor
     monitor = RunMonitor(
         x0[normal],
         safety_tol=scenario.checks.safety_tol,
         max_final_diameter=scenario.checks.max_final_diameter,
     )
-    history = np.empty((scenario.rounds + 1, n, d))
+    rounds = scenario.rounds
+    history = np.empty((rounds + 1, n, d))
     history[0] = x0
-    empty = np.zeros((scenario.rounds, n), dtype=bool)
-    sent = np.full((scenario.rounds, n, d), np.nan)  # Byzantine values seen by normal[0]
+    empty = np.zeros((rounds, n), dtype=bool)
+    sent = np.full((rounds, n, d), np.nan)  # Byzantine values seen by normal[0]
     hoods = [network.neighbours[i] for i in range(n)]
-    hood_sizes = [sizes[list(h)] for h in hoods]
+    plan = RoundPlan.of(hoods, normal.tolist(), bad, sizes)
+    source = ObservationSource(plan, scenario, summary.anchor, sizes)
     snapshot: StepSnapshot | None = None
-    plan = _Plan.of(hoods, normal, bad)
+    first = int(normal[0]) if normal.size else -1
+    first_pairs = plan.pairs_of(first)
+    first_senders = plan.byz_senders[first_pairs]
+    # normal[0] comes first in the Byzantine batch: its values are a prefix of every round's
+    assert np.array_equal(first_pairs, np.arange(first_pairs.size))
+    first_lies = np.empty((rounds, first_pairs.size, d))
+    byz_count = plan.byz_count
     x0.flags.writeable = False  # strategies see these arrays: nobody may change them
     states = x0.copy()
     states.flags.writeable = False
     started = time.perf_counter()
-    for r in range(1, scenario.rounds + 1):
+    for r in range(1, rounds + 1):
         alpha = step_size(scenario.rule.alpha, scenario.rule.schedule, r)
-        new = states.copy()
-        # every normal sender's observation by every normal receiver, in one batch
-        seen = observe_many(imp.model, seed, r, plan.senders, plan.receivers,
-                            states[plan.senders], kind=imp.kind, sizes=sizes[plan.senders],
-                            anchor=anchor, sigma=imp.sigma)
-        for i in normal:
-            hood = hoods[i]
-            values = np.empty((len(hood), d))
-            values[plan.own_row[i]] = states[i]
-            values[plan.byz_rows[i]] = np.nan
-            values[plan.normal_rows[i]] = seen[plan.slices[i]]
-            byz_rows = plan.byz_rows[i]
-            if byz_rows:
-                assert strategy is not None
-                lies = byzantine_values(strategy, byz_rows, round_=r, receiver=i, hood=hood,
-                                        seed=seed, states=states, x0=x0, bad=bad, sizes=sizes,
-                                        kind=imp.kind, values=values, rule=rule, alpha=alpha,
-                                        initial=summary)
-                for k, lie in zip(byz_rows, lies, strict=True):
-                    values[k] = _checked(lie, d, scenario.adversary.strategy)
-                    if i == normal[0]:
-                        sent[r - 1, hood[k]] = values[k]
-            outcome = agent_step(rule, states[i], values, plan.own_row[i], sizes=hood_sizes[i],
-                                 kind=imp.kind, alpha=alpha)
-            new[i] = outcome.state
-            empty[r - 1, i] = outcome.empty
-            if snapshot is None:
-                snapshot = StepSnapshot(round=r, agent=i, neighbours=hood, values=values.copy(),
-                                        sizes=hood_sizes[i].copy(), kind=imp.kind,
-                                        true_states=states.copy())
-        new.flags.writeable = False
-        states = new
-        history[r] = states
-        monitor.record(r, states[normal], int(np.count_nonzero(empty[r - 1])))
+        blocks = source.blocks(r, states)
+        if byz_count:
+            assert strategy is not None
+            batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
+                               sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
+                               initial=summary)
+            lies = checked_values(batch_values(strategy, batch), byz_count, d, name)
+            plan.fill(blocks, lies)
+            first_lies[r - 1] = lies[: first_pairs.size]
+        if snapshot is None and normal.size:
+            g, b = plan.where[first]
+            snapshot = StepSnapshot(round=r, agent=first, neighbours=hoods[first],
+                                    values=blocks[g][b].copy(), sizes=sizes[list(hoods[first])],
+                                    kind=imp.kind, true_states=states.copy())
+        new = history[r]
+        new[...] = states
+        done = empty[r - 1]
+        for group, values in zip(plan.groups, blocks, strict=True):
+            moved, stuck = agent_steps(rule, states[group.receivers], values, group.self_index,
+                                       sizes=group.sizes, kind=imp.kind, alpha=alpha)
+            new[group.receivers] = moved
+            done[group.receivers] = stuck
+        states = new.view()
+        states.flags.writeable = False
+        monitor.record(r, states[normal], int(np.count_nonzero(done)))
         if on_round is not None:
             on_round(r, states)
     elapsed = time.perf_counter() - started
+    if bad and rounds:
+        sent[:, first_senders] = first_lies
     return SimulationResult(
         scenario=scenario,
         states=history,
@@ -221,34 +249,233 @@ def simulate(
     )
 
 
-@dataclass(frozen=True)
-class _Plan:
-    """Where each normal receiver's observations sit in a round's batch (fixed topology)."""
+@dataclass(frozen=True, eq=False)
+class ReceiverGroup:
+    """Normal receivers whose neighbourhoods have one size: one ``agent_steps`` call a round.
 
-    senders: NDArray[np.int64]
-    receivers: NDArray[np.int64]
-    slices: dict[int, slice]
-    own_row: dict[int, int]
-    normal_rows: dict[int, list[int]]
-    byz_rows: dict[int, list[int]]
+    Attributes
+    ----------
+    receivers : ndarray of int, shape (B,)
+    hood : ndarray of int, shape (B, m)
+        Each receiver's neighbourhood, in neighbourhood order.
+    self_index : ndarray of int, shape (B,)
+        Each receiver's row in its neighbourhood.
+    sizes : ndarray, shape (B, m)
+        The imprecision size of each neighbour.
+    noisy : ndarray of int
+        Flat rows (of ``B * m``) observed from a normal sender with a positive size: the
+        observations in :attr:`pairs` of the round's observation batch, in order.
+    pairs : slice
+    byz : ndarray of int
+        Flat rows of Byzantine neighbours.
+    byz_pairs : ndarray of int
+        Their pairs in the round's Byzantine batch, in the order of :attr:`byz`.
+    byz_whole : bool
+        Whether :attr:`byz_pairs` is the whole batch in order (a single group).
+    """
+
+    receivers: NDArray[np.intp]
+    hood: NDArray[np.intp]
+    self_index: NDArray[np.intp]
+    sizes: FloatArray
+    noisy: NDArray[np.intp]
+    pairs: slice
+    byz: NDArray[np.intp]
+    byz_pairs: NDArray[np.intp]
+    byz_whole: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class RoundPlan:
+    """Where every value of a round goes, for a fixed topology (built once per run).
+
+    The normal receivers are grouped by neighbourhood size (:class:`ReceiverGroup`); a
+    round's values are one ``(B, m, d)`` array per group. Observations of normal senders
+    are one batch of pairs (:attr:`senders`, :attr:`receivers`); Byzantine values are one
+    batch of pairs (:attr:`byz_senders`, :attr:`byz_receivers`) in the order the simulator
+    always asked for them: receivers in id order, each one's neighbours in neighbourhood order.
+    """
+
+    groups: tuple[ReceiverGroup, ...]
+    senders: NDArray[np.intp]
+    receivers: NDArray[np.intp]
+    byz_senders: NDArray[np.intp]
+    byz_receivers: NDArray[np.intp]
+    byz_hoods: tuple[tuple[int, ...], ...]
+    where: dict[int, tuple[int, int]]
 
     @classmethod
-    def of(cls, hoods: list[tuple[int, ...]], normal: list[int], bad: frozenset[int]) -> _Plan:
+    def of(cls, hoods: Sequence[tuple[int, ...]], normal: Sequence[int], bad: frozenset[int],
+           sizes: FloatArray) -> RoundPlan:
+        """The plan for receivers ``normal`` with neighbourhoods ``hoods`` (indexed by id)."""
+        by_size: dict[int, list[int]] = {}
+        for i in normal:
+            by_size.setdefault(len(hoods[i]), []).append(i)
+        byz_at: dict[tuple[int, int], int] = {}
+        byz_s: list[int] = []
+        byz_r: list[int] = []
+        byz_h: list[tuple[int, ...]] = []
+        for i in normal:
+            for j in hoods[i]:
+                if j in bad:
+                    byz_at[(i, j)] = len(byz_s)
+                    byz_s.append(j)
+                    byz_r.append(i)
+                    byz_h.append(hoods[i])
+        groups = []
         senders: list[int] = []
         receivers: list[int] = []
-        slices, own_row, normal_rows, byz_rows = {}, {}, {}, {}
-        for i in normal:
-            hood = hoods[i]
-            rows = [k for k, j in enumerate(hood) if j != i and j not in bad]
+        where: dict[int, tuple[int, int]] = {}
+        for g, (m, members) in enumerate(by_size.items()):
             start = len(senders)
-            senders.extend(hood[k] for k in rows)
-            receivers.extend(i for _ in rows)
-            slices[i] = slice(start, len(senders))
-            own_row[i] = hood.index(i)
-            normal_rows[i] = rows
-            byz_rows[i] = [k for k, j in enumerate(hood) if j in bad]
-        return cls(np.array(senders, dtype=np.int64), np.array(receivers, dtype=np.int64),
-                   slices, own_row, normal_rows, byz_rows)
+            noisy: list[int] = []
+            byz: list[int] = []
+            byz_pairs: list[int] = []
+            for b, i in enumerate(members):
+                where[i] = (g, b)
+                for k, j in enumerate(hoods[i]):
+                    if j in bad:
+                        byz.append(b * m + k)
+                        byz_pairs.append(byz_at[(i, j)])
+                    elif j != i and sizes[j] != 0:
+                        noisy.append(b * m + k)
+                        senders.append(j)
+                        receivers.append(i)
+            hood = np.array([hoods[i] for i in members], dtype=np.intp).reshape(len(members), m)
+            groups.append(ReceiverGroup(
+                receivers=np.array(members, dtype=np.intp), hood=hood,
+                self_index=np.array([hoods[i].index(i) for i in members], dtype=np.intp),
+                sizes=np.asarray(sizes[hood], dtype=np.float64),
+                noisy=np.array(noisy, dtype=np.intp), pairs=slice(start, len(senders)),
+                byz=np.array(byz, dtype=np.intp), byz_pairs=np.array(byz_pairs, dtype=np.intp)))
+        groups = [replace(g, byz_whole=bool(np.array_equal(g.byz_pairs, np.arange(len(byz_s)))))
+                  for g in groups]
+        return cls(groups=tuple(groups), senders=np.array(senders, dtype=np.intp),
+                   receivers=np.array(receivers, dtype=np.intp),
+                   byz_senders=np.array(byz_s, dtype=np.intp),
+                   byz_receivers=np.array(byz_r, dtype=np.intp), byz_hoods=tuple(byz_h),
+                   where=where)
+
+    @property
+    def byz_count(self) -> int:
+        """How many Byzantine values a round needs."""
+        return int(self.byz_senders.size)
+
+    def pairs_of(self, receiver: int) -> NDArray[np.intp]:
+        """The Byzantine batch's pairs of ``receiver``."""
+        return np.flatnonzero(self.byz_receivers == receiver)
+
+    def assemble(self, states: FloatArray, seen: FloatArray) -> list[FloatArray]:
+        """The round's values before the Byzantine ones: one ``(B, m, d)`` array per group.
+
+        Normal neighbours' rows with a positive size are the observations ``seen``, row for
+        row of the observation batch; the others are true states (own rows exact), the
+        Byzantine rows NaN.
+        """
+        d = states.shape[1]
+        blocks = []
+        for group in self.groups:
+            values = states[group.hood]
+            flat = values.reshape(-1, d)
+            if group.noisy.size:
+                flat[group.noisy] = seen[group.pairs]
+            if group.byz.size:
+                flat[group.byz] = np.nan
+            blocks.append(values)
+        return blocks
+
+    def observed(self, blocks: list[FloatArray]) -> Callable[[int], FloatArray]:
+        """``observed(receiver)``: that receiver's row of ``blocks``."""
+        where = self.where
+
+        def of(receiver: int) -> FloatArray:
+            g, b = where[receiver]
+            return blocks[g][b]
+
+        return of
+
+    def batch(self, blocks: list[FloatArray], *, round_: int, seed: int, states: FloatArray,
+              x0: FloatArray, bad: frozenset[int], sizes: FloatArray, kind: str,
+              rule: UpdateRule, alpha: float, initial: InitialSummary,
+              keep: NDArray[np.intp] | None = None) -> AdversaryBatch:
+        """The round's Byzantine batch (only the pairs ``keep``, when given), whose
+        strategies observe ``blocks`` as assembled (Byzantine rows NaN)."""
+        senders, receivers, hoods = self.byz_senders, self.byz_receivers, self.byz_hoods
+        if keep is not None:
+            senders, receivers = senders[keep], receivers[keep]
+            hoods = tuple(hoods[k] for k in keep.tolist())
+        return AdversaryBatch(
+            round=round_, seed=seed, states=states, initial_states=x0, byzantine=bad,
+            senders=senders, receivers=receivers, neighbours=hoods, sizes=sizes, kind=kind,
+            observed=self.observed(blocks), rule=rule, alpha=alpha, initial=initial)
+
+    def fill(self, blocks: list[FloatArray], lies: FloatArray) -> None:
+        """Write the Byzantine values ``lies`` (one per pair of the batch) into ``blocks``."""
+        for group, values in zip(self.groups, blocks, strict=True):
+            if group.byz.size:
+                values.reshape(-1, values.shape[2])[group.byz] = (
+                    lies if group.byz_whole else lies[group.byz_pairs])
+
+
+class ObservationSource:
+    """A round's values before the Byzantine ones, for a :class:`RoundPlan`: one
+    ``(B, m, d)`` array per group (own rows exact, Byzantine rows NaN).
+
+    The paper's model (``uniform`` in a ``box``) draws its offsets ahead for blocks of rounds
+    (:func:`~cpih_net.sim.observe.uniform_box_offsets`), spread over each group's rows with
+    ``-0.0`` on the exact rows (``x + -0.0`` is ``x`` for every ``x``) and NaN on the
+    Byzantine ones, so a round costs one gather and one addition per group. The other models
+    go through :func:`~cpih_net.sim.observe.observe_many` every round. Both give exactly
+    :func:`~cpih_net.sim.observe.observe`'s values.
+    """
+
+    #: pairs per block of drawn offsets: where the vectorised draw is cheapest per pair
+    PAIRS_PER_BLOCK = 6144
+
+    def __init__(self, plan: RoundPlan, scenario: Scenario, anchor: FloatArray,
+                 sizes: FloatArray) -> None:
+        imp = scenario.imprecision
+        self.plan = plan
+        self.model, self.kind, self.sigma = imp.model, imp.kind, imp.sigma
+        self.seed, self.dim = scenario.seed, scenario.dim
+        self.last = scenario.rounds
+        self.anchor = anchor
+        self.pair_sizes = sizes[plan.senders]
+        self.blocked = self.model == "uniform" and self.kind == "box"
+        rows = max(plan.senders.size, sum(g.hood.size for g in plan.groups), 1)
+        self.block = max(1, min(256, self.PAIRS_PER_BLOCK // rows))
+        self._first = 0
+        self._dense: list[FloatArray] = []
+
+    def _draw(self, first: int) -> None:
+        # never past the run's last round (a short run draws no more than it needs)
+        rounds = np.arange(first, max(min(first + self.block, self.last + 1), first + 1),
+                           dtype=np.int64)
+        plan, d = self.plan, self.dim
+        offsets = uniform_box_offsets(self.seed, rounds, plan.senders, plan.receivers,
+                                      self.pair_sizes, d)
+        self._first = first
+        self._dense = []
+        for group in plan.groups:
+            dense = np.full((rounds.size, group.hood.size, d), -0.0)
+            dense[:, group.noisy] = offsets[:, group.pairs]
+            dense[:, group.byz] = np.nan
+            self._dense.append(dense.reshape(rounds.size, *group.hood.shape, d))
+
+    def blocks(self, round_: int, states: FloatArray) -> list[FloatArray]:
+        """This round's values of every group, before the Byzantine ones (fresh arrays)."""
+        plan = self.plan
+        if self.blocked:
+            t = round_ - self._first
+            if not self._dense or not 0 <= t < self._dense[0].shape[0]:
+                self._draw(round_)
+                t = 0
+            return [states[g.hood] + dense[t]
+                    for g, dense in zip(plan.groups, self._dense, strict=True)]
+        seen = observe_many(self.model, self.seed, round_, plan.senders, plan.receivers,
+                            states[plan.senders], kind=self.kind, sizes=self.pair_sizes,
+                            anchor=self.anchor, sigma=self.sigma)
+        return plan.assemble(states, seen)
 
 
 def byzantine_values(strategy: Strategy, rows: Sequence[int], *, round_: int, receiver: int,
@@ -261,10 +488,32 @@ def byzantine_values(strategy: Strategy, rows: Sequence[int], *, round_: int, re
     Byzantine rows still unset); the raw values are returned unchecked, for the caller's policy.
     """
     observed = values.copy()
-    return [strategy.value(AdversaryContext(
-        round=round_, sender=hood[k], receiver=receiver, seed=seed, states=states,
-        initial_states=x0, byzantine=bad, neighbours=hood, sizes=sizes, kind=kind,
-        observed=observed, rule=rule, alpha=alpha, initial=initial)) for k in rows]
+    batch = AdversaryBatch(
+        round=round_, seed=seed, states=states, initial_states=x0, byzantine=bad,
+        senders=np.array([hood[k] for k in rows], dtype=np.intp),
+        receivers=np.full(len(rows), receiver, dtype=np.intp),
+        neighbours=[hood] * len(rows), sizes=sizes, kind=kind,
+        observed=lambda _receiver: observed, rule=rule, alpha=alpha, initial=initial)
+    return list(batch_values(strategy, batch))
+
+
+def checked_values(raw: list[object] | FloatArray, count: int, d: int, name: str) -> FloatArray:
+    """``raw`` as a ``(count, d)`` array of finite numbers, else a ScenarioError naming the
+    first bad value (as :func:`_checked` would for it alone)."""
+    if type(raw) is np.ndarray and raw.dtype is _F64 and raw.shape == (count, d):
+        # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
+        # overflowing sum only sends finite values down the slow path, which accepts them
+        if math.isfinite(np.add.reduce(raw, axis=None)):
+            return raw
+        return np.array([_checked(v, d, name) for v in raw]).reshape(count, d)
+    if len(raw) != count:
+        raise ScenarioError(
+            f"adversary.strategy: {name!r} returned {len(raw)} values for {count} receivers"
+        )
+    out = np.empty((count, d))
+    for k, value in enumerate(raw):
+        out[k] = _checked(value, d, name)
+    return out
 
 
 def _checked(value: object, d: int, name: str) -> FloatArray:

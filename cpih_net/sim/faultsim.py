@@ -27,11 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from cpih_net.sim.adversaries import InitialSummary
+from cpih_net.sim.adversaries import InitialSummary, batch_values
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.engine import (
+    ObservationSource,
+    RoundPlan,
     agent_sizes,
-    byzantine_values,
     initial_states,
     rule_for,
     strategy_for,
@@ -44,7 +45,6 @@ from cpih_net.sim.faults import (
     resolve_schedule,
 )
 from cpih_net.sim.network import check_resilience, make_network
-from cpih_net.sim.observe import observe
 from cpih_net.sim.results import SimulationResult
 from cpih_net.sim.rules import step_size
 from cpih_net.sim.scenario import Scenario
@@ -89,13 +89,14 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     rule = rule_for(scenario)
     strategy = strategy_for(scenario) if bad else None
     sizes = agent_sizes(scenario)
-    anchor = x0[normal].mean(axis=0)
     monitor = RunMonitor(x0[normal], safety_tol=scenario.checks.safety_tol,
                          max_final_diameter=scenario.checks.max_final_diameter)
     history = np.empty((scenario.rounds + 1, n, d))
     history[0] = x0
     empty = np.zeros((scenario.rounds, n), dtype=bool)
     hoods = [network.neighbours[i] for i in range(n)]
+    plan = RoundPlan.of(hoods, normal, bad, sizes)
+    source = ObservationSource(plan, scenario, summary.anchor, sizes)
     states = x0.copy()
     counts: Counter[str] = Counter()
     events: list[dict[str, Any]] = []
@@ -107,23 +108,41 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
         hit: Counter[str] = Counter()
         counts["agent_rounds_down"] += len(down)
         new = states.copy()
+        # every normal receiver's observations (true states, own state exact, Byzantine NaN)
+        blocks = source.blocks(r, states)
+        rejected: set[tuple[int, int]] = set()
+        if plan.byz_count:
+            assert strategy is not None
+            # every live receiver's Byzantine values, in one batch over the same snapshot
+            keep = np.flatnonzero([i not in down for i in plan.byz_receivers.tolist()])
+            if keep.size:
+                batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
+                                   sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
+                                   initial=summary, keep=keep)
+                raw = batch_values(strategy, batch)
+                lies = np.zeros((keep.size, d))
+                for t, lie in enumerate(raw):
+                    v = np.asarray(lie, dtype=np.float64).reshape(-1)
+                    if v.shape != (d,) or not np.all(np.isfinite(v)):
+                        # a garbage value is rejected by the receiver
+                        rejected.add((int(batch.senders[t]), int(batch.receivers[t])))
+                    else:
+                        lies[t] = v
+                full = np.zeros((plan.byz_count, d))
+                full[keep] = lies
+                plan.fill(blocks, full)
         for i in normal:
             if i in down:
                 continue
             hood = hoods[i]
-            values = np.empty((len(hood), d))
+            g, b = plan.where[i]
+            values = blocks[g][b]
             heard = np.ones(len(hood), dtype=bool)
-            byz_rows = []
             for k, j in enumerate(hood):
                 if j == i:
-                    values[k] = states[i]
                     continue
-                if j in bad:
-                    values[k] = np.nan
-                    byz_rows.append(k)
-                else:
-                    values[k] = observe(imp.model, seed, r, j, i, states[j], kind=imp.kind,
-                                        size=float(sizes[j]), anchor=anchor, sigma=imp.sigma)
+                if (j, i) in rejected:
+                    heard[k] = False
                 if j in down or r in outage:
                     heard[k] = False
                     continue
@@ -131,23 +150,11 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
                 hit.update(fate.causes)
                 if not fate.delivered_in_round:
                     heard[k] = False
-            if byz_rows:
-                assert strategy is not None
-                lies = byzantine_values(strategy, byz_rows, round_=r, receiver=i, hood=hood,
-                                        seed=seed, states=states, x0=x0, bad=bad, sizes=sizes,
-                                        kind=imp.kind, values=values, rule=rule, alpha=alpha,
-                                        initial=summary)
-                for k, lie in zip(byz_rows, lies, strict=True):
-                    v = np.asarray(lie, dtype=np.float64).reshape(-1)
-                    if v.shape != (d,) or not np.all(np.isfinite(v)):
-                        heard[k] = False  # a garbage value is rejected by the receiver
-                        v = np.zeros(d)
-                    values[k] = v
-            keep = np.flatnonzero(heard)
-            sub = [hood[k] for k in keep]
+            keep_rows = np.flatnonzero(heard)
+            sub = [hood[k] for k in keep_rows]
             outcome, starved = guarded_step(
-                rule, states[i], values[keep], sub.index(i), sizes=sizes[sub], kind=imp.kind,
-                alpha=alpha, neighbourhood=len(hood), dim=d)
+                rule, states[i], values[keep_rows], sub.index(i), sizes=sizes[sub],
+                kind=imp.kind, alpha=alpha, neighbourhood=len(hood), dim=d)
             counts["starved_agent_rounds"] += int(starved)
             counts["silent_links"] += len(hood) - len(sub)
             new[i] = outcome.state

@@ -40,9 +40,15 @@ from scipy import special
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry import Ball, Box, Point, Region
-from cpih_net.sim.random import StreamKind, random_batch, stream
+from cpih_net.sim.random import StreamKind, random_batch, random_rounds, stream
 
-__all__ = ["observe", "observe_many", "region_around", "sample_in_region"]
+__all__ = [
+    "observe",
+    "observe_many",
+    "region_around",
+    "sample_in_region",
+    "uniform_box_offsets",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -192,3 +198,53 @@ def observe_many(
         out[k] = observe(model, seed, round, int(s[k]), int(r[k]), x[k], kind=kind,
                          size=float(size[k]), anchor=anchor, sigma=sigma)
     return out
+
+
+def uniform_box_offsets(
+    seed: int,
+    rounds: ArrayLike,
+    senders: ArrayLike,
+    receivers: ArrayLike,
+    sizes: ArrayLike,
+    dim: int,
+) -> FloatArray:
+    """The paper's observation noise for many rounds at once: ``uniform`` in a ``box``.
+
+    That model's offset does not depend on the state (``x + size * (2u - 1)``), so it can be
+    drawn ahead for a block of rounds in one vectorised pass
+    (:func:`~cpih_net.sim.random.random_rounds`).
+
+    Parameters
+    ----------
+    seed : int
+    rounds : array_like of int, shape (R,)
+    senders, receivers : array_like of int, shape (m,)
+    sizes : array_like, shape (m,)
+        The sender's imprecision size for each pair.
+    dim : int
+
+    Returns
+    -------
+    ndarray, shape (R, m, dim)
+        For a pair with a positive size and ``sender != receiver``, ``x + out[t, k]`` equals
+        ``observe("uniform", seed, rounds[t], senders[k], receivers[k], x, kind="box",
+        size=sizes[k])`` bit for bit, for every state ``x`` (the other pairs observe ``x``
+        itself; their offsets are zero).
+
+    Examples
+    --------
+    >>> off = uniform_box_offsets(1, [3], [0], [1], [1.0], 2)
+    >>> x = np.array([5.0, 5.0])
+    >>> bool(np.array_equal(x + off[0, 0], observe("uniform", 1, 3, 0, 1, x, kind="box",
+    ...                                             size=1.0)))
+    True
+    """
+    s = np.asarray(senders, dtype=np.int64).reshape(-1)
+    r = np.asarray(receivers, dtype=np.int64).reshape(-1)
+    size = np.asarray(sizes, dtype=np.float64).reshape(-1)
+    if size.shape != s.shape:
+        raise InvalidInputError(f"sizes {size.shape} and senders {s.shape} differ in shape")
+    u = random_rounds(seed, StreamKind.OBSERVE, rounds, s, r, dim)
+    out = size[None, :, None] * (2.0 * u - 1.0)
+    out[:, (size == 0) | (s == r)] = 0.0
+    return np.asarray(out)

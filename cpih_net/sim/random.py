@@ -19,13 +19,14 @@ from __future__ import annotations
 
 from enum import IntEnum
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import InvalidInputError
 
-__all__ = ["StreamKind", "random_batch", "stream"]
+__all__ = ["StreamKind", "random_batch", "random_rounds", "stream"]
 
 
 class StreamKind(IntEnum):
@@ -142,7 +143,7 @@ def _pool_prefix(prefix: tuple[int, ...]) -> tuple[list[int], int]:
     """The entropy pool and hash constant after mixing the words shared by a whole batch.
 
     ``prefix`` is the run entropy padded to the pool size followed by the shared spawn-key
-    words (kind, round): everything but sender and receiver.
+    words (kind, and round for :func:`random_batch`): everything before the per-row words.
     """
     start, const = _seed_pool((prefix[0], prefix[1], prefix[2], prefix[3]))
     pool = list(start)
@@ -153,46 +154,100 @@ def _pool_prefix(prefix: tuple[int, ...]) -> tuple[list[int], int]:
     return pool, const
 
 
-def _seed_states(prefix: tuple[int, ...], words: _U32) -> list[_U64]:
-    """``SeedSequence(...).generate_state(4, uint64)`` for the entropy ``prefix + row``, for
-    each row of ``words`` (the words that differ between pairs)."""
+def _seed_states(prefix: tuple[int, ...], columns: list[_U32]) -> list[_U64]:
+    """``SeedSequence(...).generate_state(4, uint64)`` for the entropy ``prefix + row``.
+
+    ``columns`` are the words that differ between rows, in key order; they broadcast against
+    each other (a ``(R, 1)`` column of rounds and ``(m,)`` columns of senders and receivers
+    give ``(R, m)`` rows), and each word is hashed on its own shape, so a word shared by many
+    rows is hashed once.
+    """
     start, const = _pool_prefix(prefix)
-    pool = [np.full(words.shape[0], v, dtype=np.uint32) for v in start]
-    for src in range(words.shape[1]):
+    pool: list[Any] = [np.uint32(v) for v in start]
+    for column in columns:
         for dst in range(4):
-            h, const = _hashmix(words[:, src], const)
+            h, const = _hashmix(column, const)
             pool[dst] = _mix(pool[dst], h)
+    shape = np.broadcast_shapes(*(c.shape for c in columns))
     const = _INIT_B
     out = []
     for i in range(8):
-        v = pool[i % 4] ^ np.uint32(const)
+        v = np.broadcast_to(pool[i % 4], shape) ^ np.uint32(const)
         const = (const * _MULT_B) & _M32
         v = v * np.uint32(const)
-        out.append(v ^ (v >> np.uint32(16)))
+        out.append((v ^ (v >> np.uint32(16))).reshape(-1))
     return [out[2 * k].astype(np.uint64) | (out[2 * k + 1].astype(np.uint64) << np.uint64(32))
             for k in range(4)]
 
 
-def _mul64(a: _U64, b: int) -> tuple[_U64, _U64]:
-    """The full 128-bit product of ``a`` (uint64 array) and the 64-bit constant ``b``."""
-    m32 = np.uint64(_M32)
-    a0, a1 = a & m32, a >> np.uint64(32)
-    b0, b1 = np.uint64(b & _M32), np.uint64(b >> 32)
-    p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
-    mid = (p00 >> np.uint64(32)) + (p01 & m32) + (p10 & m32)
-    lo = (p00 & m32) | (mid << np.uint64(32))
-    hi = p11 + (p01 >> np.uint64(32)) + (p10 >> np.uint64(32)) + (mid >> np.uint64(32))
-    return hi, lo
+_PCG_HI, _PCG_LO = _PCG_MULT >> 64, _PCG_MULT & ((1 << 64) - 1)
+_K32, _S32 = np.uint64(_M32), np.uint64(32)
+_LO0, _LO1 = np.uint64(_PCG_LO & _M32), np.uint64(_PCG_LO >> 32)
 
 
 def _step(hi: _U64, lo: _U64, inc_hi: _U64, inc_lo: _U64) -> tuple[_U64, _U64]:
-    """``state * PCG_MULT + inc`` modulo 2^128, on (hi, lo) halves."""
-    m_hi, m_lo = _PCG_MULT >> 64, _PCG_MULT & ((1 << 64) - 1)
-    p_hi, p_lo = _mul64(lo, m_lo)
-    p_hi = p_hi + hi * np.uint64(m_lo) + lo * np.uint64(m_hi)
-    new_lo = p_lo + inc_lo
-    carry = (new_lo < p_lo).astype(np.uint64)
-    return p_hi + inc_hi + carry, new_lo
+    """``state * PCG_MULT + inc`` modulo 2^128, on (hi, lo) halves (fresh arrays)."""
+    # the high word of lo * PCG_LO, from 32-bit halves: t and u cannot overflow
+    a0 = lo & _K32
+    a1 = lo >> _S32
+    t = a1 * _LO0
+    t += (a0 * _LO0) >> _S32
+    u = a0 * _LO1
+    u += t & _K32
+    t >>= _S32
+    u >>= _S32
+    a1 *= _LO1
+    a1 += t
+    a1 += u
+    # + the cross terms (modulo 2^64) + the increment, with the carry of the low word
+    new_hi = hi * np.uint64(_PCG_LO)
+    new_hi += a1
+    new_hi += lo * np.uint64(_PCG_HI)
+    new_hi += inc_hi
+    new_lo = lo * np.uint64(_PCG_LO)
+    new_lo += inc_lo
+    new_hi += new_lo < inc_lo
+    return new_hi, new_lo
+
+
+def _doubles(seeds: list[_U64], count: int) -> NDArray[np.float64]:
+    """``Generator(PCG64(...)).random(count)`` for PCG64 seeded with each row of ``seeds``."""
+    s0, s1, s2, s3 = seeds
+    # pcg_setseq_128_srandom_r: state = 0; inc = initseq << 1 | 1; step; state += initstate;
+    # step. With initstate = (s0, s1) and initseq = (s2, s3) as (high, low) halves.
+    inc_hi = (s2 << np.uint64(1)) | (s3 >> np.uint64(63))
+    inc_lo = (s3 << np.uint64(1)) | np.uint64(1)
+    lo = inc_lo + s1
+    hi = inc_hi + s0
+    hi += lo < inc_lo
+    hi, lo = _step(hi, lo, inc_hi, inc_lo)
+    out = np.empty((s0.size, count))
+    for k in range(count):
+        hi, lo = _step(hi, lo, inc_hi, inc_lo)
+        # XSL-RR output, then the top 53 bits as a double in [0, 1)
+        x = hi ^ lo
+        rot = hi >> np.uint64(58)
+        left = np.uint64(64) - rot
+        left &= np.uint64(63)
+        word = x << left
+        x >>= rot
+        word |= x
+        word >>= np.uint64(11)
+        np.multiply(word, 1.0 / 9007199254740992.0, out=out[:, k])
+    return out
+
+
+def _pairs(senders: ArrayLike, receivers: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    s = np.asarray(senders, dtype=np.int64).reshape(-1)
+    r = np.asarray(receivers, dtype=np.int64).reshape(-1)
+    if s.shape != r.shape:
+        raise InvalidInputError(f"senders {s.shape} and receivers {r.shape} differ in shape")
+    return s, r
+
+
+def _one_word(values: NDArray[np.int64]) -> bool:
+    """Whether every value is a single 32-bit word of SeedSequence entropy."""
+    return values.size == 0 or bool(values.min() >= 0 and values.max() < 2**32)
 
 
 def random_batch(
@@ -226,34 +281,62 @@ def random_batch(
     >>> bool(np.array_equal(batch[1], stream(5, StreamKind.OBSERVE, 2, 3, 1).random(2)))
     True
     """
-    s = np.asarray(senders, dtype=np.int64).reshape(-1)
-    r = np.asarray(receivers, dtype=np.int64).reshape(-1)
-    if s.shape != r.shape:
-        raise InvalidInputError(f"senders {s.shape} and receivers {r.shape} differ in shape")
+    s, r = _pairs(senders, receivers)
     small = (0 <= seed < 2**64 and 0 <= int(kind) < 2**32 and 0 <= round < 2**32
-             and (s.size == 0 or (s.min() >= 0 and r.min() >= 0
-                                  and max(s.max(), r.max()) < 2**32)))
+             and _one_word(s) and _one_word(r))
     if not small:  # entropy longer than one word per key element: the general path
         return np.array([stream(seed, kind, round, int(a), int(b)).random(count)
                          for a, b in zip(s, r, strict=True)]).reshape(s.size, count)
     # entropy: the seed in two 32-bit words padded to the pool size, then the spawn key
     prefix = (seed & _M32, seed >> 32, 0, 0, int(kind), round)
-    words = np.column_stack([s, r]).astype(np.uint32)
     with np.errstate(over="ignore"):
-        s0, s1, s2, s3 = _seed_states(prefix, words)
-        # pcg_setseq_128_srandom_r: state = 0; inc = initseq << 1 | 1; step; state += initstate;
-        # step. With initstate = (s0, s1) and initseq = (s2, s3) as (high, low) halves.
-        inc_hi = (s2 << np.uint64(1)) | (s3 >> np.uint64(63))
-        inc_lo = (s3 << np.uint64(1)) | np.uint64(1)
-        lo = inc_lo + s1
-        hi = inc_hi + s0 + (lo < inc_lo).astype(np.uint64)
-        hi, lo = _step(hi, lo, inc_hi, inc_lo)
-        out = np.empty((s.size, count))
-        for k in range(count):
-            hi, lo = _step(hi, lo, inc_hi, inc_lo)
-            x = hi ^ lo
-            rot = hi >> np.uint64(58)
-            word = (x >> rot) | (x << ((np.uint64(64) - rot) & np.uint64(63)))
-            out[:, k] = (word >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
-    return out
+        return _doubles(_seed_states(prefix, [s.astype(np.uint32), r.astype(np.uint32)]), count)
 
+
+def random_rounds(
+    seed: int,
+    kind: int,
+    rounds: ArrayLike,
+    senders: ArrayLike,
+    receivers: ArrayLike,
+    count: int,
+) -> NDArray[np.float64]:
+    """:func:`random_batch` for many rounds at once: the same pairs in every round.
+
+    SeedSequence mixes the words of its spawn key in order, so a round that varies per row
+    hashes exactly as a round shared by the batch: every row is still bit for bit its stream.
+    Each round's word is hashed once for all pairs and each pair's words once for all rounds.
+
+    Parameters
+    ----------
+    seed, kind : int
+        As for :func:`stream`.
+    rounds : array_like of int, shape (R,)
+    senders, receivers : array_like of int, shape (m,)
+    count : int
+        Doubles drawn per pair and round.
+
+    Returns
+    -------
+    ndarray, shape (R, m, count)
+        ``out[t, k]`` equals ``stream(seed, kind, rounds[t], senders[k], receivers[k])
+        .random(count)`` exactly.
+
+    Examples
+    --------
+    >>> block = random_rounds(5, StreamKind.OBSERVE, [2, 9], [0, 3], [1, 1], 2)
+    >>> bool(np.array_equal(block[1, 0], stream(5, StreamKind.OBSERVE, 9, 0, 1).random(2)))
+    True
+    """
+    s, r = _pairs(senders, receivers)
+    t = np.asarray(rounds, dtype=np.int64).reshape(-1)
+    small = (0 <= seed < 2**64 and 0 <= int(kind) < 2**32
+             and _one_word(t) and _one_word(s) and _one_word(r))
+    if not small:
+        return np.stack([random_batch(seed, kind, int(rnd), s, r, count)
+                         for rnd in t]).reshape(t.size, s.size, count)
+    prefix = (seed & _M32, seed >> 32, 0, 0, int(kind))
+    columns = [t.astype(np.uint32)[:, None], s.astype(np.uint32), r.astype(np.uint32)]
+    with np.errstate(over="ignore"):
+        out = _doubles(_seed_states(prefix, columns), count)
+    return out.reshape(t.size, s.size, count)

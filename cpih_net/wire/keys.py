@@ -30,12 +30,14 @@ __all__ = [
     "alive_pattern",
     "barrier_key",
     "barrier_pattern",
+    "leader_barrier_pattern",
     "new_run_id",
     "parse_participant",
     "parse_round_key",
     "parse_sender_key",
     "report_key",
     "report_pattern",
+    "round_barrier_pattern",
     "state_inbox",
     "state_key",
 ]
@@ -96,6 +98,24 @@ def barrier_key(run_id: str, round_: int, participant: int) -> str:
 def barrier_pattern(run_id: str) -> str:
     """The key expression matching every barrier token of the run."""
     return f"{_base(run_id)}/barrier/*/*"
+
+
+def leader_barrier_pattern(run_id: str) -> str:
+    """The key expression matching the orchestrator's barrier tokens (what agents wait for).
+
+    >>> leader_barrier_pattern("r1")
+    'cpih/r1/barrier/*/orchestrator'
+    """
+    return f"{_base(run_id)}/barrier/*/orchestrator"
+
+
+def round_barrier_pattern(run_id: str, round_: int) -> str:
+    """The key expression matching every participant's barrier token of one round.
+
+    >>> round_barrier_pattern("r1", 9)
+    'cpih/r1/barrier/9/*'
+    """
+    return f"{_base(run_id)}/barrier/{int(round_)}/*"
 
 
 def alive_key(run_id: str, participant: int) -> str:

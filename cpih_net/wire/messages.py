@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 #: The protocol version this implementation speaks; a message with any other version is rejected.
-PROTOCOL_VERSION: Final = 1
+PROTOCOL_VERSION: Final = 2  # docs/protocol.md: 2 = orchestrator-led barrier
 #: Largest envelope accepted, in bytes (checked before any parsing).
 MAX_MESSAGE_BYTES: Final = 65_536
 #: Largest state dimension accepted.

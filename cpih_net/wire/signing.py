@@ -13,10 +13,21 @@ Key files
     participant is an agent id or ``"orchestrator"``.
 ``<dir>/<participant>.key``
     The 32-byte raw private key in hex, mode 0600.
+
+Speed: signing and verifying use libsodium (``crypto_sign_detached``,
+``crypto_sign_verify_detached``, through :mod:`ctypes`) when the system has it, and
+``cryptography`` (OpenSSL) otherwise or with ``CPIH_SODIUM=0``. Both implement RFC 8032 pure
+Ed25519 and produce the same signatures; on the 2-core test machine libsodium verified in
+88 us instead of 155 us and signed in 30 us instead of 48 us, and a run verifies one signature
+per message. (libsodium is the stricter verifier: it also rejects small-order keys and
+non-canonical points, which no honest signer produces.)
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import json
 import os
 from collections.abc import Iterable, Mapping
@@ -50,6 +61,54 @@ __all__ = [
 SIGNATURE_CONTEXT: Final = b"cpih-net/v1/message\x00"
 
 
+class _Sodium:
+    """libsodium's detached Ed25519 functions through ctypes."""
+
+    def __init__(self, lib: ctypes.CDLL) -> None:
+        self.verify_detached = lib.crypto_sign_verify_detached
+        self.verify_detached.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_ulonglong,
+                                         ctypes.c_char_p]
+        self.verify_detached.restype = ctypes.c_int
+        self.sign_detached = lib.crypto_sign_detached
+        self.sign_detached.argtypes = [ctypes.c_char_p, ctypes.c_void_p, ctypes.c_char_p,
+                                       ctypes.c_ulonglong, ctypes.c_char_p]
+        self.sign_detached.restype = ctypes.c_int
+        self.seed_keypair = lib.crypto_sign_seed_keypair
+        self.seed_keypair.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p]
+        self.seed_keypair.restype = ctypes.c_int
+
+    def secret_key(self, seed: bytes) -> bytes:
+        """libsodium's 64-byte secret key (seed and public key) for a 32-byte seed."""
+        pk, sk = ctypes.create_string_buffer(32), ctypes.create_string_buffer(64)
+        if self.seed_keypair(pk, sk, seed) != 0:
+            raise ValueError("crypto_sign_seed_keypair failed")
+        return sk.raw
+
+    def sign(self, secret_key: bytes, data: bytes) -> bytes:
+        sig = ctypes.create_string_buffer(SIGNATURE_BYTES)
+        if self.sign_detached(sig, None, data, len(data), secret_key) != 0:
+            raise ValueError("crypto_sign_detached failed")
+        return sig.raw
+
+    def verify(self, public_key: bytes, signature: bytes, data: bytes) -> bool:
+        return self.verify_detached(signature, data, len(data), public_key) == 0
+
+
+@functools.lru_cache(maxsize=1)
+def _sodium() -> _Sodium | None:
+    """libsodium if the system has it (and ``CPIH_SODIUM`` is not ``0``), else ``None``."""
+    if os.environ.get("CPIH_SODIUM", "1") == "0":
+        return None
+    try:
+        name = ctypes.util.find_library("sodium") or "libsodium.so.23"
+        lib = ctypes.CDLL(name)
+        if lib.sodium_init() < 0:
+            return None
+        return _Sodium(lib)
+    except (OSError, AttributeError):
+        return None
+
+
 def participant_name(participant: int) -> str:
     """The name of a participant in key files: the agent id, or ``"orchestrator"``."""
     return "orchestrator" if participant == ORCHESTRATOR else str(participant)
@@ -69,6 +128,11 @@ class Signer:
 
     participant: int
     key: Ed25519PrivateKey
+
+    def __post_init__(self) -> None:
+        sodium = _sodium()
+        secret = sodium.secret_key(self.key.private_bytes_raw()) if sodium is not None else None
+        object.__setattr__(self, "_sodium_secret", secret)
 
     @classmethod
     def generate(cls, participant: int) -> Signer:
@@ -91,6 +155,10 @@ class Signer:
 
     def sign(self, signed: bytes) -> bytes:
         """The 64-byte signature of ``SIGNATURE_CONTEXT + signed``."""
+        secret: bytes | None = getattr(self, "_sodium_secret", None)
+        sodium = _sodium()
+        if secret is not None and sodium is not None:
+            return sodium.sign(secret, SIGNATURE_CONTEXT + signed)
         return self.key.sign(SIGNATURE_CONTEXT + signed)
 
 
@@ -121,6 +189,7 @@ class KeyRing:
 
     def __init__(self, keys: Mapping[int, Ed25519PublicKey]) -> None:
         self._keys = dict(keys)
+        self._raw = {k: v.public_bytes_raw() for k, v in self._keys.items()}
 
     @classmethod
     def load(cls, directory: str | os.PathLike[str]) -> KeyRing:
@@ -159,6 +228,11 @@ class KeyRing:
             raise ProtocolError("signature", f"no public key for sender {sender}")
         if len(signature) != SIGNATURE_BYTES:
             raise ProtocolError("signature", f"message from {sender} is not signed")
+        sodium = _sodium()
+        if sodium is not None:
+            if not sodium.verify(self._raw[sender], bytes(signature), SIGNATURE_CONTEXT + signed):
+                raise ProtocolError("signature", f"bad signature for sender {sender}")
+            return
         try:
             key.verify(signature, SIGNATURE_CONTEXT + signed)
         except InvalidSignature:

@@ -23,6 +23,7 @@ from cpih_net.sim.scenario import scenario_from_dict
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.keys import state_key
 from cpih_net.wire.messages import (
+    PROTOCOL_VERSION,
     REASONS,
     Kind,
     ReportMessage,
@@ -77,7 +78,7 @@ def test_every_truncation_is_rejected_as_msgpack(cut: int) -> None:
 @FUZZ
 @given(st.integers(0, 6), values)
 def test_any_header_field_of_any_type_is_rejected_or_valid(field: int, junk: Any) -> None:
-    inner = [1, 1, RUN, 3, 1, 0, [0.5, -1.0]]
+    inner = [PROTOCOL_VERSION, 1, RUN, 3, 1, 0, [0.5, -1.0]]
     inner[field] = junk
     data = msgpack.packb([msgpack.packb(inner, use_bin_type=True), b""], use_bin_type=True)
     reason = _decode_safely(data)
@@ -89,7 +90,7 @@ def test_any_header_field_of_any_type_is_rejected_or_valid(field: int, junk: Any
 @FUZZ
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=0, max_size=1500))
 def test_bodies_with_bad_numbers_or_sizes_are_rejected(body: list[float]) -> None:
-    inner = [1, 1, RUN, 3, 1, 0, body]
+    inner = [PROTOCOL_VERSION, 1, RUN, 3, 1, 0, body]
     data = msgpack.packb([msgpack.packb(inner, use_bin_type=True), b""], use_bin_type=True)
     reason = _decode_safely(data)
     finite = all(math.isfinite(x) for x in body)
@@ -106,7 +107,7 @@ def test_bodies_with_bad_numbers_or_sizes_are_rejected(body: list[float]) -> Non
 @FUZZ
 @given(st.integers(min_value=-2**63, max_value=2**64 - 1))
 def test_huge_or_negative_rounds_are_rejected(round_: int) -> None:
-    inner = [1, 1, RUN, round_, 1, 0, [0.5, -1.0]]
+    inner = [PROTOCOL_VERSION, 1, RUN, round_, 1, 0, [0.5, -1.0]]
     data = msgpack.packb([msgpack.packb(inner, use_bin_type=True), b""], use_bin_type=True)
     reason = _decode_safely(data)
     assert (reason is None) == (0 <= round_ <= 2**31 - 1)

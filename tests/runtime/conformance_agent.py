@@ -1,4 +1,4 @@
-"""An agent written from docs/protocol.md alone: zenoh and msgpack, no cpih_net import.
+"""An agent written from docs/protocol.md (version 2) alone: zenoh and msgpack, no cpih_net import.
 
 It plays agent ID of an unsigned run on a complete graph, with the update
 ``x <- x + alpha * (mean(own and heard values) - x)`` (the scenario rule "mean", imprecision 0),
@@ -38,7 +38,7 @@ def main() -> int:
             key_sender = int(str(sample.key_expr).split("/")[3])
         except (ValueError, TypeError, IndexError):
             return  # malformed: dropped
-        ok = (version == 1 and kind == 1 and run_id == run and receiver == me
+        ok = (version == 2 and kind == 1 and run_id == run and receiver == me
               and sender == key_sender and sender in others and len(body) == len(state))
         if ok:
             with lock:
@@ -58,12 +58,13 @@ def main() -> int:
             lock.notify_all()
 
     live = session.liveliness()
-    held = {"alive": live.declare_token(f"cpih/{run}/alive/{me}")}
+    # section 3: subscriptions first, then the alive token
     subs = [
         session.declare_subscriber(f"cpih/{run}/state/*/{me}", on_state),
-        live.declare_subscriber(f"cpih/{run}/barrier/*/*", on_barrier, history=True),
+        live.declare_subscriber(f"cpih/{run}/barrier/*/orchestrator", on_barrier, history=True),
         live.declare_subscriber(f"cpih/{run}/control/abort", on_abort, history=True),
     ]
+    held = {"alive": live.declare_token(f"cpih/{run}/alive/{me}")}
     pubs = {k: session.declare_publisher(f"cpih/{run}/state/{me}/{k}",
                                          congestion_control=zenoh.CongestionControl.BLOCK)
             for k in others}
@@ -73,25 +74,26 @@ def main() -> int:
     def seal(inner):
         return msgpack.packb([msgpack.packb(inner, use_bin_type=True), b""], use_bin_type=True)
 
-    def barrier(rnd, wait_for, timeout):
-        held[rnd] = live.declare_token(f"cpih/{run}/barrier/{rnd}/{me}")
+    def barrier(rnd, timeout):
+        # section 5: our own token in round 1 (dropped in round 3) and after the last round;
+        # then wait for the orchestrator's token of rnd
+        if rnd in (1, rounds + 1):
+            held[rnd] = live.declare_token(f"cpih/{run}/barrier/{rnd}/{me}")
         if rnd - 2 in held:
             held.pop(rnd - 2).undeclare()
         deadline = time.monotonic() + timeout
         with lock:
-            while not abort and not all((rnd, w) in tokens for w in wait_for):
+            while not abort and (rnd, "orchestrator") not in tokens:
                 if not lock.wait(max(0.0, deadline - time.monotonic())):
                     break
             return not abort
 
     try:
-        agents = [str(j) for j in range(n)]
         for r in range(1, rounds + 1):
-            wait_for = [*agents, "orchestrator"] if r == 1 else agents
-            if not barrier(r, wait_for, 60 if r == 1 else 10):
+            if not barrier(r, 60 if r == 1 else 10):
                 return 1
             for k, pub in pubs.items():
-                pub.put(seal([1, 1, run, r, me, k, state]))
+                pub.put(seal([2, 1, run, r, me, k, state]))
             deadline = time.monotonic() + 10
             with lock:
                 while not all((r, j) in inbox for j in others):
@@ -102,8 +104,8 @@ def main() -> int:
             mean = [sum(v[c] for v in values) / len(values) for c in range(len(state))]
             state = [x + alpha * (m - x) for x, m in zip(state, mean, strict=True)]
             body = {"state": state, "heard": heard, "rejected": {}, "empty": False}
-            report_pub.put(seal([1, 2, run, r, me, -1, body]))
-        barrier(rounds + 1, [*agents, "orchestrator"], 30)
+            report_pub.put(seal([2, 2, run, r, me, -1, body]))
+        barrier(rounds + 1, 30)
         return 0
     finally:
         for s in subs:

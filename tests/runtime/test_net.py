@@ -23,6 +23,7 @@ from cpih_net.wire.messages import ORCHESTRATOR
 from cpih_net.wire.signing import generate_keys
 from orchestrator.launcher import ProcessGroup, free_port, python_command, start_router
 from orchestrator.supervisor import SupervisorPlan, supervise
+from orchestrator.zygote import ForkedProcess
 from tests.runtime.conftest import PLACEHOLDER, _live
 
 RUN = "net-test"
@@ -123,18 +124,21 @@ def test_abort_token_ends_waits(sessions: Callable[[], zenoh.Session]) -> None:
     asyncio.run(main())
 
 
-@pytest.mark.parametrize("signed", [True, False])
+@pytest.mark.parametrize(("signed", "preloaded"), [(True, False), (False, False), (True, True)])
 def test_agent_processes_run_rounds_through_the_barrier(
-        signed: bool, group: ProcessGroup, router: str, tmp_path: Path,
+        signed: bool, preloaded: bool, group: ProcessGroup, router: str, tmp_path: Path,
         sessions: Callable[[], zenoh.Session]) -> None:
-    """Five real agent processes (placeholder update: the mean) and a supervisor."""
+    """Five real agent processes (placeholder update: the mean) and a supervisor; with
+    ``preloaded``, the agents are forked from the zygote (each opens its own session)."""
     n, rounds = 5, 8
     keys = tmp_path / "keys"
     ring = generate_keys(keys, [*range(n), ORCHESTRATOR]) if signed else None
+    program = ("-m", "tests.runtime.placeholder_agent") if preloaded else (str(PLACEHOLDER),)
     agents = [group.start(f"agent{i}", python_command(
-        str(PLACEHOLDER), router, RUN, str(i), str(n), str(rounds),
-        str(keys) if signed else "none"), log_path=tmp_path / f"agent{i}.log")
-        for i in range(n)]
+        *program, router, RUN, str(i), str(n), str(rounds),
+        str(keys) if signed else "none"), log_path=tmp_path / f"agent{i}.log",
+        preloaded=preloaded) for i in range(n)]
+    assert all(isinstance(a.process, ForkedProcess) == preloaded for a in agents)
     plan = SupervisorPlan(RUN, n, 1, rounds, frozenset(range(n)), join_timeout=60,
                           round_timeout=60, policy="ed25519" if signed else "none")
     result = asyncio.run(supervise(sessions(), plan, keyring=ring))
@@ -188,3 +192,35 @@ def test_process_group_kills_grandchildren(tmp_path: Path) -> None:
     while _live({grandchild}) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _live({grandchild})
+
+
+def test_zygote_children_are_real_processes_stopped_with_the_group(tmp_path: Path) -> None:
+    """Forked children: exit codes, the label in their command line, and nothing left behind."""
+    from tests.runtime.test_run import processes_mentioning
+
+    label = f"zygote-test-{tmp_path.name[-8:]}"
+    group = ProcessGroup(grace=3.0, label=label)
+    try:
+        bad = group.start("bad", python_command("-m", "cpih_net.net.router"), preloaded=True,
+                          log_path=tmp_path / "bad.log")  # no --listen: argparse exits 2
+        assert bad.process.wait(60) == 2
+        assert "--listen" in (tmp_path / "bad.log").read_text()
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        child = group.start("router", python_command("-m", "cpih_net.net.router", "--listen",
+                                                     endpoint), preloaded=True)
+        assert isinstance(child.process, ForkedProcess) and child.process.poll() is None
+        assert child.pid in processes_mentioning(label)  # the zygote's command line
+        zygote = group.zygote().process.pid
+        assert zygote in processes_mentioning(label)
+        # it is a real Zenoh router in its own process: a client can open a session on it
+        session = open_session(SessionSettings(connect=(endpoint,)))
+        session.close()
+        child.process.send_signal(signal.SIGTERM)
+        assert child.process.wait(30) == 0  # the router's exit code after SIGTERM
+    finally:
+        group.stop()
+    deadline = time.monotonic() + 10
+    while processes_mentioning(label) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert processes_mentioning(label) == []
+

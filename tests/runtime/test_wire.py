@@ -106,7 +106,8 @@ def test_protocol_error_is_a_value_error_and_pickles() -> None:
     (msgpack.packb([b"\x90", b"short"], use_bin_type=True), "signature"),
     (msgpack.packb([b"\xc1", b""], use_bin_type=True), "msgpack"),
     (raw([1, 2, 3]), "header"),
-    (raw(state_inner(version=2)), "version"),
+    (raw(state_inner(version=1)), "version"),  # the previous protocol
+    (raw(state_inner(version=3)), "version"),
     (raw(state_inner(version=1.0)), "header"),
     (raw(state_inner(kind=9)), "kind"),
     (raw(state_inner(kind=True)), "header"),
@@ -367,3 +368,27 @@ def test_acceptor_never_raises_and_counts_everything(data: bytes) -> None:
     assert acc.accept(state_key(RUN, 1, 0), data, 0) is None or not acc.rejected
     assert sum(acc.rejected.values()) <= 1
     assert set(acc.rejected) <= set(REASONS)
+
+
+def test_libsodium_and_openssl_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Both Ed25519 back ends (section 4.1) give the same signatures and accept each other's."""
+    from cpih_net.wire import signing
+
+    if signing._sodium() is None:
+        pytest.skip("libsodium is not installed: only the OpenSSL back end is in use")
+    signer = Signer.generate(1)
+    ring = KeyRing({1: signer.key.public_key()})
+    data = b"\x93\x01\x02\xa2r1"
+    fast = signer.sign(data)
+    assert fast == signer.key.sign(signing.SIGNATURE_CONTEXT + data)  # OpenSSL's, directly
+    ring.verify(1, data, fast)
+    for bad_sig, bad_data in ((bytes(64), data), (fast[:-1] + bytes([fast[-1] ^ 1]), data),
+                              (fast, data + b"x")):
+        with pytest.raises(ProtocolError) as err:
+            ring.verify(1, bad_data, bad_sig)
+        assert err.value.reason == "signature"
+    monkeypatch.setattr(signing, "_sodium", lambda: None)  # the OpenSSL path
+    ring.verify(1, data, fast)
+    assert signer.sign(data) == fast
+    with pytest.raises(ProtocolError):
+        ring.verify(1, data + b"x", fast)

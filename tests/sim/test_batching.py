@@ -1,0 +1,276 @@
+"""Batched draws, observations, Byzantine values and checks equal their one-at-a-time forms."""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.distance import pdist
+
+from cpih_net.errors import ScenarioError
+from cpih_net.sim.adversaries import (
+    STRATEGIES,
+    AdversaryBatch,
+    AdversaryContext,
+    InitialSummary,
+    StaticOutlier,
+    batch_values,
+    make_strategy,
+)
+from cpih_net.sim.checks import HullDistance, RunMonitor, diameter
+from cpih_net.sim.engine import checked_values
+from cpih_net.sim.observe import observe, uniform_box_offsets
+from cpih_net.sim.random import StreamKind, random_batch, random_rounds, stream
+from cpih_net.sim.rules import make_rule
+
+# --------------------------------------------------------------------------- random_rounds
+
+
+@pytest.mark.parametrize("seed", [0, 3, 2**32 - 1, 2**32, 2**63 + 11, 2**64 - 1, 2**64, 2**80])
+def test_random_rounds_is_the_streams_bit_for_bit(seed: int) -> None:
+    rng = np.random.default_rng(seed % 977)
+    rounds = np.append(rng.integers(0, 2**32, 5), [0, 1, 2**32 - 1, 2**32, 2**40])
+    senders = np.append(rng.integers(0, 2**31, 12), [0, 2**32 - 1])
+    receivers = np.append(rng.integers(0, 300, 12), [2**32 - 1, 0])
+    for kind, count in ((StreamKind.OBSERVE, 2), (StreamKind.ADVERSARY, 3), (2**32 - 1, 1)):
+        block = random_rounds(seed, kind, rounds, senders, receivers, count)
+        assert block.shape == (rounds.size, senders.size, count)
+        for t, rnd in enumerate(rounds.tolist()):
+            for k, (s, r) in enumerate(zip(senders.tolist(), receivers.tolist(), strict=True)):
+                np.testing.assert_array_equal(block[t, k],
+                                              stream(seed, kind, rnd, s, r).random(count))
+
+
+def test_random_rounds_round_as_a_row_word_is_random_batch() -> None:
+    """Moving the round from the shared prefix to a per-row word gives the same bits."""
+    senders, receivers = np.arange(40) % 7, np.arange(40) // 7
+    rounds = np.arange(1, 300)
+    block = random_rounds(9, StreamKind.OBSERVE, rounds, senders, receivers, 2)
+    for t in (0, 1, 137, 298):
+        np.testing.assert_array_equal(
+            block[t], random_batch(9, StreamKind.OBSERVE, int(rounds[t]), senders, receivers, 2))
+    assert random_rounds(9, 2, [], senders, receivers, 2).shape == (0, 40, 2)
+    assert random_rounds(9, 2, [1, 2], [], [], 2).shape == (2, 0, 2)
+    with pytest.raises(ValueError, match="differ in shape"):
+        random_rounds(9, 2, [1], [1, 2], [1], 2)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_uniform_box_offsets_give_observe_exactly(d: int) -> None:
+    rng = np.random.default_rng(d)
+    senders = np.array([0, 1, 2, 3, 4, 5, 2])
+    receivers = np.array([1, 0, 0, 3, 2, 2, 5])  # (3, 3): the receiver itself
+    sizes = np.array([0.5, 1.0, 0.0, 2.0, 1e-3, 7.0, 0.25])
+    rounds = np.array([1, 2, 77, 4096])
+    off = uniform_box_offsets(2**40 + 1, rounds, senders, receivers, sizes, d)
+    for t, rnd in enumerate(rounds.tolist()):
+        for k in range(senders.size):
+            x = rng.uniform(-50, 50, d)
+            want = observe("uniform", 2**40 + 1, rnd, int(senders[k]), int(receivers[k]), x,
+                           kind="box", size=float(sizes[k]))
+            np.testing.assert_array_equal(x + off[t, k], want)
+            # the engine adds -0.0 on exact rows: x itself, for every x
+            np.testing.assert_array_equal(x + -0.0, x)
+
+
+# --------------------------------------------------------------------------- Byzantine values
+
+
+def _batch(strategy_name: str, *, d: int, round_: int, seed: int = 4,
+           **params: Any) -> tuple[Any, AdversaryBatch, list[AdversaryContext]]:
+    rng = np.random.default_rng(round_ * 10 + d)
+    n = 9
+    x0 = rng.uniform(0, 10, (n, d))
+    states = x0 + rng.normal(0, 0.5, (n, d))
+    states[7:] = x0[7:]
+    bad = frozenset({7, 8})
+    sizes = rng.uniform(0.0, 1.0, n)
+    summary = InitialSummary.of(x0, bad)
+    hoods = {i: tuple(j for j in range(n) if j == i or (i + j) % 4 != 1) for i in range(7)}
+    observed = {}
+    for i, hood in hoods.items():
+        obs = states[list(hood)] + rng.uniform(-0.3, 0.3, (len(hood), d))
+        obs[hood.index(i)] = states[i]
+        obs[[k for k, j in enumerate(hood) if j in bad]] = np.nan
+        observed[i] = obs
+    pairs = [(j, i) for i in range(7) for j in hoods[i] if j in bad]
+    rule = make_rule("wmsr", f=2)  # omniscient simulates it per candidate: a cheap one
+    batch = AdversaryBatch(
+        round=round_, seed=seed, states=states, initial_states=x0, byzantine=bad,
+        senders=np.array([p[0] for p in pairs]), receivers=np.array([p[1] for p in pairs]),
+        neighbours=[hoods[i] for _, i in pairs], sizes=sizes, kind="box",
+        observed=observed.__getitem__, rule=rule, alpha=0.5, initial=summary)
+    contexts = [AdversaryContext(
+        round=round_, sender=j, receiver=i, seed=seed, states=states, initial_states=x0,
+        byzantine=bad, neighbours=hoods[i], sizes=sizes, kind="box",
+        observed=observed[i].copy(), rule=rule, alpha=0.5, initial=summary) for j, i in pairs]
+    return make_strategy(strategy_name, **params), batch, contexts
+
+
+CASES: list[tuple[str, dict[str, Any]]] = [
+    ("static", {}), ("static", {"point": [1.0, 2.0]}), ("drift", {"speed": 0.3}),
+    ("hull_escape", {}), ("hull_escape", {"margin": 0.2, "scale": 1.5}),
+    ("equivocate", {"distance": 0.7}), ("collude", {"ramp": 7}), ("random", {"scale": 1.3}),
+    ("mimic", {"defect_round": 5}), ("mimic", {"defect_round": 2, "then": "random"}),
+    ("omniscient", {"directions": 4}), ("tests.sim.plugin_strategy:Shift", {"offset": 0.5}),
+]
+
+
+@pytest.mark.parametrize(("name", "params"), CASES)
+@pytest.mark.parametrize("d", [1, 2, 3])
+@pytest.mark.parametrize("round_", [1, 3, 40])
+def test_batch_values_equal_the_per_call_values(name: str, params: dict[str, Any], d: int,
+                                                round_: int) -> None:
+    if "point" in params and d != 2:
+        params = {"point": list(range(d))}
+    strategy, batch, contexts = _batch(name, d=d, round_=round_, **params)
+    fresh = make_strategy(name, **params)  # no state shared with the batched calls
+    want = np.array([fresh.value(ctx) for ctx in contexts], dtype=np.float64)
+    got = checked_values(batch_values(strategy, batch), len(batch), d, name)
+    np.testing.assert_array_equal(got, want)
+    # and the batch's own contexts are the ones ``value`` would have been given
+    again = make_strategy(name, **params)
+    np.testing.assert_array_equal(np.array([again.value(c) for c in batch.contexts()]), want)
+
+
+def test_every_builtin_but_omniscient_has_a_batch_method() -> None:
+    for name, cls in STRATEGIES.items():
+        assert callable(getattr(cls, "values", None)) == (name != "omniscient"), name
+
+
+def test_a_subclass_that_changes_value_only_is_asked_pair_by_pair() -> None:
+    class Nudged(StaticOutlier):
+        def value(self, ctx: AdversaryContext) -> np.ndarray:
+            return super().value(ctx) + ctx.receiver
+
+    strategy, batch, contexts = _batch("static", d=2, round_=1)
+    got = np.array(batch_values(Nudged(), batch))
+    np.testing.assert_array_equal(got, [Nudged().value(c) for c in contexts])
+    assert not np.array_equal(got, strategy.values(batch))
+
+
+def test_contexts_of_one_receiver_share_one_copy_of_its_observations() -> None:
+    _, batch, _ = _batch("static", d=2, round_=1)
+    contexts = batch.contexts()
+    same = [c for c in contexts if c.receiver == contexts[0].receiver]
+    assert len(same) == 2 and same[0].observed is same[1].observed
+    assert same[0].observed is not None and np.isnan(same[0].observed).any()
+    rebuilt = AdversaryBatch.of_contexts(contexts)
+    assert np.array_equal(rebuilt.senders, batch.senders) and len(rebuilt) == len(batch)
+
+
+def test_checked_values_names_the_first_bad_value() -> None:
+    good = np.ones((3, 2))
+    assert checked_values(good, 3, 2, "x") is good
+    np.testing.assert_array_equal(checked_values([[1, 2], (3, 4)], 2, 2, "x"), [[1, 2], [3, 4]])
+    bad = good.copy()
+    bad[1, 0] = np.inf
+    with pytest.raises(ScenarioError, match=r"'x' returned array\(\[inf,  1\.\]\)"):
+        checked_values(bad, 3, 2, "x")
+    with pytest.raises(ScenarioError, match="expected 2 finite numbers"):
+        checked_values([[1, 2], [3]], 2, 2, "x")
+    with pytest.raises(ScenarioError, match="returned 1 values for 2"):
+        checked_values([[1, 2]], 2, 2, "x")
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _old_diameter(points: np.ndarray) -> float:
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim == 1:
+        x = x.reshape(-1, 1)
+    if len(x) < 2:
+        return 0.0
+    if len(x) > 64 and x.shape[1] > 1:
+        with contextlib.suppress(QhullError, ValueError):
+            x = x[ConvexHull(x).vertices]
+    return float(pdist(x).max())
+
+
+def _old_distance(h: HullDistance, states: np.ndarray) -> np.ndarray:
+    x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    out = np.zeros(len(x))
+    slack = (x @ h.hull.A.T - h.hull.b).max(axis=1)
+    outside = np.flatnonzero(slack > 0)
+    if outside.size and h._edges is not None:
+        start, edge = h._edges
+        rel = x[outside, None, :] - start[None, :, :]
+        t = np.clip(np.einsum("pek,ek->pe", rel, edge) / np.einsum("ek,ek->e", edge, edge),
+                    0.0, 1.0)
+        gap = rel - t[:, :, None] * edge[None, :, :]
+        out[outside] = np.sqrt(np.einsum("pek,pek->pe", gap, gap).min(axis=1))
+        return out
+    for k in outside:
+        out[k] = float(np.linalg.norm(h.hull.nearest(x[k]) - x[k]))
+    return out
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_hull_distance_and_diameter_are_unchanged(d: int) -> None:
+    rng = np.random.default_rng(d)
+    for trial in range(40 if d < 3 else 12):
+        m = int(rng.integers(2, 80))
+        x0 = rng.uniform(-5, 5, (int(rng.integers(d + 1, 9)), d))
+        if trial % 7 == 0:
+            x0[:, -1] = 0.0  # a flat hull
+        h = HullDistance(x0)
+        x = rng.uniform(-8, 8, (m, d)) * rng.uniform(0.1, 2.0)
+        x[: m // 3] = x0.mean(axis=0) + 0.1 * (x[: m // 3] - x0.mean(axis=0))  # some inside
+        want = _old_distance(h, x)
+        np.testing.assert_array_equal(h(x), want)
+        assert h.worst(x) == float(want.max())
+        inside = x0.mean(axis=0) + 0.01 * (x - x0.mean(axis=0))
+        assert h.worst(inside) == float(_old_distance(h, inside).max())
+        assert diameter(x) == _old_diameter(x)
+
+
+def test_degenerate_hulls_and_no_states_are_unchanged() -> None:
+    rng = np.random.default_rng(5)
+    for x0 in ([[1.0, 2.0]], [[0.0, 0.0], [3.0, 1.0]], [[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]):
+        h = HullDistance(x0)
+        x = rng.uniform(-3, 3, (9, len(x0[0])))
+        np.testing.assert_array_equal(h(x), _old_distance(h, x))
+        assert h.worst(x) == float(_old_distance(h, x).max())
+        assert h(np.zeros((0, len(x0[0])))).shape == (0,)
+        assert h.worst(np.zeros((0, len(x0[0])))) == 0.0
+
+
+def test_monitor_records_as_before() -> None:
+    x0 = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0], [3.0, 3.0]])
+    monitor = RunMonitor(x0, safety_tol=1e-9)
+    rng = np.random.default_rng(0)
+    h = HullDistance(x0)
+    violations = [0.0]
+    for r in range(1, 30):
+        x = rng.uniform(-1, 5, (4, 2))
+        monitor.record(r, x, r % 3)
+        violations.append(float(_old_distance(h, x).max()))
+    assert monitor.safety().violation_history == tuple(violations)
+    assert monitor.empty_count == sum(r % 3 for r in range(1, 30))
+    monitor.record(30, [[1.0, 1.0]])  # lists still work
+    assert monitor.rounds == 30
+
+
+def test_byzantine_values_for_one_receiver_is_the_per_call_loop() -> None:
+    from cpih_net.sim.engine import byzantine_values
+
+    _, batch, contexts = _batch("hull_escape", d=2, round_=2)
+    receiver = int(batch.receivers[0])
+    rows_of = [k for k in range(len(batch)) if batch.receivers[k] == receiver]
+    hood = batch.neighbours[rows_of[0]]
+    observed = contexts[rows_of[0]].observed
+    assert observed is not None
+    rows = [hood.index(int(batch.senders[k])) for k in rows_of]
+    for name in ("hull_escape", "omniscient", "tests.sim.plugin_strategy:Shift"):
+        got = byzantine_values(make_strategy(name), rows, round_=2, receiver=receiver,
+                               hood=hood, seed=batch.seed, states=batch.states,
+                               x0=batch.initial_states, bad=batch.byzantine, sizes=batch.sizes,
+                               kind="box", values=observed, rule=make_rule("wmsr", f=2),
+                               alpha=0.5, initial=batch.summary)
+        fresh = make_strategy(name)
+        want = [fresh.value(contexts[k]) for k in rows_of]
+        np.testing.assert_array_equal(np.array(got, dtype=np.float64), np.array(want))
