@@ -202,6 +202,23 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
     ux = np.concatenate([ax, corner_x, pair_x], axis=1)
     uy = np.concatenate([ay, corner_y, pair_y], axis=1)
     g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    # certified empty: two opposite constraints leave no room between them (every block of
+    # candidates is its first half followed by that half negated)
+    limit = -4 * tol[:, None]
+    lines, pairs = corner_x.shape[1] // 2, pair_x.shape[1] // 2
+    corners, opposite = g[:, 4:4 + 2 * lines], g[:, 4 + 2 * lines:]
+    empty = ((g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+             | np.any(corners[:, :lines] + corners[:, lines:] < limit, axis=1)
+             | np.any(opposite[:, :pairs] + opposite[:, pairs:] < limit, axis=1))
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    if empty.all():
+        return rings
+    settled = _settled_at_own(ux, uy, g, x, tol) & ~empty if snap else np.zeros(batch, bool)
+    for b in np.nonzero(settled)[0]:
+        rings[b] = x[b:b + 1].copy()
+    rest = np.nonzero(~empty & ~settled)[0]
+    if rest.size == 0:
+        return rings
     first = np.concatenate([_pairs_of(m)[0]] * 2)
     # the value each candidate's generating pair shares there: a bend only at the level
     ties = np.concatenate([
@@ -209,22 +226,11 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
         corner_x * x[:, 0, None] + corner_y * x[:, 1, None],
         pair_x * c[:, first, 0] + pair_y * c[:, first, 1]
         - (np.abs(pair_x) * h[:, 0, None] + np.abs(pair_y) * h[:, 1, None])], axis=1)
-    # certified empty: two opposite constraints leave no room between them
-    pairs = pair_x.shape[1] // 2
-    opposite = g[:, 4 + corner_x.shape[1]:]
-    empty = np.any(opposite[:, :pairs] + opposite[:, pairs:] < -4 * tol[:, None], axis=1)
-    empty |= (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
-    settled = _settled_at_own(ux, uy, g, x, tol) & ~empty if snap else np.zeros(batch, bool)
-    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
-    for b in np.nonzero(settled)[0]:
-        rings[b] = x[b:b + 1].copy()
-    rest = np.nonzero(~empty & ~settled)[0]
     if rest.size == batch:
         return _clip_from_axes(ux, uy, g, tol, ties)
-    if rest.size:
-        for b, ring in zip(rest, _clip_from_axes(ux[rest], uy[rest], g[rest], tol[rest],
-                                                 ties[rest]), strict=True):
-            rings[b] = ring
+    for b, ring in zip(rest, _clip_from_axes(ux[rest], uy[rest], g[rest], tol[rest], ties[rest]),
+                       strict=True):
+        rings[b] = ring
     return rings
 
 
@@ -397,7 +403,8 @@ def _corner_lines(x: FloatArray, c: FloatArray, h: FloatArray) -> Directions:
 
     A superset of :func:`_point_corner_directions` for few neighbours, where the tie test
     (a bend only where the generating pair sits at the level) does the filtering instead.
-    A corner on top of ``x`` gives the axis ``(1, 0)``, a duplicate constraint.
+    The second half of the row is the first negated; a corner on top of ``x`` gives the axes
+    ``(1, 0)`` and ``(-1, 0)``, duplicate constraints, and stays an opposite pair.
     """
     batch = x.shape[0]
     dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
@@ -407,8 +414,7 @@ def _corner_lines(x: FloatArray, c: FloatArray, h: FloatArray) -> Directions:
     length[zero] = 1.0
     nx, ny = -dy.reshape(batch, -1) / length, dx.reshape(batch, -1) / length
     nx[zero], ny[zero] = 1.0, 0.0
-    return (np.concatenate([nx, np.where(zero, 1.0, -nx)], axis=1),
-            np.concatenate([ny, -ny], axis=1))
+    return np.concatenate([nx, -nx], axis=1), np.concatenate([ny, -ny], axis=1)
 
 
 @lru_cache(maxsize=64)
@@ -417,8 +423,9 @@ def _pairs_of(m: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
 
 
 def _all_pair_normals(c: FloatArray) -> Directions:
-    """Both unit normals of the line through every pair of centres (a coincident pair gives
-    the axis ``(1, 0)``, a duplicate constraint)."""
+    """Both unit normals of the line through every pair of centres: the second half of the
+    row is the first negated (a coincident pair gives the axes ``(1, 0)`` and ``(-1, 0)``,
+    duplicate constraints that stay an opposite pair)."""
     i, j = _pairs_of(c.shape[1])
     dx = c[:, j, 0] - c[:, i, 0]
     dy = c[:, j, 1] - c[:, i, 1]
@@ -427,9 +434,7 @@ def _all_pair_normals(c: FloatArray) -> Directions:
     length[zero] = 1.0
     nx, ny = -dy / length, dx / length
     nx[zero], ny[zero] = 1.0, 0.0
-    ux = np.concatenate([nx, np.where(zero, 1.0, -nx)], axis=1)
-    uy = np.concatenate([ny, -ny], axis=1)
-    return ux, uy
+    return np.concatenate([nx, -nx], axis=1), np.concatenate([ny, -ny], axis=1)
 
 
 @lru_cache(maxsize=16)

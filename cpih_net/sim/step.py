@@ -204,8 +204,12 @@ def _among_boxes(rule: UpdateRule, vals: FloatArray, idx: NDArray[np.intp], size
     if (not isinstance(rule, CpihRule) or kind != "box" or vals.shape[0] == 0
             or vals.shape[2] != 2 or vals.shape[1] < 2):
         return False
-    others = _others(size, idx)
-    return bool(np.all(others > 0) and np.all(others == others[:, :1]))
+    # every agent's own entry replaced by a neighbour's: then all entries must be one positive
+    # number per row
+    rows = np.arange(size.shape[0])
+    peers = size.copy()
+    peers[rows, idx] = size[rows, (idx + 1) % size.shape[1]]
+    return bool((peers > 0).all() and (peers == peers[:, :1]).all())
 
 
 def _others(rows: FloatArray, idx: NDArray[np.intp]) -> FloatArray:

@@ -42,7 +42,8 @@ def instance(rng: np.random.Generator, m: int, grid: bool) -> tuple[np.ndarray, 
         centres = np.round(centres / 2.0) * 2.0
     own = centres[0].copy() if grid and rng.random() < 0.3 else rng.uniform(0, 10, 2)
     half = rng.uniform(0.05, 1.5, 2) if rng.random() < 0.5 else np.full(2, rng.uniform(0.05, 1.5))
-    return own, centres, half
+    shift = rng.uniform(-20.0, 10.0, 2)  # negative coordinates too: nothing may rely on signs
+    return own + shift, centres + shift, half
 
 
 @settings(max_examples=examples(60), deadline=None)
@@ -80,6 +81,27 @@ def test_matches_the_general_route_for_many_neighbours(m: int, trust: bool) -> N
         assert fast.hausdorff_distance(general) <= 1e-9 * 50
     # both outcomes were compared (with self-trust the own state is always safe: never empty)
     assert full and (empty or trust)
+
+
+def test_coincident_centres_far_below_the_origin() -> None:
+    """Colluding neighbours on one point, every coordinate negative: opposite candidate pairs
+    of coincident centres must not certify emptiness."""
+    rng = np.random.default_rng(3)
+    full = 0
+    for _ in range(40):
+        m = int(rng.integers(3, 20))
+        centres = rng.uniform(-60.0, -50.0, (m, 2))
+        centres[: m // 3] = centres[0]
+        own = rng.uniform(-60.0, -50.0, 2)
+        for trust in (False, True):
+            fast = cpih_region_of_boxes(own, centres, 0.5, self_trust=trust)
+            general = cpih_region(as_polytopes(own, centres, np.full(2, 0.5)),
+                                  self_index=0 if trust else None)
+            assert fast.is_empty == general.is_empty
+            if not fast.is_empty:
+                full += 1
+                assert fast.hausdorff_distance(general) <= 1e-9 * 100
+    assert full > 20
 
 
 def test_small_batches_match_the_general_route() -> None:
