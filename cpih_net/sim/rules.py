@@ -125,6 +125,14 @@ class CpihRule:
         Depth level (default ``ceil(N / (d + 1))``, which the paper's bound needs).
     self_trust : bool
         Intersect only over subsets containing the agent itself (a larger region, still safe).
+
+    Notes
+    -----
+    In the plane, with every neighbour's region a box of one size (the paper's setting), the
+    batch route :meth:`targets_among_boxes` is used (by :func:`~cpih_net.sim.step.agent_step`
+    as well): the same regions, with one difference in the choice of point: a region that
+    contains the agent's own state and lies within 800 tolerances of it (about ``1e-6`` of the
+    coordinates' scale) gives the own state itself, without being clipped.
     """
 
     uses_regions = True
