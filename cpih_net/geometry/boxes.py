@@ -274,7 +274,7 @@ def _rings_of_many_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, se
     if alive.size == 0:
         return rings
     x, c, h, tol = x[alive], c[alive], h[alive], tol[alive]
-    corner_x, corner_y = _point_corner_directions(x, c, h, compact=True)
+    corner_x, corner_y = _point_corner_directions(x, c, h)
     fan_x, fan_y = _fan_of(FAN, alive.size)
     ux = np.concatenate([_axes_of(alive.size)[0], corner_x, fan_x], axis=1)
     uy = np.concatenate([_axes_of(alive.size)[1], corner_y, fan_y], axis=1)
@@ -364,19 +364,26 @@ def _axes_of(batch: int) -> Directions:
     return ux, uy
 
 
-def _point_corner_directions(x: FloatArray, c: FloatArray, h: FloatArray, compact: bool
-                             ) -> Directions:
+def _corner_offsets(x: FloatArray, c: FloatArray, h: FloatArray
+                    ) -> tuple[FloatArray, FloatArray]:
+    """``corner - x`` for every quadrant's lowest corner ``c_j - s*h`` of every box: two
+    arrays of shape ``(B, 4, M)`` (the quadrants in the order of ``_QUADRANTS``)."""
+    dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
+    dy = (c[:, None, :, 1] - _QUADRANTS[None, :, 1, None] * h[:, 1, None, None]) - x[:, 1, None, None]
+    return dx, dy
+
+
+def _point_corner_directions(x: FloatArray, c: FloatArray, h: FloatArray) -> Directions:
     """Unit normals of the lines through ``x`` and a box corner, each in its own quadrant.
 
     In the quadrant of signs ``s`` box ``j``'s lowest vertex is ``c_j - s*h``; of the two
     normals of the line through it and ``x`` only one lying in that (closed) quadrant can be a
-    bend there. The others are replaced by the axis ``(1, 0)`` (a duplicate constraint, never a
-    new one) or, with ``compact``, moved to the end of the row and the row cut to the longest
-    count of kept ones.
+    bend there. The kept ones come first in each row, the row is cut to the longest count of
+    kept ones, and the rest of a shorter row repeats the axis ``(1, 0)`` (a duplicate
+    constraint, never a new one).
     """
     batch = x.shape[0]
-    dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
-    dy = (c[:, None, :, 1] - _QUADRANTS[None, :, 1, None] * h[:, 1, None, None]) - x[:, 1, None, None]
+    dx, dy = _corner_offsets(x, c, h)
     length = np.hypot(dx, dy)  # (B, 4, M)
     sx, sy = _QUADRANTS[None, :, 0, None], _QUADRANTS[None, :, 1, None]
     slack = 1e-12 * length
@@ -390,8 +397,6 @@ def _point_corner_directions(x: FloatArray, c: FloatArray, h: FloatArray, compac
                         axis=1).reshape(batch, -1)
     uy = np.concatenate([np.where(plus & good, ny, 0.0), np.where(minus & good, -ny, 0.0)],
                         axis=1).reshape(batch, -1)
-    if not compact:
-        return ux, uy
     keep = np.concatenate([plus & good, minus & good], axis=1).reshape(batch, -1)
     order = np.argsort(~keep, axis=1, kind="stable")[:, :max(int(keep.sum(axis=1).max()), 1)]
     rows = np.arange(batch)[:, None]
@@ -401,14 +406,13 @@ def _point_corner_directions(x: FloatArray, c: FloatArray, h: FloatArray, compac
 def _corner_lines(x: FloatArray, c: FloatArray, h: FloatArray) -> Directions:
     """Both unit normals of the line through ``x`` and every corner of every box.
 
-    A superset of :func:`_point_corner_directions` for few neighbours, where the tie test
+    A superset of :func:`_point_corner_directions`, for few neighbours, where the tie test
     (a bend only where the generating pair sits at the level) does the filtering instead.
     The second half of the row is the first negated; a corner on top of ``x`` gives the axes
     ``(1, 0)`` and ``(-1, 0)``, duplicate constraints, and stays an opposite pair.
     """
     batch = x.shape[0]
-    dx = (c[:, None, :, 0] - _QUADRANTS[None, :, 0, None] * h[:, 0, None, None]) - x[:, 0, None, None]
-    dy = (c[:, None, :, 1] - _QUADRANTS[None, :, 1, None] * h[:, 1, None, None]) - x[:, 1, None, None]
+    dx, dy = _corner_offsets(x, c, h)
     length = np.hypot(dx, dy).reshape(batch, -1)
     zero = length == 0
     length[zero] = 1.0

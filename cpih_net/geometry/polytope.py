@@ -165,10 +165,10 @@ def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: F
                              tol: float) -> FloatArray:
     """Intersect halfplanes (unit rows) within the box ``[lo, hi]``."""
     x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-    return clip_polygon(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]), A, b, tol)
+    return _clip_ring(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]), A, b, tol)
 
 
-def clip_polygon(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
+def _clip_ring(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
     """Cut a convex polygon (counter-clockwise ring) by the halfplanes ``A x <= b`` (unit rows).
 
     The polygon is clipped by the most violated halfplane again and again. After each cut,

@@ -115,8 +115,45 @@ class InitialSummary:
         return cls(normal=normal, anchor=anchor, spread=max(float(gaps.max()), 1e-9))
 
 
+class _RunFacts:
+    """What a context or a batch derives from the run's states (shared by both)."""
+
+    states: FloatArray
+    initial_states: FloatArray
+    byzantine: frozenset[int]
+    initial: InitialSummary | None
+
+    @cached_property
+    def summary(self) -> InitialSummary:
+        """:attr:`initial`, or the same computed from :attr:`initial_states` when not given
+        (once per object)."""
+        if self.initial is not None:
+            return self.initial
+        return InitialSummary.of(self.initial_states, self.byzantine)
+
+    @property
+    def normal(self) -> NDArray[np.intp]:
+        """Ids of the normal agents."""
+        return self.summary.normal
+
+    @property
+    def anchor(self) -> FloatArray:
+        """Centroid of the normal agents' initial states."""
+        return self.summary.anchor
+
+    @property
+    def spread(self) -> float:
+        """Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9)."""
+        return self.summary.spread
+
+    @property
+    def dim(self) -> int:
+        """The dimension of the states."""
+        return int(self.states.shape[1])
+
+
 @dataclass(frozen=True, eq=False)
-class AdversaryContext:
+class AdversaryContext(_RunFacts):
     """Everything a strategy may look at when choosing one value for one receiver.
 
     Attributes
@@ -165,33 +202,6 @@ class AdversaryContext:
         """This (round, sender, receiver)'s random stream."""
         return stream(self.seed, StreamKind.ADVERSARY, self.round, self.sender, self.receiver)
 
-    @cached_property
-    def summary(self) -> InitialSummary:
-        """:attr:`initial`, or the same computed from :attr:`initial_states` when not given."""
-        if self.initial is not None:
-            return self.initial
-        return InitialSummary.of(self.initial_states, self.byzantine)
-
-    @property
-    def normal(self) -> NDArray[np.intp]:
-        """Ids of the normal agents."""
-        return self.summary.normal
-
-    @property
-    def anchor(self) -> FloatArray:
-        """Centroid of the normal agents' initial states."""
-        return self.summary.anchor
-
-    @property
-    def spread(self) -> float:
-        """Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9)."""
-        return self.summary.spread
-
-    @property
-    def dim(self) -> int:
-        """The dimension of the states."""
-        return int(self.states.shape[1])
-
     @property
     def own_size(self) -> float:
         """The imprecision size receivers assume for this sender."""
@@ -208,7 +218,7 @@ class Strategy(Protocol):
 
 
 @dataclass(frozen=True, eq=False)
-class AdversaryBatch:
+class AdversaryBatch(_RunFacts):
     """Many (sender, receiver) pairs of one round: the input of a strategy's ``values``.
 
     Pair ``k`` is Byzantine ``senders[k]`` sending to normal ``receivers[k]``;
@@ -267,38 +277,6 @@ class AdversaryBatch:
 
     def __len__(self) -> int:
         return int(self.senders.size)
-
-    @property
-    def summary(self) -> InitialSummary:
-        """:attr:`initial`, or the same computed from :attr:`initial_states` when not given
-        (once per batch)."""
-        if self.initial is not None:
-            return self.initial
-        computed: InitialSummary | None = self.__dict__.get("_summary")
-        if computed is None:
-            computed = InitialSummary.of(self.initial_states, self.byzantine)
-            object.__setattr__(self, "_summary", computed)
-        return computed
-
-    @property
-    def normal(self) -> NDArray[np.intp]:
-        """Ids of the normal agents."""
-        return self.summary.normal
-
-    @property
-    def anchor(self) -> FloatArray:
-        """Centroid of the normal agents' initial states."""
-        return self.summary.anchor
-
-    @property
-    def spread(self) -> float:
-        """Largest distance of a normal initial state from :attr:`anchor` (at least 1e-9)."""
-        return self.summary.spread
-
-    @property
-    def dim(self) -> int:
-        """The dimension of the states."""
-        return int(self.states.shape[1])
 
     def _observed_for(self, receiver: int) -> FloatArray | None:
         if self.observed is None:

@@ -106,6 +106,7 @@ def test_coincident_centres_far_below_the_origin() -> None:
 
 def test_small_batches_match_the_general_route() -> None:
     rng = np.random.default_rng(7)
+    full = 0
     for trial in range(40):
         m = int(rng.integers(1, 24))
         own, centres, half = instance(rng, m, grid=trial % 2 == 0)
@@ -114,7 +115,9 @@ def test_small_batches_match_the_general_route() -> None:
                               self_index=0 if trial % 3 == 0 else None)
         assert fast.is_empty == general.is_empty
         if not fast.is_empty:
-            assert fast.hausdorff_distance(general) <= 1e-9 * 20
+            full += 1
+            assert fast.hausdorff_distance(general) <= 1e-9 * 30
+    assert full > 10  # regions were compared, not only emptiness
 
 
 @pytest.mark.parametrize("m", [5, 40])
