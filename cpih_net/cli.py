@@ -22,6 +22,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "orchestrate": ("orchestrator.cli_orchestrate", "the orchestrator process of a distributed run"),
     "agent": ("agents.cli", "one agent process of a distributed run"),
     "campaign": ("orchestrator.cli_campaign", "randomised fault-injection campaign with a report"),
+    "deploy": ("orchestrator.cli_deploy", "per-host bundles (keys, router configs, TLS, commands) "
+               "from an inventory"),
+    "router": ("cpih_net.net.router", "a Zenoh router (a deployment bundle's zenoh/router.json5)"),
 }
 
 

@@ -12,6 +12,7 @@ __all__ = [
     "DimensionMismatchError",
     "InvalidInputError",
     "InvalidRegionError",
+    "InventoryError",
     "LevelOutOfRangeError",
     "NumericalError",
     "ProtocolError",
@@ -62,6 +63,10 @@ class ProtocolError(CpihError, ValueError):
 
     def __reduce__(self) -> tuple[type[ProtocolError], tuple[str, str]]:
         return (type(self), (self.reason, self.detail))
+
+
+class InventoryError(InvalidInputError):
+    """A deployment inventory that cannot be used; the message names the field."""
 
 
 class ScenarioError(InvalidInputError):

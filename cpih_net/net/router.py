@@ -3,7 +3,8 @@
 Routing runs on Zenoh's own threads; the main thread only waits for SIGTERM or SIGINT and then
 closes the session. Once the session is open the process prints one line ``READY <endpoint>``
 on stdout (and flushes), which is what launchers wait for. Exit code 0 after a signal, 3 when
-the endpoint cannot be bound (for example the port is taken), 2 on bad arguments.
+the endpoint cannot be bound (for example the port is taken), 2 on bad arguments or an
+unreadable configuration. ``cpih router`` is the same program.
 """
 
 from __future__ import annotations
@@ -17,20 +18,26 @@ from types import FrameType
 
 from cpih_net.net.config import SessionSettings, build_config
 
-__all__ = ["main"]
+__all__ = ["configure", "main", "run"]
 
 EXIT_BIND_FAILED = 3
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run a router until SIGTERM/SIGINT; see the module docstring for the exit codes."""
-    parser = argparse.ArgumentParser(prog="python -m cpih_net.net.router",
-                                     description="a Zenoh router for cpih-net runs")
-    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
-                        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    parser.add_argument("--config", metavar="FILE", help="a Zenoh json5 config to start from")
-    args = parser.parse_args(argv)
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Declare the router's arguments (``cpih router`` and ``python -m cpih_net.net.router``)."""
+    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                             "default: the config file's listen endpoints)")
+    parser.add_argument("--config", metavar="FILE",
+                        help="a Zenoh json5 config to start from (a deployment bundle's "
+                             "zenoh/router.json5: access control, TLS, router links)")
 
+
+def run(args: argparse.Namespace) -> int:
+    """Run a router until SIGTERM/SIGINT; see the module docstring for the exit codes."""
+    if not args.listen and not args.config:
+        print("router: error: give --listen ENDPOINT or --config FILE", file=sys.stderr)
+        return 2
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -41,19 +48,38 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import zenoh  # after the handlers: a signal during the import is not lost
 
+    # Zenoh's own log (refused logins, TLS handshakes) goes to stderr: errors by default,
+    # more with RUST_LOG=warn or RUST_LOG=info
+    zenoh.init_log_from_env_or("error")
+
+    from cpih_net.errors import InvalidInputError
+
+    where = args.listen or f"the endpoints of {args.config}"
     try:
-        settings = SessionSettings(mode="router", listen=args.listen, config_file=args.config)
+        settings = SessionSettings(mode="router", listen=args.listen or (),
+                                   config_file=args.config)
         session = zenoh.open(build_config(settings))
+    except InvalidInputError as exc:
+        print(f"router: error: {exc}", file=sys.stderr, flush=True)
+        return 2
     except (zenoh.ZError, ValueError) as exc:
-        print(f"router: cannot listen on {args.listen}: {exc}", file=sys.stderr, flush=True)
+        print(f"router: cannot listen on {where}: {exc}", file=sys.stderr, flush=True)
         return EXIT_BIND_FAILED
     try:
-        print(f"READY {' '.join(args.listen)}", flush=True)
+        print(f"READY {' '.join(args.listen) if args.listen else args.config}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
         session.close()
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m cpih_net.net.router``: parse ``argv`` and :func:`run`."""
+    parser = argparse.ArgumentParser(prog="python -m cpih_net.net.router",
+                                     description="a Zenoh router for cpih-net runs")
+    configure(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -1,11 +1,10 @@
-"""Deployment: the compose file is valid and every command it runs parses with the real CLI;
-a run across Linux network namespaces, where the router is reachable only over veth links."""
+"""Deployment: a run across Linux network namespaces, where the router is reachable only over
+veth links (the compose file and the bundles have tests of their own: test_compose.py,
+test_multihost.py)."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import importlib
 import json
 import os
 import shutil
@@ -14,9 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import yaml
 
-from cpih_net.cli import COMMANDS
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.results import read_trajectories
 from cpih_net.sim.scenario import load_scenario
@@ -24,47 +21,6 @@ from orchestrator.launcher import ProcessGroup, free_port, python_command
 from tests.runtime.conftest import HERE
 
 ROOT = HERE.parents[1]
-COMPOSE = ROOT / "docker-compose.yml"
-
-
-def parse_command(argv: list[str]) -> argparse.Namespace:
-    """Parse ``cpih ARGV`` exactly as the dispatcher does (argparse exits 2 on errors)."""
-    module_name, _ = COMMANDS[argv[0]]
-    parser = argparse.ArgumentParser(prog=f"cpih {argv[0]}")
-    importlib.import_module(module_name).configure(parser)
-    return parser.parse_args(argv[1:])
-
-
-def test_compose_file_is_valid_for_docker_compose() -> None:
-    exe = shutil.which("docker-compose")
-    if exe is None:
-        pytest.skip("docker-compose is not installed (Debian: apt-get install docker-compose)")
-    done = subprocess.run([exe, "-f", str(COMPOSE), "config", "--quiet"], capture_output=True,
-                          text=True, check=False, timeout=120, cwd=ROOT)
-    assert done.returncode == 0, done.stderr
-
-
-def test_every_compose_command_parses_with_the_real_cli() -> None:
-    doc = yaml.safe_load(COMPOSE.read_text())
-    services = doc["services"]
-    router = services["router"]
-    assert router["image"].startswith("eclipse/zenoh:")
-    assert not router["image"].endswith(":latest")
-    config = ROOT / router["volumes"][0].split(":")[0]
-    assert config.is_file(), f"router config {config} missing"
-    parsed = {name: parse_command(svc["command"]) for name, svc in services.items()
-              if svc.get("image", "").startswith("cpih-net")}
-    agents = {name: ns for name, ns in parsed.items() if name.startswith("agent-")}
-    assert len(agents) >= 1
-    assert sorted(ns.agent for ns in agents.values()) == list(range(len(agents)))
-    assert {ns.run_id for ns in parsed.values()} == {"compose-paper"}
-    assert all(ns.connect == ["tcp/router:7447"] for name, ns in parsed.items() if name != "keys")
-    assert parsed["keys"].init_keys and not parsed["orchestrator"].init_keys
-    scenarios = {ns.scenario for ns in parsed.values()}
-    assert len(scenarios) == 1
-    scenario = ROOT / scenarios.pop()
-    if scenario.exists():  # the paper's scenario file, once examples/paper/ has it
-        assert load_scenario(scenario).agents == len(agents)
 
 
 # --------------------------------------------------------------------------- namespaces
