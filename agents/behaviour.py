@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from agents.runtime import Update
 from cpih_net.net.bridge import AsyncSubscriber
-from cpih_net.sim.adversaries import AdversaryContext, Strategy
+from cpih_net.sim.adversaries import AdversaryContext, Strategy, strategy_value
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
 from cpih_net.sim.faults import guarded_step
 from cpih_net.sim.network import Network, make_network
@@ -243,9 +243,9 @@ class ByzantineBehaviour:
             neighbours=setup.network.neighbours[receiver], sizes=setup.sizes,
             kind=setup.scenario.imprecision.kind, observed=self._observed_by(round_, receiver),
             rule=setup.rule, alpha=setup.alpha(round_))
-        value = np.asarray(setup.strategy.value(ctx), dtype=np.float64).reshape(-1)
-        if value.shape != (setup.scenario.dim,) or not np.all(np.isfinite(value)):
-            return None  # a strategy that produces garbage stays silent rather than crash
+        # a strategy that raises or returns garbage is a PluginError: the agent tells the
+        # orchestrator (the run cannot be judged) and stops (agents.cli)
+        value = strategy_value(setup.strategy, ctx, setup.scenario.adversary.strategy)
         return tuple(value.tolist())
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:

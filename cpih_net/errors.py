@@ -14,6 +14,7 @@ __all__ = [
     "InvalidRegionError",
     "LevelOutOfRangeError",
     "NumericalError",
+    "PluginError",
     "ProtocolError",
     "ScenarioError",
 ]
@@ -68,4 +69,14 @@ class ScenarioError(InvalidInputError):
     """A scenario that cannot be run: an unknown field, a wrong type or an invalid value.
 
     The message starts with the dotted name of the offending field (``rule.alpha: ...``).
+    """
+
+
+class PluginError(ScenarioError):
+    """A Byzantine strategy (built in or a plug-in by dotted path) that failed: it could not be
+    imported or built, raised while the run went on, or returned something other than one
+    vector of ``dim`` finite numbers per receiver.
+
+    A run whose adversary did not run as configured cannot be judged (exit code 2). The
+    message starts with ``adversary.strategy:`` and is one line.
     """

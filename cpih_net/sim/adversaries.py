@@ -59,7 +59,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cpih_net.errors import InvalidInputError
+from cpih_net.errors import CpihError, InvalidInputError, PluginError
 from cpih_net.sim.random import StreamKind, random_batch, stream
 from cpih_net.sim.rules import UpdateRule
 from cpih_net.sim.step import agent_step
@@ -80,7 +80,11 @@ __all__ = [
     "StaticOutlier",
     "Strategy",
     "batch_values",
+    "checked_values",
+    "describe_exception",
     "make_strategy",
+    "strategy_value",
+    "strategy_values",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -766,7 +770,10 @@ def _load_dotted(path: str) -> type[Any]:
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
-        raise InvalidInputError(f"strategy {path!r}: cannot import {module_name!r}: {exc}") from exc
+        raise PluginError(f"strategy {path!r}: cannot import {module_name!r}: {exc}") from exc
+    except Exception as exc:  # a syntax error, or the module's code raised while importing
+        raise PluginError(f"strategy {path!r}: importing {module_name!r} failed: "
+                          f"{describe_exception(exc)}") from exc
     try:
         obj: type[Any] = getattr(module, attr)
     except AttributeError:
@@ -780,8 +787,11 @@ def make_strategy(name: str, **params: Any) -> Strategy:
     Raises
     ------
     InvalidInputError
-        For an unknown name, a path that cannot be imported, parameters the class does not
-        take, or an object without a ``value`` method.
+        For an unknown name, parameters the class does not take, or an object without a
+        ``value`` method.
+    PluginError
+        For a module that cannot be imported (missing, a syntax error, raising while imported)
+        or a constructor that raised.
     """
     factory = STRATEGIES.get(name)
     if factory is None:
@@ -797,6 +807,120 @@ def make_strategy(name: str, **params: Any) -> Strategy:
         raise InvalidInputError(
             f"strategy {name!r}: bad parameters {sorted(params)}: {exc}"
         ) from exc
+    except CpihError:
+        raise
+    except Exception as exc:  # the plug-in's constructor failed
+        raise PluginError(f"strategy {name!r}: building it failed: "
+                          f"{describe_exception(exc)}") from exc
     if not callable(getattr(strategy, "value", None)):
         raise InvalidInputError(f"strategy {name!r} has no value(ctx) method")
     return strategy
+
+
+# --------------------------------------------------------------------------- calling strategies
+
+
+def describe_exception(exc: BaseException) -> str:
+    """``Type: message (file:line)`` of ``exc`` on one line, the line where it was raised.
+
+    Examples
+    --------
+    >>> try:
+    ...     1 / 0
+    ... except ZeroDivisionError as exc:
+    ...     describe_exception(exc).split(" (")[0]
+    'ZeroDivisionError: division by zero'
+    """
+    text = " ".join(str(exc).split()) or "(no message)"
+    where = ""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    if isinstance(exc, SyntaxError):  # its message names the file and line already
+        where = f" ({exc.filename}:{exc.lineno})" if exc.filename and exc.filename not in text \
+            else ""
+    elif tb is not None:
+        where = f" ({tb.tb_frame.f_code.co_filename}:{tb.tb_lineno})"
+    if len(text) > 300:
+        text = text[:297] + "..."
+    return f"{type(exc).__name__}: {text}{where}"
+
+
+def _short(value: object) -> str:
+    try:
+        text = repr(value)
+    except Exception:  # a hostile __repr__
+        text = f"<{type(value).__name__}>"
+    text = text.replace("\n", " ")
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+def _checked(value: object, d: int, name: str, round_: int | None = None) -> FloatArray:
+    when = f" in round {round_}" if round_ is not None else ""
+    try:
+        v = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError, OverflowError):
+        v = None
+    if v is None or v.shape != (d,) or not np.isfinite(v).all():
+        raise PluginError(
+            f"adversary.strategy: {name!r} returned {_short(value)}{when}, expected {d} "
+            "finite numbers"
+        )
+    return v
+
+
+def checked_values(raw: object, count: int, d: int, name: str,
+                   round_: int | None = None) -> FloatArray:
+    """``raw`` as a ``(count, d)`` array of finite numbers, else a :class:`PluginError`
+    naming the strategy and the first bad value."""
+    if type(raw) is np.ndarray and raw.dtype is np.dtype(np.float64) and raw.shape == (count, d):
+        # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
+        # overflowing sum only sends finite values down the slow path, which accepts them
+        if math.isfinite(np.add.reduce(raw, axis=None)):
+            return raw
+    try:
+        rows = list(raw)  # type: ignore[call-overload]
+    except TypeError:
+        rows = None
+    when = f" in round {round_}" if round_ is not None else ""
+    if rows is None or len(rows) != count:
+        got = f"{len(rows)} values" if rows is not None else _short(raw)
+        raise PluginError(
+            f"adversary.strategy: {name!r} returned {got}{when} for {count} receivers"
+        )
+    out = np.empty((count, d))
+    for k, value in enumerate(rows):
+        out[k] = _checked(value, d, name, round_)
+    return out
+
+
+def strategy_values(strategy: Strategy, batch: AdversaryBatch, name: str) -> FloatArray:
+    """What every pair of ``batch`` is sent (:func:`batch_values`), checked: a ``(len(batch),
+    dim)`` array of finite numbers.
+
+    Raises
+    ------
+    PluginError
+        When the strategy raised (any exception) or returned anything else: the run cannot
+        be judged.
+    """
+    try:
+        raw = batch_values(strategy, batch)
+    except PluginError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"adversary.strategy: {name!r} raised in round {batch.round}: "
+                          f"{describe_exception(exc)}") from exc
+    return checked_values(raw, len(batch), batch.dim, name, batch.round)
+
+
+def strategy_value(strategy: Strategy, ctx: AdversaryContext, name: str) -> FloatArray:
+    """``strategy.value(ctx)``, checked as in :func:`strategy_values` (one receiver)."""
+    try:
+        raw = strategy.value(ctx)
+    except PluginError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"adversary.strategy: {name!r} raised in round {ctx.round}: "
+                          f"{describe_exception(exc)}") from exc
+    return _checked(raw, ctx.dim, name, ctx.round)

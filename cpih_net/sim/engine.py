@@ -41,13 +41,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from cpih_net.errors import ScenarioError
+from cpih_net.errors import PluginError, ScenarioError
 from cpih_net.sim.adversaries import (
     AdversaryBatch,
     InitialSummary,
     Strategy,
     batch_values,
+    checked_values,
     make_strategy,
+    strategy_values,
 )
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.network import check_resilience, make_network
@@ -143,6 +145,8 @@ def strategy_for(scenario: Scenario) -> Strategy:
     """The Byzantine strategy a scenario describes (one instance serves every Byzantine agent)."""
     try:
         return make_strategy(scenario.adversary.strategy, **dict(scenario.adversary.params))
+    except PluginError as exc:
+        raise PluginError(f"adversary.strategy: {exc}") from exc.__cause__
     except ValueError as exc:
         raise ScenarioError(f"adversary.strategy: {exc}") from exc
 
@@ -210,7 +214,7 @@ def simulate(
             batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
                                sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
                                initial=summary)
-            lies = checked_values(batch_values(strategy, batch), byz_count, d, name)
+            lies = strategy_values(strategy, batch, name)
             plan.fill(blocks, lies)
             first_lies[r - 1] = lies[: first_pairs.size]
         if snapshot is None and normal.size:
@@ -495,31 +499,3 @@ def byzantine_values(strategy: Strategy, rows: Sequence[int], *, round_: int, re
         neighbours=[hood] * len(rows), sizes=sizes, kind=kind,
         observed=lambda _receiver: observed, rule=rule, alpha=alpha, initial=initial)
     return list(batch_values(strategy, batch))
-
-
-def checked_values(raw: list[object] | FloatArray, count: int, d: int, name: str) -> FloatArray:
-    """``raw`` as a ``(count, d)`` array of finite numbers, else a ScenarioError naming the
-    first bad value (as :func:`_checked` would for it alone)."""
-    if type(raw) is np.ndarray and raw.dtype is _F64 and raw.shape == (count, d):
-        # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
-        # overflowing sum only sends finite values down the slow path, which accepts them
-        if math.isfinite(np.add.reduce(raw, axis=None)):
-            return raw
-        return np.array([_checked(v, d, name) for v in raw]).reshape(count, d)
-    if len(raw) != count:
-        raise ScenarioError(
-            f"adversary.strategy: {name!r} returned {len(raw)} values for {count} receivers"
-        )
-    out = np.empty((count, d))
-    for k, value in enumerate(raw):
-        out[k] = _checked(value, d, name)
-    return out
-
-
-def _checked(value: object, d: int, name: str) -> FloatArray:
-    v = np.asarray(value, dtype=np.float64).reshape(-1)
-    if v.shape != (d,) or not np.isfinite(v).all():
-        raise ScenarioError(
-            f"adversary.strategy: {name!r} returned {value!r}, expected {d} finite numbers"
-        )
-    return v

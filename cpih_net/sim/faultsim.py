@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from cpih_net.sim.adversaries import InitialSummary, batch_values
+from cpih_net.sim.adversaries import InitialSummary, strategy_values
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.engine import (
     ObservationSource,
@@ -110,7 +110,6 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
         new = states.copy()
         # every normal receiver's observations (true states, own state exact, Byzantine NaN)
         blocks = source.blocks(r, states)
-        rejected: set[tuple[int, int]] = set()
         if plan.byz_count:
             assert strategy is not None
             # every live receiver's Byzantine values, in one batch over the same snapshot
@@ -119,15 +118,9 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
                 batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
                                    sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
                                    initial=summary, keep=keep)
-                raw = batch_values(strategy, batch)
-                lies = np.zeros((keep.size, d))
-                for t, lie in enumerate(raw):
-                    v = np.asarray(lie, dtype=np.float64).reshape(-1)
-                    if v.shape != (d,) or not np.all(np.isfinite(v)):
-                        # a garbage value is rejected by the receiver
-                        rejected.add((int(batch.senders[t]), int(batch.receivers[t])))
-                    else:
-                        lies[t] = v
+                # a strategy that raises or returns garbage fails the run (PluginError), as in
+                # simulate() and in a Byzantine agent process: it did not run as configured
+                lies = strategy_values(strategy, batch, scenario.adversary.strategy)
                 full = np.zeros((plan.byz_count, d))
                 full[keep] = lies
                 plan.fill(blocks, full)
@@ -141,8 +134,6 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
             for k, j in enumerate(hood):
                 if j == i:
                     continue
-                if (j, i) in rejected:
-                    heard[k] = False
                 if j in down or r in outage:
                     heard[k] = False
                     continue

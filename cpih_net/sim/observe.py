@@ -185,8 +185,16 @@ def observe_many(
     """
     s = np.asarray(senders, dtype=np.int64).reshape(-1)
     r = np.asarray(receivers, dtype=np.int64).reshape(-1)
-    x = np.array(true_states, dtype=np.float64).reshape(s.size, -1)
+    x = np.array(true_states, dtype=np.float64)
+    if x.ndim != 2:  # the dimension comes from the states' shape, never inferred from their
+        # count (no pairs at all, e.g. every sender exact, is an empty (0, d) batch)
+        if x.ndim != 1 or s.size != 1:
+            raise InvalidInputError(f"true_states must have shape ({s.size}, d), got {x.shape}")
+        x = x.reshape(1, -1)
     size = np.asarray(sizes, dtype=np.float64).reshape(-1)
+    if not s.shape == r.shape == size.shape == x.shape[:1]:
+        raise InvalidInputError(f"senders {s.shape}, receivers {r.shape}, sizes {size.shape} and "
+                                f"true_states {x.shape} do not describe the same pairs")
     if model == "uniform" and kind == "box":
         u = random_batch(seed, StreamKind.OBSERVE, round, s, r, x.shape[1])
         out = x + size[:, None] * (2.0 * u - 1.0)

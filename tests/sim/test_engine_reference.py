@@ -13,10 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from cpih_net.sim.adversaries import AdversaryContext, InitialSummary
+from cpih_net.sim.adversaries import AdversaryContext, InitialSummary, _checked
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.engine import (
-    _checked,
     agent_sizes,
     initial_states,
     rule_for,

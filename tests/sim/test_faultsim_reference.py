@@ -77,9 +77,7 @@ def _reference(s: Scenario) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
                         kind=imp.kind, observed=observed, rule=rule, alpha=alpha,
                         initial=summary))
                     v = np.asarray(lie, dtype=np.float64).reshape(-1)
-                    if v.shape != (d,) or not np.all(np.isfinite(v)):
-                        heard[k] = False
-                        v = np.zeros(d)
+                    assert v.shape == (d,) and np.all(np.isfinite(v))
                     values[k] = v
             keep = np.flatnonzero(heard)
             sub = [hood[k] for k in keep]
@@ -95,12 +93,13 @@ def _reference(s: Scenario) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     return history, empty, dict(counts)
 
 
-class Garbage:
-    """A plug-in that sends NaN to even receivers in odd rounds."""
+class Split:
+    """A plug-in that tells even receivers one thing in odd rounds and the rest another (a
+    plug-in returning garbage fails the run instead: tests/sim/test_verdicts.py)."""
 
     def value(self, ctx: AdversaryContext) -> Any:
         if ctx.round % 2 and ctx.receiver % 2 == 0:
-            return [float("nan")] * ctx.dim
+            return [-3.0] * ctx.dim
         return ctx.states[ctx.receiver] + 1.0
 
 
@@ -114,7 +113,7 @@ FAULTS: list[dict[str, Any]] = [
 
 @pytest.mark.parametrize(("strategy", "model", "topology"), [
     ("equivocate", "uniform", "complete"), ("random", "gaussian", "ring"),
-    ("tests.sim.test_faultsim_reference:Garbage", "uniform", "complete"),
+    ("tests.sim.test_faultsim_reference:Split", "uniform", "complete"),
     ("omniscient", "worst_case", "complete"),
 ])
 def test_faulty_simulator_matches_the_per_receiver_loop(strategy: str, model: str,
