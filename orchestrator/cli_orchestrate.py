@@ -62,8 +62,8 @@ async def _main(args: argparse.Namespace) -> int:
     from cpih_net.net.config import open_session
     from cpih_net.net.options import scenario_overrides, session_settings
     from cpih_net.sim.checks import RunMonitor
-    from cpih_net.sim.engine import initial_states
-    from cpih_net.sim.network import check_resilience, make_network
+    from cpih_net.sim.engine import initial_states, resilience_for
+    from cpih_net.sim.network import make_network
     from cpih_net.sim.results import (
         SimulationResult,
         summary_dict,
@@ -92,7 +92,7 @@ async def _main(args: argparse.Namespace) -> int:
     network = make_network(scenario.network, n, x0, scenario.seed)
     byzantine = scenario.byzantine_ids
     normal = [i for i in range(n) if i not in set(byzantine)]
-    resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
+    resilience = resilience_for(scenario, network)
     monitor = RunMonitor(x0[normal], safety_tol=scenario.checks.safety_tol,
                          max_final_diameter=scenario.checks.max_final_diameter)
     history = np.empty((rounds + 1, n, d))

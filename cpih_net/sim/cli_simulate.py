@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
             f"{a.final_diameter:.4g} | empty safe regions in {result.empty_safe_region_rounds} "
             f"rounds | wrote {len(written)} files to {args.out}"
         )
-        if not result.resilience.all_sharp:
-            print(f"note: agents {list(result.resilience.failing)} have more Byzantine neighbours "
-                  "than the resilience bound allows", file=sys.stderr)
+        warning = result.resilience.warning()
+        if warning is not None:
+            print(f"note: {warning}", file=sys.stderr)
     return 1 if result.verdict == "fail" else 0

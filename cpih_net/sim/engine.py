@@ -52,7 +52,7 @@ from cpih_net.sim.adversaries import (
     strategy_values,
 )
 from cpih_net.sim.checks import RunMonitor
-from cpih_net.sim.network import check_resilience, make_network
+from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
 from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
@@ -68,6 +68,7 @@ __all__ = [
     "byzantine_values",
     "checked_values",
     "initial_states",
+    "resilience_for",
     "rule_for",
     "simulate",
     "strategy_for",
@@ -141,6 +142,15 @@ def rule_for(scenario: Scenario) -> UpdateRule:
     return make_rule(r.name, **params)
 
 
+def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
+    """The resilience report of a scenario on its network, at the depth level in force (a
+    ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
+    :func:`~cpih_net.sim.network.check_resilience`)."""
+    level = scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self") else None
+    return check_resilience(network, scenario.byzantine_ids, scenario.dim,
+                            declared=scenario.adversary.count, level=level)
+
+
 def strategy_for(scenario: Scenario) -> Strategy:
     """The Byzantine strategy a scenario describes (one instance serves every Byzantine agent)."""
     try:
@@ -175,7 +185,7 @@ def simulate(
     bad = frozenset(byzantine)
     normal = np.array([i for i in range(n) if i not in bad], dtype=np.intp)
     network = make_network(scenario.network, n, x0, seed)
-    resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
+    resilience = resilience_for(scenario, network)
     rule = rule_for(scenario)
     strategy = strategy_for(scenario) if bad else None
     name = scenario.adversary.strategy

@@ -34,6 +34,7 @@ from cpih_net.sim.engine import (
     RoundPlan,
     agent_sizes,
     initial_states,
+    resilience_for,
     rule_for,
     strategy_for,
 )
@@ -44,7 +45,7 @@ from cpih_net.sim.faults import (
     link_fate,
     resolve_schedule,
 )
-from cpih_net.sim.network import check_resilience, make_network
+from cpih_net.sim.network import make_network
 from cpih_net.sim.results import SimulationResult
 from cpih_net.sim.rules import step_size
 from cpih_net.sim.scenario import Scenario
@@ -85,7 +86,7 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     summary = InitialSummary.of(x0, bad)
     faults = resolve_schedule(scenario.inject, seed=seed, agents=n, rounds=scenario.rounds)
     network = make_network(scenario.network, n, x0, seed)
-    resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
+    resilience = resilience_for(scenario, network)
     rule = rule_for(scenario)
     strategy = strategy_for(scenario) if bad else None
     sizes = agent_sizes(scenario)

@@ -11,7 +11,9 @@ neighbourhood, ``F_v`` of them Byzantine, in dimension ``d`` is the paper's
 
 and the sharp bound that safety actually needs (one all-normal subset of size
 ``floor(d N_v / (d + 1)) + 1``) is ``F_v <= ceil(N_v / (d + 1)) - 1``.
-:func:`check_resilience` reports both.
+:func:`check_resilience` reports both. Both assume CPIH's default depth level
+``t = ceil(N_v / (d + 1))``; with a level set by the scenario (``rule.level``) the region is
+safe against ``F_v <= t - 1``, and both bounds are capped there.
 
 Examples
 --------
@@ -246,7 +248,14 @@ class NodeResilience:
         ``min(F, N_v - 1)``: Byzantine neighbours if all ``F`` declared adversaries were placed
         next to this agent.
     paper_bound, sharp_bound : int
-        The largest ``F_v`` that each bound allows.
+        The largest ``F_v`` that each bound allows. ``sharp_bound`` is the bound *in force*:
+        ``ceil(N_v / (d + 1)) - 1`` at CPIH's default depth level, ``level - 1`` when the
+        scenario sets ``rule.level`` (a lower level is safe against fewer adversaries).
+    level : int, optional
+        The depth level set by the scenario (``None``: the default ``ceil(N_v / (d + 1))``).
+    default_bound : int, optional
+        ``ceil(N_v / (d + 1)) - 1``, the sharp bound at the default level (``None``: equal
+        to ``sharp_bound``).
     """
 
     agent: int
@@ -255,6 +264,13 @@ class NodeResilience:
     worst_case: int
     paper_bound: int
     sharp_bound: int
+    level: int | None = None
+    default_bound: int | None = None
+
+    @property
+    def level_lowers_bound(self) -> bool:
+        """The level set by the scenario allows fewer adversaries than the default level."""
+        return self.default_bound is not None and self.sharp_bound < self.default_bound
 
     @property
     def meets_paper(self) -> bool:
@@ -263,7 +279,7 @@ class NodeResilience:
 
     @property
     def meets_sharp(self) -> bool:
-        """``F_v <= ceil(N_v / (d + 1)) - 1`` for the actual Byzantine neighbours."""
+        """``F_v`` within the sharp bound in force (see :attr:`sharp_bound`)."""
         return self.byzantine <= self.sharp_bound
 
     @property
@@ -279,6 +295,8 @@ class ResilienceReport:
     dim: int
     declared: int
     nodes: tuple[NodeResilience, ...]
+    #: CPIH's depth level set by the scenario (``rule.level``), ``None`` for the default
+    level: int | None = None
 
     @property
     def all_paper(self) -> bool:
@@ -295,6 +313,24 @@ class ResilienceReport:
         """Normal agents that do not meet the sharp bound."""
         return tuple(n.agent for n in self.nodes if not n.meets_sharp)
 
+    @property
+    def lowered(self) -> tuple[int, ...]:
+        """Normal agents whose bound the scenario's ``rule.level`` lowers (see
+        :attr:`NodeResilience.level_lowers_bound`)."""
+        return tuple(n.agent for n in self.nodes if n.level_lowers_bound)
+
+    def warning(self) -> str | None:
+        """One line on why CPIH's safety is not guaranteed here, or ``None`` if it is."""
+        if self.all_sharp:
+            return None
+        failing = list(self.failing)
+        if self.level is not None and set(failing) & set(self.lowered):
+            return (f"rule.level = {self.level} makes CPIH safe against at most "
+                    f"{self.level - 1} Byzantine neighbours, and agents {failing} have more "
+                    "(the default level would allow more): safety is not guaranteed")
+        return (f"agents {failing} have more Byzantine neighbours than the resilience bound "
+                "allows: safety is not guaranteed")
+
     def as_dict(self) -> dict[str, object]:
         """A JSON-friendly summary."""
         return {
@@ -303,6 +339,9 @@ class ResilienceReport:
             "all_meet_paper_bound": self.all_paper,
             "all_meet_sharp_bound": self.all_sharp,
             "failing_sharp": list(self.failing),
+            "rule_level": self.level,
+            "level_lowers_bound": list(self.lowered),
+            "warning": self.warning(),
             "failing_paper": [n.agent for n in self.nodes if not n.meets_paper],
             "min_neighbourhood": min((n.size for n in self.nodes), default=0),
             "nodes": [
@@ -312,6 +351,8 @@ class ResilienceReport:
                     "byzantine_neighbours": n.byzantine,
                     "paper_bound": n.paper_bound,
                     "sharp_bound": n.sharp_bound,
+                    "default_sharp_bound": (n.sharp_bound if n.default_bound is None
+                                            else n.default_bound),
                     "meets_paper_bound": n.meets_paper,
                     "meets_sharp_bound": n.meets_sharp,
                 }
@@ -321,9 +362,18 @@ class ResilienceReport:
 
 
 def check_resilience(
-    network: Network, byzantine: Iterable[int], dim: int, *, declared: int | None = None
+    network: Network, byzantine: Iterable[int], dim: int, *, declared: int | None = None,
+    level: int | None = None,
 ) -> ResilienceReport:
     """Check both resilience bounds at every normal agent.
+
+    With ``level`` (CPIH's depth level ``t``, set by ``rule.level``), the sharp bound in force
+    is ``t - 1``: the CPIH region at level ``t`` is safe when every neighbourhood has at most
+    ``t - 1`` Byzantine members, and the default ``t = ceil(N_v / (d + 1))`` is what makes that
+    the sharp bound.
+
+    >>> check_resilience(complete(6), [5], 2, level=1).all_sharp
+    False
 
     Parameters
     ----------
@@ -344,11 +394,14 @@ def check_resilience(
             size=len(hood),
             byzantine=sum(1 for j in hood if j in bad),
             worst_case=min(total, len(hood) - 1),
-            paper_bound=paper_bound(len(hood), dim),
-            sharp_bound=sharp_bound(len(hood), dim),
+            paper_bound=paper_bound(len(hood), dim) if level is None else min(
+                paper_bound(len(hood), dim), int(level) - 1),
+            sharp_bound=sharp_bound(len(hood), dim) if level is None else int(level) - 1,
+            level=level,
+            default_bound=None if level is None else sharp_bound(len(hood), dim),
         )
         for v, hood in enumerate(network.neighbours)
         if v not in bad
     )
-    return ResilienceReport(dim=dim, declared=total, nodes=nodes)
+    return ResilienceReport(dim=dim, declared=total, nodes=nodes, level=level)
 

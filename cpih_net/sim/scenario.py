@@ -62,8 +62,12 @@ from cpih_net.sim.faults import FaultSchedule
 
 __all__ = [
     "ADVERSARY_STRATEGIES",
+    "HISTORY_BUDGET_BYTES",
     "IMPRECISION_KINDS",
     "INITIAL_DISTRIBUTIONS",
+    "MAX_AGENTS",
+    "MAX_LINKS",
+    "MAX_ROUNDS",
     "OBSERVATION_MODELS",
     "SAFE_POINT_RULES",
     "SCHEDULES",
@@ -78,6 +82,7 @@ __all__ = [
     "RuleConfig",
     "Scenario",
     "apply_overrides",
+    "history_bytes",
     "load_scenario",
     "parse_override",
     "scenario_from_dict",
@@ -103,6 +108,24 @@ ADVERSARY_STRATEGIES = (
     "omniscient",
     "random",
 )
+
+
+#: At most this many agents (the wire protocol's limit, so every scenario also runs over Zenoh).
+MAX_AGENTS = 65_535
+#: At most this many rounds (the wire protocol numbers rounds up to ``2**31 - 1``, and the
+#: distributed run's last barrier is ``rounds + 1``).
+MAX_ROUNDS = 2**31 - 2
+#: The largest trajectory a run may record (``rounds + 1`` states of every agent, plus what the
+#: Byzantine agents sent, as float64): a run is refused up front rather than failing with a
+#: MemoryError part-way.
+HISTORY_BUDGET_BYTES = 4 * 2**30
+#: At most this many (receiver, sender) pairs in a network (10 000 agents on a complete graph).
+MAX_LINKS = 10**8
+
+
+def history_bytes(rounds: int, agents: int, dim: int) -> int:
+    """What a run of this size records: the states, the values sent, the empty-region flags."""
+    return (2 * rounds + 1) * agents * dim * 8 + rounds * agents
 
 
 def _fail(name: str, message: str) -> typing.NoReturn:
@@ -153,7 +176,13 @@ class InitialConfig:
         _choice("distribution", self.distribution, INITIAL_DISTRIBUTIONS)
         if not self.low < self.high:
             _fail("high", f"must be greater than low ({self.low!r}), got {self.high!r}")
+        if not math.isfinite(self.high - self.low):  # uniform draws low + (high - low) * u
+            _fail("high", f"high - low must be a finite number, got {self.high!r} - {self.low!r}")
         _positive("scale", self.scale)
+        # a Gaussian draw is center + scale * z with |z| < 40: that must stay finite
+        if not all(math.isfinite(abs(c) + 40.0 * self.scale) for c in (*self.center, 0.0)):
+            _fail("scale", f"center + scale * N(0, 1) must stay finite, got scale {self.scale!r}"
+                  f" and center {list(self.center)}")
         if self.distribution == "explicit" and not self.states:
             _fail("states", "is required when distribution is 'explicit'")
         if self.distribution == "file" and not self.path:
@@ -393,10 +422,21 @@ class Scenario:
     def __post_init__(self) -> None:
         _positive("seed", self.seed, strict=False)
         _positive("rounds", self.rounds, strict=False)
+        if self.rounds > MAX_ROUNDS:
+            _fail("rounds", f"must be at most {MAX_ROUNDS}, got {self.rounds!r}")
         _positive("agents", self.agents)
+        if self.agents > MAX_AGENTS:
+            _fail("agents", f"must be at most {MAX_AGENTS}, got {self.agents!r}")
         if self.dim not in (1, 2, 3):
             _fail("dim", f"must be 1, 2 or 3, got {self.dim!r}")
         n, d = self.agents, self.dim
+        need = history_bytes(self.rounds, n, d)
+        if need > HISTORY_BUDGET_BYTES:
+            field_name = "rounds" if self.rounds * d >= n else "agents"
+            _fail(field_name,
+                  f"{self.rounds} rounds of {n} agents in {d}D would record {need / 2**30:.3g} "
+                  f"GiB of trajectories, more than the {HISTORY_BUDGET_BYTES // 2**30} GiB "
+                  "a run may hold; lower rounds or agents")
         if self.initial.center and len(self.initial.center) != d:
             _fail("initial.center",
                   f"must have {d} coordinates (dim), got {len(self.initial.center)}")
@@ -415,6 +455,14 @@ class Scenario:
         for i, a in enumerate(self.adversary.ids):
             if not 0 <= a < n:
                 _fail(f"adversary.ids[{i}]", f"must be an agent id in [0, {n}), got {a}")
+        # every topology but a ring or an edge list is built from an n-by-n matrix, and a run
+        # touches every neighbourhood every round
+        links = n * min(n, self.network.k + 1) if self.network.topology == "ring" else n * n
+        if links > MAX_LINKS:
+            _fail("agents", f"{n} agents on a {self.network.topology!r} network make {links} "
+                  f"(receiver, sender) pairs, more than the {MAX_LINKS} a run may have")
+        if self.rule.level is not None and self.rule.level > n:
+            _fail("rule.level", f"must be at most agents ({n}), got {self.rule.level}")
         if self.network.topology == "knn" and self.network.k >= n:
             _fail("network.k", f"must be less than agents ({n}) for 'knn', got {self.network.k}")
         self.inject.validate_for(n)
