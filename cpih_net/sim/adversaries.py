@@ -873,11 +873,11 @@ def checked_values(raw: object, count: int, d: int, name: str,
                    round_: int | None = None) -> FloatArray:
     """``raw`` as a ``(count, d)`` array of finite numbers, else a :class:`PluginError`
     naming the strategy and the first bad value."""
-    if type(raw) is np.ndarray and raw.dtype is np.dtype(np.float64) and raw.shape == (count, d):
-        # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
-        # overflowing sum only sends finite values down the slow path, which accepts them
-        if math.isfinite(np.add.reduce(raw, axis=None)):
-            return raw
+    # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
+    # overflowing sum only sends finite values down the slow path, which accepts them
+    if (type(raw) is np.ndarray and raw.dtype is np.dtype(np.float64)
+            and raw.shape == (count, d) and math.isfinite(np.add.reduce(raw, axis=None))):
+        return raw
     try:
         rows = list(raw)  # type: ignore[call-overload]
     except TypeError:

@@ -5,7 +5,10 @@ The orchestrator of the distributed runtime runs this same code online: feed a
 and the verdict at the end.
 
 *Safety*: every normal state stays inside the convex hull of the normal agents' initial states.
-The violation of a state is its Euclidean distance outside that hull (0 inside).
+The violation of a state is its Euclidean distance outside that hull (0 inside); a violation
+counts when it exceeds a slack relative to the normal agents' own scale (the diameter of their
+initial states, plus rounding at their coordinates' size: :func:`safety_tolerance`), never to
+anything the Byzantine agents sent.
 
 *Agreement*: the diameter of the normal states shrinks to at most a threshold. Under imprecision
 the agents cluster rather than meet, so the threshold is the scenario's choice; without one,
@@ -45,6 +48,7 @@ __all__ = [
     "SafetyReport",
     "diameter",
     "normal_rows",
+    "safety_tolerance",
     "verdict",
 ]
 
@@ -66,6 +70,32 @@ _PDIST = _euclidean_kernel()
 
 
 _F64 = np.dtype(np.float64)
+
+#: :class:`HullDistance` builds its hull with this tolerance times the points' diameter
+HULL_TOLERANCE = 1e-10
+#: Rounding slack of the safety check, in units of the largest coordinate of the normal initial
+#: states (16 ulps): what honest arithmetic on states of that size may be off by
+ROUNDING_SLACK = 16 * float(np.finfo(np.float64).eps)
+
+
+def safety_tolerance(initial_states: ArrayLike, relative: float) -> float:
+    """The absolute slack of the safety check: ``relative`` times the diameter of the normal
+    agents' initial states, plus rounding at the size of their coordinates.
+
+    It depends on the normal initial states only, never on what the Byzantine agents sent or
+    where the normal agents went: a state farther outside than this is a violation however
+    far the adversary's values are.
+
+    Examples
+    --------
+    >>> safety_tolerance([[0.0, 0.0], [3.0, 4.0]], 1e-7)  # 1e-7 * 5 + 16 ulps of 4
+    5.000000142108547e-07
+    """
+    x = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
+    if not x.size:
+        return 0.0
+    magnitude = float(np.max(np.abs(x)))
+    return float(relative) * diameter(x) + ROUNDING_SLACK * magnitude
 
 
 def _is_matrix(x: object) -> TypeGuard[FloatArray]:
@@ -109,7 +139,16 @@ class HullDistance:
     """
 
     def __init__(self, points: ArrayLike) -> None:
-        self.hull = ConvexPolytope.from_vertices(points)
+        pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        # In the points' own frame: centred at their centroid, with a hull tolerance relative to
+        # their diameter (10^3 times below the checks' default relative slack), not to the size
+        # of their coordinates, which would flatten or shrink the hull of a small set far from
+        # the origin (and report honest states as violations)
+        self.origin = pts.mean(axis=0) if pts.size else np.zeros(pts.shape[1])
+        local = pts - self.origin
+        self.size = diameter(pts)
+        self.hull = ConvexPolytope.from_vertices(
+            local, tol=HULL_TOLERANCE * self.size if self.size > 0 else 1e-300)
         # A full-dimensional polygon: the distance from outside is the distance to the nearest
         # edge, computed for all points and edges at once.
         self._edges: tuple[FloatArray, FloatArray] | None = None
@@ -121,7 +160,7 @@ class HullDistance:
 
     def __call__(self, states: ArrayLike) -> FloatArray:
         """Distance of each row of ``states`` outside the hull (0 inside or on it)."""
-        x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        x = np.atleast_2d(np.asarray(states, dtype=np.float64)) - self.origin
         out = np.zeros(len(x))
         outside = self._outside(x)
         if outside is not None:
@@ -159,6 +198,7 @@ class HullDistance:
         x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
         if not len(x):
             return 0.0
+        x = x - self.origin
         outside = self._outside(x)
         return 0.0 if outside is None else max(float(self._exact(x, outside).max()), 0.0)
 
@@ -180,8 +220,14 @@ class SafetyReport:
     first_violation_round : int or None
         The first round with a violation beyond ``tol``.
     tol : float
+        The absolute slack (see :func:`safety_tolerance`).
     violation_history : tuple of float
         The largest violation of each recorded round.
+    relative_tol : float or None
+        The slack relative to the diameter of the normal initial states (the scenario's
+        ``checks.safety_tol``).
+    hull_size : float or None
+        That diameter.
     """
 
     held: bool
@@ -189,6 +235,8 @@ class SafetyReport:
     first_violation_round: int | None
     tol: float
     violation_history: tuple[float, ...]
+    relative_tol: float | None = None
+    hull_size: float | None = None
 
     def as_dict(self) -> dict[str, object]:
         """The JSON fields of ``summary.json``'s ``safety``."""
@@ -197,6 +245,8 @@ class SafetyReport:
             "max_violation": self.max_violation,
             "first_violation_round": self.first_violation_round,
             "tol": self.tol,
+            "relative_tol": self.relative_tol,
+            "hull_size": self.hull_size,
         }
 
 
@@ -254,7 +304,10 @@ class RunMonitor:
     initial_states : array_like, shape (m, d)
         The normal agents' initial states (round 0, recorded at once).
     safety_tol : float
-        Slack allowed outside the hull before a state counts as a violation.
+        Slack allowed outside the hull before a state counts as a violation, relative to the
+        diameter of ``initial_states`` (plus rounding at their coordinates' size, see
+        :func:`safety_tolerance`): the check scales with the normal agents, and nothing a
+        Byzantine agent sends can loosen it.
     max_final_diameter : float, optional
         The agreement threshold (see :class:`AgreementReport`).
     """
@@ -269,6 +322,8 @@ class RunMonitor:
         x0 = np.atleast_2d(np.asarray(initial_states, dtype=np.float64))
         self.distance = HullDistance(x0)
         self.safety_tol = float(safety_tol)
+        #: the absolute slack, fixed by the normal initial states alone
+        self.tolerance = safety_tolerance(x0, self.safety_tol)
         self.max_final_diameter = max_final_diameter
         self._violations: list[float] = [0.0]
         self._diameters: list[float] = [diameter(x0)]
@@ -280,7 +335,7 @@ class RunMonitor:
         """Check the normal states after ``round``; ``empty`` counts agents with no safe point."""
         x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
         worst = self.distance.worst(x)
-        if worst > self.safety_tol and self._first is None:
+        if not worst <= self.tolerance and self._first is None:  # NaN is a violation too
             self._first = round
         self._violations.append(worst)
         self._diameters.append(diameter(x))
@@ -299,8 +354,10 @@ class RunMonitor:
             held=self._first is None,
             max_violation=worst,
             first_violation_round=self._first,
-            tol=self.safety_tol,
+            tol=self.tolerance,
             violation_history=tuple(self._violations),
+            relative_tol=self.safety_tol,
+            hull_size=self.distance.size,
         )
 
     def agreement(self) -> AgreementReport:

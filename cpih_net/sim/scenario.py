@@ -351,8 +351,9 @@ class ChecksConfig:
     Attributes
     ----------
     safety_tol : float
-        A normal state farther than this outside the hull of the normal initial states is a
-        safety violation.
+        A normal state farther than this times the diameter of the normal initial states (plus
+        rounding at their coordinates' size) outside their hull is a safety violation
+        (:func:`cpih_net.sim.checks.safety_tolerance`).
     max_final_diameter : float, optional
         Agreement holds when the final diameter of the normal states is at most this. When not
         given, agreement is measured but not judged, and a safe run's verdict is ``"unknown"``.

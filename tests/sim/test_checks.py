@@ -85,5 +85,5 @@ def test_polygon_shortcut_agrees_with_the_nearest_point() -> None:
         d = HullDistance(rng.uniform(0, 10, (7, 2)))
         assert d._edges is not None
         x = rng.uniform(-10, 20, (200, 2))
-        exact = np.array([np.linalg.norm(d.hull.nearest(p) - p) for p in x])
+        exact = np.array([np.linalg.norm(d.hull.nearest(p - d.origin) + d.origin - p) for p in x])
         np.testing.assert_allclose(d(x), exact, atol=1e-9)
