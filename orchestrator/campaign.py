@@ -73,6 +73,9 @@ class RunOutcome:
     scenario : dict
         The scenario, to rerun it.
     detail : str
+    failed : bool
+        The run could not be judged because something failed: the simulator raised, or a
+        strategy plug-in did (``detail`` says what).
     """
 
     index: int
@@ -85,6 +88,7 @@ class RunOutcome:
     max_violation: float
     scenario: dict[str, Any]
     detail: str = ""
+    failed: bool = False
 
     @property
     def cpih_violation(self) -> bool:
@@ -116,6 +120,12 @@ class CampaignReport:
         """CPIH runs within the bound that violated safety."""
         return tuple(o for o in self.outcomes if o.cpih_violation)
 
+    @property
+    def failures(self) -> tuple[RunOutcome, ...]:
+        """Runs that could not be judged because something failed (see
+        :attr:`RunOutcome.failed`)."""
+        return tuple(o for o in self.outcomes if o.failed)
+
     def per_rule(self) -> dict[str, dict[str, int]]:
         """``rule -> {runs, safe, unsafe, unknown, within_bound, safe_within_bound}``."""
         table: dict[str, dict[str, int]] = {}
@@ -142,11 +152,13 @@ class CampaignReport:
             "seconds": round(self.seconds, 3), "per_rule": self.per_rule(),
             "faults_by_kind": dict(sorted(kinds.items())),
             "cpih_violations_within_bound": len(self.cpih_violations),
+            "failed_runs": len(self.failures),
             "reproducers": list(self.reproducers),
             "outcomes": [{"index": o.index, "transport": o.transport, "rule": o.rule,
                           "within_bound": o.within_bound, "safe": o.safe,
                           "verdict": o.verdict, "faults": list(o.faults),
-                          "max_violation": o.max_violation, "detail": o.detail}
+                          "max_violation": o.max_violation, "detail": o.detail,
+                          "failed": o.failed}
                          for o in self.outcomes],
         }
 
@@ -159,7 +171,8 @@ def _rng(seed: int, index: int, stream: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seq))
 
 
-def draw_scenario(seed: int, index: int, *, distributed: bool = False) -> Scenario:
+def draw_scenario(seed: int, index: int, *, distributed: bool = False,
+                  strategies: Sequence[str] = STRATEGIES) -> Scenario:
     """The ``index``-th scenario of the campaign with ``seed`` (deterministic).
 
     Parameters
@@ -168,6 +181,8 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False) -> Scenar
     distributed : bool
         Draw a small scenario for a run over Zenoh (4-6 agents, 5-8 rounds, every fault kind
         including process, router and orchestrator faults).
+    strategies : sequence of str
+        The Byzantine strategies to draw from (built-in names or dotted paths of plug-ins).
     """
     rng = _rng(seed, index, 1 if distributed else 0)
     dim = int(rng.choice([1, 2, 2]))  # 3-D CPIH with ball regions is too slow (see report)
@@ -198,7 +213,7 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False) -> Scenar
                         "size": float(rng.choice([0.0, rng.uniform(0.05, 0.6)])),
                         "model": str(rng.choice(["uniform", "worst_case"]))},
         "rule": {"name": rule, "alpha": float(rng.choice([0.5, 1.0, rng.uniform(0.1, 1.0)]))},
-        "adversary": {"count": count, "strategy": str(rng.choice(STRATEGIES))},
+        "adversary": {"count": count, "strategy": str(rng.choice(list(strategies)))},
         "inject": {"random": {
             "count": int(rng.integers(1, 4)) if distributed else int(rng.integers(0, 5)),
             "kinds": list(kinds), "max_span": int(rng.integers(1, 6)),
@@ -221,15 +236,19 @@ def _fault_kinds(scenario: Scenario) -> tuple[str, ...]:
 
 def run_in_process(index: int, scenario_dict: dict[str, Any]) -> RunOutcome:
     """Simulate one campaign scenario with its faults (a worker-process entry point)."""
+    from cpih_net.errors import CpihError
+    from cpih_net.sim.adversaries import describe_exception
     from cpih_net.sim.faultsim import simulate_faulty
 
     scenario = scenario_from_dict(scenario_dict)
     try:
         run = simulate_faulty(scenario)
     except Exception as exc:  # a crash of the simulator is a finding, not a campaign abort
+        what = str(exc) if isinstance(exc, CpihError) else \
+            f"simulator error: {describe_exception(exc)}"
         return RunOutcome(index, "in-process", scenario.rule.name, False, None, "unknown",
-                          _fault_kinds(scenario), 0.0, scenario_dict,
-                          f"simulator error: {type(exc).__name__}: {exc}")
+                          _fault_kinds(scenario), 0.0, scenario_dict, " ".join(what.split()),
+                          failed=True)
     res = run.result
     return RunOutcome(index, "in-process", scenario.rule.name, res.resilience.all_sharp,
                       res.safety.held, res.verdict, tuple(s.kind for s in run.faults),
@@ -253,13 +272,18 @@ def run_distributed(index: int, scenario: Scenario, workdir: Path,
         return RunOutcome(index, "zenoh", scenario.rule.name, False, None, "unknown", kinds,
                           0.0, scenario_to_dict(scenario),
                           f"no summary (exit {done.returncode}): {done.stderr[-300:]}")
-    judged = summary["verdict"] != "unknown" or not summary["runtime"]["lost_reports"]
+    failures = summary["runtime"].get("plugin_failures") or []
+    judged = not failures and (summary["verdict"] != "unknown"
+                               or not summary["runtime"]["lost_reports"])
     safe = bool(summary["safety"]["held"]) if judged else None
+    detail = f"exit {done.returncode}, lost {len(summary['runtime']['lost_reports'])}"
+    if failures:
+        detail += "; " + "; ".join(str(f.get("message", f)) for f in failures)
     return RunOutcome(index, "zenoh", scenario.rule.name,
                       bool(summary.get("resilience", {}).get("all_meet_sharp_bound")),
                       safe, str(summary["verdict"]), kinds,
                       float(summary["safety"]["max_violation"]), scenario_to_dict(scenario),
-                      f"exit {done.returncode}, lost {len(summary['runtime']['lost_reports'])}")
+                      detail, failed=bool(failures))
 
 
 def minimise(scenario: Scenario, fails: Callable[[Scenario], bool]) -> Scenario:
@@ -307,7 +331,8 @@ def _fails(s: Scenario) -> bool:
 
 def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None = None,
                  out: Path | None = None, progress: bool = True,
-                 round_timeout: float = 2.0) -> CampaignReport:
+                 round_timeout: float = 2.0,
+                 strategies: Sequence[str] = STRATEGIES) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
 
     Parameters
@@ -326,13 +351,16 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         Show a tqdm progress bar.
     round_timeout : float
         Round deadline of the distributed runs.
+    strategies : sequence of str
+        The Byzantine strategies the scenarios draw from (default: the built-ins).
     """
     from tqdm import tqdm
 
     started = time.monotonic()
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="cpih-campaign-"))
     out.mkdir(parents=True, exist_ok=True)
-    scenarios = [scenario_to_dict(draw_scenario(seed, i)) for i in range(runs)]
+    scenarios = [scenario_to_dict(draw_scenario(seed, i, strategies=strategies))
+                 for i in range(runs)]
     outcomes: list[RunOutcome] = []
     bar = tqdm(total=runs + distributed, disable=not progress, unit="run", desc="campaign")
     workers = jobs or os.cpu_count() or 1
@@ -347,8 +375,9 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     if distributed:
         zdir.mkdir(exist_ok=True)
     for k in range(distributed):
-        outcomes.append(run_distributed(runs + k, draw_scenario(seed, k, distributed=True),
-                                        zdir, round_timeout))
+        outcomes.append(run_distributed(
+            runs + k, draw_scenario(seed, k, distributed=True, strategies=strategies), zdir,
+            round_timeout))
         bar.update(1)
     bar.close()
     outcomes.sort(key=lambda o: o.index)

@@ -11,7 +11,9 @@ orchestrator restarts included). It prints, per update rule, how many runs kept 
 writes ``OUT/campaign.json``.
 
 Exit codes: 0 no CPIH run within the resilience bound violated safety; 1 one did (a minimal
-scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments.
+scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments, or some runs
+could not be judged because something failed (a strategy plug-in raised or returned garbage,
+the simulator raised): one line each is printed, and they are ``failed`` in ``campaign.json``.
 """
 
 from __future__ import annotations
@@ -49,18 +51,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--round-timeout", type=float, default=2.0, metavar="SECONDS",
                         help="round deadline of the distributed runs (default 2)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--strategy", action="append", default=None, metavar="NAME",
+                        help="a Byzantine strategy to draw from (a built-in name or a dotted "
+                             "path package.module:Class; repeatable; default: the built-ins)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign; see the module docstring for the exit codes."""
-    from orchestrator.campaign import run_campaign
+    from cpih_net.errors import CpihError
+    from cpih_net.sim.engine import strategy_for
+    from cpih_net.sim.scenario import scenario_from_dict
+    from orchestrator.campaign import STRATEGIES, run_campaign
 
     if args.round_timeout <= 0:
         print("cpih campaign: error: --round-timeout: must be > 0", file=sys.stderr)
         return 2
+    strategies = tuple(args.strategy or STRATEGIES)
+    try:  # a plug-in that cannot even be loaded fails here, once, not in every run
+        for name in strategies:
+            strategy_for(scenario_from_dict({"adversary": {"count": 1, "strategy": name}}))
+    except CpihError as exc:
+        print(f"cpih campaign: error: --strategy: {exc}", file=sys.stderr)
+        return 2
     report = run_campaign(args.runs, args.seed, distributed=args.distributed,
                           jobs=args.jobs or None, out=Path(args.out) if args.out else None,
-                          progress=not args.quiet, round_timeout=args.round_timeout)
+                          progress=not args.quiet, round_timeout=args.round_timeout,
+                          strategies=strategies)
     table = report.per_rule()
     print(f"{'rule':<12} {'runs':>5} {'safe':>5} {'unsafe':>6} {'unknown':>7} "
           f"{'in bound':>8} {'safe in bound':>13}")
@@ -70,10 +86,17 @@ def run(args: argparse.Namespace) -> int:
     doc = report.as_dict()
     print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
           f"{report.seconds:.0f} s; faults injected by kind: {doc['faults_by_kind']}")
+    for o in report.failures[:5]:
+        print(f"cpih campaign: run {o.index} ({o.transport}, rule {o.rule}) could not be "
+              f"judged: {o.detail}", file=sys.stderr)
     if report.cpih_violations:
         print(f"CPIH VIOLATED SAFETY within the resilience bound in "
               f"{len(report.cpih_violations)} runs; reproducers: "
               f"{', '.join(report.reproducers)}", file=sys.stderr)
         return 1
+    if report.failures:
+        print(f"cpih campaign: {len(report.failures)} runs could not be judged; no CPIH "
+              "safety violation within the bound among the others", file=sys.stderr)
+        return 2
     print("no CPIH safety violation within the resilience bound")
     return 0

@@ -7,8 +7,11 @@ Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerp
 TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
 ``A:B`` (A to B-1) or a comma list.
 
-Exit codes: 0 when every run completed (whatever its verdict), 1 when some runs raised an error
-(they are in the table with verdict ``error``), 2 on bad arguments or an invalid scenario.
+Exit codes: 0 when every run completed (whatever its verdict); 2 when some runs could not be
+judged (a failed strategy plug-in, an invalid grid point: they are in the table with verdict
+``error`` and the one-line message in ``error``, and the first ones are printed), or on bad
+arguments or an invalid scenario. A sweep never exits 1: that code means "a property was
+violated", which a sweep reports per row.
 """
 
 from __future__ import annotations
@@ -123,6 +126,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(records)} runs in {time.perf_counter() - started:.1f} s ({counts}); "
           f"wrote {path}")
     for r in errors[:5]:
-        print(f"  error at {({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
+        print(f"cpih sweep: error at "
+              f"{({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
               f"{r['error']}", file=sys.stderr)
-    return 1 if errors else 0
+    if errors:
+        print(f"cpih sweep: {len(errors)} of {len(records)} runs could not be judged "
+              f"(verdict 'error' in {path})", file=sys.stderr)
+    return 2 if errors else 0

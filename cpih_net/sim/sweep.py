@@ -27,6 +27,7 @@ import multiprocessing
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,9 +64,12 @@ def expand_grid(grid: Mapping[str, Sequence[Any]], seeds: Iterable[int]) -> list
 def run_point(base: dict[str, Any], point: SweepPoint) -> dict[str, Any]:
     """Run one point of a sweep (in a worker process) and return its record.
 
-    An invalid point or a failing run gives a record with ``verdict = "error"`` and the message
-    in ``error``, so one bad point does not lose the rest of the sweep.
+    An invalid point or a run that could not be judged (a strategy plug-in that failed, ...)
+    gives a record with ``verdict = "error"`` and the one-line message in ``error``, so one bad
+    point does not lose the rest of the sweep; so does any other exception (its type, message
+    and line in ``error``): a sweep never ends in a traceback.
     """
+    from cpih_net.sim.adversaries import describe_exception
     from cpih_net.sim.engine import simulate
     from cpih_net.sim.scenario import scenario_from_dict
 
@@ -73,9 +77,15 @@ def run_point(base: dict[str, Any], point: SweepPoint) -> dict[str, Any]:
     try:
         scenario = point.scenario(scenario_from_dict(base))
         record = simulate(scenario).record()
-    except (CpihError, ValueError, ArithmeticError) as exc:
-        return {**columns, "seed": point.seed, "verdict": "error", "error": str(exc)}
+    except CpihError as exc:
+        return _error_row(columns, point.seed, str(exc))
+    except Exception as exc:  # not an error the library raises on purpose: say what and where
+        return _error_row(columns, point.seed, f"internal error: {describe_exception(exc)}")
     return {**columns, **record, "error": ""}
+
+
+def _error_row(columns: dict[str, Any], seed: int, message: str) -> dict[str, Any]:
+    return {**columns, "seed": seed, "verdict": "error", "error": " ".join(message.split())}
 
 
 def run_sweep(
@@ -119,7 +129,13 @@ def run_sweep(
                     pool.submit(run_point, base, point): k for k, point in enumerate(points)
                 }
                 for future in as_completed(futures):
-                    results[futures[future]] = future.result()
+                    k = futures[future]
+                    try:
+                        results[k] = future.result()
+                    except BrokenProcessPool as exc:  # a worker died (killed, out of memory)
+                        point = points[k]
+                        results[k] = _error_row(dict(point.overrides), point.seed,
+                                                f"the worker process died: {exc}")
                     bar.update(1)
     finally:
         bar.close()
