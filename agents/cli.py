@@ -4,8 +4,10 @@ Normally started by ``cpih run`` or a deployment (docker-compose, one container 
 
     cpih agent SCENARIO.toml --id 3 --run-id paper-1a2b --connect tcp/router:7447 --keys KEYS/
 
-Exit codes: 0 every round completed, 1 the run was aborted or cut short, 2 bad arguments or no
-router reachable.
+Exit codes: 0 every round completed, 1 the run was aborted or cut short, 2 bad arguments, no
+router reachable, or (a Byzantine agent) its strategy plug-in failed: it then puts a failure
+notice (:mod:`cpih_net.wire.failure`) for the orchestrator, which judges the run "cannot
+judge", and prints one line.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from cpih_net.errors import CpihError
+from cpih_net.errors import CpihError, PluginError
+from cpih_net.wire.failure import FailureNotice, failure_key
 
 __all__ = ["configure", "run"]
 
@@ -131,8 +134,14 @@ async def _main(args: argparse.Namespace) -> int:
                 links.append(link)
                 return link
 
-            stats = await run_agent(session, plan, wrapped, signer=signer, keyring=keyring,
-                                    wrap=wrap)
+            try:
+                stats = await run_agent(session, plan, wrapped, signer=signer,
+                                        keyring=keyring, wrap=wrap)
+            except PluginError as exc:
+                # the adversary the scenario describes is not running: tell the orchestrator
+                # (the run cannot be judged), then stop with the one-line error (exit 2)
+                await _notify_failure(session, FailureNotice(run_id, me, str(exc)), signer)
+                raise
             hit: dict[str, int] = {}
             for link in links:
                 for kind, count in link.counts.items():
@@ -150,6 +159,15 @@ async def _main(args: argparse.Namespace) -> int:
                 dict(stats.rejected))
     finished = stats.rounds_done == plan.rounds or (args.rejoin and plan.first_round > plan.rounds)
     return 0 if finished and not stats.aborted else 1
+
+
+async def _notify_failure(session: Any, notice: FailureNotice, signer: Any) -> None:
+    """Put ``notice`` on the agent's failure key (twice, a moment apart, so that closing the
+    session right after cannot lose it)."""
+    payload = notice.to_bytes(signer)
+    for _ in range(2):
+        session.put(failure_key(notice.run_id, notice.agent), payload)
+        await asyncio.sleep(0.2)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,8 +5,8 @@
 ``DIR/zenoh-router-acl.json5``
     A router configuration with user/password authentication (``transport/auth/usrpwd``) and
     ``access_control`` with ``default_permission: "deny"``: agent ``i`` (user ``agent-i``)
-    may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i`` and
-    evidence ``cpih/*/evidence/i``, declare only its own liveliness tokens
+    may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i``,
+    evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only its own liveliness tokens
     (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``) and its report cache; the orchestrator (user
     ``orchestrator``) alone may declare the abort token. Everything may be delivered to
     everyone (integrity, not secrecy, is the goal: the signatures already give it end to
@@ -46,7 +46,7 @@ def _user(participant: int | str) -> str:
 def acl_rules(n_agents: int) -> dict[str, Any]:
     """The ``access_control`` section for agents ``0 .. n_agents - 1`` and the orchestrator."""
     listen_keys = ["cpih/*/state/**", "cpih/*/report/*", "cpih/*/evidence/*",
-                   "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
+                   "cpih/*/failed/*", "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
                    "cpih/*/control/abort"]
     rules: list[dict[str, Any]] = [{
         "id": "deliver", "permission": "allow", "flows": ["egress"],
@@ -72,7 +72,7 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
             speak.append({"id": f"{name}-put", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put"],
                           "key_exprs": [f"cpih/*/state/{me}/*", f"cpih/*/report/{me}",
-                                        f"cpih/*/evidence/{me}"]})
+                                        f"cpih/*/evidence/{me}", f"cpih/*/failed/{me}"]})
             speak.append({"id": f"{name}-cache", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"],
                           "key_exprs": [f"cpih/*/reports/{me}"]})

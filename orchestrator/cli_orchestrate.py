@@ -11,7 +11,9 @@ With ``--progress`` it prints one JSON object per line on stdout: ``{"event": "j
 ``cpih run`` draws its progress bar from them.
 
 Exit codes: 0 the properties held, 1 a property was violated, 2 the run could not be judged
-(agents missing, reports lost, aborted, bad arguments, no router).
+(agents missing, reports lost, aborted, a Byzantine agent's strategy plug-in failed (its
+failure notice, :mod:`cpih_net.wire.failure`, stops the run at once), bad arguments, no
+router).
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def _emit(enabled: bool, **event: Any) -> None:
 
 
 async def _main(args: argparse.Namespace) -> int:
+    from cpih_net.errors import ProtocolError
+    from cpih_net.net.bridge import threadsafe_callback
     from cpih_net.net.config import open_session
     from cpih_net.net.options import scenario_overrides, session_settings
     from cpih_net.sim.checks import RunMonitor
@@ -71,6 +75,7 @@ async def _main(args: argparse.Namespace) -> int:
         write_summary,
     )
     from cpih_net.sim.scenario import load_scenario
+    from cpih_net.wire.failure import FailureNotice, failure_pattern
     from cpih_net.wire.messages import ORCHESTRATOR, check_run_id
     from cpih_net.wire.signing import KeyRing, generate_keys
     from orchestrator.history import JsonlWriter, read_history
@@ -171,8 +176,30 @@ async def _main(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
     session = open_session(settings)
+    failures: dict[int, str] = {}  # agent -> message: its strategy plug-in failed
+
+    def on_failure(key: str, payload: bytes, is_put: bool) -> None:
+        if not is_put:
+            return
+        try:
+            notice = FailureNotice.from_bytes(key, payload, run_id=run_id, n_agents=n,
+                                              keyring=keyring)
+        except ProtocolError as exc:
+            log.warning("dropped a failure notice on %s: %s", key, exc)
+            return
+        if notice.agent not in failures:
+            failures[notice.agent] = notice.message
+            log.error("agent %d cannot go on: %s", notice.agent, notice.message)
+        stop.set()  # the run cannot be judged any more: stop it now
+
     try:
-        result = await supervise(session, plan, keyring=keyring, on_round=on_round, stop=stop)
+        failed_sub = session.declare_subscriber(failure_pattern(run_id),
+                                                threadsafe_callback(loop, on_failure))
+        try:
+            result = await supervise(session, plan, keyring=keyring, on_round=on_round,
+                                     stop=stop)
+        finally:
+            failed_sub.undeclare()
     finally:
         session.close()
         journal.close()
@@ -182,7 +209,8 @@ async def _main(args: argparse.Namespace) -> int:
     completed = len(result.records) + start_round - 1
     closes = [result.started_at] + [rec.closed_at for rec in result.records]
     latencies = [b - a for a, b in itertools.pairwise(closes)]
-    judged = result.joined and not result.aborted and completed == rounds and not lost
+    judged = (result.joined and not result.aborted and completed == rounds and not lost
+              and not failures)
     sim = SimulationResult(
         scenario=scenario, states=history[: completed + 1], byzantine=byzantine,
         network=network, resilience=resilience, safety=monitor.safety(),
@@ -212,7 +240,13 @@ async def _main(args: argparse.Namespace) -> int:
         "equivocation_evidence": result.evidence,
         "bad_evidence": result.bad_evidence,
         "rejected_by_agents": {str(k): v for k, v in sorted(result.agent_rejected.items())},
+        "plugin_failures": [{"agent": a, "message": m} for a, m in sorted(failures.items())],
     }
+    reason = None
+    if failures:
+        a, m = min(failures.items())
+        reason = f"agent {a} could not run its strategy: {m}"
+        print(f"cpih orchestrate: the run cannot be judged: {reason}", file=sys.stderr)
     write_outputs(sim, out)
     summary = summary_dict(
         scenario=scenario, byzantine=byzantine, safety=sim.safety, agreement=sim.agreement,
@@ -221,7 +255,7 @@ async def _main(args: argparse.Namespace) -> int:
     summary["verdict"] = verdict
     write_summary(out / "summary.json", summary)
     _emit(args.progress, event="done", verdict=verdict, rounds=completed,
-          out=str(out / "summary.json"))
+          out=str(out / "summary.json"), **({"reason": reason} if reason else {}))
     return EXIT[verdict]
 
 

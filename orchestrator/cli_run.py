@@ -6,7 +6,8 @@ prints the verdict; and stops every process it started, also on Ctrl-C, SIGTERM 
 The results directory has the same format as ``cpih simulate``'s, plus ``logs/`` with one log
 per process. Keys are generated per run in a private temporary directory and deleted at the end.
 
-Exit codes: those of ``cpih orchestrate`` (0 pass, 1 fail, 2 could not be judged).
+Exit codes: those of ``cpih orchestrate`` (0 pass, 1 fail, 2 could not be judged); 2 also when
+a Byzantine agent process exited with 2 (its strategy plug-in failed, or bad input).
 """
 
 from __future__ import annotations
@@ -141,6 +142,11 @@ def run(args: argparse.Namespace) -> int:
         if args.external and not (args.connect and args.run_id and args.unsigned):
             raise CpihError("--external needs --connect, --run-id and --unsigned, so the "
                             "external agents can join")
+        if set(scenario.byzantine_ids) - set(args.external):
+            from cpih_net.sim.engine import strategy_for
+
+            strategy_for(scenario)  # a plug-in that cannot even be loaded: say so before starting
+
     except (CpihError, ValueError) as exc:
         print(f"cpih run: error: {exc}", file=sys.stderr)
         return 2
@@ -258,6 +264,11 @@ def run(args: argparse.Namespace) -> int:
         latest = {c.name: c for c in group.children}  # a process the harness killed and
         failed = [c.name for c in latest.values()     # restarted is judged by its successor
                   if c.name.startswith("agent-") and c.process.returncode not in (0, None)]
+        # exit 2: bad input or a failed strategy plug-in (which the orchestrator also hears of
+        # through the agent's failure notice): the verdict cannot stand
+        byzantine = {f"agent-{i}" for i in scenario.byzantine_ids}
+        broken = [c.name for c in latest.values()
+                  if c.name in byzantine and c.process.returncode == 2]
     except (KeyboardInterrupt, _Interrupted):
         print("\ncpih run: interrupted; stopping every process", file=sys.stderr)
         return 2
@@ -297,8 +308,14 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(f"cpih run: agents exited with an error: {', '.join(failed)}; see {logs}",
               file=sys.stderr)
+    if done.get("reason"):
+        print(f"cpih run: the run cannot be judged: {done['reason']}", file=sys.stderr)
+    if broken and verdict != "unknown":
+        verdict = "unknown"
+        print(f"cpih run: the run cannot be judged: {', '.join(broken)} failed (exit 2); see "
+              f"{logs}", file=sys.stderr)
     print(f"verdict: {verdict} ({done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh in "
           f"{time.monotonic() - started:.1f} s); results in {out}")
-    if timed_out.is_set():
+    if timed_out.is_set() or broken:
         return 2
     return int(code)
