@@ -6,11 +6,12 @@
     A router configuration with user/password authentication (``transport/auth/usrpwd``) and
     ``access_control`` with ``default_permission: "deny"``: agent ``i`` (user ``agent-i``)
     may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i``,
-    evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only its own liveliness tokens
-    (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``) and its report cache; the orchestrator (user
-    ``orchestrator``) alone may declare the abort token. Everything may be delivered to
-    everyone (integrity, not secrecy, is the goal: the signatures already give it end to
-    end, this stops a Byzantine agent from even injecting messages in another's name).
+    evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only
+    its own liveliness tokens (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``) and its report
+    cache; the orchestrator (user ``orchestrator``) alone may declare the abort token.
+    Everything may be delivered to everyone (integrity, not secrecy, is the goal: the
+    signatures already give it end to end, this stops a Byzantine agent from even injecting
+    messages in another's name).
 ``DIR/credentials.txt``
     The router's user/password dictionary (``user:password`` per line, mode 0600).
 ``DIR/<participant>.json5``
