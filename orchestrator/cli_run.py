@@ -310,6 +310,11 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     if done.get("reason"):
         print(f"cpih run: the run cannot be judged: {done['reason']}", file=sys.stderr)
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        warning = json.loads((out / "summary.json").read_text(encoding="utf-8"))[
+            "resilience"]["warning"]
+        if warning:  # e.g. a rule.level below what the bound needs
+            print(f"note: {warning}", file=sys.stderr)
     if broken and verdict != "unknown":
         verdict = "unknown"
         print(f"cpih run: the run cannot be judged: {', '.join(broken)} failed (exit 2); see "

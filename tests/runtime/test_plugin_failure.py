@@ -135,3 +135,16 @@ def test_forged_or_malformed_notices_are_rejected(keys: Path) -> None:
         with pytest.raises(ProtocolError) as info:
             FailureNotice.from_bytes(key, data, run_id="r1", n_agents=3, keyring=ring)
         assert info.value.reason == reason, (key, reason, info.value)
+
+
+def test_cpih_run_records_and_warns_about_a_level_below_the_bound(tmp_path: Path) -> None:
+    # not a plug-in failure, but the same kind of dishonest summary: rule.level = 1 with F = 1
+    text = SCENARIO.format(strategy="static").replace("rounds = 4", "rounds = 2") \
+        + "[rule]\nlevel = 1\n"
+    scenario = write_scenario(tmp_path / "level.toml", text)
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "plugfail-level", "--round-timeout", "2", "--quiet")
+    assert done.returncode in (0, 1), done.stderr
+    assert "note: rule.level = 1 makes CPIH safe against at most 0" in done.stderr
+    resilience = json.loads((out / "summary.json").read_text())["resilience"]
+    assert resilience["all_meet_sharp_bound"] is False and resilience["rule_level"] == 1

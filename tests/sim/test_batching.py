@@ -192,7 +192,8 @@ def _old_diameter(points: np.ndarray) -> float:
 
 
 def _old_distance(h: HullDistance, states: np.ndarray) -> np.ndarray:
-    x = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    # the hull lives in the points' centred frame (h.origin), as in HullDistance itself
+    x = np.atleast_2d(np.asarray(states, dtype=np.float64)) - h.origin
     out = np.zeros(len(x))
     slack = (x @ h.hull.A.T - h.hull.b).max(axis=1)
     outside = np.flatnonzero(slack > 0)
