@@ -155,7 +155,9 @@ async def _main(args: argparse.Namespace) -> int:
         journal.append({"type": "round", "round": r, "states": states.tolist(),
                         "reported": sorted(record.states), "missing": sorted(record.missing),
                         "down": sorted(record.down), "recovered": sorted(record.recovered),
-                        "empty": sorted(record.empty)})
+                        "empty": sorted(record.empty),
+                        "rejected": {str(i): c for i, c in record.rejected.items() if c},
+                        "rejected_by_orchestrator": record.orchestrator_rejected})
         _emit(args.progress, event="round", round=r, rounds=rounds,
               missing=sorted(record.missing))
 

@@ -15,10 +15,13 @@ Record types
 ------------
 ``{"type": "run", "run_id", "agents", "dim", "rounds", "normal", "x0"}``
     First line of ``history.jsonl``.
-``{"type": "round", "round", "states", "reported", "missing", "down", "recovered", "empty"}``
+``{"type": "round", "round", "states", "reported", "missing", "down", "recovered", "empty",
+"rejected", "rejected_by_orchestrator"}``
     One closed round: every agent's state after it (as far as known), who reported, whose
     report never came (``missing``), who was known to be down (liveliness), whose report was
-    fetched from its cache after the fact (``recovered``), whose rule found no point.
+    fetched from its cache after the fact (``recovered``), whose rule found no point, and the
+    cumulative counts of rejected messages by reason (per reporting agent, and the
+    orchestrator's own).
 ``{"type": "resume", "at_round"}``
     A restarted orchestrator took over after ``at_round``.
 ``{"type": "fault", "round", "kind", "action", "targets", "detail", "t"}``

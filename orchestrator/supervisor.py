@@ -111,6 +111,9 @@ class RoundRecord:
     closed_at: float
     down: frozenset[int] = frozenset()
     recovered: frozenset[int] = frozenset()
+    #: cumulative rejected-message counts by reason: per reporter, and the orchestrator's own
+    rejected: dict[int, dict[str, int]] = field(default_factory=dict)
+    orchestrator_rejected: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -268,7 +271,9 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                 plan.reporters - got.keys() - down,
                 frozenset(s for s, m in got.items() if m.empty), time.monotonic(),
                 down=frozenset(down - got.keys()),
-                recovered=frozenset(s for s in got if (current, s) in cached))
+                recovered=frozenset(s for s in got if (current, s) in cached),
+                rejected={s: dict(m.rejected) for s, m in sorted(got.items())},
+                orchestrator_rejected=dict(acceptor.rejected))
             if not stop.is_set():
                 barrier.arrive(current + 1)  # opens the next round (releases: after the last)
             next_opened = time.monotonic()
