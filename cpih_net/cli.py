@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "orchestrate": ("orchestrator.cli_orchestrate", "the orchestrator process of a distributed run"),
     "agent": ("agents.cli", "one agent process of a distributed run"),
     "campaign": ("orchestrator.cli_campaign", "randomised fault-injection campaign with a report"),
+    "report": ("orchestrator.cli_report", "rebuild the report of a run, a campaign or a sweep table"),
 }
 
 

@@ -297,8 +297,15 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(f"cpih run: agents exited with an error: {', '.join(failed)}; see {logs}",
               file=sys.stderr)
-    print(f"verdict: {verdict} ({done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh in "
-          f"{time.monotonic() - started:.1f} s); results in {out}")
+    from cpih_net.format import summary_line
+
+    try:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        summary = {"rule": scenario.rule.name, "seed": scenario.seed, "rounds": scenario.rounds}
+    print("verdict: " + summary_line(
+        {**summary, "verdict": verdict}, elapsed=time.monotonic() - started,
+        where=f"{done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh; results in {out}"))
     if timed_out.is_set():
         return 2
     return int(code)

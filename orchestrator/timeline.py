@@ -263,7 +263,7 @@ def build_timeline(summary: Mapping[str, Any], rounds: Mapping[int, Mapping[str,
     for r in resumes:
         marks.append(Mark("resume", "orchestrator", int(r) + 1,
                           f"round {int(r) + 1}: {_MARKS['resume'][1]} (after round {r})"))
-    notes = ()
+    notes: tuple[str, ...] = ()
     if rounds and not any(rec.get("rejected") for rec in rounds.values()):
         notes = ("per-round rejections were not recorded by this run's orchestrator",)
     return Timeline(total, tuple(lanes), tuple(spans), tuple(marks), notes)

@@ -68,16 +68,14 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     if not args.quiet:
-        s, a = result.safety, result.agreement
-        print(
-            f"{scenario.name}: {result.verdict} | rule {scenario.rule.name}, seed {scenario.seed}, "
-            f"{scenario.rounds} rounds in {result.elapsed:.2f} s | safety "
-            f"{'held' if s.held else f'violated at round {s.first_violation_round}'} "
-            f"(max {s.max_violation:.3g}) | diameter {a.initial_diameter:.4g} -> "
-            f"{a.final_diameter:.4g} | empty safe regions in {result.empty_safe_region_rounds} "
-            f"rounds | wrote {len(written)} files to {args.out}"
-        )
+        from cpih_net.format import summary_line
+
+        print(f"{scenario.name}: " + summary_line(result.summary(), elapsed=result.elapsed,
+                                                  where=f"wrote {len(written)} files to "
+                                                        f"{args.out}"))
         if not result.resilience.all_sharp:
-            print(f"note: agents {list(result.resilience.failing)} have more Byzantine neighbours "
-                  "than the resilience bound allows", file=sys.stderr)
+            from cpih_net.format import ids
+
+            print(f"note: {ids(result.resilience.failing, 'agent')} have more Byzantine "
+                  "neighbours than the resilience bound allows", file=sys.stderr)
     return 1 if result.verdict == "fail" else 0

@@ -93,6 +93,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a base scenario field, repeatable")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--plot", nargs="?", const="", default=None, metavar="DIR",
+                        help="also write the sweep's figures and report (default DIR: "
+                             "TABLE-report/ beside the table)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -112,6 +115,13 @@ def run(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         records = run_sweep(scenario, grid, seeds, jobs=args.jobs, progress=not args.no_progress)
         path = write_table(records, args.out)
+        if args.plot is not None:
+            from pathlib import Path
+
+            from cpih_net.sim.sweep_report import write_sweep_report
+
+            figures = Path(args.plot or Path(path).with_name(f"{Path(path).stem}-report"))
+            print(f"report: {write_sweep_report(records, figures)[-1]}", file=sys.stderr)
     except (CpihError, OSError) as exc:
         print(f"cpih sweep: error: {exc}", file=sys.stderr)
         return 2
@@ -119,10 +129,11 @@ def run(args: argparse.Namespace) -> int:
     verdicts: dict[str, int] = {}
     for r in records:
         verdicts[str(r.get("verdict"))] = verdicts.get(str(r.get("verdict")), 0) + 1
-    counts = ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
-    print(f"{len(records)} runs in {time.perf_counter() - started:.1f} s ({counts}); "
-          f"wrote {path}")
+    from cpih_net.format import count_of, plural, seconds
+
+    print(f"{plural(len(records), 'run')} in {seconds(time.perf_counter() - started)} "
+          f"({count_of(verdicts)}); wrote {path}")
     for r in errors[:5]:
-        print(f"  error at {({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
-              f"{r['error']}", file=sys.stderr)
+        where = ", ".join(f"{k} = {v}" for k, v in r.items() if k not in ("verdict", "error"))
+        print(f"  error at {where}: {r['error']}", file=sys.stderr)
     return 1 if errors else 0
