@@ -239,7 +239,7 @@ def summary_line(summary: Mapping[str, Any], *, elapsed: float | None = None,
     rounds = summary.get("rounds")
     parts = [
         str(summary.get("verdict", "unknown")),
-        f"rule {summary.get('rule', NOTHING)}, seed {number(summary.get('seed'))}, "
+        f"rule {summary.get('rule', NOTHING)}, seed {summary.get('seed', NOTHING)}, "
         f"{plural(int(rounds), 'round') if isinstance(rounds, int) else NOTHING}{took}",
         f"safety {held} (max excursion {number(safety.get('max_violation'))})",
         f"diameter {number(agreement.get('initial_diameter'))} → "

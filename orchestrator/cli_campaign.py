@@ -68,12 +68,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"{rule:<12} {row['runs']:>5} {row['safe']:>5} {row['unsafe']:>6} "
               f"{row['unknown']:>7} {row['within_bound']:>8} {row['safe_within_bound']:>13}")
     doc = report.as_dict()
+    from cpih_net.format import count_of, seconds
+
     print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
-          f"{report.seconds:.0f} s; faults injected by kind: {doc['faults_by_kind']}")
+          f"{seconds(report.seconds)}; faults injected by kind: {count_of(doc['faults_by_kind'])}")
     if report.cpih_violations:
         print(f"CPIH VIOLATED SAFETY within the resilience bound in "
               f"{len(report.cpih_violations)} runs; reproducers: "
-              f"{', '.join(report.reproducers)}", file=sys.stderr)
+              f"{', '.join(report.reproducers)} (cpih report DIR writes the report)",
+              file=sys.stderr)
         return 1
     print("no CPIH safety violation within the resilience bound")
     return 0

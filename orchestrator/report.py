@@ -238,7 +238,8 @@ def _fault_rows(summary: Mapping[str, Any], journal: Sequence[Mapping[str, Any]]
 def _round_rows(rounds: Mapping[int, Mapping[str, Any]], states: Any, total: int,
                 agents: int) -> list[list[str]]:
     if not rounds:
-        return [[str(r), f"all ({agents}, in-process)", NOTHING, NOTHING, NOTHING]
+        return [[str(r), f"{ids(range(agents), 'agent')} (in-process)", NOTHING, NOTHING,
+                 NOTHING]
                 for r in range(1, total + 1)] if states is not None else []
     return [[str(r), ids(rec.get("reported") or []), ids(rec.get("missing") or []),
              ids(rec.get("down") or []), ids(rec.get("recovered") or [])]
@@ -295,7 +296,7 @@ def render_report(out_dir: str | Path) -> str:
     sub = (f"rule <b>{_e(summary.get('rule'))}</b> · {plural(agents, 'agent')} "
            f"({_e(ids(byzantine, 'agent') + ' Byzantine' if byzantine else 'none Byzantine')}) · "
            f"{number(summary.get('dim'))}-D · {plural(total, 'round')} · seed "
-           f"{number(summary.get('seed'))} · {transport}"
+           f"{_e(summary.get('seed', NOTHING))} · {transport}"
            + (f", signed ({_e(signing)})" if signing and signing != "none" else "")
            + (f" · run <code>{_e(runtime['run_id'])}</code>" if runtime.get("run_id") else ""))
     v = _e(verdict)
@@ -403,9 +404,18 @@ def _failures(doc: Mapping[str, Any], out: Path) -> list[list[str]]:
             command = f"cpih simulate {path} --out run-{index}"
         rows.append([number(index), o.get("transport", NOTHING), o.get("rule", NOTHING),
                      "yes" if o.get("within_bound") else "no",
-                     ", ".join(k.replace("_", " ") for k in o.get("faults", [])) or NOTHING,
+                     _kinds(o.get("faults", [])),
                      number(o.get("max_violation")), command])
     return rows
+
+
+def _kinds(kinds: Sequence[str]) -> str:
+    """``["drop", "crash", "drop"]`` -> ``'crash, drop ×2'``."""
+    counts: dict[str, int] = {}
+    for k in kinds:
+        counts[k] = counts.get(k, 0) + 1
+    return ", ".join(k.replace("_", " ") + (f" ×{n}" if n > 1 else "")
+                     for k, n in sorted(counts.items())) or NOTHING
 
 
 def render_campaign_report(out_dir: str | Path) -> str:

@@ -52,8 +52,10 @@ def run(args: argparse.Namespace) -> int:
             faulty = simulate_faulty(scenario)
             result = faulty.result
             if not args.quiet:
-                hits = ", ".join(f"{k} {v}" for k, v in sorted(faulty.counts.items()) if v)
-                print(f"faults: {len(faulty.faults)} injected ({hits or 'nothing hit'})")
+                from cpih_net.format import count_of
+
+                hits = count_of({k.replace("_", " "): v for k, v in faulty.counts.items()})
+                print(f"faults: {len(faulty.faults)} injected ({hits})")
         written = write_outputs(
             result,
             args.out,
