@@ -12,6 +12,7 @@ import tempfile
 from dataclasses import dataclass, field
 from html.parser import HTMLParser
 from pathlib import Path
+from typing import ClassVar
 
 import pytest
 
@@ -67,7 +68,7 @@ class Element:
 class Tree(HTMLParser):
     """Every element with its attributes and parent; the visible text (no script, no style)."""
 
-    VOID = {"meta", "img", "br", "link", "input", "hr", "rect", "line", "path", "circle"}
+    VOID: ClassVar[set[str]] = {"meta", "img", "br", "link", "input", "hr", "rect", "line", "path", "circle"}
 
     def __init__(self, text: str) -> None:
         super().__init__(convert_charrefs=True)

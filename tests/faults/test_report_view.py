@@ -133,7 +133,7 @@ def test_marks_show_missing_recovered_down_and_rejected_per_round(tmp_path: Path
     titles = {m.text[0] for m in (tree.elements[k] for k in tree.find("title"))
               if m.parent is not None and tree.elements[m.parent].attrs.get("data-mark")}
     assert "round 2: agent 0 rejected 2 messages: signature" in titles
-    lanes, spans = lanes_and_spans(render_report(tmp_path / "run"))
+    _, spans = lanes_and_spans(render_report(tmp_path / "run"))
     assert ("router_restart", "skipped", ["router"]) in spans
 
 
