@@ -66,7 +66,7 @@ def number(value: Any, digits: int = 3, unit: str = "") -> str:
             return value
     suffix = f" {unit}" if unit else ""
     if isinstance(value, int) or (isinstance(value, float) and value.is_integer()
-                                  and abs(value) < 1e15):
+                                  and abs(value) < 1e6):
         return f"{int(value):,}{suffix}"
     x = float(value)
     if math.isinf(x):
