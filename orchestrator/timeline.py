@@ -157,7 +157,7 @@ def action_words(record: Mapping[str, Any]) -> str:
     targets = record.get("targets") or []
     whom = f" ({ids(targets, 'agent')})" if targets else ""
     detail = str(record.get("detail", ""))
-    what = {"armed": "armed in the agents' link layer", "skip": f"skipped: {detail}"}.get(
+    what = {"armed": "armed in the agents", "skip": f"skipped: {detail}"}.get(
         action, detail or action)
     return f"round {record.get('round')}: {what}{whom}"
 
@@ -275,6 +275,7 @@ _LABEL_W = 150
 _PLOT_W = 900
 _TRACK_H = 11
 _MARK_H = 14
+_REJECT_H = 11
 _AXIS_H = 26
 
 
@@ -308,7 +309,9 @@ def render_svg(timeline: Timeline) -> str:
         return x0 + (r - 1) * cell
 
     tracks = {lane.key: _tracks(timeline.spans, lane.key) for lane in timeline.lanes}
+    rejecting = {m.lane for m in timeline.marks if m.kind == "rejected"}
     heights = {k: 8 + _TRACK_H * max(1, 1 + max(t.values(), default=-1)) + _MARK_H
+               + (_REJECT_H if k in rejecting else 0)
                for k, t in tracks.items()}
     tops: dict[str, float] = {}
     y = float(_AXIS_H)
@@ -373,7 +376,10 @@ def render_svg(timeline: Timeline) -> str:
         if mark.lane not in tops or not 1 <= mark.round <= total:
             continue
         colour = _MARKS[mark.kind][0]
-        my = tops[mark.lane] + heights[mark.lane] - _MARK_H / 2 - 1
+        # status marks in one row under the spans, rejections in a row of their own below
+        below = _REJECT_H if mark.lane in rejecting else 0
+        my = tops[mark.lane] + heights[mark.lane] - _MARK_H / 2 - 1 - (
+            0 if mark.kind == "rejected" else below)
         cx = x(mark.round) + cell / 2
         attrs = (f'class="mark" data-mark="{mark.kind}" data-lane="{mark.lane}" '
                  f'data-round="{mark.round}"' + (f' data-reason="{_esc(mark.reason)}"'
@@ -390,7 +396,7 @@ def render_svg(timeline: Timeline) -> str:
             shape = (f'<path d="M{cx - 5:.1f},{my - 5:.1f}l9,5l-9,5z" fill="{colour}"/>')
         else:  # rejected: one small triangle per reason, side by side in the round's cell
             n = max(len(reasons), 1)
-            width = min(cell - 2, 7.0 * n)
+            width = min(cell - 2, 9.0 * n)
             px = x(mark.round) + (cell - width) / 2 + (slots[mark.reason] + 0.5) * width / n
             shade = _REASON_COLOURS[slots[mark.reason] % len(_REASON_COLOURS)]
             shape = (f'<path d="M{px:.1f},{my - 4:.1f}l3.5,7h-7z" fill="{shade}"/>')
