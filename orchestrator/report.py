@@ -235,12 +235,7 @@ def _fault_rows(summary: Mapping[str, Any], journal: Sequence[Mapping[str, Any]]
     return rows
 
 
-def _round_rows(rounds: Mapping[int, Mapping[str, Any]], states: Any, total: int,
-                agents: int) -> list[list[str]]:
-    if not rounds:
-        return [[str(r), f"{ids(range(agents), 'agent')} (in-process)", NOTHING, NOTHING,
-                 NOTHING]
-                for r in range(1, total + 1)] if states is not None else []
+def _round_rows(rounds: Mapping[int, Mapping[str, Any]]) -> list[list[str]]:
     return [[str(r), ids(rec.get("reported") or []), ids(rec.get("missing") or []),
              ids(rec.get("down") or []), ids(rec.get("recovered") or [])]
             for r, rec in sorted(rounds.items())]
@@ -334,10 +329,18 @@ def render_report(out_dir: str | Path) -> str:
                          f"agent {e.get('receiver')}", f"agent {e.get('reported_by')}"]
                         for e in runtime.get("equivocation_evidence", [])],
                        ["culprit", "round", "receiver", "reported by"], "evidence")]
-    body += ["<details><summary>Every round</summary>",
-             table(_round_rows(hist.rounds, states, total, agents),
-                   ["round", "reported", "missing", "down", "recovered"], "rounds"),
-             "</details>",
+    if hist.rounds:
+        body += ["<details><summary>Every round</summary>",
+                 table(_round_rows(hist.rounds), ["round", "reported", "missing", "down",
+                                                  "recovered"], "rounds"),
+                 "</details>"]
+    else:
+        downs = " (but for the crashes and pauses above)" if any(
+            s.kind in ("crash", "pause") for s in timeline.spans) else ""
+        body.append(f"<p>In-process run: {_e(ids(range(agents), 'agent'))} took part "
+                    f"in every round{_e(', rounds 1–' + number(total) if total > 1 else '')}"
+                    f"{downs}.</p>")
+    body += [
              "<h2>Figures</h2>",
              _images(_figures(states, byzantine, summary))]
     return _page(title, "\n".join(body))

@@ -266,6 +266,9 @@ def build_timeline(summary: Mapping[str, Any], rounds: Mapping[int, Mapping[str,
     notes: tuple[str, ...] = ()
     if rounds and not any(rec.get("rejected") for rec in rounds.values()):
         notes = ("per-round rejections were not recorded by this run's orchestrator",)
+    if not spans and not marks:
+        notes += ("no fault was injected and nothing was missed, recovered or rejected: the "
+                  "lanes are empty",)
     return Timeline(total, tuple(lanes), tuple(spans), tuple(marks), notes)
 
 
@@ -322,7 +325,8 @@ def render_svg(timeline: Timeline) -> str:
     out: list[str] = [
         f'<svg id="timeline-svg" xmlns="http://www.w3.org/2000/svg" role="img" '
         f'viewBox="0 0 {x0 + _PLOT_W + 10:.0f} {height:.0f}" width="{x0 + _PLOT_W + 10:.0f}" '
-        f'height="{height:.0f}" font-family="system-ui,sans-serif" font-size="11">',
+        f'height="{height:.0f}" style="max-width:100%;height:auto" '
+        f'font-family="system-ui,sans-serif" font-size="11">',
         "<title>timeline: faults and what they did, per round</title>",
     ]
     step = max(1, round(total / 24))

@@ -133,6 +133,10 @@ def test_marks_show_missing_recovered_down_and_rejected_per_round(tmp_path: Path
     titles = {m.text[0] for m in (tree.elements[k] for k in tree.find("title"))
               if m.parent is not None and tree.elements[m.parent].attrs.get("data-mark")}
     assert "round 2: agent 0 rejected 2 messages: signature" in titles
+    evidence = tree.find("table", id="evidence")[0]
+    cells = [e.text[0] for e in tree.elements if e.tag == "td" and e.text
+             and tree.elements[tree.elements[e.parent or 0].parent or 0].parent == evidence]
+    assert cells == ["agent 5", "2", "agent 0", "agent 0"]
     _, spans = lanes_and_spans(render_report(tmp_path / "run"))
     assert ("router_restart", "skipped", ["router"]) in spans
 
@@ -143,7 +147,8 @@ def test_no_raw_python_value_in_any_report(tmp_path: Path) -> None:
     for name, page in pages.items():
         text = Tree(page).text()
         assert raw_values(text) == [], name
-    assert "agents 0–5 (in-process)" in Tree(pages["in-process"]).text()
+    assert "agents 0–5 took part in every round, rounds 1–12 (but for the crashes" in \
+        Tree(pages["in-process"]).text()
     text = Tree(pages["distributed"]).text()
     assert "0, 2–4" in text  # who reported, in the table of every round
     assert "Agents down: round 3: agent 1; round 4: agent 1; round 5: agent 1." in text
