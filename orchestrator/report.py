@@ -44,6 +44,7 @@ from orchestrator.timeline import (
     action_words,
     build_timeline,
     describe_fault,
+    fault_schedule,
     legend_html,
     render_svg,
 )
@@ -209,9 +210,7 @@ def _checks(summary: Mapping[str, Any]) -> str:
 
 def _fault_rows(summary: Mapping[str, Any], journal: Sequence[Mapping[str, Any]],
                 spans: Sequence[Any]) -> list[list[str]]:
-    from orchestrator.timeline import _schedule
-
-    schedule = _schedule(summary)
+    schedule = fault_schedule(summary)
     by_index = {s.index: s for s in spans}
     applied: dict[str, list[tuple[list[int], str]]] = {}
     for rec in journal:

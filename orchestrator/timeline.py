@@ -32,6 +32,7 @@ __all__ = [
     "action_words",
     "build_timeline",
     "describe_fault",
+    "fault_schedule",
     "legend_html",
     "render_svg",
 ]
@@ -101,7 +102,7 @@ class Timeline:
 # --------------------------------------------------------------------------- building
 
 
-def _schedule(summary: Mapping[str, Any]) -> list[Any]:
+def fault_schedule(summary: Mapping[str, Any]) -> list[Any]:
     """The resolved fault schedule of the run's scenario (as ``cpih run`` resolves it)."""
     scenario = summary.get("scenario")
     if not isinstance(scenario, Mapping) or not scenario.get("inject"):
@@ -109,8 +110,11 @@ def _schedule(summary: Mapping[str, Any]) -> list[Any]:
     from cpih_net.sim.faults import resolve_schedule
     from cpih_net.sim.scenario import scenario_from_dict
 
-    s = scenario_from_dict(dict(scenario))
-    return list(resolve_schedule(s.inject, seed=s.seed, agents=s.agents, rounds=s.rounds))
+    try:
+        s = scenario_from_dict(dict(scenario))
+        return list(resolve_schedule(s.inject, seed=s.seed, agents=s.agents, rounds=s.rounds))
+    except (ValueError, TypeError, KeyError):  # a damaged summary: a report without spans
+        return []
 
 
 def describe_fault(spec: Any) -> str:
@@ -218,7 +222,7 @@ def build_timeline(summary: Mapping[str, Any], rounds: Mapping[int, Mapping[str,
     distributed = summary.get("runtime", {}).get("transport") == "zenoh" or bool(rounds)
     lanes = [Lane(f"agent-{i}", f"agent {i}" + (" (Byzantine)" if i in byzantine else ""),
                   "byzantine" if i in byzantine else "normal") for i in range(agents)]
-    schedule = _schedule(summary)
+    schedule = fault_schedule(summary)
     if distributed or any(s.kind in _INFRA_LANE for s in schedule):
         lanes += [Lane("router", "router", "infra"), Lane("orchestrator", "orchestrator", "infra")]
     actions: dict[tuple[str, int], list[Mapping[str, Any]]] = {}

@@ -169,6 +169,20 @@ def test_hostile_journal_text_is_escaped(tmp_path: Path) -> None:
     assert "SIGKILL<script>" in tree.text()  # shown as text, in the fault's row
 
 
+def test_a_damaged_summary_still_gives_a_report_or_a_clear_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = sim_results(tmp_path)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["scenario"]["inject"] = {"faults": [{"kind": "meteor"}]}  # not a fault kind
+    (out / "summary.json").write_text(json.dumps(summary))
+    assert main(["report", str(out)]) == 0
+    _, spans = lanes_and_spans((out / "report.html").read_text())
+    assert spans == []
+    (out / "summary.json").write_text("{not json")
+    assert main(["report", str(out)]) == 2
+    assert "cpih report: error:" in capsys.readouterr().err
+
+
 def campaign_dir(tmp_path: Path) -> Path:
     out = tmp_path / "campaign"
     run_campaign(21, 3, jobs=1, out=out, progress=False)
