@@ -74,6 +74,8 @@ img{max-width:100%;border:1px solid #ddd;margin:.5em 0} .figs{display:flex;flex-
 .figs figure{margin:0} figcaption{font-size:.85em;color:#555}
 code{background:#f4f4f4;padding:.05em .3em;border-radius:.2em}
 details summary{cursor:pointer;color:#235}
+#timeline-svg g.fault:hover rect.span{stroke:#111;stroke-width:1.5}
+#timeline-svg g.mark:hover path,#timeline-svg g.mark:hover rect{stroke:#111;stroke-width:1}
 """
 
 _LOADED_SCRIPT = """<script>
@@ -420,6 +422,27 @@ def _kinds(kinds: Sequence[str]) -> str:
                      for k, n in sorted(counts.items())) or NOTHING
 
 
+def _distributed_runs(doc: Mapping[str, Any], out: Path) -> list[str]:
+    """The runs over Zenoh, each with a link to its own report (relative: works offline)."""
+    runs = [o for o in doc.get("outcomes", []) if o.get("transport") == "zenoh"]
+    if not runs:
+        return []
+    rows = []
+    for o in runs:
+        index = int(o.get("index", 0))
+        page = out / "distributed" / f"z{index}" / "report.html"
+        link = (f'<a href="distributed/z{index}/report.html">report</a>' if page.is_file()
+                else NOTHING)
+        rows.append("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in (
+            number(index), o.get("rule", NOTHING), o.get("verdict", NOTHING),
+            _kinds(o.get("faults", [])), o.get("detail") or NOTHING)) + f"<td>{link}</td></tr>")
+    head = "".join(f"<th>{h}</th>" for h in ("run", "rule", "verdict", "faults", "detail",
+                                              "its report"))
+    return ["<h2>Runs over Zenoh</h2>",
+            f'<table id="distributed"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}'
+            "</tbody></table>"]
+
+
 def render_campaign_report(out_dir: str | Path) -> str:
     """The report of the campaign in ``out_dir`` (``campaign.json``) as one HTML string."""
     out = Path(out_dir)
@@ -452,7 +475,8 @@ def render_campaign_report(out_dir: str | Path) -> str:
             "within the bound here is a bug), with the command that reproduces each.</p>",
             table(failures, ["run", "transport", "rule", "within the bound", "faults",
                              "largest distance outside the hull", "reproduce with"],
-                  "failures", numeric=(0, 5))]
+                  "failures", numeric=(0, 5)),
+            *_distributed_runs(doc, out)]
     return _page(f"campaign {doc.get('seed')}: {verdict}", "\n".join(body))
 
 

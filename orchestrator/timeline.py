@@ -11,7 +11,8 @@ the fault journal) into a :class:`Timeline`; :func:`render_svg` draws it.
 
 Stable hooks for tests and scripts: ``svg#timeline-svg``; ``g.lane[data-lane]`` (``agent-0``,
 ..., ``router``, ``orchestrator``); ``g.fault[data-kind][data-status]`` with
-``rect[data-lane]`` children; ``g.mark[data-mark][data-lane][data-round]``.
+``rect[data-lane]`` children; ``g.mark[data-mark][data-lane][data-round]``; and
+``g.violation[data-round]``, the first round in which safety was violated.
 """
 
 from __future__ import annotations
@@ -97,6 +98,9 @@ class Timeline:
     spans: tuple[Span, ...] = ()
     marks: tuple[Mark, ...] = ()
     notes: tuple[str, ...] = field(default=())
+    #: the first round in which a normal agent left the hull (drawn as a red line), if any
+    violation: int | None = None
+    violation_title: str = ""
 
 
 # --------------------------------------------------------------------------- building
@@ -273,7 +277,13 @@ def build_timeline(summary: Mapping[str, Any], rounds: Mapping[int, Mapping[str,
     if not spans and not marks:
         notes += ("no fault was injected and nothing was missed, recovered or rejected: the "
                   "lanes are empty",)
-    return Timeline(total, tuple(lanes), tuple(spans), tuple(marks), notes)
+    safety = summary.get("safety", {})
+    first = safety.get("first_violation_round")
+    violation = int(first) if isinstance(first, int) and not safety.get("held") else None
+    title = (f"round {violation}: safety first violated (a normal agent "
+             f"{number(safety.get('max_violation'))} outside the hull, at the worst)"
+             if violation is not None else "")
+    return Timeline(total, tuple(lanes), tuple(spans), tuple(marks), notes, violation, title)
 
 
 # --------------------------------------------------------------------------- drawing
@@ -321,7 +331,9 @@ def render_svg(timeline: Timeline) -> str:
                + (_REJECT_H if k in rejecting else 0)
                for k, t in tracks.items()}
     tops: dict[str, float] = {}
-    y = float(_AXIS_H)
+    pad = 16.0 if timeline.violation is not None else 0.0  # room for the violation's label
+    top_axis = _AXIS_H + pad
+    y = top_axis
     for lane in timeline.lanes:
         tops[lane.key] = y
         y += heights[lane.key]
@@ -342,12 +354,13 @@ def render_svg(timeline: Timeline) -> str:
     for r in range(1, total + 1):
         if r == 1 or r % step == 0:
             cx = x(r) + cell / 2
-            out.append(f'<line x1="{cx:.1f}" y1="{_AXIS_H - 4}" x2="{cx:.1f}" '
+            out.append(f'<line x1="{cx:.1f}" y1="{top_axis - 4}" x2="{cx:.1f}" '
                        f'y2="{height - _AXIS_H + 4:.0f}" stroke="#e6e6e6"/>')
-            for ty in (_AXIS_H - 8, height - _AXIS_H + 16):
+            for ty in (top_axis - 8, height - _AXIS_H + 16):
                 out.append(f'<text x="{cx:.1f}" y="{ty:.0f}" text-anchor="middle" '
                            f'fill="#555">{r}</text>')
-    out.append(f'<text x="{x0 - 8}" y="{_AXIS_H - 8}" text-anchor="end" fill="#555">round</text>')
+    out.append(f'<text x="{x0 - 8}" y="{top_axis - 8:.0f}" text-anchor="end" '
+               f'fill="#555">round</text>')
     out.append("</g>")
     for k, lane in enumerate(timeline.lanes):
         top, h = tops[lane.key], heights[lane.key]
@@ -378,6 +391,16 @@ def render_svg(timeline: Timeline) -> str:
                 out.append(f'<text x="{x(span.start) + 4:.1f}" y="{ry + 8:.1f}" font-size="8.5" '
                            f'fill="{"#333" if skipped else "#fff"}">{_esc(label)}</text>')
         out.append("</g>")
+    if timeline.violation is not None and 1 <= timeline.violation <= total:
+        vx = x(timeline.violation)
+        out.append(f'<g class="violation" data-round="{timeline.violation}"><title>'
+                   f'{_esc(timeline.violation_title)}</title><rect x="{vx:.1f}" '
+                   f'y="{top_axis - 2:.1f}" width="{max(cell, 2):.1f}" '
+                   f'height="{height - _AXIS_H - top_axis + 4:.1f}" fill="#b00020" '
+                   f'fill-opacity="0.10" stroke="#b00020" stroke-dasharray="4 3"/>'
+                   f'<text x="{vx + max(cell, 2) / 2:.1f}" y="12" text-anchor="middle" '
+                   f'fill="#b00020" '
+                   f'font-weight="600">safety violated</text></g>')
     reasons = sorted({m.reason for m in timeline.marks if m.kind == "rejected"})
     slots = {reason: k for k, reason in enumerate(reasons)}
     for mark in timeline.marks:
@@ -430,6 +453,9 @@ def legend_html(timeline: Timeline) -> str:
         items.append(f'<span class="key"><i class="tri" style="border-bottom-color:'
                      f'{_REASON_COLOURS[k % len(_REASON_COLOURS)]}"></i>rejected: '
                      f'{_esc(reason)}</span>')
+    if timeline.violation is not None:
+        items.append('<span class="key"><i style="background:#f3d6da;border:1px dashed #b00020"></i>'
+                     "first round in which safety was violated</span>")
     if any(s.status == "skipped" for s in timeline.spans):
         items.append('<span class="key"><i class="skipped"></i>skipped (with the reason)</span>')
     return '<p class="legend">' + " ".join(items) + "</p>"

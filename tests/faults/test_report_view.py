@@ -159,6 +159,23 @@ def test_no_raw_python_value_in_any_report(tmp_path: Path) -> None:
     assert "the bound 50" in sentence
 
 
+def test_a_violation_is_marked_on_the_timeline_and_in_the_sentence(tmp_path: Path) -> None:
+    unsafe = {**SCENARIO, "rule": {"name": "mean"}, "imprecision": {"size": 1.0},
+              "adversary": {"count": 1, "strategy": "static"}}
+    run = simulate_faulty(scenario_from_dict(unsafe))
+    assert not run.result.safety.held, "the negative control must violate safety"
+    write_outputs(run.result, tmp_path, plots=False)
+    tree = Tree(render_report(tmp_path))
+    first = run.result.safety.first_violation_round
+    assert [tree.elements[k].attrs["data-round"] for k in tree.find("g", "violation")] == [
+        str(first)]
+    sentence = tree.elements[tree.find("p", id="verdict-sentence")[0]].text[0]
+    assert sentence.startswith(f"Fail after 12 rounds: safety was violated from round {first}:")
+    assert raw_values(tree.text()) == []
+    clean = Tree(render_report(sim_results(tmp_path / "ok")))
+    assert clean.find("g", "violation") == []
+
+
 def test_hostile_journal_text_is_escaped(tmp_path: Path) -> None:
     attack = '<script>document.title="owned"</script><img src="http://example.com/x.png">'
     page = render_report(distributed_like(tmp_path, hostile=attack))
