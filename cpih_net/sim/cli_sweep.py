@@ -5,7 +5,8 @@ Runs the base scenario for every combination of the grid's values and every seed
 
 Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerpoint``), or one
 TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
-``A:B`` (A to B-1) or a comma list.
+``A:B`` (A to B-1) or a comma list. ``--plot [DIR]`` also writes the sweep's figures and its
+report (:mod:`cpih_net.sim.sweep_report`; default ``TABLE-report/``).
 
 Exit codes: 0 when every run completed (whatever its verdict), 1 when some runs raised an error
 (they are in the table with verdict ``error``), 2 on bad arguments or an invalid scenario.
