@@ -116,16 +116,19 @@ def run(args: argparse.Namespace) -> int:
         started = time.perf_counter()
         records = run_sweep(scenario, grid, seeds, jobs=args.jobs, progress=not args.no_progress)
         path = write_table(records, args.out)
-        if args.plot is not None:
-            from pathlib import Path
-
-            from cpih_net.sim.sweep_report import write_sweep_report
-
-            figures = Path(args.plot or Path(path).with_name(f"{Path(path).stem}-report"))
-            print(f"report: {write_sweep_report(records, figures)[-1]}", file=sys.stderr)
     except (CpihError, OSError) as exc:
         print(f"cpih sweep: error: {exc}", file=sys.stderr)
         return 2
+    if args.plot is not None:  # the table is written whatever happens to the figures
+        from pathlib import Path
+
+        from cpih_net.sim.sweep_report import write_sweep_report
+
+        figures = Path(args.plot or path.with_name(f"{path.stem}-report"))
+        try:
+            print(f"report: {write_sweep_report(records, figures)[-1]}", file=sys.stderr)
+        except (CpihError, OSError) as exc:
+            print(f"cpih sweep: no report: {exc}", file=sys.stderr)
     errors = [r for r in records if r.get("verdict") == "error"]
     verdicts: dict[str, int] = {}
     for r in records:
