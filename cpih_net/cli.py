@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "deploy": ("orchestrator.cli_deploy", "per-host bundles (keys, router configs, TLS, commands) "
                "from an inventory"),
     "router": ("cpih_net.net.router", "a Zenoh router (a deployment bundle's zenoh/router.json5)"),
+    "report": ("orchestrator.cli_report", "rebuild the report of a run, a campaign or a sweep table"),
 }
 
 

@@ -310,17 +310,23 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     if done.get("reason"):
         print(f"cpih run: the run cannot be judged: {done['reason']}", file=sys.stderr)
-    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-        warning = json.loads((out / "summary.json").read_text(encoding="utf-8"))[
-            "resilience"]["warning"]
+    from cpih_net.format import summary_line
+
+    try:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        summary = {"rule": scenario.rule.name, "seed": scenario.seed, "rounds": scenario.rounds}
+    with contextlib.suppress(AttributeError, KeyError, TypeError):
+        warning = summary["resilience"]["warning"]
         if warning:  # e.g. a rule.level below what the bound needs
             print(f"note: {warning}", file=sys.stderr)
     if broken and verdict != "unknown":
         verdict = "unknown"
         print(f"cpih run: the run cannot be judged: {', '.join(broken)} failed (exit 2); see "
               f"{logs}", file=sys.stderr)
-    print(f"verdict: {verdict} ({done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh in "
-          f"{time.monotonic() - started:.1f} s); results in {out}")
+    print("verdict: " + summary_line(
+        {**summary, "verdict": verdict}, elapsed=time.monotonic() - started,
+        where=f"{done.get('rounds', 0)}/{scenario.rounds} rounds over Zenoh; results in {out}"))
     if timed_out.is_set() or broken:
         return 2
     return int(code)

@@ -5,7 +5,8 @@ Runs the base scenario for every combination of the grid's values and every seed
 
 Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerpoint``), or one
 TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
-``A:B`` (A to B-1) or a comma list.
+``A:B`` (A to B-1) or a comma list. ``--plot [DIR]`` also writes the sweep's figures and its
+report (:mod:`cpih_net.sim.sweep_report`; default ``TABLE-report/``).
 
 Exit codes: 0 when every run completed (whatever its verdict); 2 when some runs could not be
 judged (a failed strategy plug-in, an invalid grid point: they are in the table with verdict
@@ -96,6 +97,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a base scenario field, repeatable")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--plot", nargs="?", const="", default=None, metavar="DIR",
+                        help="also write the sweep's figures and report (default DIR: "
+                             "TABLE-report/ beside the table)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,17 +122,27 @@ def run(args: argparse.Namespace) -> int:
     except (CpihError, OSError) as exc:
         print(f"cpih sweep: error: {exc}", file=sys.stderr)
         return 2
+    if args.plot is not None:  # the table is written whatever happens to the figures
+        from pathlib import Path
+
+        from cpih_net.sim.sweep_report import write_sweep_report
+
+        figures = Path(args.plot or path.with_name(f"{path.stem}-report"))
+        try:
+            print(f"report: {write_sweep_report(records, figures)[-1]}", file=sys.stderr)
+        except (CpihError, OSError) as exc:
+            print(f"cpih sweep: no report: {exc}", file=sys.stderr)
     errors = [r for r in records if r.get("verdict") == "error"]
     verdicts: dict[str, int] = {}
     for r in records:
         verdicts[str(r.get("verdict"))] = verdicts.get(str(r.get("verdict")), 0) + 1
-    counts = ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items()))
-    print(f"{len(records)} runs in {time.perf_counter() - started:.1f} s ({counts}); "
-          f"wrote {path}")
+    from cpih_net.format import count_of, plural, seconds
+
+    print(f"{plural(len(records), 'run')} in {seconds(time.perf_counter() - started)} "
+          f"({count_of(verdicts)}); wrote {path}")
     for r in errors[:5]:
-        print(f"cpih sweep: error at "
-              f"{({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
-              f"{r['error']}", file=sys.stderr)
+        where = ", ".join(f"{k} = {v}" for k, v in r.items() if k not in ("verdict", "error"))
+        print(f"  error at {where}: {r['error']}", file=sys.stderr)
     if errors:
         print(f"cpih sweep: {len(errors)} of {len(records)} runs could not be judged "
               f"(verdict 'error' in {path})", file=sys.stderr)
