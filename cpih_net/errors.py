@@ -10,6 +10,7 @@ from __future__ import annotations
 __all__ = [
     "CpihError",
     "DimensionMismatchError",
+    "ExecutorError",
     "InvalidInputError",
     "InvalidRegionError",
     "LevelOutOfRangeError",
@@ -21,6 +22,13 @@ __all__ = [
 
 class CpihError(Exception):
     """Base class of every error raised by cpih-net."""
+
+
+class ExecutorError(CpihError, RuntimeError):
+    """The runs could not be executed: the cluster cannot be reached or its workers cannot run them.
+
+    A run that fails by itself is not this error: it is recorded with the run's results.
+    """
 
 
 class InvalidInputError(CpihError, ValueError):

@@ -14,6 +14,7 @@ Examples
 from cpih_net.sim.adversaries import STRATEGIES, AdversaryContext, Strategy, make_strategy
 from cpih_net.sim.checks import AgreementReport, HullDistance, RunMonitor, SafetyReport, diameter
 from cpih_net.sim.engine import initial_states, simulate
+from cpih_net.sim.executor import DaskExecutor, Executor, LocalExecutor, RunFailure
 from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
 from cpih_net.sim.observe import observe, observe_many, region_around
 from cpih_net.sim.random import StreamKind, random_batch, stream
@@ -34,9 +35,13 @@ __all__ = [
     "STRATEGIES",
     "AdversaryContext",
     "AgreementReport",
+    "DaskExecutor",
+    "Executor",
     "HullDistance",
+    "LocalExecutor",
     "Network",
     "ResilienceReport",
+    "RunFailure",
     "RunMonitor",
     "SafetyReport",
     "Scenario",

@@ -1,19 +1,26 @@
 """``cpih sweep SCENARIO.toml --grid KEY=V1,V2 --seeds 0:10 --out TABLE.csv``.
 
 Runs the base scenario for every combination of the grid's values and every seed, on all cores
-(``--jobs``), with a progress bar, and writes one tidy table (CSV, or JSON lines for ``.jsonl``).
+(``--jobs``) or on a Dask cluster (``--scheduler tcp://HOST:8786``, see ``docs/cluster.md``), with
+a progress bar, and writes one tidy table (CSV, or JSON lines for ``.jsonl``). The table is the
+same byte for byte wherever and in whichever order the runs execute (``--timings`` adds the one
+column that is not: the wall-clock ``elapsed``).
 
 Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerpoint``), or one
 TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
 ``A:B`` (A to B-1) or a comma list.
 
 Exit codes: 0 when every run completed (whatever its verdict), 1 when some runs raised an error
-(they are in the table with verdict ``error``), 2 on bad arguments or an invalid scenario.
+(they are in the table with verdict ``error``, and the command that reruns the first ones is
+printed), 2 on bad arguments, an invalid scenario, an unreachable cluster or Ctrl-C (the
+outstanding runs are cancelled and no table is written).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shlex
 import sys
 import time
 import tomllib
@@ -92,11 +99,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, metavar="N", help="override the number of rounds")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a base scenario field, repeatable")
+    parser.add_argument("--timings", action="store_true",
+                        help="add the wall-clock column 'elapsed' (it differs from run to run)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    from cpih_net.sim.executor import add_arguments
+
+    add_arguments(parser)
+
+
+def reproducer(args: argparse.Namespace, row: dict[str, Any], grid: dict[str, list[Any]]) -> str:
+    """The ``cpih simulate`` command that reruns one row of the table on its own."""
+    words = ["cpih", "simulate", args.scenario, "--out", f"repro-seed{row.get('seed')}"]
+    for item in args.overrides:
+        words += ["--set", item]
+    if args.rounds is not None:
+        words += ["--rounds", str(args.rounds)]
+    for key in grid:
+        words += ["--set", f"{key}={json.dumps(row[key])}"]
+    words += ["--seed", str(row.get("seed"))]
+    return shlex.join(words)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``cpih sweep``; returns the exit code."""
+    from cpih_net.sim.executor import from_arguments
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.sim.sweep import run_sweep, write_table
 
@@ -110,8 +136,14 @@ def run(args: argparse.Namespace) -> int:
         grid = parse_grid(args.grid)
         seeds = parse_seeds(args.seeds)
         started = time.perf_counter()
-        records = run_sweep(scenario, grid, seeds, jobs=args.jobs, progress=not args.no_progress)
+        with from_arguments(args, args.jobs) as executor:
+            records = run_sweep(scenario, grid, seeds, executor=executor,
+                                progress=not args.no_progress, timings=args.timings)
         path = write_table(records, args.out)
+    except KeyboardInterrupt:
+        print("\ncpih sweep: interrupted; the outstanding runs were cancelled, no table written",
+              file=sys.stderr)
+        return 2
     except (CpihError, OSError) as exc:
         print(f"cpih sweep: error: {exc}", file=sys.stderr)
         return 2
@@ -124,5 +156,5 @@ def run(args: argparse.Namespace) -> int:
           f"wrote {path}")
     for r in errors[:5]:
         print(f"  error at {({k: v for k, v in r.items() if k not in ('verdict', 'error')})}: "
-              f"{r['error']}", file=sys.stderr)
+              f"{r['error']}\n    rerun: {reproducer(args, r, grid)}", file=sys.stderr)
     return 1 if errors else 0

@@ -2,8 +2,10 @@
 
 Every point of the grid is the base scenario with dotted-key overrides (as ``--set``) and a
 seed. The result is a tidy table: one flat record per run (see
-:meth:`~cpih_net.sim.results.SimulationResult.record`) with one column per grid key, in grid
-order whatever the order in which the worker processes finish. ``pandas.DataFrame(records)``
+:meth:`~cpih_net.sim.results.SimulationResult.record`, without the wall-clock ``elapsed``) with
+one column per grid key, in grid order whatever the order in which the workers finish and
+wherever they run (local processes or a Dask cluster: :mod:`cpih_net.sim.executor`), so the
+same sweep gives the same table byte for byte. ``pandas.DataFrame(records)``
 turns it into a data frame.
 
 Examples
@@ -21,20 +23,19 @@ Examples
 from __future__ import annotations
 
 import csv
+import functools
 import itertools
 import json
-import multiprocessing
-import os
 from collections.abc import Iterable, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from cpih_net.errors import CpihError
+from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
 from cpih_net.sim.scenario import Scenario, scenario_to_dict, with_overrides
 
-__all__ = ["SweepPoint", "expand_grid", "run_point", "run_sweep", "write_table"]
+__all__ = ["SweepPoint", "error_record", "expand_grid", "run_point", "run_sweep", "write_table"]
 
 
 @dataclass(frozen=True)
@@ -60,22 +61,30 @@ def expand_grid(grid: Mapping[str, Sequence[Any]], seeds: Iterable[int]) -> list
     ]
 
 
-def run_point(base: dict[str, Any], point: SweepPoint) -> dict[str, Any]:
+def run_point(base: dict[str, Any], point: SweepPoint, *, timings: bool = False) -> dict[str, Any]:
     """Run one point of a sweep (in a worker process) and return its record.
 
     An invalid point or a failing run gives a record with ``verdict = "error"`` and the message
-    in ``error``, so one bad point does not lose the rest of the sweep.
+    in ``error``, so one bad point does not lose the rest of the sweep. The record is a pure
+    function of ``base`` and ``point``: the wall-clock column ``elapsed`` is left out unless
+    ``timings`` is set.
     """
     from cpih_net.sim.engine import simulate
     from cpih_net.sim.scenario import scenario_from_dict
 
-    columns = {key: value for key, value in point.overrides}
     try:
         scenario = point.scenario(scenario_from_dict(base))
         record = simulate(scenario).record()
     except (CpihError, ValueError, ArithmeticError) as exc:
-        return {**columns, "seed": point.seed, "verdict": "error", "error": str(exc)}
-    return {**columns, **record, "error": ""}
+        return error_record(point, str(exc))
+    if not timings:
+        del record["elapsed"]
+    return {**dict(point.overrides), **record, "error": ""}
+
+
+def error_record(point: SweepPoint, error: str) -> dict[str, Any]:
+    """The row of a point whose run failed: its grid values, its seed and the error."""
+    return {**dict(point.overrides), "seed": point.seed, "verdict": "error", "error": error}
 
 
 def run_sweep(
@@ -85,8 +94,12 @@ def run_sweep(
     *,
     jobs: int | None = None,
     progress: bool = True,
+    executor: Executor | None = None,
+    timings: bool = False,
 ) -> list[dict[str, Any]]:
     """Run the grid over the seeds and return one record per run, in grid order.
+
+    The records do not depend on the executor nor on the order in which the runs finish.
 
     Parameters
     ----------
@@ -96,34 +109,32 @@ def run_sweep(
         Dotted keys (``"rule.name"``, ``"imprecision.size"``, ...) and the values each takes.
     seeds : iterable of int
     jobs : int, optional
-        Worker processes (default: the number of cores); 1 runs in this process.
+        Worker processes of the default local executor (default: the number of cores); 1 runs
+        in this process.
     progress : bool
-        Show a tqdm progress bar on stderr.
+        Show a tqdm progress bar on stderr, counting the runs as they come back.
+    executor : Executor, optional
+        Where the runs execute (a :class:`~cpih_net.sim.executor.DaskExecutor` for a cluster);
+        default a :class:`~cpih_net.sim.executor.LocalExecutor` with ``jobs`` processes.
+    timings : bool
+        Keep the wall-clock column ``elapsed`` (the one column that differs between two runs
+        of the same sweep).
     """
     points = expand_grid(grid, seeds)
     for point in points[:1]:  # fail fast on a bad key, before starting workers
         point.scenario(scenario)
-    base = scenario_to_dict(scenario)
-    jobs = jobs or os.cpu_count() or 1
+    run = functools.partial(run_point, scenario_to_dict(scenario), timings=timings)
     bar = _progress(len(points), progress)
-    results: list[dict[str, Any] | None] = [None] * len(points)
     try:
-        if jobs == 1:
-            for k, point in enumerate(points):
-                results[k] = run_point(base, point)
-                bar.update(1)
+        if executor is None:
+            with LocalExecutor(jobs) as local:
+                results = local.map(run, points, on_result=bar.update)
         else:
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-                futures: dict[Future[dict[str, Any]], int] = {
-                    pool.submit(run_point, base, point): k for k, point in enumerate(points)
-                }
-                for future in as_completed(futures):
-                    results[futures[future]] = future.result()
-                    bar.update(1)
+            results = executor.map(run, points, on_result=bar.update)
     finally:
         bar.close()
-    return [r for r in results if r is not None]
+    return [error_record(point, result.error) if isinstance(result, RunFailure) else result
+            for point, result in zip(points, results, strict=True)]
 
 
 class _NoBar:

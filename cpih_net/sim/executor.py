@@ -1,0 +1,457 @@
+"""Executors: where the runs of a sweep or a campaign execute, behind one interface.
+
+A sweep or a campaign is a list of independent runs, each a pure function of its item (the
+scenario, its parameters and its seed). An :class:`Executor` maps such a function over the items
+and yields every result exactly once, in the order in which the runs finish; the callers put the
+results back in item order (:meth:`Executor.map`), so the table or the campaign file they write
+does not depend on where or in which order the runs executed.
+
+* :class:`LocalExecutor`: a pool of worker processes on this machine (``spawn``), or this
+  process alone for ``jobs=1``. The default.
+* :class:`DaskExecutor`: the workers of an existing ``dask.distributed`` cluster
+  (``pip install 'cpih-net[cluster]'``; Dask is imported only when this executor is made).
+  Runs go out in chunks, with a bounded number of chunks in flight; a chunk whose worker died is
+  rescheduled by Dask, and after Dask gives up on it (``KilledWorker``) resubmitted one run at a
+  time, so that a single run that kills every worker it lands on ends as a :class:`RunFailure`
+  and loses nothing else. Before the first run it checks that every worker runs the same
+  cpih-net sources and numerical libraries as this machine (the results would differ otherwise).
+
+A run that raises (any :class:`Exception`) gives a :class:`RunFailure` with the exception's type
+and message, whichever process ran it: the caller records it like any other failure.
+
+Examples
+--------
+>>> with LocalExecutor(jobs=1) as executor:
+...     executor.map(abs, [-2, 3, -5])
+[2, 3, 5]
+>>> with LocalExecutor(jobs=1) as executor:
+...     executor.map(int, ["7", "x"])[1]
+RunFailure(error="ValueError: invalid literal for int() with base 10: 'x'")
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import importlib.metadata
+import importlib.util
+import itertools
+import multiprocessing
+import os
+import platform
+import re
+import time
+import uuid
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, TypeVar
+
+from cpih_net.errors import ExecutorError
+
+__all__ = [
+    "DaskExecutor",
+    "Executor",
+    "LocalExecutor",
+    "RunFailure",
+    "add_arguments",
+    "environment_fingerprint",
+    "from_arguments",
+    "run_chunk",
+]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: the most runs one Dask task carries when the chunk size is chosen automatically
+MAX_AUTO_CHUNK = 32
+#: how often a Dask run may be resubmitted after Dask gave up on it (``KilledWorker``)
+MAX_RESUBMITS = 2
+#: the packages whose sources every Dask worker must share with this machine
+DEFAULT_PACKAGES = ("cpih_net",)
+
+
+@dataclass(frozen=True)
+class RunFailure:
+    """A run that raised instead of returning a result.
+
+    Attributes
+    ----------
+    error : str
+        ``"ExceptionType: message"``.
+    """
+
+    error: str
+
+
+def run_chunk(fn: Callable[[T], R], chunk: Sequence[tuple[int, T]]) -> list[tuple[int, R | RunFailure]]:
+    """Run ``fn`` on every ``(index, item)`` of a chunk: the unit of work a worker receives.
+
+    An item whose run raises gives a :class:`RunFailure`; the other items still run.
+
+    Examples
+    --------
+    >>> run_chunk(float, [(0, "1.5"), (1, "one")])
+    [(0, 1.5), (1, RunFailure(error="ValueError: could not convert string to float: 'one'"))]
+    """
+    out: list[tuple[int, R | RunFailure]] = []
+    for index, item in chunk:
+        try:
+            out.append((index, fn(item)))
+        except Exception as exc:  # the run's own failure: recorded, never a lost sweep
+            out.append((index, RunFailure(f"{type(exc).__name__}: {exc}")))
+    return out
+
+
+def _chunks(items: Sequence[T], size: int) -> list[list[tuple[int, T]]]:
+    indexed = list(enumerate(items))
+    return [indexed[k:k + size] for k in range(0, len(indexed), size)]
+
+
+class Executor(ABC):
+    """Runs a function over items; the results come back as the runs finish.
+
+    Use it as a context manager: leaving the block (normally, on an error or on Ctrl-C) cancels
+    whatever is still outstanding and releases the workers.
+    """
+
+    #: a short description for messages ("local pool of 4 processes", "Dask at tcp://...")
+    description: str = "executor"
+
+    @abstractmethod
+    def map_unordered(self, fn: Callable[[T], R],
+                      items: Sequence[T]) -> Iterator[tuple[int, R | RunFailure]]:
+        """Yield ``(index, result)`` for every item, once each, in order of completion.
+
+        ``fn`` must be picklable (a module-level function or a :func:`functools.partial` of
+        one) unless the executor runs in this process.
+        """
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], *,
+            on_result: Callable[[int], None] | None = None) -> list[R | RunFailure]:
+        """Every item's result, in item order; ``on_result(n)`` after each ``n`` new results."""
+        missing = object()
+        results: list[Any] = [missing] * len(items)
+        for index, result in self.map_unordered(fn, items):
+            if results[index] is missing:  # a run resubmitted after a lost worker counts once
+                results[index] = result
+                if on_result is not None:
+                    on_result(1)
+        if any(r is missing for r in results):  # pragma: no cover - an executor bug
+            raise ExecutorError(f"{self.description} lost "
+                                f"{sum(r is missing for r in results)} results")
+        return results
+
+    def close(self) -> None:  # noqa: B027 - most executors hold nothing to release
+        """Release the workers (idempotent)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """Worker processes on this machine (``spawn``); ``jobs=1`` runs in this process.
+
+    Parameters
+    ----------
+    jobs : int, optional
+        Worker processes (default: every core).
+    chunk_size : int
+        Runs per task sent to a worker process.
+    """
+
+    def __init__(self, jobs: int | None = None, *, chunk_size: int = 1) -> None:
+        if jobs is not None and jobs < 1:
+            raise ExecutorError(f"jobs must be >= 1, got {jobs}")
+        if chunk_size < 1:
+            raise ExecutorError(f"chunk size must be >= 1, got {chunk_size}")
+        self.jobs = jobs or os.cpu_count() or 1
+        self.chunk_size = chunk_size
+        self.description = ("this process" if self.jobs == 1
+                            else f"local pool of {self.jobs} processes")
+
+    def map_unordered(self, fn: Callable[[T], R],
+                      items: Sequence[T]) -> Iterator[tuple[int, R | RunFailure]]:
+        chunks = _chunks(items, self.chunk_size)
+        if self.jobs == 1 or len(chunks) <= 1:
+            for chunk in chunks:
+                yield from run_chunk(fn, chunk)
+            return
+        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(chunks)),
+                                   mp_context=multiprocessing.get_context("spawn"))
+        todo = iter(chunks)
+        pending: set[Future[list[tuple[int, R | RunFailure]]]] = set()
+        finished = False
+        try:
+            for chunk in itertools.islice(todo, 4 * self.jobs):
+                pending.add(pool.submit(run_chunk, fn, chunk))
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    try:
+                        results = future.result()
+                    except BrokenProcessPool as exc:
+                        raise ExecutorError("a worker process of the local pool died (killed, or "
+                                            "out of memory) while running") from exc
+                    yield from results
+                    for chunk in itertools.islice(todo, 1):
+                        pending.add(pool.submit(run_chunk, fn, chunk))
+            finished = True
+        finally:
+            pool.shutdown(wait=finished, cancel_futures=True)
+
+
+# --------------------------------------------------------------------------- Dask
+
+
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z][a-z0-9+.-]*)://)?(?P<host>\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+)"
+                      r":(?P<port>\d{1,5})$")
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def check_address(address: str) -> str:
+    """A scheduler address ``[tcp://]HOST:PORT`` (also ``tls``, ``ws``, ``wss``, ``ucx``).
+
+    Examples
+    --------
+    >>> check_address("10.0.0.5:8786"), check_address("tls://sched.lab:8786")
+    ('tcp://10.0.0.5:8786', 'tls://sched.lab:8786')
+    >>> check_address("tcp//sched")
+    Traceback (most recent call last):
+    ...
+    cpih_net.errors.ExecutorError: --scheduler: expected [tcp://]HOST:PORT, got 'tcp//sched'
+    """
+    match = _ADDRESS.match(address.strip())
+    if not match or not 0 < int(match["port"]) < 65536 or (
+            match["scheme"] is not None and match["scheme"] not in _SCHEMES):
+        raise ExecutorError(f"--scheduler: expected [tcp://]HOST:PORT, got {address!r}")
+    return f"{match['scheme'] or 'tcp'}://{match['host']}:{match['port']}"
+
+
+def _import_distributed() -> Any:
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ExecutorError("--scheduler needs Dask: pip install 'cpih-net[cluster]' "
+                            f"({exc})") from None
+    return distributed
+
+
+def _source_digest(package: str) -> str:
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        return "missing"
+    root = Path(next(iter(spec.submodule_search_locations)))
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def environment_fingerprint(packages: Sequence[str] = DEFAULT_PACKAGES) -> dict[str, str]:
+    """What a run's bits depend on besides its item: Python, numpy, scipy and our sources.
+
+    Every Dask worker must give the same fingerprint as the client; ``packages`` are hashed
+    file by file (their ``.py`` sources), so an edited checkout is told from the installed one.
+    """
+    out = {"python": platform.python_version(), "machine": platform.machine()}
+    for dist in ("numpy", "scipy"):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = "missing"
+    for package in packages:
+        out[f"{package} sources"] = _source_digest(package)
+    return out
+
+
+def _auto_chunk(runs: int, threads: int) -> int:
+    return max(1, min(MAX_AUTO_CHUNK, runs // (4 * max(threads, 1))))
+
+
+class DaskExecutor(Executor):
+    """The workers of an existing ``dask.distributed`` cluster.
+
+    Parameters
+    ----------
+    address : str
+        The scheduler, ``[tcp://]HOST:PORT``.
+    timeout : float
+        Seconds to reach the scheduler and to wait for its first worker.
+    chunk_size : int, optional
+        Runs per task (default: chosen from the number of runs and of worker threads, at most
+        :data:`MAX_AUTO_CHUNK`).
+    packages : sequence of str
+        Packages whose sources every worker must share with this machine (the callers' code).
+    client : distributed.Client, optional
+        Use this client instead of connecting (it is left open by :meth:`close`).
+
+    Raises
+    ------
+    ExecutorError
+        Dask is not installed, the scheduler cannot be reached, it has no worker, or a worker
+        cannot import cpih-net or runs different sources or library versions.
+    """
+
+    def __init__(self, address: str | None = None, *, timeout: float = 10.0,
+                 chunk_size: int | None = None, packages: Sequence[str] = DEFAULT_PACKAGES,
+                 client: Any = None) -> None:
+        if chunk_size is not None and chunk_size < 1:
+            raise ExecutorError(f"chunk size must be >= 1, got {chunk_size}")
+        if timeout <= 0:
+            raise ExecutorError(f"scheduler timeout must be > 0, got {timeout}")
+        self._distributed = _import_distributed()
+        self.chunk_size = chunk_size
+        self._owns_client = client is None
+        if client is None:
+            if address is None:
+                raise ExecutorError("DaskExecutor needs a scheduler address or a client")
+            address = check_address(address)
+            try:
+                client = self._distributed.Client(address, timeout=timeout, set_as_default=False)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ExecutorError(f"cannot reach the Dask scheduler at {address} within "
+                                    f"{timeout:g} s ({type(exc).__name__})") from None
+        self._client = client
+        self.address = str(client.scheduler.address)
+        self.description = f"Dask cluster at {self.address}"
+        try:
+            self._check_workers(timeout, tuple(packages))
+        except BaseException:
+            self.close()
+            raise
+
+    def _check_workers(self, timeout: float, packages: tuple[str, ...]) -> None:
+        try:
+            self._client.wait_for_workers(1, timeout=timeout)
+        except (OSError, TimeoutError) as exc:
+            raise ExecutorError(f"the Dask scheduler at {self.address} has no worker (waited "
+                                f"{timeout:g} s); start some: dask worker {self.address}") from exc
+        here = environment_fingerprint(packages)
+        try:
+            there = self._client.run(environment_fingerprint, packages)
+        except Exception as exc:
+            raise ExecutorError(f"the Dask workers cannot run cpih-net ({type(exc).__name__}: "
+                                f"{exc}); install it on every worker (docs/cluster.md)") from None
+        for worker, theirs in sorted(there.items()):
+            for key, value in here.items():
+                if theirs.get(key) != value:
+                    raise ExecutorError(
+                        f"Dask worker {worker} has {key} {theirs.get(key)}, this machine "
+                        f"{value}: the results would not be the same; install the same versions "
+                        f"everywhere (docs/cluster.md)")
+
+    def _threads(self) -> int:
+        try:
+            return int(sum(self._client.nthreads().values()))
+        except (OSError, TimeoutError):
+            return 1
+
+    def map_unordered(self, fn: Callable[[T], R],
+                      items: Sequence[T]) -> Iterator[tuple[int, R | RunFailure]]:
+        distributed = self._distributed
+        threads = self._threads()
+        size = self.chunk_size or _auto_chunk(len(items), threads)
+        queue: deque[tuple[list[tuple[int, T]], int]] = deque(
+            (chunk, 0) for chunk in _chunks(items, size))
+        running: dict[Any, tuple[list[tuple[int, T]], int]] = {}
+        tag = uuid.uuid4().hex[:12]
+        refreshed = time.monotonic()
+        ac = distributed.as_completed(loop=self._client.loop)
+
+        def top_up() -> None:
+            nonlocal threads, refreshed
+            if time.monotonic() - refreshed > 2.0:  # workers come and go
+                threads, refreshed = self._threads(), time.monotonic()
+            while queue and len(running) < max(4, 2 * threads):
+                chunk, attempt = queue.popleft()
+                future = self._client.submit(run_chunk, fn, chunk, pure=False,
+                                             key=f"cpih-run-{tag}-{chunk[0][0]}-{attempt}")
+                running[future] = (chunk, attempt)
+                ac.add(future)
+
+        try:
+            top_up()
+            for batch in ac.batches():
+                finished = [f for f in batch if f.status == "finished"]
+                if finished:
+                    for results in self._client.gather(finished):
+                        yield from results
+                for future in batch:
+                    chunk, attempt = running.pop(future)
+                    if future.status == "finished":
+                        continue
+                    if future.status == "error":
+                        exc = future.exception()
+                        if not isinstance(exc, distributed.KilledWorker):
+                            raise ExecutorError(f"a Dask task failed outside its runs: "
+                                                f"{type(exc).__name__}: {exc}")
+                        if len(chunk) > 1:  # find the run that kills its workers, if any
+                            queue.extendleft(([item], attempt + 1) for item in reversed(chunk))
+                        elif attempt < MAX_RESUBMITS:
+                            queue.appendleft((chunk, attempt + 1))
+                        else:
+                            yield chunk[0][0], RunFailure(
+                                f"KilledWorker: every worker that ran this run died "
+                                f"({attempt + 1} submissions; out of memory, or a crash?)")
+                    elif future.status in ("pending", "lost"):  # being recomputed
+                        running[future] = (chunk, attempt)
+                        ac.add(future)
+                    else:
+                        raise ExecutorError(f"lost the Dask scheduler at {self.address} "
+                                            f"(a task was {future.status})")
+                top_up()
+        finally:
+            if running:  # Ctrl-C or an error: nothing keeps computing for nobody
+                with contextlib.suppress(Exception):  # the scheduler may be gone already
+                    self._client.cancel(list(running), reason="cpih: cancelled by the client")
+                running.clear()
+
+    def close(self) -> None:
+        if self._owns_client and self._client is not None:
+            with contextlib.suppress(Exception):  # closing a client whose scheduler is gone
+                self._client.close(timeout=5)
+        self._client = None
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The execution options shared by ``cpih sweep`` and ``cpih campaign``."""
+    group = parser.add_argument_group("execution")
+    group.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="run on this dask.distributed cluster instead of local processes "
+                            "(needs pip install 'cpih-net[cluster]')")
+    group.add_argument("--scheduler-timeout", type=float, default=10.0, metavar="SECONDS",
+                       help="seconds to reach the scheduler and its first worker (default 10)")
+    group.add_argument("--chunk", type=int, default=None, metavar="N",
+                       help="runs per task sent to a worker (default: 1 locally, chosen from "
+                            "the cluster's size with --scheduler)")
+
+
+def from_arguments(args: argparse.Namespace, jobs: int | None,
+                   packages: Sequence[str] = DEFAULT_PACKAGES) -> Executor:
+    """The executor that the parsed options ask for (Dask is imported only with --scheduler)."""
+    if args.chunk is not None and args.chunk < 1:
+        raise ExecutorError(f"--chunk: must be >= 1, got {args.chunk}")
+    if args.scheduler is None:
+        return LocalExecutor(jobs, chunk_size=args.chunk or 1)
+    if jobs is not None:
+        raise ExecutorError("--jobs and --scheduler exclude each other (the cluster's workers "
+                            "decide the parallelism)")
+    if not args.scheduler_timeout > 0:
+        raise ExecutorError(f"--scheduler-timeout: must be > 0, got {args.scheduler_timeout}")
+    return DaskExecutor(args.scheduler, timeout=args.scheduler_timeout, chunk_size=args.chunk,
+                        packages=packages)
