@@ -3,7 +3,8 @@
 Every run of a campaign is a scenario drawn from ``SeedSequence(seed).spawn(runs)`` (one child
 per run: sizes, dimension, topology, imprecision, update rule, Byzantine count and strategy,
 and a random ``[inject]`` fault schedule). Most runs are simulated in-process
-(:func:`cpih_net.sim.faultsim.simulate_faulty`) on every core; a sample runs over Zenoh with
+(:func:`cpih_net.sim.faultsim.simulate_faulty`) on every core or on a Dask cluster
+(:mod:`cpih_net.sim.executor`: the same outcomes either way); a sample runs over Zenoh with
 real processes (``cpih run``, process, router and orchestrator faults included).
 
 The checker is the simulator's: safety (every normal state inside the hull of the normal
@@ -17,20 +18,18 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
 from cpih_net.sim.faults import DEFAULT_RANDOM_KINDS, FaultSchedule, RandomFaults
 from cpih_net.sim.scenario import Scenario, scenario_from_dict, scenario_to_dict
 
@@ -305,9 +304,20 @@ def _fails(s: Scenario) -> bool:
         return False
 
 
+def _run_item(item: tuple[int, dict[str, Any]]) -> RunOutcome:
+    """:func:`run_in_process` on one ``(index, scenario dict)`` item of an executor."""
+    return run_in_process(*item)
+
+
+def _failed_run(index: int, scenario_dict: dict[str, Any], error: str) -> RunOutcome:
+    rule = scenario_dict.get("rule", {}).get("name", "unknown")
+    return RunOutcome(index, "in-process", str(rule), False, None, "unknown", (), 0.0,
+                      scenario_dict, f"simulator error: {error}")
+
+
 def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None = None,
                  out: Path | None = None, progress: bool = True,
-                 round_timeout: float = 2.0) -> CampaignReport:
+                 round_timeout: float = 2.0, executor: Executor | None = None) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
 
     Parameters
@@ -319,13 +329,17 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     distributed : int
         Runs over Zenoh (sequential: each already uses every core).
     jobs : int, optional
-        Worker processes for the in-process runs (default: every core).
+        Worker processes of the default local executor (default: every core).
     out : Path, optional
         Where to write ``campaign.json``, the distributed runs and the reproducers.
     progress : bool
         Show a tqdm progress bar.
     round_timeout : float
         Round deadline of the distributed runs.
+    executor : Executor, optional
+        Where the in-process runs execute (a :class:`~cpih_net.sim.executor.DaskExecutor` for
+        a cluster); default a local pool of ``jobs`` processes. The outcomes do not depend on
+        it. The runs over Zenoh and the shrinking of reproducers always run on this machine.
     """
     from tqdm import tqdm
 
@@ -335,14 +349,15 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     scenarios = [scenario_to_dict(draw_scenario(seed, i)) for i in range(runs)]
     outcomes: list[RunOutcome] = []
     bar = tqdm(total=runs + distributed, disable=not progress, unit="run", desc="campaign")
-    workers = jobs or os.cpu_count() or 1
     if runs:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(run_in_process, i, d) for i, d in enumerate(scenarios)]
-            for fut in as_completed(futures):
-                outcomes.append(fut.result())
-                bar.update(1)
+        items = list(enumerate(scenarios))
+        if executor is None:
+            with LocalExecutor(jobs) as local:
+                results = local.map(_run_item, items, on_result=bar.update)
+        else:
+            results = executor.map(_run_item, items, on_result=bar.update)
+        outcomes.extend(_failed_run(i, d, r.error) if isinstance(r, RunFailure) else r
+                        for (i, d), r in zip(items, results, strict=True))
     zdir = out / "distributed"
     if distributed:
         zdir.mkdir(exist_ok=True)

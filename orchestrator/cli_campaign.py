@@ -5,13 +5,15 @@
     cpih campaign --runs 500 --seed 1 --distributed 20 --out campaign-1/
 
 draws ``--runs`` scenarios (sizes, dimensions, topologies, imprecision, update rules, Byzantine
-strategies, random fault schedules) and simulates them in-process on every core, then runs
+strategies, random fault schedules) and simulates them in-process on every core (or on a Dask
+cluster with ``--scheduler tcp://HOST:8786``, see ``docs/cluster.md``), then runs
 ``--distributed`` small scenarios over Zenoh with real processes (crashes, pauses, router and
 orchestrator restarts included). It prints, per update rule, how many runs kept safety, and
 writes ``OUT/campaign.json``.
 
 Exit codes: 0 no CPIH run within the resilience bound violated safety; 1 one did (a minimal
-scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments.
+scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments, an
+unreachable cluster, or Ctrl-C (the outstanding runs are cancelled).
 """
 
 from __future__ import annotations
@@ -49,18 +51,34 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--round-timeout", type=float, default=2.0, metavar="SECONDS",
                         help="round deadline of the distributed runs (default 2)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    from cpih_net.sim.executor import add_arguments
+
+    add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign; see the module docstring for the exit codes."""
+    from cpih_net.errors import CpihError
+    from cpih_net.sim.executor import from_arguments
     from orchestrator.campaign import run_campaign
 
     if args.round_timeout <= 0:
         print("cpih campaign: error: --round-timeout: must be > 0", file=sys.stderr)
         return 2
-    report = run_campaign(args.runs, args.seed, distributed=args.distributed,
-                          jobs=args.jobs or None, out=Path(args.out) if args.out else None,
-                          progress=not args.quiet, round_timeout=args.round_timeout)
+    try:
+        with from_arguments(args, args.jobs or None,
+                            packages=("cpih_net", "orchestrator")) as executor:
+            report = run_campaign(args.runs, args.seed, distributed=args.distributed,
+                                  out=Path(args.out) if args.out else None,
+                                  progress=not args.quiet, round_timeout=args.round_timeout,
+                                  executor=executor)
+    except KeyboardInterrupt:
+        print("\ncpih campaign: interrupted; the outstanding runs were cancelled",
+              file=sys.stderr)
+        return 2
+    except (CpihError, OSError) as exc:
+        print(f"cpih campaign: error: {exc}", file=sys.stderr)
+        return 2
     table = report.per_rule()
     print(f"{'rule':<12} {'runs':>5} {'safe':>5} {'unsafe':>6} {'unknown':>7} "
           f"{'in bound':>8} {'safe in bound':>13}")

@@ -311,13 +311,14 @@ class DaskExecutor(Executor):
             raise ExecutorError(f"chunk size must be >= 1, got {chunk_size}")
         if timeout <= 0:
             raise ExecutorError(f"scheduler timeout must be > 0, got {timeout}")
-        self._distributed = _import_distributed()
-        self.chunk_size = chunk_size
-        self._owns_client = client is None
         if client is None:
             if address is None:
                 raise ExecutorError("DaskExecutor needs a scheduler address or a client")
             address = check_address(address)
+        self._distributed = _import_distributed()
+        self.chunk_size = chunk_size
+        self._owns_client = client is None
+        if client is None:
             try:
                 client = self._distributed.Client(address, timeout=timeout, set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:
