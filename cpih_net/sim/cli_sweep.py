@@ -109,13 +109,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def reproducer(args: argparse.Namespace, row: dict[str, Any], grid: dict[str, list[Any]]) -> str:
     """The ``cpih simulate`` command that reruns one row of the table on its own."""
+    from cpih_net.sim.scenario import parse_override
+
     words = ["cpih", "simulate", args.scenario, "--out", f"repro-seed{row.get('seed')}"]
     for item in args.overrides:
         words += ["--set", item]
     if args.rounds is not None:
         words += ["--rounds", str(args.rounds)]
     for key in grid:
-        words += ["--set", f"{key}={json.dumps(row[key])}"]
+        value = row[key]
+        bare = isinstance(value, str) and parse_override(f"{key}={value}")[1] == value
+        words += ["--set", f"{key}={value if bare else json.dumps(value)}"]
     words += ["--seed", str(row.get("seed"))]
     return shlex.join(words)
 
