@@ -52,16 +52,21 @@ class Cluster:
                 proc.wait(timeout=20)
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
+def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = dict(os.environ, **(extra or {}))
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
     env["OMP_NUM_THREADS"] = "1"  # one run per worker thread, as docs/cluster.md advises
     env.pop("DASK_SCHEDULER_ADDRESS", None)
     return env
 
 
-def start_cluster(tmp: Path, workers: int = 2) -> Cluster:
-    """Start ``dask scheduler`` on a free loopback port and ``workers`` single-thread workers."""
+def start_cluster(tmp: Path, workers: int = 2, *, nanny: bool = False,
+                  config: dict[str, str] | None = None) -> Cluster:
+    """Start ``dask scheduler`` on a free loopback port and ``workers`` single-thread workers.
+
+    ``nanny`` restarts a worker that dies; ``config`` is Dask configuration as environment
+    variables (``DASK_DISTRIBUTED__...``) of every process.
+    """
     pytest.importorskip("distributed")
     info = tmp / "scheduler.json"
     logs = tmp / "logs"
@@ -70,7 +75,7 @@ def start_cluster(tmp: Path, workers: int = 2) -> Cluster:
     scheduler = subprocess.Popen(
         [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
          "--scheduler-file", str(info), "--idle-timeout", "600s"],
-        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
+        cwd=ROOT, env=_env(config), stdout=subprocess.DEVNULL,
         stderr=(logs / "scheduler.log").open("wb"))
     cluster = Cluster(address="", scheduler=scheduler)
     try:
@@ -87,10 +92,11 @@ def start_cluster(tmp: Path, workers: int = 2) -> Cluster:
             time.sleep(0.1)
         for k in range(workers):
             cluster.workers.append(subprocess.Popen(
-                [*dask, "worker", cluster.address, "--nthreads", "1", "--no-nanny",
+                [*dask, "worker", cluster.address, "--nthreads", "1",
+                 "--nanny" if nanny else "--no-nanny",
                  "--host", "127.0.0.1", "--no-dashboard", "--name", f"w{k}",
                  "--death-timeout", "60", "--local-directory", str(tmp / f"w{k}")],
-                cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
+                cwd=ROOT, env=_env(config), stdout=subprocess.DEVNULL,
                 stderr=(logs / f"worker-{k}.log").open("wb")))
         if workers:
             with cluster.client() as client:

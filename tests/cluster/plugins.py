@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import numpy as np
 
@@ -32,4 +33,16 @@ class Explode:
     def value(self, ctx: AdversaryContext) -> np.ndarray:
         if ctx.seed == self.seed:
             raise RuntimeError(f"plug-in exploded in round {ctx.round}")
+        return np.asarray(ctx.states[ctx.receiver] + 1.0)
+
+
+class KillWorker:
+    """A Byzantine strategy that kills the process running it (SIGKILL) in runs with ``seed``."""
+
+    def __init__(self, seed: int = 1) -> None:
+        self.seed = seed
+
+    def value(self, ctx: AdversaryContext) -> np.ndarray:
+        if ctx.seed == self.seed:
+            os.kill(os.getpid(), signal.SIGKILL)
         return np.asarray(ctx.states[ctx.receiver] + 1.0)

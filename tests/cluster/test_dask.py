@@ -205,3 +205,31 @@ def test_a_scheduler_without_workers_is_one_line_and_exit_2(tmp_path: Path) -> N
         lonely.stop()
     assert proc.returncode == 2 and stderr.count("\n") == 1, stderr
     assert "has no worker" in stderr and f"dask worker {lonely.address}" in stderr
+
+
+@pytest.mark.slow
+def test_a_run_that_kills_every_worker_is_recorded_and_the_rest_complete(tmp_path: Path) -> None:
+    # Dask gives up on a task after the first worker death (KilledWorker); the executor then
+    # resubmits it MAX_RESUBMITS times and records it; nannies bring the killed workers back.
+    # A worker holds one task at a time (saturation 1), so no other run shares the killer's fate.
+    own = start_cluster(tmp_path / "dask", nanny=True, config={
+        "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
+        "DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION": "1.0"})
+    base = tmp_path / "base.toml"
+    base.write_text(SWEEP_TOML.replace("plugins:Explode", "plugins:KillWorker"))
+    out = tmp_path / "t.csv"
+    try:
+        sweep = _cli("sweep", str(base), "--grid", "rule.name=mean", "--seeds", "0:4",
+                     "--out", str(out), "--no-progress", "--scheduler", own.address,
+                     "--chunk", "2")
+        _, stderr = sweep.communicate(timeout=2 * DEADLINE)
+    finally:
+        own.stop()
+    assert sweep.returncode == 1, stderr
+    rows = _rows(out)
+    assert [(r["rule.name"], r["seed"]) for r in rows] == [("mean", str(s)) for s in range(4)]
+    killed = [r for r in rows if r["error"]]
+    assert [r["seed"] for r in killed] == ["1"]
+    assert all(r["error"].startswith("KilledWorker: every worker that ran this run died (3 "
+                                     "submissions") for r in killed)
+    assert all(r["verdict"] != "error" for r in rows if r["seed"] != "1")
