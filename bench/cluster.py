@@ -1,0 +1,147 @@
+"""Sweep throughput: a Dask scheduler with two local workers against the local process pool.
+
+Run from the repository root (needs ``pip install -e '.[cluster]'``)::
+
+    python bench/cluster.py            # two workloads, median of 3 repeats
+    python bench/cluster.py --quick    # one repeat
+
+It starts a real ``dask scheduler`` and two ``dask worker`` processes (one thread each, no
+nanny) on loopback, then runs the same sweep (``examples/sweeps/paper-base.toml``, CPIH) through
+
+* **pool**: :class:`~cpih_net.sim.executor.LocalExecutor` with 2 processes (the default of
+  ``cpih sweep`` on this 2-core machine; it starts its processes for every sweep, as the
+  command does);
+* **in-process**: ``jobs=1``, for scale;
+* **dask**: :class:`~cpih_net.sim.executor.DaskExecutor` on the two workers, with the automatic
+  chunk size and with one run per task (``--chunk 1``); the connection and the workers' check
+  (``connect``) are timed apart and included in ``total``.
+
+Two workloads: *short* runs (20 rounds, about 15 ms each: the per-task overhead shows) and
+*long* runs (200 rounds, about 0.3 s each). ``ratio`` is the pool's time over the row's time
+(above 1: faster than the pool). Every row's table is checked equal to the pool's. The load
+average is printed before and after: the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from cpih_net.sim.executor import DaskExecutor, Executor, LocalExecutor
+from cpih_net.sim.scenario import load_scenario, scenario_to_dict
+from cpih_net.sim.sweep import expand_grid, run_point
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "examples" / "sweeps" / "paper-base.toml"
+WORKLOADS = {"short": (20, 96), "long": (200, 24)}  # rounds, runs
+
+
+def _load() -> str:
+    try:
+        return "load average " + ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:  # not available on this platform
+        return "load average unknown"
+
+
+@contextlib.contextmanager
+def dask_cluster(workers: int = 2) -> Iterator[str]:
+    """A scheduler and ``workers`` single-thread worker processes on loopback; yields its address."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    with tempfile.TemporaryDirectory(prefix="cpih-bench-dask-") as tmp:
+        info = Path(tmp) / "scheduler.json"
+        dask = [sys.executable, "-m", "dask"]
+        procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                   "--no-dashboard", "--scheduler-file", str(info),
+                                   "--idle-timeout", "900s"],
+                                  env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+        try:
+            deadline = time.monotonic() + 120
+            address = ""
+            while not address:
+                if time.monotonic() > deadline or procs[0].poll() is not None:
+                    raise RuntimeError("the dask scheduler did not start")
+                with contextlib.suppress(OSError, ValueError, KeyError):
+                    address = json.loads(info.read_text())["address"]
+                time.sleep(0.1)
+            procs += [subprocess.Popen([*dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                        "--host", "127.0.0.1", "--no-dashboard",
+                                        "--death-timeout", "60",
+                                        "--local-directory", str(Path(tmp) / f"w{k}")],
+                                       env=env, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL) for k in range(workers)]
+            from distributed import Client
+
+            with Client(address, timeout=60, set_as_default=False) as client:
+                client.wait_for_workers(workers, timeout=120)
+            yield address
+        finally:
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+
+def _time(make: Callable[[], Executor], fn: Callable[[Any], Any],
+          items: list[Any]) -> tuple[float, float, list[Any]]:
+    started = time.perf_counter()
+    with make() as executor:
+        connected = time.perf_counter()
+        out = executor.map(fn, items)
+    return connected - started, time.perf_counter() - started, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--quick", action="store_true", help="one repeat instead of three")
+    parser.add_argument("--repeat", type=int, default=None, metavar="K")
+    args = parser.parse_args(argv)
+    repeat = args.repeat or (1 if args.quick else 3)
+    print(f"{_load()}; median of {repeat} repeat(s); {os.cpu_count()} CPUs")
+    with dask_cluster(2) as address:
+        # warm the workers (imports, first-run caches) so that every row starts warm
+        with DaskExecutor(address) as warm:
+            warm.map(abs, list(range(8)))
+        print("\n| workload | runs | executor | connect s | total s | runs/s | ratio |")
+        print("| --- | ---: | --- | ---: | ---: | ---: | ---: |")
+        for name, (rounds, runs) in WORKLOADS.items():
+            base = scenario_to_dict(load_scenario(PAPER, [("rounds", rounds)]))
+            points = expand_grid({"rule.name": ["cpih"]}, range(runs))
+            fn = functools.partial(run_point, base)
+            rows: dict[str, Callable[[], Executor]] = {
+                "pool (2 processes)": lambda: LocalExecutor(2),
+                "in-process": lambda: LocalExecutor(1),
+                "dask, 2 workers, auto chunk": lambda: DaskExecutor(address),
+                "dask, 2 workers, chunk 1": lambda: DaskExecutor(address, chunk_size=1),
+            }
+            reference: list[Any] | None = None
+            pool_total = 0.0
+            for label, make in rows.items():
+                times = [_time(make, fn, points) for _ in range(repeat)]
+                connect = statistics.median(t[0] for t in times)
+                total = statistics.median(t[1] for t in times)
+                if reference is None:
+                    reference, pool_total = times[0][2], total
+                if any(t[2] != reference for t in times):
+                    raise SystemExit(f"{label}: a different table than the pool's")
+                print(f"| {name} ({rounds} rounds) | {runs} | {label} | {connect:.2f} | "
+                      f"{total:.2f} | {runs / total:.1f} | {pool_total / total:.2f}x |")
+    print(f"\n{_load()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
