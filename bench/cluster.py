@@ -9,16 +9,17 @@ It starts a real ``dask scheduler`` and two ``dask worker`` processes (one threa
 nanny) on loopback, then runs the same sweep (``examples/sweeps/paper-base.toml``, CPIH) through
 
 * **pool**: :class:`~cpih_net.sim.executor.LocalExecutor` with 2 processes (the default of
-  ``cpih sweep`` on this 2-core machine; it starts its processes for every sweep, as the
-  command does);
+  ``cpih sweep`` on this 2-core machine), once started by the sweep as the command does
+  (process start and imports included), once already started and warm (the throughput alone);
 * **in-process**: ``jobs=1``, for scale;
 * **dask**: :class:`~cpih_net.sim.executor.DaskExecutor` on the two workers, with the automatic
   chunk size and with one run per task (``--chunk 1``); the connection and the workers' check
   (``connect``) are timed apart and included in ``total``.
 
 Two workloads: *short* runs (20 rounds, about 15 ms each: the per-task overhead shows) and
-*long* runs (200 rounds, about 0.3 s each). ``ratio`` is the pool's time over the row's time
-(above 1: faster than the pool). Every row's table is checked equal to the pool's. The load
+*long* runs (200 rounds, about 0.3 s each). The Dask workers are warm (a cluster outlives its
+sweeps). ``vs pool`` and ``vs warm pool`` are the pool's time over the row's time (above 1:
+faster than the pool). Every row's table is checked equal to the first one's. The load
 average is printed before and after: the machine may be shared.
 """
 
@@ -95,12 +96,17 @@ def dask_cluster(workers: int = 2) -> Iterator[str]:
                     proc.kill()
 
 
-def _time(make: Callable[[], Executor], fn: Callable[[Any], Any],
-          items: list[Any]) -> tuple[float, float, list[Any]]:
+def _time(make: Callable[[], Executor], fn: Callable[[Any], Any], items: list[Any],
+          warm: list[Any]) -> tuple[float, float, list[Any]]:
+    executor = make()
+    if warm:  # processes started and their imports done before the clock starts
+        executor.map(fn, warm)
     started = time.perf_counter()
-    with make() as executor:
+    with executor if warm else make() as used:
         connected = time.perf_counter()
-        out = executor.map(fn, items)
+        out = used.map(fn, items)
+    if not warm:
+        executor.close()
     return connected - started, time.perf_counter() - started, out
 
 
@@ -112,33 +118,39 @@ def main(argv: list[str] | None = None) -> int:
     repeat = args.repeat or (1 if args.quick else 3)
     print(f"{_load()}; median of {repeat} repeat(s); {os.cpu_count()} CPUs")
     with dask_cluster(2) as address:
-        # warm the workers (imports, first-run caches) so that every row starts warm
-        with DaskExecutor(address) as warm:
-            warm.map(abs, list(range(8)))
-        print("\n| workload | runs | executor | connect s | total s | runs/s | ratio |")
-        print("| --- | ---: | --- | ---: | ---: | ---: | ---: |")
+        print("\n| workload | runs | executor | connect s | total s | runs/s | vs pool | "
+              "vs warm pool |")
+        print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
         for name, (rounds, runs) in WORKLOADS.items():
             base = scenario_to_dict(load_scenario(PAPER, [("rounds", rounds)]))
             points = expand_grid({"rule.name": ["cpih"]}, range(runs))
             fn = functools.partial(run_point, base)
-            rows: dict[str, Callable[[], Executor]] = {
-                "pool (2 processes)": lambda: LocalExecutor(2),
-                "in-process": lambda: LocalExecutor(1),
-                "dask, 2 workers, auto chunk": lambda: DaskExecutor(address),
-                "dask, 2 workers, chunk 1": lambda: DaskExecutor(address, chunk_size=1),
-            }
+            warm = expand_grid({"rule.name": ["cpih"]}, range(runs, runs + 4))
+            with DaskExecutor(address, chunk_size=1) as warming:  # imports done on the workers
+                warming.map(fn, warm)
+            LocalExecutor(1).map(fn, warm[:1])  # and in this process
+            rows: list[tuple[str, Callable[[], Executor], list[Any]]] = [
+                ("pool, 2 processes (started by the sweep)", lambda: LocalExecutor(2), []),
+                ("pool, 2 processes (already warm)", lambda: LocalExecutor(2), warm),
+                ("in-process", lambda: LocalExecutor(1), []),
+                ("dask, 2 workers, auto chunk", lambda: DaskExecutor(address), []),
+                ("dask, 2 workers, chunk 1", lambda: DaskExecutor(address, chunk_size=1), []),
+            ]
             reference: list[Any] | None = None
-            pool_total = 0.0
-            for label, make in rows.items():
-                times = [_time(make, fn, points) for _ in range(repeat)]
+            base_totals: list[float] = []
+            for label, make, warm_items in rows:
+                times = [_time(make, fn, points, warm_items) for _ in range(repeat)]
                 connect = statistics.median(t[0] for t in times)
                 total = statistics.median(t[1] for t in times)
                 if reference is None:
-                    reference, pool_total = times[0][2], total
+                    reference = times[0][2]
+                if len(base_totals) < 2:
+                    base_totals.append(total)
                 if any(t[2] != reference for t in times):
                     raise SystemExit(f"{label}: a different table than the pool's")
                 print(f"| {name} ({rounds} rounds) | {runs} | {label} | {connect:.2f} | "
-                      f"{total:.2f} | {runs / total:.1f} | {pool_total / total:.2f}x |")
+                      f"{total:.2f} | {runs / total:.1f} | {base_totals[0] / total:.2f}x | "
+                      f"{base_totals[-1] / total:.2f}x |", flush=True)
     print(f"\n{_load()}")
     return 0
 

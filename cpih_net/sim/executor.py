@@ -162,6 +162,9 @@ class Executor(ABC):
 class LocalExecutor(Executor):
     """Worker processes on this machine (``spawn``); ``jobs=1`` runs in this process.
 
+    The processes start with the first map that needs them and stay until :meth:`close` (or
+    an interrupted map, which stops them).
+
     Parameters
     ----------
     jobs : int, optional
@@ -179,6 +182,16 @@ class LocalExecutor(Executor):
         self.chunk_size = chunk_size
         self.description = ("this process" if self.jobs == 1
                             else f"local pool of {self.jobs} processes")
+        self._pool: ProcessPoolExecutor | None = None
+        self._pool_size = 0
+
+    def _processes(self, needed: int) -> ProcessPoolExecutor:
+        if self._pool is None or self._pool_size < needed:
+            self.close()
+            self._pool = ProcessPoolExecutor(max_workers=needed,
+                                             mp_context=multiprocessing.get_context("spawn"))
+            self._pool_size = needed
+        return self._pool
 
     def map_unordered(self, fn: Callable[[T], R],
                       items: Sequence[T]) -> Iterator[tuple[int, R | RunFailure]]:
@@ -187,8 +200,7 @@ class LocalExecutor(Executor):
             for chunk in chunks:
                 yield from run_chunk(fn, chunk)
             return
-        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(chunks)),
-                                   mp_context=multiprocessing.get_context("spawn"))
+        pool = self._processes(min(self.jobs, len(chunks)))
         todo = iter(chunks)
         pending: set[Future[list[tuple[int, R | RunFailure]]]] = set()
         finished = False
@@ -208,7 +220,14 @@ class LocalExecutor(Executor):
                         pending.add(pool.submit(run_chunk, fn, chunk))
             finished = True
         finally:
-            pool.shutdown(wait=finished, cancel_futures=True)
+            if not finished:  # Ctrl-C or an error: stop the processes and what they queued
+                pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
 
 # --------------------------------------------------------------------------- Dask
@@ -387,17 +406,22 @@ class DaskExecutor(Executor):
             for batch in ac.batches():
                 finished = [f for f in batch if f.status == "finished"]
                 if finished:
-                    for results in self._client.gather(finished):
+                    try:
+                        gathered = self._client.gather(finished)
+                    except Exception as exc:  # the scheduler went away, or a bad result
+                        raise ExecutorError(f"could not fetch results from the Dask cluster at "
+                                            f"{self.address} ({type(exc).__name__}: {exc})") from None
+                    for results in gathered:
                         yield from results
                 for future in batch:
                     chunk, attempt = running.pop(future)
                     if future.status == "finished":
                         continue
                     if future.status == "error":
-                        exc = future.exception()
-                        if not isinstance(exc, distributed.KilledWorker):
+                        error = future.exception()
+                        if not isinstance(error, distributed.KilledWorker):
                             raise ExecutorError(f"a Dask task failed outside its runs: "
-                                                f"{type(exc).__name__}: {exc}")
+                                                f"{type(error).__name__}: {error}")
                         if len(chunk) > 1:  # find the run that kills its workers, if any
                             queue.extendleft(([item], attempt + 1) for item in reversed(chunk))
                         elif attempt < MAX_RESUBMITS:
