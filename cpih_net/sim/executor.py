@@ -37,6 +37,7 @@ import hashlib
 import importlib.metadata
 import importlib.util
 import itertools
+import logging
 import multiprocessing
 import os
 import platform
@@ -315,6 +316,9 @@ class DaskExecutor(Executor):
         Packages whose sources every worker must share with this machine (the callers' code).
     client : distributed.Client, optional
         Use this client instead of connecting (it is left open by :meth:`close`).
+    quiet : bool
+        Silence the ``distributed`` loggers of this process (the command line reports every
+        failure in one line of its own; Dask would add tracebacks of its reconnection attempts).
 
     Raises
     ------
@@ -325,7 +329,7 @@ class DaskExecutor(Executor):
 
     def __init__(self, address: str | None = None, *, timeout: float = 10.0,
                  chunk_size: int | None = None, packages: Sequence[str] = DEFAULT_PACKAGES,
-                 client: Any = None) -> None:
+                 client: Any = None, quiet: bool = False) -> None:
         if chunk_size is not None and chunk_size < 1:
             raise ExecutorError(f"chunk size must be >= 1, got {chunk_size}")
         if timeout <= 0:
@@ -335,6 +339,10 @@ class DaskExecutor(Executor):
                 raise ExecutorError("DaskExecutor needs a scheduler address or a client")
             address = check_address(address)
         self._distributed = _import_distributed()
+        if quiet:
+            for name in ["distributed", *logging.root.manager.loggerDict]:
+                if name == "distributed" or name.startswith("distributed."):
+                    logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         self.chunk_size = chunk_size
         self._owns_client = client is None
         if client is None:
@@ -409,6 +417,9 @@ class DaskExecutor(Executor):
                     try:
                         gathered = self._client.gather(finished)
                     except Exception as exc:  # the scheduler went away, or a bad result
+                        if self._client.status != "running":
+                            raise ExecutorError(f"lost the Dask scheduler at {self.address} "
+                                                f"({type(exc).__name__})") from None
                         raise ExecutorError(f"could not fetch results from the Dask cluster at "
                                             f"{self.address} ({type(exc).__name__}: {exc})") from None
                     for results in gathered:
@@ -479,4 +490,4 @@ def from_arguments(args: argparse.Namespace, jobs: int | None,
     if not args.scheduler_timeout > 0:
         raise ExecutorError(f"--scheduler-timeout: must be > 0, got {args.scheduler_timeout}")
     return DaskExecutor(args.scheduler, timeout=args.scheduler_timeout, chunk_size=args.chunk,
-                        packages=packages)
+                        packages=packages, quiet=True)

@@ -233,3 +233,25 @@ def test_a_run_that_kills_every_worker_is_recorded_and_the_rest_complete(tmp_pat
     assert all(r["error"].startswith("KilledWorker: every worker that ran this run died (3 "
                                      "submissions") for r in killed)
     assert all(r["verdict"] != "error" for r in rows if r["seed"] != "1")
+
+
+@pytest.mark.slow
+def test_losing_the_scheduler_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    own = start_cluster(tmp_path / "dask", workers=1)
+    try:
+        with own.client() as watcher:
+            sweep = _cli("sweep", str(PAPER), *SLOW_GRID, "--out", str(tmp_path / "t.csv"),
+                         "--no-progress", "--scheduler", own.address, "--chunk", "1")
+
+            def started() -> bool:
+                assert sweep.poll() is None, sweep.communicate()
+                return bool(watcher.run_on_scheduler(_cpih_tasks))
+
+            _wait_for(started, "the sweep's tasks on the scheduler")
+        own.scheduler.kill()
+        _, stderr = sweep.communicate(timeout=DEADLINE)
+    finally:
+        own.stop()
+    assert sweep.returncode == 2
+    assert stderr.count("\n") == 1 and "Traceback" not in stderr, stderr
+    assert stderr.startswith("cpih sweep: error: lost the Dask scheduler at ")
