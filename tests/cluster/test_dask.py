@@ -255,3 +255,16 @@ def test_losing_the_scheduler_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert sweep.returncode == 2
     assert stderr.count("\n") == 1 and "Traceback" not in stderr, stderr
     assert stderr.startswith("cpih sweep: error: lost the Dask scheduler at ")
+
+
+def test_workers_with_other_sources_are_refused(cluster: Cluster, tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    # a package this machine has and the workers do not (as an edited checkout would differ)
+    from cpih_net.errors import ExecutorError
+
+    (tmp_path / "cpih_fp_only_here").mkdir()
+    (tmp_path / "cpih_fp_only_here" / "__init__.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ExecutorError, match=r"has cpih_fp_only_here sources missing, this "
+                                            r"machine [0-9a-f]{16}: the results would not"):
+        DaskExecutor(cluster.address, packages=("cpih_net", "cpih_fp_only_here"))

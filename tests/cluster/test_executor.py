@@ -213,3 +213,23 @@ def test_bad_execution_options_are_one_line_and_exit_2(
     assert main(["campaign", "--runs", "1", "--seed", "0", "--quiet", *options]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("cpih campaign: error: ")
+
+
+def test_fingerprint_tells_edited_sources_apart(tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from cpih_net.sim.executor import environment_fingerprint
+
+    package = tmp_path / "cpih_fp_probe"
+    package.mkdir()
+    (package / "__init__.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    first = environment_fingerprint(("cpih_net", "cpih_fp_probe"))
+    assert set(first) == {"python", "machine", "numpy", "scipy", "cpih_net sources",
+                          "cpih_fp_probe sources"}
+    assert first == environment_fingerprint(("cpih_net", "cpih_fp_probe"))
+    (package / "__init__.py").write_text("X = 2\n")
+    second = environment_fingerprint(("cpih_net", "cpih_fp_probe"))
+    assert second["cpih_fp_probe sources"] != first["cpih_fp_probe sources"]
+    assert second["cpih_net sources"] == first["cpih_net sources"]
+    assert environment_fingerprint(("no_such_package_here",))["no_such_package_here sources"] \
+        == "missing"
