@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install -e '.[cluster]'``)::
 
-    python bench/cluster.py            # two workloads, median of 3 repeats
+    python bench/cluster.py            # two workloads, median of 5 interleaved repeats
     python bench/cluster.py --quick    # one repeat
 
 It starts a real ``dask scheduler`` and two ``dask worker`` processes (one thread each, no
@@ -19,8 +19,9 @@ nanny) on loopback, then runs the same sweep (``examples/sweeps/paper-base.toml`
 Two workloads: *short* runs (20 rounds, about 15 ms each: the per-task overhead shows) and
 *long* runs (200 rounds, about 0.3 s each). The Dask workers are warm (a cluster outlives its
 sweeps). ``vs pool`` and ``vs warm pool`` are the pool's time over the row's time (above 1:
-faster than the pool). Every row's table is checked equal to the first one's. The load
-average is printed before and after: the machine may be shared.
+faster than the pool). Every row's table is checked equal to the first one's. The repeats are
+interleaved (each round times every row once) so that a drifting load on a shared machine hits
+every row alike; the load average is printed before and after.
 """
 
 from __future__ import annotations
@@ -112,10 +113,10 @@ def _time(make: Callable[[], Executor], fn: Callable[[Any], Any], items: list[An
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--quick", action="store_true", help="one repeat instead of three")
+    parser.add_argument("--quick", action="store_true", help="one repeat instead of five")
     parser.add_argument("--repeat", type=int, default=None, metavar="K")
     args = parser.parse_args(argv)
-    repeat = args.repeat or (1 if args.quick else 3)
+    repeat = args.repeat or (1 if args.quick else 5)
     print(f"{_load()}; median of {repeat} repeat(s); {os.cpu_count()} CPUs")
     with dask_cluster(2) as address:
         print("\n| workload | runs | executor | connect s | total s | runs/s | vs pool | "
@@ -136,21 +137,25 @@ def main(argv: list[str] | None = None) -> int:
                 ("dask, 2 workers, auto chunk", lambda: DaskExecutor(address), []),
                 ("dask, 2 workers, chunk 1", lambda: DaskExecutor(address, chunk_size=1), []),
             ]
+            # repeats interleaved (every row once per round): a shared machine's load drifts
+            times: dict[str, list[tuple[float, float]]] = {label: [] for label, _, _ in rows}
             reference: list[Any] | None = None
-            base_totals: list[float] = []
-            for label, make, warm_items in rows:
-                times = [_time(make, fn, points, warm_items) for _ in range(repeat)]
-                connect = statistics.median(t[0] for t in times)
-                total = statistics.median(t[1] for t in times)
-                if reference is None:
-                    reference = times[0][2]
-                if len(base_totals) < 2:
-                    base_totals.append(total)
-                if any(t[2] != reference for t in times):
-                    raise SystemExit(f"{label}: a different table than the pool's")
+            for _ in range(repeat):
+                for label, make, warm_items in rows:
+                    connect, total, out = _time(make, fn, points, warm_items)
+                    if reference is None:
+                        reference = out
+                    if out != reference:
+                        raise SystemExit(f"{label}: a different table than the first row's")
+                    times[label].append((connect, total))
+            cold, warm_pool = (statistics.median(t for _, t in times[label])
+                               for label, _, _ in rows[:2])
+            for label, _, _ in rows:
+                connect = statistics.median(c for c, _ in times[label])
+                total = statistics.median(t for _, t in times[label])
                 print(f"| {name} ({rounds} rounds) | {runs} | {label} | {connect:.2f} | "
-                      f"{total:.2f} | {runs / total:.1f} | {base_totals[0] / total:.2f}x | "
-                      f"{base_totals[-1] / total:.2f}x |", flush=True)
+                      f"{total:.2f} | {runs / total:.1f} | {cold / total:.2f}x | "
+                      f"{warm_pool / total:.2f}x |", flush=True)
     print(f"\n{_load()}")
     return 0
 
