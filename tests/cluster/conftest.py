@@ -44,9 +44,10 @@ class Cluster:
         for proc in [*self.workers, self.scheduler]:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 5  # a grace period, then SIGKILL: nothing outlives a test
         for proc in [*self.workers, self.scheduler]:
             try:
-                proc.wait(timeout=20)
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=20)
