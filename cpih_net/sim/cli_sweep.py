@@ -1,7 +1,10 @@
 """``cpih sweep SCENARIO.toml --grid KEY=V1,V2 --seeds 0:10 --out TABLE.csv``.
 
 Runs the base scenario for every combination of the grid's values and every seed, on all cores
-(``--jobs``), with a progress bar, and writes one tidy table (CSV, or JSON lines for ``.jsonl``).
+(``--jobs``) or on a Dask cluster (``--scheduler tcp://HOST:8786``, see ``docs/cluster.md``), with
+a progress bar, and writes one tidy table (CSV, or JSON lines for ``.jsonl``). The table is the
+same byte for byte wherever and in whichever order the runs execute (``--timings`` adds the one
+column that is not: the wall-clock ``elapsed``).
 
 Grid values are TOML values separated by commas (``--grid rule.name=cpih,centerpoint``), or one
 TOML array (``--grid adversary.params.point=[[1, 2], [3, 4]]``). Seeds are ``N`` (0 to N-1),
@@ -10,14 +13,17 @@ report (:mod:`cpih_net.sim.sweep_report`; default ``TABLE-report/``).
 
 Exit codes: 0 when every run completed (whatever its verdict); 2 when some runs could not be
 judged (a failed strategy plug-in, an invalid grid point: they are in the table with verdict
-``error`` and the one-line message in ``error``, and the first ones are printed), or on bad
-arguments or an invalid scenario. A sweep never exits 1: that code means "a property was
-violated", which a sweep reports per row.
+``error`` and the one-line message in ``error``, and the command that reruns each of the first
+ones is printed), on bad arguments or an invalid scenario, an unreachable cluster or Ctrl-C (the
+outstanding runs are cancelled and no table is written). A sweep never exits 1: that code means
+"a property was violated", which a sweep reports per row.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shlex
 import sys
 import time
 import tomllib
@@ -96,14 +102,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rounds", type=int, metavar="N", help="override the number of rounds")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a base scenario field, repeatable")
+    parser.add_argument("--timings", action="store_true",
+                        help="add the wall-clock column 'elapsed' (it differs from run to run)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--plot", nargs="?", const="", default=None, metavar="DIR",
                         help="also write the sweep's figures and report (default DIR: "
                              "TABLE-report/ beside the table)")
+    from cpih_net.sim.executor import add_arguments
+
+    add_arguments(parser)
+
+
+def reproducer(args: argparse.Namespace, row: dict[str, Any], grid: dict[str, list[Any]]) -> str:
+    """The ``cpih simulate`` command that reruns one row of the table on its own."""
+    from cpih_net.sim.scenario import parse_override
+
+    words = ["cpih", "simulate", args.scenario, "--out", f"repro-seed{row.get('seed')}"]
+    for item in args.overrides:
+        words += ["--set", item]
+    if args.rounds is not None:
+        words += ["--rounds", str(args.rounds)]
+    for key in grid:
+        value = row[key]
+        bare = isinstance(value, str) and parse_override(f"{key}={value}")[1] == value
+        words += ["--set", f"{key}={value if bare else json.dumps(value)}"]
+    words += ["--seed", str(row.get("seed"))]
+    return shlex.join(words)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``cpih sweep``; returns the exit code."""
+    from cpih_net.sim.executor import from_arguments
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.sim.sweep import run_sweep, write_table
 
@@ -117,8 +146,14 @@ def run(args: argparse.Namespace) -> int:
         grid = parse_grid(args.grid)
         seeds = parse_seeds(args.seeds)
         started = time.perf_counter()
-        records = run_sweep(scenario, grid, seeds, jobs=args.jobs, progress=not args.no_progress)
+        with from_arguments(args, args.jobs) as executor:
+            records = run_sweep(scenario, grid, seeds, executor=executor,
+                                progress=not args.no_progress, timings=args.timings)
         path = write_table(records, args.out)
+    except KeyboardInterrupt:
+        print("\ncpih sweep: interrupted; the outstanding runs were cancelled, no table written",
+              file=sys.stderr)
+        return 2
     except (CpihError, OSError) as exc:
         print(f"cpih sweep: error: {exc}", file=sys.stderr)
         return 2
@@ -142,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
           f"({count_of(verdicts)}); wrote {path}")
     for r in errors[:5]:
         where = ", ".join(f"{k} = {v}" for k, v in r.items() if k not in ("verdict", "error"))
-        print(f"  error at {where}: {r['error']}", file=sys.stderr)
+        print(f"  error at {where}: {r['error']}\n    rerun: {reproducer(args, r, grid)}",
+              file=sys.stderr)
     if errors:
         print(f"cpih sweep: {len(errors)} of {len(records)} runs could not be judged "
               f"(verdict 'error' in {path})", file=sys.stderr)
