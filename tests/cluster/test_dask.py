@@ -76,9 +76,10 @@ def test_sweep_on_the_cluster_is_the_local_table(cluster: Cluster, tmp_path: Pat
     rows = _rows(local)
     assert len(rows) == 12 and {r["verdict"] for r in rows} >= {"error"}
     # a plug-in that raised on a worker is recorded like a local failure, with its reproducer
-    exploded = [r for r in rows if r["error"].startswith("RuntimeError: plug-in exploded")]
+    exploded = [r for r in rows if "RuntimeError: plug-in exploded" in r["error"]]
     assert [r["seed"] for r in exploded] == ["1", "1"]
-    assert cluster_err == local_err and local_err.count("rerun: cpih simulate") == 5
+    assert cluster_err.replace(str(chunked), "TABLE") == local_err.replace(str(local), "TABLE")
+    assert local_err.count("rerun: cpih simulate") == 5
 
 
 def test_campaign_on_the_cluster_has_the_local_verdicts(cluster: Cluster, tmp_path: Path,

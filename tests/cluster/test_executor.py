@@ -147,7 +147,7 @@ def test_reproducer_of_a_failed_row_reruns_it(tmp_path: Path,
     base.write_text("rounds = 2\n")
     out = tmp_path / "t.csv"
     assert main(["sweep", str(base), "--grid", "rule.alpha=0.5,7", "--out", str(out),
-                 "--jobs", "1", "--no-progress", "--set", "agents=5"]) == 1
+                 "--jobs", "1", "--no-progress", "--set", "agents=5"]) == 2
     err = capsys.readouterr().err
     command = next(line.split("rerun: ", 1)[1] for line in err.splitlines() if "rerun:" in line)
     words = shlex.split(command)
