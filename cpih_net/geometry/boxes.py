@@ -45,6 +45,7 @@ and the same agent in a simulator's batch get the same bits.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -52,10 +53,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry.depth import DENSE_PAIRS, pair_kink_directions, resolve_level
+from cpih_net.geometry.frame import robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope
 from cpih_net.geometry.regions import as_finite_points, as_finite_vector
 
-__all__ = ["cpih_region_of_boxes", "cpih_regions_of_boxes"]
+__all__ = ["BoxFrames", "cpih_region_of_boxes", "cpih_regions_of_boxes", "frames_of_boxes"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -170,38 +172,115 @@ def _half_widths(value: ArrayLike | float, batch: int) -> FloatArray:
 # the batch pipeline on validated arrays
 
 
-def regions_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool
-                     ) -> list[ConvexPolytope]:
+@dataclass(frozen=True, eq=False)
+class BoxFrames:
+    """Each agent's adversary-independent frame (:mod:`cpih_net.geometry.frame`).
+
+    Attributes
+    ----------
+    origin : ndarray, shape (B, 2)
+        The own state (trusted), else a point of the honest range.
+    scale : ndarray, shape (B,)
+        A power of two no larger than twice the honest spread.
+    keep : ndarray of bool, shape (B, M + 1)
+        Column 0 the point, then the boxes: the regions within ``FAR`` scales of the origin.
+    """
+
+    origin: FloatArray
+    scale: FloatArray
+    keep: BoolArray
+
+    @property
+    def tol(self) -> FloatArray:
+        """Each agent's absolute tolerance: ``RELATIVE_TOLERANCE`` times its scale."""
+        return np.asarray(RELATIVE_TOLERANCE * self.scale)
+
+
+def frames_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, trusted: bool = True
+                    ) -> BoxFrames:
+    """The frames of a batch: ``x (B, 2)`` the agents' points (their own states when
+    ``trusted``), ``c (B, M, 2)`` the centres, ``h (B, 2)`` the half-widths, level ``t``."""
+    lower = np.concatenate([x[:, None, :], c - h[:, None, :]], axis=1)
+    upper = np.concatenate([x[:, None, :], c + h[:, None, :]], axis=1)
+    origin, scale, keep = robust_frames(lower, upper, t, 0 if trusted else None)
+    return BoxFrames(origin, scale, keep)
+
+
+def tolerances_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int | None = None
+                        ) -> FloatArray:
+    """Each agent's absolute tolerance: ``1e-9`` times its adversary-independent scale."""
+    level = resolve_level(c.shape[1] + 1, 2, t)
+    return frames_of_boxes(x, c, h, level).tol
+
+
+def regions_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                     trusted: bool = True) -> list[ConvexPolytope]:
     """The safe regions of a batch on validated arrays: ``x (B, 2)``, ``c (B, M, 2)``,
-    ``h (B, 2)`` positive, ``1 <= t <= M + 1`` (the simulator's hot path)."""
-    tol = tolerances_of_boxes(x, c, h)
-    rings = rings_of_boxes(x, c, h, t, self_trust, tol)
+    ``h (B, 2)`` positive, ``1 <= t <= M + 1`` (the simulator's hot path). ``trusted``: the
+    points are the agents' own states (always with ``self_trust``)."""
+    frames = frames_of_boxes(x, c, h, t, trusted or self_trust)
+    rings = rings_of_boxes(x, c, h, t, self_trust, frames)
+    tol = frames.tol
     return [ConvexPolytope.polygon(ring, float(tol[b])) if ring.shape[0]
             else ConvexPolytope.empty(2, float(tol[b])) for b, ring in enumerate(rings)]
 
 
 def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
-                   tol: FloatArray | None = None, snap: bool = False) -> list[FloatArray]:
+                   frames: BoxFrames | None = None, snap: bool = False) -> list[FloatArray]:
     """Each agent's safe region as a counter-clockwise ring of vertices (zero rows if empty).
+
+    Computed in each agent's frame (``frames``, by default :func:`frames_of_boxes` with the
+    points trusted): translated to the origin, divided by the scale, boxes beyond ``FAR``
+    scales left out of the count, one constant tolerance; the rings are mapped back.
 
     With ``snap``, a region that contains the agent's own state and provably lies within
     ``SNAP`` tolerances of it is returned as that one point without being clipped (the
     simulator's rule: moving by less than that is below the model's resolution, and the
     point is safe). Without it the region is exact.
     """
-    if tol is None:
-        tol = tolerances_of_boxes(x, c, h)
-    if c.shape[1] > DENSE_PAIRS:
-        return _rings_of_many_boxes(x, c, h, t, self_trust, tol)
+    if frames is None:
+        frames = frames_of_boxes(x, c, h, t)
+    origin, scale = frames.origin, frames.scale
+    s = scale[:, None]
+    xl = (x - origin) / s
+    cl = (c - origin[:, None, :]) / s[:, :, None]
+    hl = h / s
+    drop = ~frames.keep
+    if drop.any():
+        # left out: parked on the point (finite, harmless directions) and masked in the level
+        cl = np.where(drop[:, 1:, None], xl[:, None, :], cl)
+    else:
+        drop = None
+    tol = np.full(x.shape[0], RELATIVE_TOLERANCE)
+    rings, settled = _local_rings(xl, cl, hl, t, self_trust, tol, snap, drop)
+    out: list[FloatArray] = []
+    for b, ring in enumerate(rings):
+        if settled[b]:
+            out.append(x[b:b + 1].copy())
+        elif ring.shape[0]:
+            out.append(origin[b] + scale[b] * ring)
+        else:
+            out.append(ring)
+    return out
+
+
+def _local_rings(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                 tol: FloatArray, snap: bool, drop: BoolArray | None
+                 ) -> tuple[list[FloatArray], BoolArray]:
+    """:func:`rings_of_boxes` in the agents' frames; also which agents snapped to their point."""
     batch, m = c.shape[0], c.shape[1]
+    settled = np.zeros(batch, bool)
+    if m > DENSE_PAIRS:
+        return _rings_of_many_boxes(x, c, h, t, self_trust, tol, drop), settled
     ax, ay = _axes_of(batch)
     if not m:
-        return _clip_from_axes(ax, ay, level_of_boxes(ax, ay, x, c, h, t, self_trust), tol)
+        return _clip_from_axes(ax, ay, level_of_boxes(ax, ay, x, c, h, t, self_trust, drop),
+                               tol), settled
     corner_x, corner_y = _corner_lines(x, c, h)
     pair_x, pair_y = _all_pair_normals(c)
     ux = np.concatenate([ax, corner_x, pair_x], axis=1)
     uy = np.concatenate([ay, corner_y, pair_y], axis=1)
-    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust, drop)
     # certified empty: two opposite constraints leave no room between them (every block of
     # candidates is its first half followed by that half negated)
     limit = -4 * tol[:, None]
@@ -212,13 +291,14 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
              | np.any(opposite[:, :pairs] + opposite[:, pairs:] < limit, axis=1))
     rings: list[FloatArray] = [np.zeros((0, 2))] * batch
     if empty.all():
-        return rings
-    settled = _settled_at_own(ux, uy, g, x, tol) & ~empty if snap else np.zeros(batch, bool)
+        return rings, settled
+    if snap:
+        settled = _settled_at_own(ux, uy, g, x, tol) & ~empty
     for b in np.nonzero(settled)[0]:
         rings[b] = x[b:b + 1].copy()
     rest = np.nonzero(~empty & ~settled)[0]
     if rest.size == 0:
-        return rings
+        return rings, settled
     first = np.concatenate([_pairs_of(m)[0]] * 2)
     # the value each candidate's generating pair shares there: a bend only at the level
     ties = np.concatenate([
@@ -227,11 +307,11 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
         pair_x * c[:, first, 0] + pair_y * c[:, first, 1]
         - (np.abs(pair_x) * h[:, 0, None] + np.abs(pair_y) * h[:, 1, None])], axis=1)
     if rest.size == batch:
-        return _clip_from_axes(ux, uy, g, tol, ties)
+        return _clip_from_axes(ux, uy, g, tol, ties), settled
     for b, ring in zip(rest, _clip_from_axes(ux[rest], uy[rest], g[rest], tol[rest], ties[rest]),
                        strict=True):
         rings[b] = ring
-    return rings
+    return rings, settled
 
 
 #: With ``snap``, how many tolerances a region may reach beyond the own state it contains
@@ -263,31 +343,34 @@ def _settled_at_own(ux: FloatArray, uy: FloatArray, g: FloatArray, x: FloatArray
 
 
 def _rings_of_many_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
-                         tol: FloatArray) -> list[FloatArray]:
+                         tol: FloatArray, drop: BoolArray | None) -> list[FloatArray]:
     """Many neighbours: the axes, then the cheap directions, then the sweep, each only for the
     agents whose region is not empty yet."""
     batch = x.shape[0]
     rings: list[FloatArray] = [np.zeros((0, 2))] * batch
     ax, ay = _axes_of(batch)
-    g = level_of_boxes(ax, ay, x, c, h, t, self_trust)
+    g = level_of_boxes(ax, ay, x, c, h, t, self_trust, drop)
     alive = np.nonzero((g[:, 2] + g[:, 0] >= -4 * tol) & (g[:, 3] + g[:, 1] >= -4 * tol))[0]
     if alive.size == 0:
         return rings
     x, c, h, tol = x[alive], c[alive], h[alive], tol[alive]
+    drop = None if drop is None else drop[alive]
     corner_x, corner_y = _point_corner_directions(x, c, h)
     fan_x, fan_y = _fan_of(FAN, alive.size)
     ux = np.concatenate([_axes_of(alive.size)[0], corner_x, fan_x], axis=1)
     uy = np.concatenate([_axes_of(alive.size)[1], corner_y, fan_y], axis=1)
-    cheap = _clip_from_axes(ux, uy, level_of_boxes(ux, uy, x, c, h, t, self_trust), tol)
-    scale = _scales(x, c, h)
+    cheap = _clip_from_axes(ux, uy, level_of_boxes(ux, uy, x, c, h, t, self_trust, drop), tol)
     lowest = max(t if self_trust else t - 1, 0)
     for k, ring in enumerate(cheap):
         if ring.shape[0] == 0:
             continue
-        kinks = pair_kink_directions(c[k], t, float(scale[k]), lowest=lowest)
+        # the sweep counts centres: only the kept ones (the frame's unit scale)
+        centres = c[k] if drop is None else c[k][~drop[k, 1:]]
+        kinks = pair_kink_directions(centres, t, 1.0, lowest=lowest)
         if kinks.shape[0]:
             kx, ky = kinks[None, :, 0], kinks[None, :, 1]
-            values = level_of_boxes(kx, ky, x[k:k + 1], c[k:k + 1], h[k:k + 1], t, self_trust)
+            values = level_of_boxes(kx, ky, x[k:k + 1], c[k:k + 1], h[k:k + 1], t, self_trust,
+                                    None if drop is None else drop[k:k + 1])
             ring = clip_rings(ring[None], np.array([ring.shape[0]]), kx, ky, values,
                               tol[k:k + 1])[0]
         rings[int(alive[k])] = ring
@@ -318,10 +401,12 @@ def _clip_from_axes(ux: FloatArray, uy: FloatArray, g: FloatArray, tol: FloatArr
 
 
 def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray, h: FloatArray,
-                   t: int, self_trust: bool) -> FloatArray:
+                   t: int, self_trust: bool, drop: BoolArray | None = None) -> FloatArray:
     """``g_t(u)`` for every agent's directions ``u = (ux, uy)``, each ``(B, K)``.
 
-    ``m_j(u) = u.c_j - |u|.h`` for the boxes and ``u.x`` for the point, elementwise.
+    ``m_j(u) = u.c_j - |u|.h`` for the boxes and ``u.x`` for the point, elementwise. ``drop``
+    (``(B, M + 1)``, column 0 the point) leaves regions out of the count: their values are
+    ``-inf``, with the level ``t`` unchanged.
     """
     batch, k, m = ux.shape[0], ux.shape[1], c.shape[1]
     shift = np.abs(ux) * h[:, 0, None] + np.abs(uy) * h[:, 1, None]  # (B, K)
@@ -331,6 +416,9 @@ def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
     np.multiply(ux[:, :, None], c[:, None, :, 0], out=boxes)
     boxes += uy[:, :, None] * c[:, None, :, 1]
     boxes -= shift[:, :, None]  # (B, K, M)
+    if drop is not None:
+        np.copyto(boxes, -np.inf, where=drop[:, None, 1:])
+        point = np.where(drop[:, :1], -np.inf, point)
     if self_trust:
         if t > m:
             return point
@@ -338,20 +426,6 @@ def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
         return np.asarray(np.maximum(point, others))
     every[:, :, 0] = point
     return np.asarray(np.partition(every, m + 1 - t, axis=2)[:, :, m + 1 - t])
-
-
-def _scales(x: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
-    """The largest coordinate magnitude any region of each agent reaches."""
-    scale = np.abs(x).max(axis=1)
-    if c.shape[1]:
-        scale = np.maximum(scale, (np.abs(c).max(axis=1) + h).max(axis=1))
-    return np.asarray(scale)
-
-
-def tolerances_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
-    """Each agent's absolute tolerance: ``1e-9`` times the largest coordinate it meets."""
-    scale = _scales(x, c, h)
-    return np.asarray(np.where(scale > 0, RELATIVE_TOLERANCE * scale, 1e-12))
 
 
 Directions = tuple[FloatArray, FloatArray]
@@ -639,7 +713,7 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
     r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
     slack = (local[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
              - r[:, :, None])
-    bound = 1e-9 * np.maximum(1.0, np.where(valid, np.abs(local), 0.0).max(axis=1))
+    bound = np.maximum(1e-9 * np.where(valid, np.abs(local), 0.0).max(axis=1), tol_b)
     feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
     best = np.where(feasible, r, -np.inf).argmax(axis=1)
     found = feasible[np.arange(batch.size), best]

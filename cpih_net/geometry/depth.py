@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, LevelOutOfRangeError
+from cpih_net.geometry.frame import robust_frames
 from cpih_net.geometry.regions import (
     Ball,
     Box,
@@ -48,6 +49,9 @@ DEFAULT_BALL_TOLERANCE_HIGH_DIM = 5e-2
 
 #: Up to this many points, every pair's normals are taken without the angular sweep.
 DENSE_PAIRS = 24
+
+#: Tolerance of the depth count's sign tests, in the unit frame (relative to each vector).
+RELATIVE_DEPTH_TOLERANCE = 1e-10
 
 #: How many direction-by-region values one evaluation chunk may hold.
 _CHUNK = 2_000_000
@@ -372,7 +376,10 @@ def region_depth(point: ArrayLike, regions: Sequence[Region], *,
     ``p`` lies in the CPIH safe region at level ``t`` exactly when its region depth is
     at least ``t``; for points it is the Tukey depth. Exact for point, box and polytope
     regions in any dimension; balls of different radii are replaced by circumscribed
-    polytopes, so the depth returned for them never exceeds the true one.
+    polytopes, so the depth returned for them never exceeds the true one. Like the safe
+    regions, it is computed in the adversary-independent frame of
+    :mod:`cpih_net.geometry.frame` centred on ``point``: regions farther than ``FAR`` scales
+    are not counted (the depth returned never exceeds the true one).
 
     Parameters
     ----------
@@ -403,9 +410,14 @@ def region_depth(point: ArrayLike, regions: Sequence[Region], *,
         raise DimensionMismatchError(f"point has dimension {x.size}, regions {d}")
     approx = polytope_regions(regions, ball_tolerance)
     sets = batch_of(approx).vertex_sets()
-    scale = max(1.0, float(np.max(np.abs(np.vstack(sets)))), float(np.max(np.abs(x))))
-    shifted = [s - x for s in sets]
-    return _min_closed_count(shifted, d, 1e-10 * scale)
+    # the frame of cpih_net.geometry.frame, with the query point as its (trusted) origin
+    n = len(sets)
+    lower = np.vstack([np.vstack([s.min(axis=0) for s in sets]), x])
+    upper = np.vstack([np.vstack([s.max(axis=0) for s in sets]), x])
+    _, scale, keep = robust_frames(lower[None], upper[None], resolve_level(n, d, None), own=n)
+    unit = float(scale[0])
+    shifted = [(s - x) / unit for s, kept in zip(sets, keep[0, :n], strict=True) if kept]
+    return _min_closed_count(shifted, d, RELATIVE_DEPTH_TOLERANCE)
 
 
 def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry.boxes import regions_of_boxes
+from cpih_net.geometry.frame import robust_frames
 from cpih_net.geometry.depth import (
     DENSE_PAIRS,
     RegionBatch,
@@ -129,7 +130,7 @@ def cpih_region(regions: Sequence[Region], *, level: int | None = None,
     n = len(items)
     t = resolve_level(n, d, level)
     own = _resolve_self(self_index, n)
-    return _depth_region(items, d, t, own, ball_tolerance)
+    return _framed_region(items, d, t, own, ball_tolerance)
 
 
 def _resolve_self(self_index: int | None, n: int) -> int | None:
@@ -146,19 +147,70 @@ def _resolve_self(self_index: int | None, n: int) -> int | None:
 # assembly
 
 
-def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
-                  ball_tolerance: float | None) -> ConvexPolytope:
+def _framed_region(regions: list[Region], d: int, t: int, own: int | None,
+                   ball_tolerance: float | None) -> ConvexPolytope:
+    """The safe region, computed in the adversary-independent frame (``cpih_net.geometry.frame``).
+
+    Regions beyond ``FAR`` scales are left out of the count at the full level ``t``; the rest
+    are translated to the frame's origin and divided by its scale, solved with the constant
+    tolerance ``RELATIVE_TOLERANCE`` and mapped back.
+    """
     if d == 2:
         point = _point_among_boxes(regions)
         if point is not None and own in (None, point):
             return _boxes_region(regions, point, t, own is not None)
+    lower, upper = _extents(regions)
+    origin, scale, keep = robust_frames(lower[None], upper[None], t, own)
+    o, s, kept = origin[0], float(scale[0]), keep[0]
+    index = np.nonzero(kept)[0].tolist()
+    if own is None and len(index) < t:
+        return ConvexPolytope.empty(d, RELATIVE_TOLERANCE * s)
+    local = [_in_frame(regions[i], o, s) for i in index]
+    own_local = None if own is None else index.index(own)
+    region = _depth_region(local, d, t, own_local, ball_tolerance, RELATIVE_TOLERANCE)
+    return region.mapped(o, s)
+
+
+def _extents(regions: list[Region]) -> tuple[FloatArray, FloatArray]:
+    """Every region's lowest and highest coordinates, ``(N, d)`` each."""
+    lower = np.empty((len(regions), regions[0].dim))
+    upper = np.empty_like(lower)
+    for i, r in enumerate(regions):
+        if isinstance(r, Box):
+            lower[i], upper[i] = r.center - r.half_widths, r.center + r.half_widths
+        elif isinstance(r, Ball):
+            lower[i], upper[i] = r.center - r.radius, r.center + r.radius
+        elif isinstance(r, Point):
+            lower[i] = upper[i] = r.center
+        else:
+            verts = r.vertices
+            if verts is None:  # pragma: no cover - user subclass without vertices
+                raise InvalidInputError(f"region {i} has no vertices and is not a Ball")
+            lower[i], upper[i] = verts.min(axis=0), verts.max(axis=0)
+    return lower, upper
+
+
+def _in_frame(region: Region, origin: FloatArray, scale: float) -> Region:
+    """``(region - origin) / scale`` (``scale`` a power of two: exact up to the translation)."""
+    if isinstance(region, Point):
+        return Point((region.center - origin) / scale)
+    if isinstance(region, Box):
+        return Box((region.center - origin) / scale, region.half_widths / scale)
+    if isinstance(region, Ball):
+        return Ball((region.center - origin) / scale, region.radius / scale)
+    verts = np.asarray(region.vertices)
+    return Polytope.of_vertices((verts - origin) / scale)
+
+
+def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
+                  ball_tolerance: float | None, tol: float) -> ConvexPolytope:
+    """The safe region of regions already in a unit frame, with the absolute tolerance ``tol``."""
     shape = _common_shape(regions)
     approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
     if d >= 3 and shape is None and _too_many_tuples(approx, d):
         approx = [_bounding_box(r) for r in regions]
     batch = batch_of(approx)
-    scale = _coordinate_scale(batch)
-    tol = RELATIVE_TOLERANCE * scale if scale > 0 else 1e-12
+    scale = 1.0  # the frame's unit
 
     flat = _flat_frame(batch, tol)
     if flat is not None:
@@ -210,15 +262,6 @@ def _bounding_box(region: Region) -> Region:
     verts = np.asarray(region.vertices)
     lo, hi = verts.min(axis=0), verts.max(axis=0)
     return Box(0.5 * (lo + hi), 0.5 * (hi - lo))
-
-
-def _coordinate_scale(batch: RegionBatch) -> float:
-    """The largest coordinate magnitude any region reaches."""
-    extent = np.abs(batch.centers) + batch.half + batch.radii[:, None]
-    scale = float(np.max(extent))
-    for _, verts in batch.polytopes:
-        scale = max(scale, float(np.max(np.abs(verts))))
-    return scale
 
 
 def _box_directions(batch: RegionBatch, t: int, own: int | None, tol: float, scale: float
@@ -276,10 +319,11 @@ def _point_among_boxes(regions: list[Region]) -> int | None:
 
 
 def _boxes_region(regions: list[Region], point: int, t: int, self_trust: bool) -> ConvexPolytope:
+    """The fast route; the point is trusted (the frame's origin) only with self-trust."""
     centres = np.array([r.center for i, r in enumerate(regions) if i != point])
     half = next(r for r in regions if isinstance(r, Box)).half_widths
     return regions_of_boxes(regions[point].center[None, :], centres[None, :, :], half[None, :],
-                            t, self_trust)[0]
+                            t, self_trust, trusted=self_trust)[0]
 
 
 def _common_shape(regions: list[Region]) -> str | None:
@@ -390,7 +434,7 @@ def _solve_in_subspace(regions: list[Region], frame: tuple[FloatArray, FloatArra
         assert verts is not None
         y = (verts - origin) @ basis
         local.append(Point(y[0]) if y.shape[0] == 1 else Polytope(y))
-    sub = _depth_region(local, k, t, own, None)
+    sub = _depth_region(local, k, t, own, None, tol)
     if sub.is_empty:
         return ConvexPolytope.empty(d, tol)
     return ConvexPolytope.from_vertices(origin + sub.vertices @ basis.T, tol=tol)

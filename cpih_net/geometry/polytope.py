@@ -523,6 +523,25 @@ class ConvexPolytope:
         return cls(A=normals, b=offsets, vertices=ring_kept, dim=2, tol=tol, _origin=origin,
                    _basis=np.eye(2), _local_A=normals, _local_b=offsets - normals @ origin)
 
+    def mapped(self, origin: ArrayLike, scale: float) -> ConvexPolytope:
+        """The image under ``y -> origin + scale * y`` (``scale > 0``), tolerance scaled too.
+
+        Examples
+        --------
+        >>> unit = ConvexPolytope.from_vertices([[0, 0], [1, 0], [0, 1]])
+        >>> image = unit.mapped([10.0, 0.0], 4.0)
+        >>> bool(image.contains([13.0, 0.5])), round(image.volume, 9)
+        (True, 8.0)
+        """
+        o = np.asarray(origin, dtype=np.float64).reshape(self.ambient_dim)
+        s = float(scale)
+        if self.is_empty:
+            return ConvexPolytope.empty(self.ambient_dim, self.tol * s)
+        return ConvexPolytope(A=self.A, b=s * self.b + self.A @ o, vertices=o + s * self.vertices,
+                              dim=self.dim, tol=self.tol * s, _origin=o + s * self._origin,
+                              _basis=self._basis, _local_A=self._local_A,
+                              _local_b=s * self._local_b)
+
     # -- queries -------------------------------------------------------------------------------
 
     @property
@@ -593,10 +612,12 @@ class ConvexPolytope:
             return np.asarray(self.vertices.mean(axis=0))
         if self.dim == 2 and self._local_A.shape[0] <= 30:
             return self._lift(_chebyshev_polygon(self._local_A, self._local_b))
-        found = _chebyshev_lp(self._local_A, self._local_b, cap=math.inf)
+        # in units of the polytope's own size: HiGHS' tolerances are absolute
+        unit = max(float(np.max(np.abs(self._local_b))), 1e-300)
+        found = _chebyshev_lp(self._local_A, self._local_b / unit, cap=math.inf)
         if found is None:  # pragma: no cover - a non-empty hull always has a centre
             raise NumericalError("Chebyshev centre of a non-empty polytope not found")
-        return self._lift(found[0])
+        return self._lift(unit * found[0])
 
     def centroid(self) -> FloatArray | None:
         """The centre of mass of the polytope within its own affine hull (``None`` if empty).
@@ -665,7 +686,8 @@ def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     regular = np.abs(np.linalg.det(system)) > 1e-12
     solutions = np.linalg.solve(system[regular], rhs[regular][..., None])[..., 0]  # (m, 3)
     slack = b[None, :] - solutions[:, :2] @ A.T - solutions[:, 2:3]
-    feasible = np.all(slack >= -1e-9 * max(1.0, float(np.max(np.abs(b)))), axis=1)
+    # relative to the polygon's own size (no absolute floor: the frame may be tiny or huge)
+    feasible = np.all(slack >= -1e-9 * float(np.max(np.abs(b))), axis=1)
     best = solutions[feasible][np.argmax(solutions[feasible, 2])]
     return np.asarray(best[:2])
 

@@ -387,6 +387,16 @@ class Polytope(Region):
         v.flags.writeable = False
         self._v = v
 
+    @classmethod
+    def of_vertices(cls, vertices: FloatArray) -> Polytope:
+        """A polytope from finite ``(n, d)`` points already known to be its vertices (or a
+        superset of them), without recomputing the hull: the support function is the same."""
+        out = cls.__new__(cls)
+        v = np.array(vertices, dtype=np.float64)
+        v.flags.writeable = False
+        out._v = v
+        return out
+
     def __repr__(self) -> str:
         return f"Polytope({self._v.tolist()})"
 

@@ -57,7 +57,7 @@ from cpih_net.geometry import (
     safe_point,
     tukey_region,
 )
-from cpih_net.geometry.boxes import chebyshev_centres, rings_of_boxes, tolerances_of_boxes
+from cpih_net.geometry.boxes import chebyshev_centres, frames_of_boxes, rings_of_boxes
 from cpih_net.geometry.depth import resolve_level
 
 __all__ = [
@@ -131,8 +131,9 @@ class CpihRule:
     In the plane, with every neighbour's region a box of one size (the paper's setting), the
     batch route :meth:`targets_among_boxes` is used (by :func:`~cpih_net.sim.step.agent_step`
     as well): the same regions, with one difference in the choice of point: a region that
-    contains the agent's own state and lies within 800 tolerances of it (about ``1e-6`` of the
-    coordinates' scale) gives the own state itself, without being clipped.
+    contains the agent's own state and lies within 800 tolerances of it (``8e-7`` of the
+    adversary-independent scale of ``docs/geometry.md``, "Numerical model") gives the own state
+    itself, without being clipped.
     """
 
     uses_regions = True
@@ -179,8 +180,9 @@ class CpihRule:
         objects, computed together (:func:`~cpih_net.geometry.cpih_regions_of_boxes`).
         """
         level = resolve_level(centres.shape[1] + 1, 2, self.level)
-        tol = tolerances_of_boxes(own_states, centres, half_widths)
-        rings = rings_of_boxes(own_states, centres, half_widths, level, self.self_trust, tol,
+        frames = frames_of_boxes(own_states, centres, half_widths, level)
+        tol = frames.tol
+        rings = rings_of_boxes(own_states, centres, half_widths, level, self.self_trust, frames,
                                snap=True)
         if self.safe_point == "chebyshev":
             return chebyshev_centres(rings, tol)

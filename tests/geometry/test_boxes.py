@@ -25,7 +25,7 @@ from cpih_net.geometry import (
     cpih_region_of_boxes,
     cpih_regions_of_boxes,
 )
-from cpih_net.geometry.boxes import chebyshev_centres, rings_of_boxes, tolerances_of_boxes
+from cpih_net.geometry.boxes import chebyshev_centres, frames_of_boxes, rings_of_boxes
 from tests.geometry.conftest import examples
 from tests.geometry.test_oracle import assert_matches_oracle
 
@@ -186,8 +186,9 @@ def test_chebyshev_centres_match_the_polytope_and_the_batch() -> None:
         c = rng.uniform(0, 40, (batch, m, 2))
         h = np.full((batch, 2), rng.uniform(0.1, 2.0))
         t = -(-(m + 1) // 3)
-        tol = tolerances_of_boxes(x, c, h)
-        rings = rings_of_boxes(x, c, h, t, trial % 2 == 0, tol)
+        frames = frames_of_boxes(x, c, h, t)
+        tol = frames.tol
+        rings = rings_of_boxes(x, c, h, t, trial % 2 == 0, frames)
         centres = chebyshev_centres(rings, tol)
         for b, (ring, centre) in enumerate(zip(rings, centres, strict=True)):
             alone = chebyshev_centres([ring], tol[b:b + 1])[0]
@@ -232,18 +233,19 @@ def test_snapping_to_the_own_state_stays_inside_the_exact_region(
     real = boxes.rings_of_boxes
 
     def spy(x: np.ndarray, c: np.ndarray, h: np.ndarray, t: int, trust: bool,
-            tol: np.ndarray | None = None, snap: bool = False) -> list[np.ndarray]:
+            frames: boxes.BoxFrames | None = None, snap: bool = False) -> list[np.ndarray]:
         seen.append((x.copy(), c.copy(), h.copy(), np.array([t, trust])))
-        return real(x, c, h, t, trust, tol, snap)
+        return real(x, c, h, t, trust, frames, snap)
 
     monkeypatch.setattr(rules, "rings_of_boxes", spy)
     paper = Path(__file__).resolve().parents[2] / "examples" / "paper" / "cpih-delta-1.toml"
     simulate(with_overrides(load_scenario(paper), [("rounds", 60)]))
     snapped = 0
     for x, c, h, (t, trust) in seen:
-        tol = tolerances_of_boxes(x, c, h)
-        fast = real(x, c, h, int(t), bool(trust), tol, snap=True)
-        exact = real(x, c, h, int(t), bool(trust), tol, snap=False)
+        frames = frames_of_boxes(x, c, h, int(t))
+        tol = frames.tol
+        fast = real(x, c, h, int(t), bool(trust), frames, snap=True)
+        exact = real(x, c, h, int(t), bool(trust), frames, snap=False)
         for b in range(x.shape[0]):
             if np.array_equal(fast[b], exact[b]):
                 continue
