@@ -230,8 +230,9 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
     """Each agent's safe region as a counter-clockwise ring of vertices (zero rows if empty).
 
     Computed in each agent's frame (``frames``, by default :func:`frames_of_boxes` with the
-    points trusted): translated to the origin, divided by the scale, boxes beyond ``FAR``
-    scales left out of the count, one constant tolerance; the rings are mapped back.
+    points trusted): translated to the origin, divided by the scale, one constant tolerance;
+    the rings are mapped back. An agent with a box beyond ``FAR`` scales goes through the
+    general route instead, where far regions are replaced by safe proxies.
 
     With ``snap``, a region that contains the agent's own state and provably lies within
     ``SNAP`` tolerances of it is returned as that one point without being clipped (the
@@ -240,20 +241,29 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
     """
     if frames is None:
         frames = frames_of_boxes(x, c, h, t)
+    far = ~frames.keep.all(axis=1)
+    if far.any():
+        # an agent with a region beyond FAR scales takes the general route (proxies, see
+        # cpih_net.geometry.hulls); the others stay together: the same bits either way
+        from cpih_net.geometry.hulls import general_ring
+
+        out = [general_ring(x[b], c[b], h[b], t, self_trust) if far[b] else np.zeros((0, 2))
+               for b in range(x.shape[0])]
+        near = np.nonzero(~far)[0]
+        if near.size:
+            sub = BoxFrames(frames.origin[near], frames.scale[near], frames.keep[near])
+            for b, ring in zip(near, rings_of_boxes(x[near], c[near], h[near], t, self_trust,
+                                                    sub, snap), strict=True):
+                out[b] = ring
+        return out
     origin, scale = frames.origin, frames.scale
     s = scale[:, None]
     xl = (x - origin) / s
     cl = (c - origin[:, None, :]) / s[:, :, None]
     hl = h / s
-    drop = ~frames.keep
-    if drop.any():
-        # left out: parked on the point (finite, harmless directions) and masked in the level
-        cl = np.where(drop[:, 1:, None], xl[:, None, :], cl)
-    else:
-        drop = None
     tol = np.full(x.shape[0], RELATIVE_TOLERANCE)
-    rings, settled = _local_rings(xl, cl, hl, t, self_trust, tol, snap, drop)
-    out: list[FloatArray] = []
+    rings, settled = _local_rings(xl, cl, hl, t, self_trust, tol, snap, None)
+    out = []
     for b, ring in enumerate(rings):
         if settled[b]:
             out.append(x[b:b + 1].copy())

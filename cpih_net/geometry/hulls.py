@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry.boxes import regions_of_boxes
-from cpih_net.geometry.frame import robust_frames
+from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.depth import (
     DENSE_PAIRS,
     RegionBatch,
@@ -148,27 +148,106 @@ def _resolve_self(self_index: int | None, n: int) -> int | None:
 
 
 def _framed_region(regions: list[Region], d: int, t: int, own: int | None,
-                   ball_tolerance: float | None) -> ConvexPolytope:
+                   ball_tolerance: float | None, fast: bool = True) -> ConvexPolytope:
     """The safe region, computed in the adversary-independent frame (``cpih_net.geometry.frame``).
 
-    Regions beyond ``FAR`` scales are left out of the count at the full level ``t``; the rest
-    are translated to the frame's origin and divided by its scale, solved with the constant
-    tolerance ``RELATIVE_TOLERANCE`` and mapped back.
+    The regions are translated to the frame's origin and divided by its scale, solved with the
+    constant tolerance ``RELATIVE_TOLERANCE`` and mapped back. Regions beyond ``FAR`` scales:
+    in 1D their ends are clamped (exact); above, each is replaced by a proxy box at ``FAR``
+    scales that is inside a halfspace through a point of the region only where the far region
+    is too (:func:`_proxies`), so depths can only go down (the result is a subset).
     """
-    if d == 2:
+    if fast and d == 2:
         point = _point_among_boxes(regions)
         if point is not None and own in (None, point):
             return _boxes_region(regions, point, t, own is not None)
     lower, upper = _extents(regions)
     origin, scale, keep = robust_frames(lower[None], upper[None], t, own)
     o, s, kept = origin[0], float(scale[0]), keep[0]
+    if d == 1:
+        # Exact, nothing left out: the region is [t-th smallest upper end, t-th largest lower
+        # end], order statistics, which a monotone clamp of the far ends leaves unchanged
+        # (at most t - 1 regions lie beyond FAR scales, see cpih_net.geometry.frame).
+        local = [_clamped_interval(lower[i, 0], upper[i, 0], float(o[0]), s)
+                 for i in range(len(regions))]
+        return _depth_region(local, d, t, own, ball_tolerance, RELATIVE_TOLERANCE).mapped(o, s)
     index = np.nonzero(kept)[0].tolist()
-    if own is None and len(index) < t:
-        return ConvexPolytope.empty(d, RELATIVE_TOLERANCE * s)
     local = [_in_frame(regions[i], o, s) for i in index]
     own_local = None if own is None else index.index(own)
-    region = _depth_region(local, d, t, own_local, ball_tolerance, RELATIVE_TOLERANCE)
+    clip = None
+    if len(index) < len(regions):
+        box = _outer_box(lower, upper, t, own)
+        if box is None:
+            return ConvexPolytope.empty(d, RELATIVE_TOLERANCE * s)
+        clip = ((box[0] - o) / s, (box[1] - o) / s)  # the proxies' argument holds inside
+        reach = float(np.max(np.abs(np.concatenate(clip))))
+        far = np.nonzero(~kept)[0]
+        local.extend(_proxies(lower[far], upper[far], o, s, reach))
+    if own is None and len(local) < t:
+        return ConvexPolytope.empty(d, RELATIVE_TOLERANCE * s)
+    region = _depth_region(local, d, t, own_local, ball_tolerance, RELATIVE_TOLERANCE, clip)
     return region.mapped(o, s)
+
+
+def _outer_box(lower: FloatArray, upper: FloatArray, t: int, own: int | None
+               ) -> tuple[FloatArray, FloatArray] | None:
+    """A box that contains the safe region (``None``: the region is empty).
+
+    On axis ``j`` the region lies in ``[t-th smallest upper end, t-th largest lower end]``
+    (the axis constraints); with self-trust, in ``[min(own, others' t-th), max(...)]``.
+    """
+    n = lower.shape[0]
+    if own is None:
+        hi = np.partition(lower, n - t, axis=0)[n - t]
+        lo = -np.partition(-upper, n - t, axis=0)[n - t]
+    else:
+        lo, hi = upper[own].copy(), lower[own].copy()
+        if t <= n - 1:
+            rest_lo, rest_up = np.delete(lower, own, axis=0), np.delete(upper, own, axis=0)
+            hi = np.maximum(hi, np.partition(rest_lo, n - 1 - t, axis=0)[n - 1 - t])
+            lo = np.minimum(lo, -np.partition(-rest_up, n - 1 - t, axis=0)[n - 1 - t])
+    if np.any(lo > hi):
+        return None  # staying put is always safe
+    return lo, hi
+
+
+def _proxies(lower: FloatArray, upper: FloatArray, origin: FloatArray, scale: float,
+             reach: float) -> list[Region]:
+    """Stand-ins, in the frame, for regions beyond ``FAR`` scales (``lower``/``upper``: their
+    extents).
+
+    The safe region lies within ``reach`` (frame units, every coordinate) of the origin. A far
+    region with centre ``c`` and circumradius ``r`` at distance ``D = |c - o|`` lies in every
+    closed halfspace ``u.x >= u.p`` (unit ``u``, ``p`` within that reach) with
+    ``u.w >= theta = (r + sqrt(d) reach scale) / D``, ``w`` the unit vector to ``c``. The proxy,
+    a box of half-width ``rho = sqrt(d) reach + P theta`` centred at ``P w`` (``P = FAR``), lies in
+    such a halfspace only if ``P u.w >= rho |u|_1 - sqrt(d) reach``, so only if
+    ``u.w >= theta``: wherever the proxy counts, the far region does. Regions with
+    ``theta >= 1`` would never count and are left out; so is everything when the safe region
+    itself reaches beyond ``FAR / 1024`` scales.
+    """
+    d = lower.shape[1]
+    if reach > FAR / 1024:
+        return []
+    root = math.sqrt(d)
+    out: list[Region] = []
+    for lo, hi in zip(lower, upper, strict=True):
+        # quarter units: no overflow anywhere
+        offset = (0.25 * lo + 0.25 * hi) - 0.25 * origin  # (c - o) / 4
+        big = float(np.max(np.abs(offset)))
+        if big == 0:
+            continue
+        unit = offset / big
+        length = float(np.linalg.norm(unit))
+        direction = unit / length
+        distance = 4.0 * big * length  # may be inf: then theta is 0
+        radius = float(np.linalg.norm(0.25 * hi - 0.25 * lo)) * 2.0  # half-diagonal
+        theta = (radius + root * reach * scale) / distance * (1 + 1e-9) + 1e-12
+        if not theta < 1:
+            continue
+        half = root * reach * (1 + 1e-9) + FAR * (theta + 1e-9)
+        out.append(Box(FAR * direction, half))
+    return out
 
 
 def _extents(regions: list[Region]) -> tuple[FloatArray, FloatArray]:
@@ -190,6 +269,14 @@ def _extents(regions: list[Region]) -> tuple[FloatArray, FloatArray]:
     return lower, upper
 
 
+def _clamped_interval(low: float, high: float, origin: float, scale: float) -> Region:
+    """The 1D region ``[low, high]`` in the frame, its ends clamped to ``[-2 FAR, 2 FAR]``."""
+    ends = np.clip((np.array([low, high]) - origin) / scale, -2 * FAR, 2 * FAR)
+    if ends[0] == ends[1]:
+        return Point(ends[:1])
+    return Box(0.5 * ends[:1] + 0.5 * ends[1:], 0.5 * ends[1:] - 0.5 * ends[:1])
+
+
 def _in_frame(region: Region, origin: FloatArray, scale: float) -> Region:
     """``(region - origin) / scale`` (``scale`` a power of two: exact up to the translation)."""
     if isinstance(region, Point):
@@ -203,8 +290,10 @@ def _in_frame(region: Region, origin: FloatArray, scale: float) -> Region:
 
 
 def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
-                  ball_tolerance: float | None, tol: float) -> ConvexPolytope:
-    """The safe region of regions already in a unit frame, with the absolute tolerance ``tol``."""
+                  ball_tolerance: float | None, tol: float,
+                  clip: tuple[FloatArray, FloatArray] | None = None) -> ConvexPolytope:
+    """The safe region of regions already in a unit frame, with the absolute tolerance ``tol``,
+    intersected with the box ``clip`` when given."""
     shape = _common_shape(regions)
     approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
     if d >= 3 and shape is None and _too_many_tuples(approx, d):
@@ -212,7 +301,7 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
     batch = batch_of(approx)
     scale = 1.0  # the frame's unit
 
-    flat = _flat_frame(batch, tol)
+    flat = None if clip is not None else _flat_frame(batch, tol)
     if flat is not None:
         return _solve_in_subspace(approx, flat, d, t, own, tol)
 
@@ -232,7 +321,7 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
             directions = _cone_directions_2d(batch, t, own, scale)
         else:
             directions = _tuple_directions(vertices, batch, t, own, tol)
-    region = _intersect(directions, batch, t, own, tol)
+    region = _intersect(directions, batch, t, own, tol, clip)
     if d >= 3 and 0 <= region.dim < d:
         sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()
         region = _verified(region, sets, t, own, tol)
@@ -326,6 +415,15 @@ def _boxes_region(regions: list[Region], point: int, t: int, self_trust: bool) -
                             t, self_trust, trusted=self_trust)[0]
 
 
+def general_ring(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool
+                 ) -> FloatArray:
+    """One agent of the point-among-boxes route by the general route (for far boxes):
+    the ring of vertices, counter-clockwise (zero rows if empty)."""
+    regions: list[Region] = [Point(x)] + [Box(ci, h) for ci in c]
+    region = _framed_region(regions, 2, t, 0 if self_trust else None, None, fast=False)
+    return np.asarray(region.vertices).reshape(-1, 2)
+
+
 def _common_shape(regions: list[Region]) -> str | None:
     """``"point"``, ``"box"`` or ``"ball"`` when all regions are translates of one shape."""
     if all(isinstance(r, Point) for r in regions):
@@ -342,11 +440,14 @@ def _common_shape(regions: list[Region]) -> str | None:
 
 
 def _intersect(directions: FloatArray, batch: RegionBatch, t: int, own: int | None,
-               tol: float) -> ConvexPolytope:
+               tol: float, clip: tuple[FloatArray, FloatArray] | None = None) -> ConvexPolytope:
     d = batch.d
     axes = axis_directions(d)
     u = np.vstack([axes, directions]) if directions.size else axes
     values = level_values(u, batch, t, own)
+    if clip is not None:
+        values[:d] = np.minimum(values[:d], clip[1])
+        values[d:2 * d] = np.minimum(values[d:2 * d], -clip[0])
     hi, lo = values[:d], -values[d:2 * d]
     if np.any(lo > hi + 4 * tol):
         return ConvexPolytope.empty(d, tol)
