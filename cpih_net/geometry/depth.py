@@ -415,9 +415,22 @@ def region_depth(point: ArrayLike, regions: Sequence[Region], *,
     lower = np.vstack([np.vstack([s.min(axis=0) for s in sets]), x])
     upper = np.vstack([np.vstack([s.max(axis=0) for s in sets]), x])
     _, scale, keep = robust_frames(lower[None], upper[None], resolve_level(n, d, None), own=n)
-    unit = float(scale[0])
-    shifted = [(s - x) / unit for s, kept in zip(sets, keep[0, :n], strict=True) if kept]
-    return _min_closed_count(shifted, d, RELATIVE_DEPTH_TOLERANCE)
+    del scale
+    shifted = [s - x for s, kept in zip(sets, keep[0, :n], strict=True) if kept]
+    return _min_closed_count(unit_rows(shifted), d, RELATIVE_DEPTH_TOLERANCE)
+
+
+def unit_rows(wsets: list[FloatArray]) -> list[FloatArray]:
+    """Every nonzero vector scaled to unit length (first by its largest coordinate: no overflow
+    or underflow): the depth count only needs the signs of ``u.w``, and the tolerance of its
+    sign tests is then relative to each vector, whatever the magnitudes."""
+    out = []
+    for w in wsets:
+        big = np.max(np.abs(w), axis=1, keepdims=True)
+        scaled = np.divide(w, big, out=np.zeros_like(w), where=big > 0)
+        norms = np.linalg.norm(scaled, axis=1, keepdims=True)
+        out.append(np.divide(scaled, norms, out=np.zeros_like(w), where=norms > 0))
+    return out
 
 
 def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,

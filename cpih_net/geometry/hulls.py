@@ -35,7 +35,6 @@ from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry.boxes import regions_of_boxes
-from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.depth import (
     DENSE_PAIRS,
     RegionBatch,
@@ -49,6 +48,7 @@ from cpih_net.geometry.depth import (
     self_pair_directions,
     tuple_normals,
 )
+from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope, _affine_frame
 from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region, common_dimension
 
@@ -554,7 +554,7 @@ def _verified(region: ConvexPolytope, sets: list[FloatArray], t: int, own: int |
     if own is not None:
         weights[own] = t
     for v in region.vertices:
-        shifted = [s - v for s in sets]
+        shifted = [s - v for s in sets]  # frame units: bounded, and tol is the frame's
         if _min_closed_count(shifted, d, tol, weights) < t:
             return ConvexPolytope.empty(d, tol)
     return region
