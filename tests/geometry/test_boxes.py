@@ -238,8 +238,10 @@ def test_snapping_to_the_own_state_stays_inside_the_exact_region(
         return real(x, c, h, t, trust, frames, snap)
 
     monkeypatch.setattr(rules, "rings_of_boxes", spy)
-    paper = Path(__file__).resolve().parents[2] / "examples" / "paper" / "cpih-delta-1.toml"
-    simulate(with_overrides(load_scenario(paper), [("rounds", 60)]))
+    # the snap radius is 800 tolerances of the adversary-independent scale: rare, so the widest
+    # imprecision and a longer run (8 snaps in 750 steps at the time of writing)
+    paper = Path(__file__).resolve().parents[2] / "examples" / "paper" / "cpih-delta-1.5.toml"
+    simulate(with_overrides(load_scenario(paper), [("rounds", 150)]))
     snapped = 0
     for x, c, h, (t, trust) in seen:
         frames = frames_of_boxes(x, c, h, int(t))
@@ -256,4 +258,4 @@ def test_snapping_to_the_own_state_stays_inside_the_exact_region(
             assert region.contains(x[b], tol=8 * float(tol[b]))
             reach = np.linalg.norm(exact[b] - x[b], axis=1).max()
             assert reach <= boxes.SNAP * float(tol[b])
-    assert snapped > 10
+    assert snapped >= 3
