@@ -241,21 +241,21 @@ def rings_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_tru
     """
     if frames is None:
         frames = frames_of_boxes(x, c, h, t)
-    far = ~frames.keep.all(axis=1)
+    far: BoolArray = ~np.asarray(frames.keep.all(axis=1))
     if far.any():
         # an agent with a region beyond FAR scales takes the general route (proxies, see
         # cpih_net.geometry.hulls); the others stay together: the same bits either way
         from cpih_net.geometry.hulls import general_ring
 
-        out = [general_ring(x[b], c[b], h[b], t, self_trust) if far[b] else np.zeros((0, 2))
-               for b in range(x.shape[0])]
+        mixed = [general_ring(x[b], c[b], h[b], t, self_trust) if far[b] else np.zeros((0, 2))
+                 for b in range(x.shape[0])]
         near = np.nonzero(~far)[0]
         if near.size:
             sub = BoxFrames(frames.origin[near], frames.scale[near], frames.keep[near])
-            for b, ring in zip(near, rings_of_boxes(x[near], c[near], h[near], t, self_trust,
-                                                    sub, snap), strict=True):
-                out[b] = ring
-        return out
+            for k, ring in zip(near.tolist(), rings_of_boxes(x[near], c[near], h[near], t,
+                                                             self_trust, sub, snap), strict=True):
+                mixed[k] = ring
+        return mixed
     origin, scale = frames.origin, frames.scale
     s = scale[:, None]
     xl = (x - origin) / s

@@ -59,7 +59,7 @@ def robust_frames(lower: FloatArray, upper: FloatArray, t: int, own: int | None 
     >>> origin.tolist(), scale.tolist(), keep.tolist()
     ([[0.0]], [4.0], [[True, True, True, False]])
     """
-    batch, n, d = lower.shape
+    n = lower.shape[1]
     q = n - t + 1
     # in quarter units no sum or difference of finite floats overflows
     low, high = 0.25 * lower, 0.25 * upper

@@ -10,10 +10,11 @@ safe region, a Tukey region. It keeps both representations,
 and its affine dimension ``dim``: ``-1`` when empty, ``0`` for a single point,
 ``1`` for a segment, up to ``d`` when full-dimensional.
 
-Numerical tolerance: every polytope carries ``tol``, an absolute length scaled
-to the input's coordinates (by default ``1e-9`` times the largest coordinate
-magnitude). Constraints are satisfied to within ``tol``; faces thinner than a few
-``tol`` collapse to lower dimension.
+Numerical tolerance: every polytope carries ``tol``, an absolute length. Safe regions carry
+``1e-9`` times their adversary-independent scale (``docs/geometry.md``, "Numerical model");
+:meth:`ConvexPolytope.from_vertices` without ``tol`` takes ``1e-9`` times the largest coordinate
+magnitude of its own points. Constraints are satisfied to within ``tol``; faces thinner than a
+few ``tol`` collapse to lower dimension.
 """
 
 from __future__ import annotations

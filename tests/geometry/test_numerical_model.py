@@ -14,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cpih_net.geometry import (
-    Box,
     ConvexPolytope,
     Point,
     Polytope,
@@ -24,7 +23,6 @@ from cpih_net.geometry import (
     cpih_regions_of_boxes,
     region_depth,
 )
-from cpih_net.geometry import depth as depth_module
 from cpih_net.geometry.boxes import frames_of_boxes, rings_of_boxes
 from cpih_net.sim.rules import make_rule
 from cpih_net.sim.step import agent_step
