@@ -218,8 +218,14 @@ _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_toleranc
 
 def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[float | None, float | None]]
         ) -> object:
-    """HiGHS with feasibility tolerances well below the geometry's own."""
-    return linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs", options=_LP_OPTIONS)
+    """HiGHS with feasibility tolerances well below the geometry's own; on a solver failure
+    (status 4, nearly degenerate input) once more with the interior-point method."""
+    res: Any = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
+                       options=_LP_OPTIONS)
+    if res.status == 4:
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs-ipm",
+                      options=_LP_OPTIONS)
+    return res
 
 
 def _chebyshev_lp(A: FloatArray, b: FloatArray, cap: float) -> tuple[FloatArray, float] | None:
@@ -296,6 +302,11 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float) -> NDArray[np
     implicit = np.zeros(m, dtype=bool)
     for i in np.nonzero(res.x[d:] <= 1e3 * tol)[0]:
         row: Any = _lp(A[i], A, b + tol, [(None, None)] * d)
+        if row.status == 4:
+            # the solver gave up on a nearly degenerate row: taking it as tight can only
+            # shrink the result (a face of the polytope), never enlarge it
+            implicit[i] = True
+            continue
         if row.status != 0:
             raise NumericalError(f"slack linear program failed: {row.message}")
         implicit[i] = b[i] + tol - row.fun <= 16 * tol

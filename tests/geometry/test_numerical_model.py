@@ -220,3 +220,22 @@ def test_scale_at_tiny_coordinates_keeps_regions() -> None:
     tiny = cpih_region_of_boxes(OWN * 2.0**-660, centres * 2.0**-660, 2.0**-660)
     assert one.dim == tiny.dim == 2
     assert np.allclose(tiny.vertices * 2.0**660, one.vertices, rtol=0, atol=1e-9)
+
+
+def test_degenerate_lp_solver_failure_is_not_a_crash() -> None:
+    """Found by the fuzzer (fuzz9-3): exact states nearly collinear (extent 6e-4 at -20) and one
+    Byzantine value with two huge coordinates made HiGHS give up (status 4) on an implicit-
+    equality LP of the flat region: a NumericalError out of ``agent_step``. A row the solver
+    cannot decide is now taken as tight (a face: only smaller), after one interior-point retry."""
+    values = np.array([
+        [-19.999350979171247, -19.99961352412912, -19.99952537470727],
+        [-19.99935218298189, -19.999616776835495, -19.9995256888165],
+        [1e+163, -19.999277546173627, -1e+266],
+        [-19.999022445571114, -19.999, -19.999439650729297],
+        [-19.999226635381234, -19.999277546173627, -19.999492929793533]])
+    for kind in ("box", "ball"):
+        out = agent_step(make_rule("cpih_self"), values[4], values, 4, sizes=[0.0] * 5, kind=kind,
+                         alpha=1.0)
+        honest = values[[0, 1, 3, 4]]
+        assert np.all(out.state >= honest.min(axis=0) - 1e-12)
+        assert np.all(out.state <= honest.max(axis=0) + 1e-12)
