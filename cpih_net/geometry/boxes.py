@@ -53,7 +53,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry.depth import DENSE_PAIRS, pair_kink_directions, resolve_level
-from cpih_net.geometry.frame import robust_frames
+from cpih_net.geometry.frame import _FLOOR as _SCALE_FLOOR
+from cpih_net.geometry.frame import _TINY as _SCALE_TINY
+from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope
 from cpih_net.geometry.regions import as_finite_points, as_finite_vector
 
@@ -200,10 +202,40 @@ def frames_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, trusted
                     ) -> BoxFrames:
     """The frames of a batch: ``x (B, 2)`` the agents' points (their own states when
     ``trusted``), ``c (B, M, 2)`` the centres, ``h (B, 2)`` the half-widths, level ``t``."""
-    lower = np.concatenate([x[:, None, :], c - h[:, None, :]], axis=1)
-    upper = np.concatenate([x[:, None, :], c + h[:, None, :]], axis=1)
-    origin, scale, keep = robust_frames(lower, upper, t, 0 if trusted else None)
-    return BoxFrames(origin, scale, keep)
+    if not trusted:
+        batch, m = c.shape[0], c.shape[1]
+        lower, upper = np.empty((batch, m + 1, 2)), np.empty((batch, m + 1, 2))
+        lower[:, 0], upper[:, 0] = x, x
+        np.subtract(c, h[:, None, :], out=lower[:, 1:])
+        np.add(c, h[:, None, :], out=upper[:, 1:])
+        origin, scale, keep = robust_frames(lower, upper, t, None)
+        return BoxFrames(origin, scale, keep)
+    return _trusted_frames(x, c, h, t)
+
+
+def _trusted_frames(x: FloatArray, c: FloatArray, h: FloatArray, t: int) -> BoxFrames:
+    """:func:`~cpih_net.geometry.frame.robust_frames` for a trusted point among boxes of one
+    size, the same quantities with fewer operations (the simulator's hot path): the windows
+    of ``N - t + 1`` centres that contain ``x``, the ``t``-th largest width (``2 max(h)`` unless
+    ``t`` exceeds the boxes), origin ``x``."""
+    batch, m = c.shape[0], c.shape[1]
+    n, q = m + 1, m + 2 - t
+    half = np.empty((batch, n, 2))  # quarter units: no difference overflows
+    np.multiply(x, 0.25, out=half[:, 0])
+    np.multiply(c, 0.25, out=half[:, 1:])
+    ordered = np.sort(half, axis=1)
+    first, last = ordered[:, :n - q + 1], ordered[:, q - 1:]
+    mine = half[:, :1]
+    spans = np.where((first <= mine) & (last >= mine), last - first, np.inf)
+    scale = 4.0 * np.minimum(spans.min(axis=1).max(axis=1), 2.0**1000)
+    if t <= m:
+        scale = np.maximum(scale, 2.0 * h.max(axis=1))
+    scale = np.maximum(scale, np.maximum(_SCALE_FLOOR * np.abs(x).max(axis=1), _SCALE_TINY))
+    scale = np.ldexp(1.0, np.frexp(scale)[1])
+    reach = np.abs(half[:, 1:] - mine).max(axis=2) + 0.25 * h.max(axis=1)[:, None]
+    keep = np.ones((batch, n), dtype=bool)
+    keep[:, 1:] = reach <= (0.25 * FAR) * scale[:, None]
+    return BoxFrames(x.copy(), scale, keep)
 
 
 def tolerances_of_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int | None = None
