@@ -203,7 +203,9 @@ def test_far_box_tolerance_is_unchanged(seed: int, exponent: int) -> None:
     rng = np.random.default_rng(seed)
     x = rng.uniform(0, 40, (1, 2))
     c = rng.uniform(0, 40, (1, 5, 2))
-    direction = rng.standard_normal(2)
+    # outside the honest range on both axes (at 1e4 already): an outlier inside the honest
+    # range on one axis may legitimately move the scale, but only within the honest bound
+    direction = rng.choice([-1.0, 1.0], 2) * rng.uniform(0.1, 1.0, 2)
     c[0, 4] = direction * 1e4
     near = frames_of_boxes(x, c, np.ones((1, 2)), 2)
     c[0, 4] = direction * 10.0 ** exponent
