@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from procs import descendants, measure, role_of
 
 SCENARIO = """\
 name = "soak"
@@ -71,51 +72,6 @@ class Sample:
     threads: int
 
 
-def _children(root: int) -> list[int]:
-    """Every descendant of ``root`` (from /proc's parent links)."""
-    parents: dict[int, list[int]] = defaultdict(list)
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat", encoding="ascii", errors="replace") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-            parents[int(fields[1])].append(int(entry))
-        except (OSError, IndexError, ValueError):
-            continue
-    out: list[int] = []
-    todo = [root]
-    while todo:
-        pid = todo.pop()
-        for child in parents.get(pid, []):
-            out.append(child)
-            todo.append(child)
-    return out
-
-
-def _role(pid: int) -> str | None:
-    """``router``, ``orchestrator``, ``agent-<i>``: every process of ``cpih run`` writes its
-    stderr to ``logs/<role>.log`` (forked agents share the zygote's command line, not its log)."""
-    try:
-        target = os.readlink(f"/proc/{pid}/fd/2")
-    except OSError:
-        return None
-    name = Path(target).name
-    return name.removesuffix(".log") if name.endswith(".log") else None
-
-
-def _measure(pid: int) -> tuple[float, int, int] | None:
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-        fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
-        rss = int(fields["VmRSS"].split()[0]) / 1024
-        threads = int(fields["Threads"])
-        fds = len(os.listdir(f"/proc/{pid}/fd"))
-    except (OSError, KeyError, ValueError):
-        return None
-    return rss, fds, threads
-
-
 def _rounds_done(history: Path) -> int:
     try:
         with history.open("rb") as fh:
@@ -138,11 +94,11 @@ def soak(args: argparse.Namespace) -> tuple[int, list[Sample]]:
     while process.poll() is None:
         rounds = _rounds_done(run_dir / "history.jsonl")
         now = time.monotonic() - started
-        for pid in _children(process.pid):
-            role = _role(pid)
+        for pid in descendants(process.pid):
+            role = role_of(pid)
             if role is None or role == "zygote":
                 continue
-            measured = _measure(pid)
+            measured = measure(pid)
             if measured is not None:
                 samples.append(Sample(now, rounds, pid, role, *measured))
         time.sleep(args.every)

@@ -27,8 +27,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
-from scipy.spatial import ConvexHull, Delaunay, HalfspaceIntersection, QhullError
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
 
@@ -91,6 +89,8 @@ def _hull_local(y: FloatArray, tol: float) -> tuple[FloatArray, FloatArray, Floa
     if k == 1:
         lo, hi = float(y.min()), float(y.max())
         return np.array([[lo], [hi]]), np.array([[-1.0], [1.0]]), np.array([-lo, hi])
+    from scipy.spatial import ConvexHull, QhullError
+
     try:
         hull = ConvexHull(y)
     except QhullError:
@@ -220,6 +220,8 @@ def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[fl
         ) -> object:
     """HiGHS with feasibility tolerances well below the geometry's own; on a solver failure
     (status 4, nearly degenerate input) once more with the interior-point method."""
+    from scipy.optimize import linprog
+
     res: Any = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
                        options=_LP_OPTIONS)
     if res.status == 4:
@@ -281,6 +283,8 @@ def _vertices_in_unit_frame(A: FloatArray, b: FloatArray, tol: float) -> FloatAr
 
 
 def _qhull_vertices(A: FloatArray, b: FloatArray, interior: FloatArray) -> FloatArray:
+    from scipy.spatial import HalfspaceIntersection, QhullError
+
     try:
         hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
     except QhullError as exc:  # pragma: no cover - qhull failing on a strict interior point
@@ -717,6 +721,8 @@ def _local_volume(y: FloatArray) -> float:
     if k == 2:
         x0, x1 = y[:, 0], y[:, 1]
         return float(0.5 * abs(np.dot(x0, np.roll(x1, -1)) - np.dot(x1, np.roll(x0, -1))))
+    from scipy.spatial import ConvexHull
+
     return float(ConvexHull(y).volume)
 
 
@@ -732,6 +738,8 @@ def _local_centroid(y: FloatArray) -> FloatArray:
         cx = ((x0 + x0n) * cross).sum() / (6 * area)
         cy = ((x1 + x1n) * cross).sum() / (6 * area)
         return np.array([cx, cy])
+    from scipy.spatial import Delaunay
+
     tri = Delaunay(y)
     simplices = y[tri.simplices]  # (s, k+1, k)
     vols = np.abs(np.linalg.det(simplices[:, 1:, :] - simplices[:, :1, :])) / math.factorial(k)
@@ -743,6 +751,8 @@ def _boundary_simplices(y: FloatArray) -> FloatArray:
     k = y.shape[1]
     if k == 2:
         return np.stack([y, np.roll(y, -1, axis=0)], axis=1)
+    from scipy.spatial import ConvexHull
+
     hull = ConvexHull(y)
     return np.asarray(hull.points[hull.simplices])
 

@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from cpih_net.errors import DimensionMismatchError, InvalidRegionError
 
@@ -338,6 +337,8 @@ def _unit_circumscribed_vertices(dim: int, tolerance: float) -> FloatArray:
         verts = np.column_stack([np.cos(angles), np.sin(angles)]) / math.cos(math.pi / m)
         verts.flags.writeable = False
         return verts
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
     count = 2 * dim + 8
     while True:
         normals = np.vstack([np.eye(dim), -np.eye(dim), _sphere_points(dim, count)])
@@ -381,6 +382,8 @@ class Polytope(Region):
         v = _dedupe_rows(as_finite_points(vertices, "Polytope vertices"))
         n, d = v.shape
         if n > d + 1:
+            from scipy.spatial import ConvexHull, QhullError
+
             # A flat or tiny set keeps every point: the support function is unaffected.
             with contextlib.suppress(QhullError, ValueError):
                 v = v[np.sort(ConvexHull(v).vertices)]

@@ -29,15 +29,13 @@ Examples
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial import distance as _distance
-from scipy.spatial.distance import pdist
 
 from cpih_net.geometry import ConvexPolytope
 
@@ -55,18 +53,19 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+@functools.cache
 def _euclidean_kernel() -> Callable[..., Any] | None:
     """The compiled function behind ``pdist(x)`` (Euclidean), without the array-API dispatch
-    that costs most of a call on a few points; ``None`` if this SciPy hides it elsewhere."""
+    that costs most of a call on a few points; ``None`` if this SciPy hides it elsewhere.
+    (SciPy is imported on first use: an agent process never needs it.)"""
+    from scipy.spatial import distance as _distance
+
     try:
         info = _distance._METRICS["euclidean"]
         kernel = info.pdist_func
     except (AttributeError, KeyError):
         return None
     return kernel if callable(kernel) else None
-
-
-_PDIST = _euclidean_kernel()
 
 
 _F64 = np.dtype(np.float64)
@@ -105,8 +104,11 @@ def _is_matrix(x: object) -> TypeGuard[FloatArray]:
 
 def _pdist(x: FloatArray) -> FloatArray:
     """``scipy.spatial.distance.pdist(x)``, exactly (the same compiled function)."""
-    if _PDIST is not None and x.dtype is _F64 and x.ndim == 2:
-        return np.asarray(_PDIST(np.ascontiguousarray(x)))
+    kernel = _euclidean_kernel()
+    if kernel is not None and x.dtype is _F64 and x.ndim == 2:
+        return np.asarray(kernel(np.ascontiguousarray(x)))
+    from scipy.spatial.distance import pdist
+
     return np.asarray(pdist(x))
 
 
@@ -124,6 +126,8 @@ def diameter(points: ArrayLike) -> float:
     if len(x) < 2:
         return 0.0
     if len(x) > 64 and x.shape[1] > 1:
+        from scipy.spatial import ConvexHull, QhullError
+
         with contextlib.suppress(QhullError, ValueError):  # attained at hull vertices
             x = x[ConvexHull(x).vertices]
     return float(_pdist(x).max())

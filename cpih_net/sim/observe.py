@@ -36,7 +36,6 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry import Ball, Box, Point, Region
@@ -95,6 +94,8 @@ def sample_in_region(
         norm = float(np.linalg.norm(away))
         return center + (size / norm) * away if norm > 0 else center.copy()
     if model == "gaussian":
+        from scipy import special
+
         scale = sigma * size
         if kind == "box":
             edge = special.ndtr(size / scale)
