@@ -68,7 +68,7 @@ async def _main(args: argparse.Namespace) -> int:
     signer = Signer.load(args.keys, me) if signed else None
     keyring = KeyRing.load(args.keys) if signed else None
     byzantine = me in setup.byzantine
-    from agents.faults import Checkpoint, FaultAwareBehaviour, latest_round, read_checkpoint
+    from agents.faults import Checkpoint, FaultAwareBehaviour, read_checkpoint
     from cpih_net.net.faults import FaultyLink, ReportCache
     from cpih_net.sim.faults import LINK_KINDS, resolve_schedule
 
@@ -93,7 +93,12 @@ async def _main(args: argparse.Namespace) -> int:
 
     plan = dataclasses.replace(plan, evidence_sink=report_evidence)
     if args.rejoin:
-        current = latest_round(session, run_id, me)
+        from cpih_net.net.control import latest_open
+
+        # the round the others are in: the orchestrator's latest signed opening, from its
+        # cache (a liveliness token would be only a hint)
+        current = latest_open(session, run_id, rounds=scenario.rounds, keyring=keyring,
+                              policy=plan.policy)
         plan = dataclasses.replace(plan, resume_round=(resume[0] + 1) if resume else 1,
                                    first_round=max(current + 1, 1))
         log.warning("agent %d rejoins at round %d (checkpoint: round %s)", me,

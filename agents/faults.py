@@ -4,29 +4,26 @@
   scenario makes this agent ``slow``, and after every update it writes a checkpoint (the round
   and the state, written to a temporary file, fsynced and renamed: a crash leaves either the
   old or the new checkpoint, never half of one).
-* :func:`latest_round` asks the router which barrier tokens are alive, so a restarted agent
-  knows the round the others are in and rejoins at the next one
-  (``AgentPlan.first_round``), reporting the rounds it missed with the state it had.
+* A restarted agent asks the orchestrator's control cache for its latest signed ``open``
+  (:func:`cpih_net.net.control.latest_open`), so it knows the round the others are in and
+  rejoins at the next one (``AgentPlan.first_round``), reporting the rounds it missed with the
+  state it had.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from agents.runtime import Behaviour, Update
-from cpih_net.errors import ProtocolError
 from cpih_net.sim.faults import FaultSpec, slow_delay
-from cpih_net.wire.keys import barrier_pattern, parse_round_key
 
-__all__ = ["Checkpoint", "FaultAwareBehaviour", "latest_round", "read_checkpoint"]
+__all__ = ["Checkpoint", "FaultAwareBehaviour", "read_checkpoint"]
 
 Vector = tuple[float, ...]
 
@@ -117,22 +114,3 @@ class FaultAwareBehaviour:
         if update is not None and self.checkpoint is not None:
             self.checkpoint.write(round_, update.state)
         return update
-
-
-def latest_round(session: zenoh.Session, run_id: str, me: int, timeout: float = 2.0) -> int:
-    """The highest round another participant's barrier token is alive for (0: none).
-
-    Blocking; bounded by ``timeout`` seconds.
-    """
-    best = 0
-    with contextlib.suppress(zenoh.ZError):
-        for reply in session.liveliness().get(barrier_pattern(run_id), timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                round_, who = parse_round_key(str(reply.ok.key_expr), run_id)
-            except ProtocolError:
-                continue
-            if who != me:
-                best = max(best, round_)
-    return best

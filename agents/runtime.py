@@ -3,11 +3,11 @@
 Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of agent ``i``
 (``docs/protocol.md``, section *Rounds*):
 
-1. wait at barrier ``r`` for the orchestrator's barrier token of round ``r`` (it declares it
-   once round ``r - 1`` is closed: the rounds are led by the orchestrator), at most
-   ``barrier_timeout`` seconds (``join_timeout`` in round 1, where the agent also declares its
-   own token); then ``behaviour.prepare(r)`` (a Byzantine agent waits there for the reports it
-   needs);
+1. wait for the orchestrator's signed ``open`` of round ``r`` (protocol version 3: it sends
+   it once round ``r - 1`` is closed; :class:`cpih_net.net.control.ControlPlane`), at most
+   ``barrier_timeout`` seconds (``join_timeout`` in round 1, after the agent's signed
+   ``join``); then ``behaviour.prepare(r)`` (a Byzantine agent waits there for the reports it
+   needs). Liveliness tokens are only hints: none makes the agent skip a round or stop;
 2. publish one STATE message per out-neighbour ``k``, on ``cpih/<run>/state/<i>/<k>``, holding
    ``behaviour.outgoing(r, k)``;
 3. collect the in-neighbours' STATE messages of round ``r`` until all have arrived or
@@ -21,14 +21,16 @@ A behaviour whose ``outgoing_ahead`` attribute is true (a normal agent: what it 
 and signed right after its round ``r`` report, while the orchestrator is still closing the
 round, so that opening round ``r + 1`` costs it only the puts.
 
-After the last round the agent arrives at barrier ``rounds + 1``, which the orchestrator joins once
-it has every report, and then leaves. Every wait has a deadline, so an agent never blocks
-forever; an abort token from the orchestrator ends the loop at the next wait.
+After the last round the agent waits for the signed ``open`` of round ``rounds + 1`` (the
+release, once the orchestrator has every report), sends a signed ``leave`` and ends. Every
+wait has a deadline, so an agent never blocks forever; a signed ``abort`` ends the loop at the
+next wait.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections import Counter
@@ -38,10 +40,10 @@ from typing import Any, Protocol
 
 import zenoh
 
-from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.net.control import ControlPlane
 from cpih_net.wire.accept import Acceptor, SigningPolicy
-from cpih_net.wire.keys import leader_barrier_pattern, report_key, state_inbox, state_key
+from cpih_net.wire.keys import alive_key, barrier_key, report_key, state_inbox, state_key
 from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage, StateMessage
 from cpih_net.wire.signing import KeyRing, Signer, seal
 
@@ -144,18 +146,33 @@ class AgentStats:
     rejected: Counter[str] = field(default_factory=Counter)
     round_seconds: list[float] = field(default_factory=list)
     final_state: Vector | None = None
+    control_rejected: Counter[str] = field(default_factory=Counter)
+
+
+#: messages handled between two looks at the clock while collecting
+CLOCK_EVERY = 64
 
 
 async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, round_: int,
                    pending: dict[int, dict[int, Vector]]) -> dict[int, Vector]:
-    """Gather round ``round_``'s values until every sender delivered or the deadline passed."""
+    """Gather round ``round_``'s values until every sender delivered or the deadline passed.
+
+    The deadline holds however busy the queue is: a flood of junk is read (and rejected) only
+    until then.
+    """
     got = pending.pop(round_, {})
     wanted = set(plan.senders) if plan.wait_for_senders else set()
     deadline = time.monotonic() + plan.round_timeout
     queue = sub.queue
+    handled = 0
     while True:
         if not queue.empty():  # what is already here first (drain: never let it grow)
             key, payload = queue.get_nowait()
+            handled += 1
+            if handled % CLOCK_EVERY == 0:
+                if time.monotonic() >= deadline:
+                    break
+                await asyncio.sleep(0)  # let the control plane and the timers run
         elif wanted <= got.keys():
             break
         else:
@@ -168,6 +185,8 @@ async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, ro
         assert isinstance(msg, StateMessage)
         target = got if msg.round == round_ else pending.setdefault(msg.round, {})
         target[msg.sender] = msg.value
+        if wanted and wanted <= got.keys():
+            break
     return got
 
 
@@ -227,7 +246,6 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                         keyring=keyring, policy=plan.policy, window=1,
                         on_evidence=plan.evidence_sink)
     stats.rejected = acceptor.rejected
-    leader = frozenset({ORCHESTRATOR})
     publishers = {k: session.declare_publisher(
         state_key(plan.run_id, plan.agent, k),
         congestion_control=zenoh.CongestionControl.BLOCK) for k in plan.receivers}
@@ -240,30 +258,46 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     skip_to = max(plan.first_round, plan.resume_round)
     ahead = bool(getattr(behaviour, "outgoing_ahead", False))
     sealed: tuple[int, dict[int, bytes]] | None = None  # next round's envelopes, made early
+    hints: dict[str, zenoh.LivelinessToken] = {}
+
+    def hint(key: str, on: bool = True) -> None:
+        """Liveliness tokens are hints for a fault harness and the orchestrator only."""
+        if on and key not in hints:
+            hints[key] = session.liveliness().declare_token(key)
+        elif not on and key in hints:
+            with contextlib.suppress(zenoh.ZError):
+                hints.pop(key).undeclare()
+
     try:
         with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop) as sub,
-              RoundBarrier(session, plan.run_id, plan.agent, loop,
-                           watch=leader_barrier_pattern(plan.run_id)) as barrier):
+              ControlPlane(session, plan.run_id, plan.agent, loop, rounds=plan.rounds,
+                           agents=frozenset(range(plan.n_agents)), signer=signer,
+                           keyring=keyring, policy=plan.policy) as control):
+            # subscriptions first: the join (and the alive hint) say they are in place
+            hint(alive_key(plan.run_id, plan.agent))
+            if skip_to == 1:
+                hint(barrier_key(plan.run_id, 1, plan.agent))
+            control.join(min(skip_to, plan.rounds + 1))
             for r in range(plan.resume_round, plan.rounds + 1):
                 if r < skip_to:  # missed (crashed, frozen): heard nobody, so did not move
                     _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
                     continue
                 start = time.monotonic()
-                # the orchestrator opens round r once round r-1 is closed; if it is gone, wait
-                # for its successor, bounded by the deadline. An agent's own token only matters
-                # at the first and the last barrier (joining, leaving): in between it would be
-                # n declarations per round that nobody waits for
-                outcome = await barrier.wait(
-                    r, leader, plan.join_timeout if r == 1 else plan.barrier_timeout,
-                    excuse_departed=False, declare=r == 1)
-                if outcome.aborted:
+                control.epoch = r
+                # the orchestrator opens round r once round r-1 is closed (a signed ``open``);
+                # if it is gone, wait for its successor, bounded by the deadline
+                if r == 3:
+                    hint(barrier_key(plan.run_id, 1, plan.agent), on=False)
+                complete = await control.wait_open(
+                    r, plan.join_timeout if r == 1 else plan.barrier_timeout)
+                if control.aborted:
                     stats.aborted = True
                     log.warning("round %d: the orchestrator aborted the run", r)
                     break
-                if not outcome.complete:
+                if not complete:
                     stats.barrier_timeouts += 1
-                    log.warning("round %d: barrier deadline passed, missing %s", r,
-                                sorted(outcome.missing))
+                    log.warning("round %d: no signed opening of the round before the deadline",
+                                r)
                 await behaviour.prepare(r)
                 envelopes = sealed[1] if sealed is not None and sealed[0] == r else \
                     _seal_round(behaviour, plan, r, tuple(publishers), signer)
@@ -279,20 +313,24 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 _report(reporter, plan, r, behaviour.update(r, received), acceptor, signer,
                         stats, heard=tuple(received))
                 stats.round_seconds.append(time.monotonic() - start)
-                if barrier.latest_round() > r + 1:  # the others went on without us (paused)
-                    skip_to = barrier.latest_round() + 1
+                if control.opened > r + 1:  # signed: the others went on without us (paused)
+                    skip_to = control.opened + 1
                 elif ahead and r < plan.rounds:  # while the orchestrator closes round r
                     sealed = (r + 1, _seal_round(behaviour, plan, r + 1, tuple(publishers),
                                                  signer))
             if not stats.aborted:
                 # released once the orchestrator holds every report; if it crashed, its
                 # successor releases us
-                final = await barrier.wait(plan.rounds + 1, leader, plan.final_timeout,
-                                           excuse_departed=False)
-                if not final.complete and not final.aborted:
-                    log.warning("final barrier: deadline passed, missing %s",
-                                sorted(final.missing))
+                hint(barrier_key(plan.run_id, plan.rounds + 1, plan.agent))
+                control.epoch = plan.rounds + 1
+                if not await control.wait_open(plan.rounds + 1, plan.final_timeout):
+                    log.warning("final barrier: no signed release before the deadline")
+                control.leave()
+            stats.control_rejected = control.rejected
     finally:
+        for token in hints.values():
+            with contextlib.suppress(zenoh.ZError):
+                token.undeclare()
         for pub in (*publishers.values(), reporter):
             pub.undeclare()
     return stats

@@ -7,8 +7,10 @@
     ``access_control`` with ``default_permission: "deny"``: agent ``i`` (user ``agent-i``)
     may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i`` and
     evidence ``cpih/*/evidence/i``, declare only its own liveliness tokens
-    (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``) and its report cache; the orchestrator (user
-    ``orchestrator``) alone may declare the abort token. Everything may be delivered to
+    (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``), its signed control messages
+    ``cpih/*/control/i`` and its report cache; the orchestrator (user ``orchestrator``) alone
+    may put on and answer queries for ``cpih/*/control/orchestrator`` (round openings, abort),
+    and nobody may declare the old abort token ``cpih/*/control/abort``. Everything may be delivered to
     everyone (integrity, not secrecy, is the goal: the signatures already give it end to
     end, this stops a Byzantine agent from even injecting messages in another's name).
 ``DIR/credentials.txt``
@@ -47,7 +49,7 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
     """The ``access_control`` section for agents ``0 .. n_agents - 1`` and the orchestrator."""
     listen_keys = ["cpih/*/state/**", "cpih/*/report/*", "cpih/*/evidence/*",
                    "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
-                   "cpih/*/control/abort"]
+                   "cpih/*/control/*"]
     rules: list[dict[str, Any]] = [{
         "id": "deliver", "permission": "allow", "flows": ["egress"],
         "messages": list(ALL_MESSAGES), "key_exprs": ["cpih/**"],
@@ -65,9 +67,14 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
         speak: list[dict[str, Any]] = [
             {"id": f"{name}-tokens", "permission": "allow", "flows": ["ingress"],
              "messages": ["liveliness_token"],
-             "key_exprs": [f"cpih/*/alive/{me}", f"cpih/*/barrier/*/{me}"]
-             + (["cpih/*/control/abort"] if i == "orchestrator" else [])},
+             "key_exprs": [f"cpih/*/alive/{me}", f"cpih/*/barrier/*/{me}"]},
+            {"id": f"{name}-control", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put"], "key_exprs": [f"cpih/*/control/{me}"]},
         ]
+        if i == "orchestrator":
+            speak.append({"id": f"{name}-control-cache", "permission": "allow",
+                          "flows": ["ingress"], "messages": ["declare_queryable", "reply"],
+                          "key_exprs": ["cpih/*/control/orchestrator"]})
         if i != "orchestrator":
             speak.append({"id": f"{name}-put", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put"],

@@ -72,7 +72,7 @@ async def _main(args: argparse.Namespace) -> int:
     )
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.wire.messages import ORCHESTRATOR, check_run_id
-    from cpih_net.wire.signing import KeyRing, generate_keys
+    from cpih_net.wire.signing import KeyRing, Signer, generate_keys
     from orchestrator.history import JsonlWriter, read_history
     from orchestrator.supervisor import RoundRecord, SupervisorPlan, supervise
 
@@ -87,6 +87,7 @@ async def _main(args: argparse.Namespace) -> int:
     if signed and args.keys is None:
         raise CpihError("give --keys DIR (or --unsigned for an unsigned run)")
     keyring = KeyRing.load(args.keys) if signed else None
+    signer = Signer.load(args.keys, ORCHESTRATOR) if signed else None
     n, d, rounds = scenario.agents, scenario.dim, scenario.rounds
     x0 = initial_states(scenario)
     network = make_network(scenario.network, n, x0, scenario.seed)
@@ -172,7 +173,8 @@ async def _main(args: argparse.Namespace) -> int:
         loop.add_signal_handler(sig, stop.set)
     session = open_session(settings)
     try:
-        result = await supervise(session, plan, keyring=keyring, on_round=on_round, stop=stop)
+        result = await supervise(session, plan, keyring=keyring, signer=signer,
+                                 on_round=on_round, stop=stop)
     finally:
         session.close()
         journal.close()
@@ -211,6 +213,8 @@ async def _main(args: argparse.Namespace) -> int:
         "rejected_by_orchestrator": result.rejected,
         "equivocation_evidence": result.evidence,
         "bad_evidence": result.bad_evidence,
+        "unsigned_control": result.unsigned_control,
+        "rejected_control": result.control_rejected,
         "rejected_by_agents": {str(k): v for k, v in sorted(result.agent_rejected.items())},
     }
     write_outputs(sim, out)

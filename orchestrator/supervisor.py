@@ -13,7 +13,6 @@ writes its history), so that work overlaps the agents' next round. Arriving at b
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import statistics
 import time
@@ -25,12 +24,13 @@ import zenoh
 from cpih_net.errors import ProtocolError
 from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.net.control import ControlPlane, absent
 from cpih_net.net.faults import fetch_reports
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.evidence import Evidence, evidence_pattern
 from cpih_net.wire.keys import report_key, report_pattern, round_barrier_pattern
 from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage
-from cpih_net.wire.signing import KeyRing
+from cpih_net.wire.signing import KeyRing, Signer
 
 __all__ = ["RoundRecord", "Supervision", "SupervisorPlan", "supervise"]
 
@@ -38,6 +38,8 @@ log = logging.getLogger("cpih.orchestrator")
 
 #: how many times a lost report is asked for from the agents' caches (0.5 s apart)
 RECOVERY_ATTEMPTS = 6
+#: reports read from the queue before the loop looks at the clock and the agents again
+DRAIN_AT_ONCE = 4096
 #: a round open this long (seconds; or ten times the recent median round, if longer) makes the
 #: orchestrator ask the agents' caches for the reports it still waits for
 PROBE_AFTER = 1.0
@@ -129,10 +131,14 @@ class Supervision:
     evidence: list[dict[str, object]] = field(default_factory=list)
     #: evidence messages that did not verify (a receiver cannot frame an honest sender)
     bad_evidence: int = 0
+    #: control messages on the orchestrator's key it did not send, and abort tokens, by op
+    unsigned_control: dict[str, int] = field(default_factory=dict)
+    #: rejected control messages (joins, leaves) by reason
+    control_rejected: dict[str, int] = field(default_factory=dict)
 
 
 async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
-                    keyring: KeyRing | None,
+                    keyring: KeyRing | None, signer: Signer | None = None,
                     on_round: Callable[[RoundRecord], None] | None = None,
                     stop: asyncio.Event | None = None) -> Supervision:
     """Supervise one run on an open ``session`` (which the caller closes).
@@ -153,6 +159,9 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
         The run.
     keyring : KeyRing or None
         Public keys (required for signed runs).
+    signer : Signer or None
+        The orchestrator's private key (required for signed runs): it signs the control
+        messages (``open``, ``abort``).
     on_round : callable, optional
         Called with each closed round, in order.
     stop : asyncio.Event, optional
@@ -168,13 +177,19 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
     t0 = time.monotonic()
     with (AsyncSubscriber(session, report_pattern(plan.run_id), loop) as sub,
           AsyncSubscriber(session, evidence_pattern(plan.run_id), loop) as evidence,
-          RoundBarrier(session, plan.run_id, ORCHESTRATOR, loop,  # only the last barrier
-                       watch=round_barrier_pattern(plan.run_id, plan.rounds + 1)) as barrier):
+          ControlPlane(session, plan.run_id, ORCHESTRATOR, loop, rounds=plan.rounds,
+                       agents=agents, signer=signer, keyring=keyring,
+                       policy=plan.policy) as control,
+          RoundBarrier(session, plan.run_id, ORCHESTRATOR, loop,  # hints only
+                       watch=round_barrier_pattern(plan.run_id, plan.rounds + 1),
+                       watch_abort=False) as barrier):
         try:
             return await _supervise(session, plan, keyring, on_round, stop, result, acceptor,
-                                    sub, barrier, agents, t0)
+                                    sub, barrier, control, agents, t0)
         finally:
             _check_evidence(evidence, keyring, result)
+            result.unsigned_control = dict(control.foreign)
+            result.control_rejected = dict(control.rejected)
 
 
 def _check_evidence(sub: AsyncSubscriber, keyring: KeyRing | None, result: Supervision) -> None:
@@ -199,14 +214,18 @@ def _check_evidence(sub: AsyncSubscriber, keyring: KeyRing | None, result: Super
 async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRing | None,
                      on_round: Callable[[RoundRecord], None] | None, stop: asyncio.Event,
                      result: Supervision, acceptor: Acceptor, sub: AsyncSubscriber,
-                     barrier: RoundBarrier, agents: frozenset[int], t0: float) -> Supervision:
+                     barrier: RoundBarrier, control: ControlPlane, agents: frozenset[int],
+                     t0: float) -> Supervision:
+    loop = asyncio.get_running_loop()
     if plan.resume:
-        await barrier.wait_alive(agents, min(plan.join_timeout, 2.0))
-        # (re)open the round to continue: the predecessor may have died before its token of
-        # that round left the process (agents already in it ignore a second one)
+        await barrier.wait_alive(agents, min(plan.join_timeout, 2.0))  # a hint: bounded
+        # (re)open the round to continue: the predecessor may have died before its opening
+        # of that round left the process (agents already in it ignore a second one)
+        control.open(min(plan.start_round, plan.rounds + 1))
         barrier.arrive(min(plan.start_round, plan.rounds + 1))
     else:
-        join = asyncio.ensure_future(barrier.wait_alive(agents, plan.join_timeout))
+        # present means a verified signed join: an alive token alone proves nothing
+        join = asyncio.ensure_future(control.wait_joined(agents, plan.join_timeout))
         stopper = asyncio.ensure_future(stop.wait())
         await asyncio.wait({join, stopper}, return_when=asyncio.FIRST_COMPLETED)
         if not join.done() or join.result():
@@ -216,10 +235,11 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
             result.aborted = True
             log.error("agents %s did not join within %.0f s",
                       sorted(result.missing_at_join), plan.join_timeout)
-            barrier.abort()
-            await asyncio.sleep(0.2)  # let the abort token propagate before closing
+            control.abort(0)
+            await asyncio.sleep(0.2)  # let the abort propagate before closing
             return result
         stopper.cancel()
+        control.open(1)
         barrier.arrive(1)
     result.joined = True
     result.join_seconds = time.monotonic() - t0
@@ -233,6 +253,18 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
     if plan.resume:  # what happened while no orchestrator was listening: from the caches
         await _recover(session, plan, keyring, current, by_round, plan.reporters, cached)
 
+    confirmed: tuple[frozenset[int], frozenset[int], float] = (frozenset(), frozenset(), 0.0)
+
+    async def departed(hint: frozenset[int]) -> frozenset[int]:
+        """Departures hinted by vanished alive tokens, confirmed by asking the router."""
+        nonlocal confirmed
+        if not hint:
+            return hint
+        if hint != confirmed[0] or time.monotonic() - confirmed[2] > 1.0:
+            gone = await loop.run_in_executor(None, absent, session, plan.run_id, hint, 1.0)
+            confirmed = (hint, gone, time.monotonic())
+        return confirmed[1]
+
     def take(key: str, payload: bytes) -> None:
         msg = acceptor.accept(key, payload, current)
         if isinstance(msg, ReportMessage):
@@ -240,12 +272,13 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
             latest[msg.sender] = max(latest.get(msg.sender, 0), msg.round)
 
     while current <= plan.rounds and not stop.is_set():
-        while not sub.queue.empty():  # everything already here, before deciding anything
+        for _ in range(min(sub.queue.qsize(), DRAIN_AT_ONCE)):  # what is here (bounded)
             take(*sub.queue.get_nowait())
         got = by_round.get(current, {})
         timed_out = time.monotonic() - opened >= plan.round_timeout
         visible = barrier.alive - {ORCHESTRATOR}
-        down = (plan.reporters - barrier.alive) if visible else frozenset()
+        down = await departed((plan.reporters - barrier.alive - got.keys()) if visible
+                              else frozenset())
         waiting = plan.reporters - got.keys() - down
         moved_on = {s for s in waiting if latest.get(s, 0) > current}
         now = time.monotonic()
@@ -270,7 +303,8 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                 down=frozenset(down - got.keys()),
                 recovered=frozenset(s for s in got if (current, s) in cached))
             if not stop.is_set():
-                barrier.arrive(current + 1)  # opens the next round (releases: after the last)
+                control.open(current + 1)  # opens the next round (releases: after the last)
+                barrier.arrive(current + 1)  # a hint, for fault harnesses
             next_opened = time.monotonic()
             if record.missing:
                 log.warning("round %d closed without reports from %s", current,
@@ -281,25 +315,30 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
             if on_round is not None:
                 on_round(record)
             by_round.pop(current, None)
+            acceptor.forget_before(current + 1)
             latencies.append(record.closed_at - opened)
             current, opened = current + 1, next_opened
             probed = opened
             continue
         # wake up now and then: liveliness changes (and ``stop``) do not arrive on the queue
-        left = max(0.0, min(0.25, plan.round_timeout - (time.monotonic() - opened)))
-        await sub.wait_nonempty(left)
+        if sub.queue.empty():
+            left = max(0.0, min(0.25, plan.round_timeout - (time.monotonic() - opened)))
+            await sub.wait_nonempty(left)
+        else:
+            await asyncio.sleep(0)  # a busy queue (a flood): still let the rest run
     result.rejected = dict(acceptor.rejected)
     if stop.is_set():
         result.aborted = True
-        barrier.abort()
+        control.abort(current)
         await asyncio.sleep(0.2)
         return result
-    # release the agents, then wait until they have left (so none misses the token)
-    await barrier.wait(plan.rounds + 1, agents, plan.leave_timeout)
-    deadline = time.monotonic() + plan.leave_timeout
-    while barrier.alive & agents and time.monotonic() < deadline:
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), 0.05)
+    # the agents were released; wait until each said it leaves (signed) or is gone, so none
+    # misses the release (it may ask the orchestrator's cache for it until then)
+    leaving = asyncio.ensure_future(control.wait_left(agents, plan.leave_timeout))
+    stopper = asyncio.ensure_future(stop.wait())
+    await asyncio.wait({leaving, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    for task in (leaving, stopper):
+        task.cancel()
     return result
 
 

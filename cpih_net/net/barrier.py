@@ -95,6 +95,9 @@ class RoundBarrier:
         Key expression of the barrier tokens to follow (default: every barrier token of the
         run, :func:`~cpih_net.wire.keys.barrier_pattern`). Tokens outside it are never seen, so
         only wait for participants it covers.
+    watch_abort : bool
+        Follow the abort token (protocol version 2). In version 3 nothing follows it: an
+        abort is a signed control message (:mod:`cpih_net.net.control`).
 
     Notes
     -----
@@ -102,7 +105,8 @@ class RoundBarrier:
     """
 
     def __init__(self, session: zenoh.Session, run_id: str, me: int,
-                 loop: asyncio.AbstractEventLoop, *, watch: str | None = None) -> None:
+                 loop: asyncio.AbstractEventLoop, *, watch: str | None = None,
+                 watch_abort: bool = True) -> None:
         self.run_id = run_id
         self.me = me
         self._session = session
@@ -123,9 +127,10 @@ class RoundBarrier:
                 history=True),
             liveliness.declare_subscriber(
                 alive_pattern(run_id), threadsafe_callback(loop, self._on_alive), history=True),
-            liveliness.declare_subscriber(
-                abort_key(run_id), threadsafe_callback(loop, self._on_abort), history=True),
         ]
+        if watch_abort:
+            self._subs.append(liveliness.declare_subscriber(
+                abort_key(run_id), threadsafe_callback(loop, self._on_abort), history=True))
         # last: seeing it means this participant's subscriptions are in place
         self._alive_token: zenoh.LivelinessToken | None = liveliness.declare_token(
             alive_key(run_id, me))

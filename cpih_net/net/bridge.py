@@ -57,6 +57,11 @@ class AsyncSubscriber:
         What to subscribe to.
     loop : asyncio.AbstractEventLoop
         The loop that owns :attr:`queue`.
+    maxsize : int
+        Most samples held (handed over or queued); further ones are dropped and counted in
+        :attr:`dropped`, so a flood cannot exhaust memory.
+    on_batch : callable, optional
+        Called on the loop after each hand-over (to consume the queue at once).
 
     Examples
     --------
@@ -67,10 +72,14 @@ class AsyncSubscriber:
     """
 
     def __init__(self, session: zenoh.Session, key_expr: str,
-                 loop: asyncio.AbstractEventLoop) -> None:
+                 loop: asyncio.AbstractEventLoop, *, maxsize: int = 65_536,
+                 on_batch: Callable[[], None] | None = None) -> None:
         self.key_expr = key_expr
         self.queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        self.maxsize = maxsize
         self.received = 0
+        self.dropped = 0
+        self._on_batch = on_batch
         self._loop = loop
         self._lock = threading.Lock()
         self._batch: list[tuple[str, bytes]] = []  # handed over, not yet on the queue
@@ -82,9 +91,11 @@ class AsyncSubscriber:
         """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        item = (str(sample.key_expr), sample.payload.to_bytes())
         with self._lock:
-            self._batch.append(item)
+            if len(self._batch) >= self.maxsize:
+                self.dropped += 1  # the loop is far behind: a flood
+                return
+            self._batch.append((str(sample.key_expr), sample.payload.to_bytes()))
             first = len(self._batch) == 1
         if first:
             with contextlib.suppress(RuntimeError):  # loop closed: the receiver is gone
@@ -94,8 +105,14 @@ class AsyncSubscriber:
         with self._lock:
             batch, self._batch = self._batch, []
         self.received += len(batch)
+        room = self.maxsize - self.queue.qsize()
+        if len(batch) > room:
+            self.dropped += len(batch) - max(room, 0)
+            batch = batch[:max(room, 0)]
         for item in batch:
             self.queue.put_nowait(item)
+        if self._on_batch is not None:
+            self._on_batch()
         waiters, self._waiters = self._waiters, []
         for waiter in waiters:
             if not waiter.done():

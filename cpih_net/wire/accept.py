@@ -16,11 +16,20 @@ from typing import Literal
 
 from cpih_net.errors import ProtocolError
 from cpih_net.wire.evidence import Evidence
-from cpih_net.wire.keys import parse_sender_key
-from cpih_net.wire.messages import Envelope, Kind, Message, decode
+from cpih_net.wire.keys import parse_control_key, parse_sender_key
+from cpih_net.wire.messages import (
+    MAX_CONTROL_BYTES,
+    MAX_MESSAGE_BYTES,
+    ORCHESTRATOR,
+    ControlMessage,
+    Envelope,
+    Kind,
+    Message,
+    decode,
+)
 from cpih_net.wire.signing import KeyRing
 
-__all__ = ["Acceptor"]
+__all__ = ["Acceptor", "ControlAcceptor", "SigningPolicy"]
 
 SigningPolicy = Literal["ed25519", "none"]
 
@@ -49,6 +58,9 @@ class Acceptor:
         signature field.
     window : int
         How many rounds ahead of the current one a message may be (and is buffered).
+    budget : int
+        Failed signature checks one sender may cause per round (a flood costs the receiver
+        at most this many verifications per sender and round).
     """
 
     run_id: str
@@ -63,7 +75,12 @@ class Acceptor:
     #: called with each new piece of equivocation evidence (signed runs only)
     on_evidence: Callable[[Evidence], None] | None = None
     evidence: list[Evidence] = field(default_factory=list)
+    #: failed signature checks a sender may cause per round before its messages of that
+    #: round are dropped unchecked (``reason="budget"``)
+    budget: int = 8
     _seen: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
+    _failed: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
+    _convicted: set[tuple[int, int]] = field(default_factory=set, repr=False)
 
     def __post_init__(self) -> None:
         if self.policy == "ed25519" and self.keyring is None:
@@ -76,9 +93,16 @@ class Acceptor:
 
         ``current_round`` is the round the receiver is in; messages of earlier rounds are
         replays (``reason="round"``) and so are messages more than ``window`` rounds ahead.
+        The checks run cheapest first (docs/protocol.md, section 6): size, key, decoding,
+        header and round window, duplicates, the sender's budget, and only then the
+        signature, so a junk message costs no signature check.
         """
+        if len(payload) > MAX_MESSAGE_BYTES:
+            raise ProtocolError("too-large", f"{len(payload)} bytes > {MAX_MESSAGE_BYTES}")
         section = "state" if self.kind == Kind.STATE else "report"
         key_sender = parse_sender_key(key, self.run_id, section)
+        if key_sender not in self.senders:
+            raise ProtocolError("sender", f"{key_sender} may not send to {self.receiver}")
         env: Envelope = decode(payload)
         msg = env.message
         if msg.kind != self.kind:
@@ -87,34 +111,43 @@ class Acceptor:
             raise ProtocolError("run-id", f"message of run {msg.run_id!r}")
         if msg.sender != key_sender:
             raise ProtocolError("sender", f"sender {msg.sender} published on {key!r}")
-        if msg.sender not in self.senders:
-            raise ProtocolError("sender", f"{msg.sender} may not send to {self.receiver}")
         if msg.receiver != self.receiver:
             raise ProtocolError("receiver", f"message for {msg.receiver}, this is {self.receiver}")
+        if msg.round < current_round or msg.round > current_round + self.window:
+            raise ProtocolError("round", f"round {msg.round} while in round {current_round}")
         vector = msg.value if msg.kind == Kind.STATE else msg.state  # type: ignore[union-attr]
         if len(vector) != self.dim:
             raise ProtocolError("dimension", f"{len(vector)} coordinates, run has {self.dim}")
-        if msg.round < current_round or msg.round > current_round + self.window:
-            raise ProtocolError("round", f"round {msg.round} while in round {current_round}")
+        slot = (msg.sender, msg.round)
+        first = self._seen.get(slot)
+        if first is not None and (first == payload or slot in self._convicted
+                                  or self.policy != "ed25519"):
+            raise ProtocolError("duplicate", f"second message from {msg.sender} for {msg.round}")
         if self.policy == "ed25519":
             assert self.keyring is not None
-            self.keyring.verify(msg.sender, env.signed, env.signature)
+            if self._failed.get(slot, 0) >= self.budget:
+                raise ProtocolError("budget", f"sender {msg.sender}, round {msg.round}: "
+                                              f"{self.budget} bad signatures already")
+            try:
+                self.keyring.verify(msg.sender, env.signed, env.signature)
+            except ProtocolError:
+                self._failed[slot] = self._failed.get(slot, 0) + 1
+                raise
         elif env.signature:
             raise ProtocolError("signature", "signature present in an unsigned run")
-        first = self._seen.get((msg.sender, msg.round))
         if first is None:
-            self._seen[(msg.sender, msg.round)] = bytes(payload)
-        else:
-            if self.policy == "ed25519" and decode(first).signed != env.signed:
-                ev = Evidence(self.run_id, msg.round, msg.sender, self.receiver, bytes(first),
-                              bytes(payload))
-                self.evidence.append(ev)
-                if self.on_evidence is not None:
-                    self.on_evidence(ev)
-                raise ProtocolError("equivocation", f"{msg.sender} signed two different "
-                                                    f"messages for round {msg.round}")
+            self._seen[slot] = bytes(payload)
+            return msg
+        if decode(first).signed == env.signed:  # same signed bytes, other encoding
             raise ProtocolError("duplicate", f"second message from {msg.sender} for {msg.round}")
-        return msg
+        ev = Evidence(self.run_id, msg.round, msg.sender, self.receiver, bytes(first),
+                      bytes(payload))
+        self._convicted.add(slot)  # one piece of evidence per (sender, round) is enough
+        self.evidence.append(ev)
+        if self.on_evidence is not None:
+            self.on_evidence(ev)
+        raise ProtocolError("equivocation", f"{msg.sender} signed two different "
+                                            f"messages for round {msg.round}")
 
     def accept(self, key: str, payload: bytes, current_round: int) -> Message | None:
         """Like :meth:`check`, but count a rejection by reason and return ``None``."""
@@ -128,3 +161,106 @@ class Acceptor:
         """Drop duplicate-detection state of rounds before ``round_`` (bounded memory)."""
         for k in [k for k in self._seen if k[1] < round_]:
             del self._seen[k]
+        for k in [k for k in self._failed if k[1] < round_]:
+            del self._failed[k]
+        self._convicted = {k for k in self._convicted if k[1] >= round_}
+
+
+@dataclass
+class ControlAcceptor:
+    """Validates CONTROL messages (docs/protocol.md, sections 5 and 6), cheapest checks first.
+
+    It keeps what the accepted messages established: the highest round the orchestrator
+    opened, whether it aborted, and which agents joined (and left). A message is acted on only
+    once its signature verified (in a signed run); before that it is checked for size, key,
+    structure, run id, sender, and whether it would change anything (a stale ``open``, a
+    second ``abort`` or ``join`` is dropped without a signature check), and each sender may
+    cause at most ``budget`` failed signature checks per epoch (the caller's round).
+
+    Parameters
+    ----------
+    run_id : str
+    rounds : int
+        Rounds of the run (``open`` is valid for ``1 .. rounds + 1``).
+    agents : frozenset of int
+        Agents whose ``join`` and ``leave`` are accepted (empty: none).
+    orchestrator : bool
+        Accept the orchestrator's ``open`` and ``abort``.
+    keyring : KeyRing or None
+    policy : {"ed25519", "none"}
+    budget : int
+        Failed signature checks per sender and epoch.
+    """
+
+    run_id: str
+    rounds: int
+    agents: frozenset[int] = frozenset()
+    orchestrator: bool = True
+    keyring: KeyRing | None = None
+    policy: SigningPolicy = "ed25519"
+    budget: int = 16
+    rejected: Counter[str] = field(default_factory=Counter)
+    opened: int = 0
+    aborted: bool = False
+    joined: dict[int, int] = field(default_factory=dict)
+    left: set[int] = field(default_factory=set)
+    _failed: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.policy == "ed25519" and self.keyring is None:
+            raise ValueError("signing policy 'ed25519' needs a key ring")
+
+    def check(self, key: str, payload: bytes, epoch: int = 0) -> ControlMessage:
+        """Return the message if it changes something and is authentic, else raise."""
+        if len(payload) > MAX_CONTROL_BYTES:
+            raise ProtocolError("too-large", f"{len(payload)} bytes > {MAX_CONTROL_BYTES}")
+        who = parse_control_key(key, self.run_id)
+        if not ((who == ORCHESTRATOR and self.orchestrator) or who in self.agents):
+            raise ProtocolError("sender", f"no control messages from {who} expected here")
+        env = decode(payload)
+        msg = env.message
+        if not isinstance(msg, ControlMessage):
+            raise ProtocolError("kind", f"expected CONTROL, got {msg.kind.name}")
+        if msg.run_id != self.run_id:
+            raise ProtocolError("run-id", f"message of run {msg.run_id!r}")
+        if msg.sender != who:
+            raise ProtocolError("sender", f"sender {msg.sender} published on {key!r}")
+        if not 0 <= msg.round <= self.rounds + 1:
+            raise ProtocolError("round", f"round {msg.round} outside 0 .. {self.rounds + 1}")
+        if ((msg.op == "open" and (msg.round < 1 or msg.round <= self.opened))
+                or (msg.op == "join" and msg.round <= self.joined.get(who, 0))):
+            raise ProtocolError("round", f"{msg.op} {msg.round}: stale or a replay")
+        if (msg.op == "abort" and self.aborted) or (msg.op == "leave" and who in self.left):
+            raise ProtocolError("duplicate", f"a second {msg.op} from {who}")
+        if self.policy == "ed25519":
+            assert self.keyring is not None
+            slot = (who, epoch)
+            if self._failed.get(slot, 0) >= self.budget:
+                raise ProtocolError("budget", f"{who}: {self.budget} bad signatures already")
+            try:
+                self.keyring.verify(who, env.signed, env.signature)
+            except ProtocolError:
+                if len(self._failed) > 4096:
+                    self._failed.clear()
+                self._failed[slot] = self._failed.get(slot, 0) + 1
+                raise
+        elif env.signature:
+            raise ProtocolError("signature", "signature present in an unsigned run")
+        if msg.op == "open":
+            self.opened = msg.round
+        elif msg.op == "abort":
+            self.aborted = True
+        elif msg.op == "join":
+            self.joined[who] = msg.round
+            self.left.discard(who)
+        else:
+            self.left.add(who)
+        return msg
+
+    def accept(self, key: str, payload: bytes, epoch: int = 0) -> ControlMessage | None:
+        """Like :meth:`check`, but count a rejection by reason and return ``None``."""
+        try:
+            return self.check(key, payload, epoch)
+        except ProtocolError as exc:
+            self.rejected[exc.reason] += 1
+            return None

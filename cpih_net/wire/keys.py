@@ -6,7 +6,9 @@ All keys of one run live under ``cpih/<run_id>/``::
     cpih/<run>/report/<sender>               REPORT messages, agent -> orchestrator
     cpih/<run>/barrier/<round>/<participant> liveliness token: participant is ready for round
     cpih/<run>/alive/<participant>           liveliness token: participant's session is up
-    cpih/<run>/control/abort                 liveliness token: the orchestrator stops the run
+    cpih/<run>/control/<participant>         put: signed CONTROL messages (join, open, abort,
+                                             leave); the orchestrator's is also a queryable
+    cpih/<run>/control/abort                 liveliness token: only ever a (forged) hint
 
 ``<participant>`` is an agent id in decimal, or ``orchestrator``. A distinct key per (sender,
 receiver) makes equivocation possible (a Byzantine sender can tell each receiver something
@@ -30,8 +32,11 @@ __all__ = [
     "alive_pattern",
     "barrier_key",
     "barrier_pattern",
+    "control_key",
+    "control_pattern",
     "leader_barrier_pattern",
     "new_run_id",
+    "parse_control_key",
     "parse_participant",
     "parse_round_key",
     "parse_sender_key",
@@ -131,6 +136,29 @@ def alive_pattern(run_id: str) -> str:
 def abort_key(run_id: str) -> str:
     """The liveliness token the orchestrator declares to stop the run."""
     return f"{_base(run_id)}/control/abort"
+
+
+def control_key(run_id: str, participant: int) -> str:
+    """The key of ``participant``'s signed CONTROL messages (and the orchestrator's cache).
+
+    >>> control_key("r1", -1)
+    'cpih/r1/control/orchestrator'
+    """
+    return f"{_base(run_id)}/control/{participant_name(participant)}"
+
+
+def control_pattern(run_id: str) -> str:
+    """The key expression matching every participant's CONTROL messages."""
+    return f"{_base(run_id)}/control/*"
+
+
+def parse_control_key(key: str, run_id: str) -> int:
+    """The participant whose CONTROL key ``key`` is.
+
+    >>> parse_control_key("cpih/r1/control/orchestrator", "r1")
+    -1
+    """
+    return parse_participant(_split(key, run_id, "control", 1)[0])
 
 
 def parse_participant(chunk: str) -> int:

@@ -36,7 +36,9 @@ import msgpack
 from cpih_net.errors import ProtocolError
 
 __all__ = [
+    "CONTROL_OPS",
     "MAX_AGENTS",
+    "MAX_CONTROL_BYTES",
     "MAX_DIM",
     "MAX_MESSAGE_BYTES",
     "MAX_ROUND",
@@ -44,6 +46,7 @@ __all__ = [
     "PROTOCOL_VERSION",
     "REASONS",
     "RUN_ID_PATTERN",
+    "ControlMessage",
     "Envelope",
     "Kind",
     "Message",
@@ -56,9 +59,15 @@ __all__ = [
 ]
 
 #: The protocol version this implementation speaks; a message with any other version is rejected.
-PROTOCOL_VERSION: Final = 2  # docs/protocol.md: 2 = orchestrator-led barrier
+PROTOCOL_VERSION: Final = 3  # docs/protocol.md: 3 = signed control plane
 #: Largest envelope accepted, in bytes (checked before any parsing).
 MAX_MESSAGE_BYTES: Final = 65_536
+#: Largest CONTROL envelope accepted (they are about 120 bytes when signed).
+MAX_CONTROL_BYTES: Final = 512
+#: What a CONTROL message says: ``join`` (an agent: my subscriptions are in place), ``open``
+#: (the orchestrator: round ``round`` is open), ``abort`` (the orchestrator: stop) and
+#: ``leave`` (an agent: I finished and am closing my session).
+CONTROL_OPS: Final = ("join", "open", "abort", "leave")
 #: Largest state dimension accepted.
 MAX_DIM: Final = 1_024
 #: Rounds are numbered ``0 .. MAX_ROUND``.
@@ -91,6 +100,8 @@ REASONS: Final[Mapping[str, str]] = {
     "duplicate": "a second message from the same sender for the same round",
     "equivocation": "a second, different, validly signed message from the same sender for the "
                     "same receiver and round (kept as evidence)",
+    "budget": "the sender's budget of failed signature checks for this round is spent (a flood)",
+    "overflow": "dropped unread: the receiver's queue was full (a flood)",
 }
 
 
@@ -101,6 +112,8 @@ class Kind(IntEnum):
     STATE = 1
     #: agent -> orchestrator: the sender's state after this round, and what it heard
     REPORT = 2
+    #: control plane: an agent joins; the orchestrator opens a round or aborts the run
+    CONTROL = 3
 
 
 Vector: TypeAlias = tuple[float, ...]
@@ -242,7 +255,40 @@ class ReportMessage(_Header):
                 "rejected": dict(self.rejected), "empty": bool(self.empty)}
 
 
-Message: TypeAlias = StateMessage | ReportMessage
+@dataclass(frozen=True, slots=True)
+class ControlMessage(_Header):
+    """A signed statement that makes participants act (protocol version 3, section 5).
+
+    ``op`` is one of :data:`CONTROL_OPS`: ``"join"`` is sent by an agent (``sender`` its id;
+    ``round`` the first round it takes part in), ``"open"`` and ``"abort"`` by the orchestrator
+    (``sender`` ``-1``; ``round`` the round opened, or the round the run stopped in). The
+    receiver is always ``-1``: control messages are addressed to the whole run.
+
+    Examples
+    --------
+    >>> m = ControlMessage("run1", 4, sender=-1, receiver=-1, op="open")
+    >>> decode(pack_envelope(encode_signed(m), b"")).message == m
+    True
+    """
+
+    op: str = "open"
+    kind: Kind = field(default=Kind.CONTROL, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._validate(sender_lo=ORCHESTRATOR, receiver_lo=ORCHESTRATOR)
+        if self.op not in CONTROL_OPS:
+            raise ProtocolError("body", f"unknown control op {self.op!r}")
+        if self.receiver != ORCHESTRATOR:
+            raise ProtocolError("receiver", "control messages are addressed to -1 (the run)")
+        if (self.sender == ORCHESTRATOR) != (self.op in ("open", "abort")):
+            raise ProtocolError("sender", f"{self.op!r} cannot come from participant "
+                                          f"{self.sender}")
+
+    def _body(self) -> Any:
+        return {"op": self.op}
+
+
+Message: TypeAlias = StateMessage | ReportMessage | ControlMessage
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,8 +398,15 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
         raise ProtocolError("header", "run id must be a string")
     check_run_id(run_id)
     rnd = _check_int(rnd, 0, MAX_ROUND, "round", "round")
-    sender = _check_int(sender, 0, MAX_AGENTS - 1, "sender", "sender")
     message: Message
+    if kind == Kind.CONTROL:
+        sender = _check_int(sender, ORCHESTRATOR, MAX_AGENTS - 1, "sender", "sender")
+        _check_int(receiver, ORCHESTRATOR, ORCHESTRATOR, "receiver", "receiver")
+        if not isinstance(body, dict) or set(body) != {"op"} or body["op"] not in CONTROL_OPS:
+            raise ProtocolError("body", "control body must be a map {op: join|open|abort|leave}")
+        return Envelope(ControlMessage(run_id, rnd, sender, ORCHESTRATOR, op=body["op"]),
+                        signed, signature)
+    sender = _check_int(sender, 0, MAX_AGENTS - 1, "sender", "sender")
     if kind == Kind.STATE:
         receiver = _check_int(receiver, 0, MAX_AGENTS - 1, "receiver", "receiver")
         message = StateMessage(run_id, rnd, sender, receiver, _check_vector(body, "value"))

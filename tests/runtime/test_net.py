@@ -20,7 +20,7 @@ from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.config import SessionSettings, build_config, open_session
 from cpih_net.wire.messages import ORCHESTRATOR
-from cpih_net.wire.signing import generate_keys
+from cpih_net.wire.signing import Signer, generate_keys
 from orchestrator.launcher import ProcessGroup, free_port, python_command, start_router
 from orchestrator.supervisor import SupervisorPlan, supervise
 from orchestrator.zygote import ForkedProcess
@@ -141,7 +141,8 @@ def test_agent_processes_run_rounds_through_the_barrier(
     assert all(isinstance(a.process, ForkedProcess) == preloaded for a in agents)
     plan = SupervisorPlan(RUN, n, 1, rounds, frozenset(range(n)), join_timeout=60,
                           round_timeout=60, policy="ed25519" if signed else "none")
-    result = asyncio.run(supervise(sessions(), plan, keyring=ring))
+    signer = Signer.load(keys, ORCHESTRATOR) if signed else None
+    result = asyncio.run(supervise(sessions(), plan, keyring=ring, signer=signer))
     assert result.joined and not result.aborted
     assert [r.round for r in result.records] == list(range(1, rounds + 1))
     assert all(not r.missing for r in result.records)
