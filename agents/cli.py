@@ -53,7 +53,7 @@ async def _main(args: argparse.Namespace) -> int:
     from cpih_net.wire.accept import Acceptor
     from cpih_net.wire.keys import report_pattern
     from cpih_net.wire.messages import ORCHESTRATOR, Kind, check_run_id
-    from cpih_net.wire.signing import KeyRing, Signer
+    from cpih_net.wire.signing import KeyRing, Signer, check_bundle
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))
     run_id = check_run_id(args.run_id)
@@ -65,6 +65,8 @@ async def _main(args: argparse.Namespace) -> int:
     signed = not args.unsigned
     if signed and args.keys is None:
         raise CpihError("give --keys DIR (or --unsigned for an unsigned run)")
+    if signed:
+        check_bundle(args.keys, me)  # its own private key only, readable by it only
     signer = Signer.load(args.keys, me) if signed else None
     keyring = KeyRing.load(args.keys) if signed else None
     byzantine = me in setup.byzantine

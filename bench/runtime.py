@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from cpih_net.wire.messages import ORCHESTRATOR
-from cpih_net.wire.signing import generate_keys
+from cpih_net.wire.signing import bundle_dir, write_bundles
 from orchestrator.launcher import ProcessGroup, python_command, start_router
 
 SCENARIO = """
@@ -63,7 +63,7 @@ def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
     scenario = work / f"{mode}-{n}.toml"
     scenario.write_text(SCENARIO.format(mode=mode, n=n, rounds=rounds, rule=rule, size=size))
     keys, out = work / f"keys-{mode}-{n}", work / f"out-{mode}-{n}"
-    generate_keys(keys, [*range(n), ORCHESTRATOR])
+    write_bundles(keys, [*range(n), ORCHESTRATOR])
     run_id = f"bench-{mode}-{n}"
     launched = time.monotonic()
     first_round = None
@@ -71,13 +71,15 @@ def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
     with ProcessGroup(label=run_id) as group:
         group.warm_up()  # the zygote starts importing now, alongside the router and the orchestrator
         _, endpoint = start_router(group)
-        common = [str(scenario), "--run-id", run_id, "--keys", str(keys), "--connect", endpoint,
+        common = [str(scenario), "--run-id", run_id, "--connect", endpoint,
                   "--round-timeout", "30", "--join-timeout", "120"]
         orch = group.start("orchestrator", python_command(
-            "-m", "cpih_net.cli", "orchestrate", *common, "--out", str(out), "--progress"),
+            "-m", "cpih_net.cli", "orchestrate", *common, "--out", str(out), "--progress",
+            "--keys", str(bundle_dir(keys, ORCHESTRATOR))),
             stdout=subprocess.PIPE, log_path=work / f"orch-{mode}-{n}.log")
         agents = [group.start(f"agent-{i}", python_command(
-            "-m", "cpih_net.cli", "agent", "--id", str(i), *common),
+            "-m", "cpih_net.cli", "agent", "--id", str(i), *common,
+            "--keys", str(bundle_dir(keys, i))),
             log_path=work / f"agent-{mode}-{n}-{i}.log", preloaded=True) for i in range(n)]
         assert orch.process.stdout is not None
         for raw in orch.process.stdout:

@@ -17,7 +17,8 @@
     The router's user/password dictionary (``user:password`` per line, mode 0600).
 ``DIR/<participant>.json5``
     One client configuration per participant with its credentials (mode 0600), to pass as
-    ``--zenoh-config``.
+    ``--zenoh-config`` (users ``agent-<i>``, ``orchestrator``, and ``observer``, which may
+    only listen: for a fault harness or a monitor).
 
 Only a trusted router enforces these rules; the Ed25519 signatures of the wire protocol are
 the end-to-end guarantee.
@@ -34,11 +35,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ALL_MESSAGES", "acl_rules", "main", "write_deploy_config"]
+__all__ = ["ALL_MESSAGES", "OBSERVER", "acl_rules", "client_config", "main",
+           "write_deploy_config"]
 
 #: The message kinds of zenoh 1.x access control.
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+
+
+#: The user of a process that only listens (a fault harness, a monitor).
+OBSERVER = "observer"
 
 
 def _user(participant: int | str) -> str:
@@ -87,6 +93,10 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"id": f"{name}-policy", "subjects": [name],
                          "rules": ["deliver", "listen", *[r["id"] for r in speak]]})
+    # a fault harness or a monitor: listens, says nothing
+    subjects.append({"id": OBSERVER, "usernames": [OBSERVER]})
+    policies.append({"id": f"{OBSERVER}-policy", "subjects": [OBSERVER],
+                     "rules": ["deliver", "listen"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -114,6 +124,7 @@ def write_deploy_config(directory: str | os.PathLike[str], n_agents: int, *,
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
     passwords = {_user(i): secrets.token_hex(16) for i in [*range(n_agents), "orchestrator"]}
+    passwords[OBSERVER] = secrets.token_hex(16)
     router_user, router_password = "router", secrets.token_hex(16)
     dictionary = root / "credentials.txt"
     _write_private(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
@@ -134,6 +145,13 @@ def write_deploy_config(directory: str | os.PathLike[str], n_agents: int, *,
                   "transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}
         _write_private(root / f"{user}.json5", json.dumps(client, indent=2) + "\n")
     return passwords
+
+
+def client_config(directory: str | os.PathLike[str], participant: int | str) -> Path:
+    """The client configuration :func:`write_deploy_config` wrote for ``participant`` (an
+    agent id, ``-1`` or ``"orchestrator"``, or :data:`OBSERVER`)."""
+    name = OBSERVER if participant == OBSERVER else _user(participant)
+    return Path(directory) / f"{name}.json5"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

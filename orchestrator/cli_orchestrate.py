@@ -47,7 +47,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress", action="store_true",
                         help="print JSON progress lines on stdout")
     parser.add_argument("--init-keys", action="store_true",
-                        help="only write a fresh key pair per participant into --keys and exit")
+                        help="only write one key bundle per participant under --keys "
+                             "(DIR/<participant>/: its private key and public.json) and exit")
+    parser.add_argument("--key-owner", metavar="UID[:GID]",
+                        help="with --init-keys: give the bundles to this user")
     parser.add_argument("--resume", action="store_true",
                         help="restarted after a crash: continue the run recorded in "
                              "OUT/history.jsonl (the agents kept running)")
@@ -72,7 +75,7 @@ async def _main(args: argparse.Namespace) -> int:
     )
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.wire.messages import ORCHESTRATOR, check_run_id
-    from cpih_net.wire.signing import KeyRing, Signer, generate_keys
+    from cpih_net.wire.signing import KeyRing, Signer, check_bundle, write_bundles
     from orchestrator.history import JsonlWriter, read_history
     from orchestrator.supervisor import RoundRecord, SupervisorPlan, supervise
 
@@ -81,11 +84,19 @@ async def _main(args: argparse.Namespace) -> int:
     if args.init_keys:
         if args.keys is None:
             raise CpihError("--init-keys needs --keys DIR")
-        generate_keys(args.keys, [*range(scenario.agents), ORCHESTRATOR])
+        owner = None
+        if args.key_owner:
+            uid, _, gid = args.key_owner.partition(":")
+            if not uid.isdigit() or (gid and not gid.isdigit()):
+                raise CpihError(f"--key-owner must be UID[:GID], got {args.key_owner!r}")
+            owner = (int(uid), int(gid or uid))
+        write_bundles(args.keys, [*range(scenario.agents), ORCHESTRATOR], owner=owner)
         return 0
     signed = not args.unsigned
     if signed and args.keys is None:
         raise CpihError("give --keys DIR (or --unsigned for an unsigned run)")
+    if signed:
+        check_bundle(args.keys, ORCHESTRATOR)  # its own private key only
     keyring = KeyRing.load(args.keys) if signed else None
     signer = Signer.load(args.keys, ORCHESTRATOR) if signed else None
     n, d, rounds = scenario.agents, scenario.dim, scenario.rounds

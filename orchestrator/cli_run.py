@@ -4,7 +4,15 @@ Starts a Zenoh router (a Python process in router mode) unless ``--connect`` nam
 one, then the orchestrator and one OS process per agent, all on loopback; shows a progress bar;
 prints the verdict; and stops every process it started, also on Ctrl-C, SIGTERM or failure.
 The results directory has the same format as ``cpih simulate``'s, plus ``logs/`` with one log
-per process. Keys are generated per run in a private temporary directory and deleted at the end.
+per process.
+
+Secure by default: keys are generated per run in a private temporary directory (deleted at the
+end) as one bundle per participant, and each process is given only its own bundle (its private
+key and the public keys); the router it starts enforces access control (a user and password
+per participant, each allowed to speak only on its own keys, :mod:`orchestrator.acl`), so a
+client without credentials cannot even connect. ``--no-acl`` starts a router without access
+control (the signatures still hold, but anyone who reaches the port can connect and flood);
+``--unsigned`` turns the signatures off (then whoever can connect can steer the run).
 
 Exit codes: those of ``cpih orchestrate`` (0 pass, 1 fail, 2 could not be judged).
 """
@@ -45,14 +53,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", metavar="ENDPOINT",
                         help="use the router at ENDPOINT (tcp/HOST:7447) instead of starting one")
     parser.add_argument("--run-id", help="the run id (default: scenario name + random suffix)")
-    parser.add_argument("--unsigned", action="store_true", help="do not sign messages")
+    keys = parser.add_mutually_exclusive_group()
+    keys.add_argument("--unsigned", action="store_true",
+                      help="do not sign messages (anyone who can connect can steer the run)")
+    keys.add_argument("--keys", metavar="DIR",
+                      help="use the key bundles under DIR (cpih orchestrate --init-keys) instead "
+                           "of fresh ones: for external agents of a signed run")
+    parser.add_argument("--no-acl", action="store_true",
+                        help="start the router without access control (any local client can "
+                             "connect; the signatures still hold)")
     parser.add_argument("--round-timeout", type=float, default=10.0, metavar="SECONDS",
                         help="deadline for one round's messages (default 10)")
     parser.add_argument("--join-timeout", type=float, default=60.0, metavar="SECONDS",
                         help="how long every process may take to join (default 60)")
     parser.add_argument("--external", type=int, action="append", default=[], metavar="ID",
                         help="do not start agent ID: it is run elsewhere (repeatable; needs "
-                             "--connect, --run-id and --unsigned)")
+                             "--connect, --run-id and --keys or --unsigned)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--report", action="store_true",
                         help="also write OUT/report.html (verdicts, timeline, figures)")
@@ -122,7 +138,8 @@ def run(args: argparse.Namespace) -> int:
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.wire.keys import new_run_id
     from cpih_net.wire.messages import ORCHESTRATOR, check_run_id
-    from cpih_net.wire.signing import generate_keys
+    from cpih_net.wire.signing import bundle_dir, write_bundles
+    from orchestrator.acl import OBSERVER, client_config, write_deploy_config
     from orchestrator.launcher import ProcessGroup, python_command, start_router
 
     overrides = list(args.set)
@@ -138,16 +155,19 @@ def run(args: argparse.Namespace) -> int:
         bad = [i for i in args.external if not 0 <= i < scenario.agents]
         if bad:
             raise CpihError(f"--external {bad}: not agents of this scenario")
-        if args.external and not (args.connect and args.run_id and args.unsigned):
-            raise CpihError("--external needs --connect, --run-id and --unsigned, so the "
-                            "external agents can join")
+        if args.external and not (args.connect and args.run_id
+                                  and (args.unsigned or args.keys)):
+            raise CpihError("--external needs --connect, --run-id and --keys or --unsigned, "
+                            "so the external agents can join")
     except (CpihError, ValueError) as exc:
         print(f"cpih run: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    keys = Path(tempfile.mkdtemp(prefix="cpih-keys-"))
+    keys = Path(tempfile.mkdtemp(prefix="cpih-keys-"))  # mode 0700
+    acl = keys / "router"  # access control of the router this run starts
+    use_acl = not args.connect and not args.no_acl
     from cpih_net.sim.faults import resolve_schedule
     from orchestrator.faults import DRIVER_KINDS, FaultDriver, RoundWatcher
     from orchestrator.history import JsonlWriter
@@ -175,22 +195,36 @@ def run(args: argparse.Namespace) -> int:
             common += ["--lease-ms", "1000"]  # notice a frozen or cut-off process in 1 s
         if args.unsigned:
             common.append("--unsigned")
-        else:
-            generate_keys(keys, [*range(scenario.agents), ORCHESTRATOR])
-            common += ["--keys", str(keys)]
+        elif args.keys is None:
+            write_bundles(keys / "bundles", [*range(scenario.agents), ORCHESTRATOR])
+        key_root = Path(args.keys) if args.keys else keys / "bundles"
+
+        def own(participant: int) -> list[str]:
+            """The options only this participant gets: its key bundle, its credentials."""
+            out = [] if args.unsigned else ["--keys", str(bundle_dir(key_root, participant))]
+            if use_acl:
+                out += ["--zenoh-config", str(client_config(acl, participant))]
+            return out
+
         if set(range(scenario.agents)) - set(args.external):
             group.warm_up()  # the zygote starts importing now, alongside the router and the orchestrator
+        router_config = None
+        if use_acl:
+            write_deploy_config(acl, scenario.agents)  # endpoints: replaced below
+            router_config = acl / "zenoh-router-acl.json5"
         if args.connect:
             endpoint = args.connect
         else:
-            _, endpoint = start_router(group, log_path=logs / "router.log")
+            _, endpoint = start_router(group, log_path=logs / "router.log",
+                                       config=router_config)
         common += ["--connect", endpoint]
 
         def start_orchestrator(resume: bool = False) -> Child:
             return group.start(
                 "orchestrator",
                 python_command("-m", "cpih_net.cli", "orchestrate", *common, "--out", str(out),
-                               "--progress", *(["--resume"] if resume else [])),
+                               "--progress", *own(ORCHESTRATOR),
+                               *(["--resume"] if resume else [])),
                 log_path=logs / "orchestrator.log", stdout=subprocess.PIPE)
 
         def start_agent(i: int, rejoin: bool = False) -> Child:
@@ -198,13 +232,14 @@ def run(args: argparse.Namespace) -> int:
                 if "crash" in kinds else []
             return group.start(f"agent-{i}",
                                python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
-                                              *common, *extra, *(["--rejoin"] if rejoin else [])),
+                                              *common, *own(i), *extra,
+                                              *(["--rejoin"] if rejoin else [])),
                                log_path=logs / f"agent-{i}.log", preloaded=True)
 
         def restart_router() -> Child:
             host, _, port = endpoint.split("/", 1)[1].rpartition(":")
             child, _ = start_router(group, host=host, port=int(port), attempts=20,
-                                    log_path=logs / "router.log")
+                                    log_path=logs / "router.log", config=router_config)
             return child
 
         if "crash" in kinds:
@@ -220,7 +255,8 @@ def run(args: argparse.Namespace) -> int:
                                     "detail": spec.describe(), "t": round(time.time(), 3)})
         if kinds & set(DRIVER_KINDS):
             assert journal is not None
-            watcher = RoundWatcher(endpoint, run_id, scenario.agents + 1)
+            watcher = RoundWatcher(endpoint, run_id, scenario.agents + 1, config_file=(
+                str(client_config(acl, OBSERVER)) if use_acl else None))
             driver = FaultDriver(faults, scenario.rounds, group, watcher, journal,
                                  restart_agent=lambda i: start_agent(i, rejoin=True),
                                  restart_router=restart_router,

@@ -101,9 +101,12 @@ class RoundWatcher:
     run_id : str
     participants : int
         How many participants arrive at barrier 1 (the agents and the orchestrator).
+    config_file : str, optional
+        A Zenoh client configuration (credentials for a router with access control).
     """
 
-    def __init__(self, endpoint: str, run_id: str, participants: int = 0) -> None:
+    def __init__(self, endpoint: str, run_id: str, participants: int = 0, *,
+                 config_file: str | None = None) -> None:
         from cpih_net.net.config import SessionSettings, open_session
         from cpih_net.wire.keys import barrier_pattern
 
@@ -113,7 +116,8 @@ class RoundWatcher:
         self._first: set[int] = set()
         self.changed = threading.Condition()
         self._session = open_session(SessionSettings(connect=(endpoint,),
-                                                     connect_timeout_ms=20_000))
+                                                     connect_timeout_ms=20_000,
+                                                     config_file=config_file))
         self._sub: Any = self._session.liveliness().declare_subscriber(
             barrier_pattern(run_id), self._on_token, history=True)
 

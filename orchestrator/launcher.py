@@ -173,8 +173,11 @@ def _signal_group(process: subprocess.Popen[bytes] | ForkedProcess, sig: signal.
 
 def start_router(group: ProcessGroup, *, host: str = "127.0.0.1", port: int | None = None,
                  log_path: Path | None = None, attempts: int = 5, timeout: float = 20.0,
-                 prefix: Sequence[str] = ()) -> tuple[Child, str]:
+                 prefix: Sequence[str] = (), config: Path | None = None) -> tuple[Child, str]:
     """Start ``python -m cpih_net.net.router`` and wait for its ``READY`` line.
+
+    ``config`` is a Zenoh router configuration to start from (e.g. access control,
+    :mod:`orchestrator.acl`); its listen endpoints are replaced by the one chosen here.
 
     Returns
     -------
@@ -190,8 +193,9 @@ def start_router(group: ProcessGroup, *, host: str = "127.0.0.1", port: int | No
     last = ""
     for _ in range(attempts):
         endpoint = f"tcp/{host}:{port if port is not None else free_port(host)}"
+        extra = ["--config", str(config)] if config is not None else []
         child = group.start("router", python_command("-m", "cpih_net.net.router",
-                                                     "--listen", endpoint),
+                                                     "--listen", endpoint, *extra),
                             log_path=log_path, stdout=subprocess.PIPE, prefix=prefix)
         assert child.process.stdout is not None
         line = _readline_with_timeout(child.process.stdout, timeout)

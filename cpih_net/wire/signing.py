@@ -14,6 +14,12 @@ Key files
 ``<dir>/<participant>.key``
     The 32-byte raw private key in hex, mode 0600.
 
+Key bundles (docs/protocol.md, section 7): :func:`write_bundles` writes one directory per
+participant, ``<root>/<participant>/`` (mode 0700), holding that participant's private key and
+``public.json`` and nothing else; a process is given only its own bundle, and
+:func:`check_bundle` refuses a directory that holds another participant's private key or that
+others can read.
+
 Speed: signing and verifying use libsodium (``crypto_sign_detached``,
 ``crypto_sign_verify_detached``, through :mod:`ctypes`) when the system has it, and
 ``cryptography`` (OpenSSL) otherwise or with ``CPIH_SODIUM=0``. Both implement RFC 8032 pure
@@ -51,9 +57,12 @@ __all__ = [
     "SIGNATURE_CONTEXT",
     "KeyRing",
     "Signer",
+    "bundle_dir",
+    "check_bundle",
     "generate_keys",
     "participant_name",
     "seal",
+    "write_bundles",
 ]
 
 #: Domain separation: prefixed to the signed bytes, so a cpih-net signature is never valid
@@ -260,3 +269,79 @@ def generate_keys(directory: str | os.PathLike[str], participants: Iterable[int]
     doc = {"algorithm": "ed25519", "keys": public}
     (root / "public.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return KeyRing(keys)
+
+
+def bundle_dir(root: str | os.PathLike[str], participant: int) -> Path:
+    """The key bundle of ``participant`` under ``root``: ``root/<participant name>``.
+
+    >>> bundle_dir("/keys", -1).as_posix()
+    '/keys/orchestrator'
+    """
+    return Path(root) / participant_name(participant)
+
+
+def write_bundles(root: str | os.PathLike[str], participants: Iterable[int], *,
+                  owner: tuple[int, int] | None = None) -> KeyRing:
+    """Write one key bundle per participant under ``root``; return the key ring.
+
+    ``root/public.json`` holds every public key; ``root/<participant>/`` (mode 0700) holds
+    ``<participant>.key`` (mode 0600) and a copy of ``public.json``, nothing else. With
+    ``owner`` (uid, gid) the bundles are given to that user (a deployment whose processes run
+    as another user than the one writing the keys).
+    """
+    base = Path(root)
+    base.mkdir(parents=True, exist_ok=True)
+    participants = list(participants)
+    public: dict[str, str] = {}
+    keys: dict[int, Ed25519PublicKey] = {}
+    secrets: dict[int, str] = {}
+    for participant in participants:
+        signer = Signer.generate(participant)
+        public[participant_name(participant)] = signer.public_hex()
+        keys[participant] = signer.key.public_key()
+        secrets[participant] = signer.key.private_bytes_raw().hex()
+    doc = json.dumps({"algorithm": "ed25519", "keys": public}, indent=2) + "\n"
+    (base / "public.json").write_text(doc, encoding="utf-8")
+    for participant in participants:
+        bundle = bundle_dir(base, participant)
+        bundle.mkdir(mode=0o700, exist_ok=True)
+        os.chmod(bundle, 0o700)
+        for stale in bundle.glob("*.key"):
+            stale.unlink()
+        path = bundle / f"{participant_name(participant)}.key"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as fh:
+            fh.write(secrets[participant] + "\n")
+        (bundle / "public.json").write_text(doc, encoding="utf-8")
+        if owner is not None:
+            for item in (bundle, path, bundle / "public.json"):
+                os.chown(item, *owner)
+    return KeyRing(keys)
+
+
+def check_bundle(directory: str | os.PathLike[str], participant: int) -> None:
+    """Refuse a key directory that is not ``participant``'s own bundle.
+
+    Raises
+    ------
+    InvalidInputError
+        If the directory holds another participant's private key (every process would then
+        hold keys it could sign with in another's name), or if the directory or the private
+        key can be read by the group or others.
+    """
+    root = Path(directory)
+    own = f"{participant_name(participant)}.key"
+    try:
+        found = sorted(p.name for p in root.glob("*.key"))
+        modes = {root: root.stat().st_mode, root / own: (root / own).stat().st_mode}
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read key bundle {root}: {exc}") from exc
+    if found != [own]:
+        others = [f for f in found if f != own]
+        raise InvalidInputError(
+            f"key directory {root} holds private keys of other participants ({', '.join(others)}"
+            f"): give each process its own bundle (cpih orchestrate --init-keys writes them)")
+    loose = [str(p) for p, mode in modes.items() if mode & 0o077]
+    if loose:
+        raise InvalidInputError(f"{', '.join(loose)}: readable by others; use mode 0700 for "
+                                f"the directory and 0600 for the key")

@@ -173,22 +173,24 @@ def test_a_whole_signed_run_passes_through_the_acl_router(tmp_path: Path,
     scenario.write_text('rounds = 3\nagents = 4\n[adversary]\ncount = 1\nstrategy = "drift"\n'
                         '[checks]\nmax_final_diameter = 100.0\n')
     keys = tmp_path / "keys"
-    common = [str(scenario), "--run-id", "acl-run", "--keys", str(keys), "--connect", endpoint,
+    common = [str(scenario), "--run-id", "acl-run", "--connect", endpoint,
               "--round-timeout", "5", "--join-timeout", "60"]
-    from cpih_net.wire.signing import generate_keys
+    from cpih_net.wire.signing import bundle_dir, write_bundles
 
-    generate_keys(keys, [0, 1, 2, 3, -1])
+    write_bundles(keys, [0, 1, 2, 3, -1])
     router = group.start("router", python_command(
         "-m", "cpih_net.net.router", "--listen", endpoint, "--config",
         str(tmp_path / "acl" / "zenoh-router-acl.json5")), log_path=tmp_path / "router.log")
     del router
     orch = group.start("orchestrator", python_command(
         "-m", "cpih_net.cli", "orchestrate", *common, "--out", str(tmp_path / "out"),
+        "--keys", str(bundle_dir(keys, -1)),
         "--zenoh-config", str(tmp_path / "acl" / "orchestrator.json5")),
         log_path=tmp_path / "orchestrator.log")
     for i in range(4):
         group.start(f"agent-{i}", python_command(
-            "-m", "cpih_net.cli", "agent", "--id", str(i), *common, "--zenoh-config",
+            "-m", "cpih_net.cli", "agent", "--id", str(i), *common,
+            "--keys", str(bundle_dir(keys, i)), "--zenoh-config",
             str(tmp_path / "acl" / f"agent-{i}.json5")), log_path=tmp_path / f"agent-{i}.log")
     code = orch.process.wait(timeout=180)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
