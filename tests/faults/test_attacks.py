@@ -107,22 +107,26 @@ def test_fake_alive_tokens_before_the_join_do_not_open_round_one(
 class Flood:
     """Puts junk on an agent's inbox (and the control keys) as fast as one client can."""
 
-    def __init__(self, session: zenoh.Session, run_id: str, victim: int) -> None:
+    def __init__(self, session: zenoh.Session, run_id: str, victim: int,
+                 senders: list[int] | None = None) -> None:
         self.session = session
         self.run_id = run_id
         self.victim = victim
+        self.senders = senders
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
 
     def _junk(self) -> Iterator[tuple[str, bytes]]:
         run, v = self.run_id, self.victim
-        keys = [state_key(run, j, v) for j in range(5) if j != v]
-        control = [f"cpih/{run}/control/orchestrator", f"cpih/{run}/control/1"]
+        senders = self.senders or [j for j in range(5) if j != v]
+        keys = [state_key(run, j, v) for j in senders]
+        control = [f"cpih/{run}/control/orchestrator", f"cpih/{run}/control/{senders[0]}"]
         k = 0
         while True:
             k += 1
-            inner = msgpack.packb([3, 1, run, 10**6 + k, 1, v, [0.0, 0.0]])
+            inner = msgpack.packb([3, 1, run, 10**6 + k, senders[k % len(senders)], v,
+                                   [0.0, 0.0]])
             yield keys[k % len(keys)], msgpack.packb([inner, os.urandom(64)])  # far ahead
             yield keys[k % len(keys)], os.urandom(40)  # garbage
             yield keys[k % len(keys)], b"\x00" * 70_000  # oversized
@@ -160,3 +164,140 @@ def test_flood_on_one_agents_inbox_slows_no_round_past_the_timeout(
     assert flood.sent > 10_000
     rejected = runtime["rejected_by_agents"]
     assert isinstance(rejected, dict) and sum(rejected["0"].values()) > 1000
+
+
+# ----------------------------------------------------------- stolen keys, framing, defaults
+
+def test_a_stolen_key_cannot_frame_an_honest_agent(tmp_path: Path, router: str,
+                                                   rogue: zenoh.Session) -> None:
+    """The attacker holds agent 4's bundle (the Byzantine agent's: all it could steal from
+    one process) and forges, in agent 2's name, STATE messages and equivocation evidence."""
+    from cpih_net.wire.evidence import evidence_key
+    from cpih_net.wire.messages import StateMessage, encode_signed
+    from cpih_net.wire.signing import Signer, bundle_dir, write_bundles
+
+    run_id = "attack-frame"
+    keys = tmp_path / "keys"
+    write_bundles(keys, [*range(5), ORCHESTRATOR])
+    stolen = Signer.load(bundle_dir(keys, 4), 4)
+    assert sorted(p.name for p in bundle_dir(keys, 4).glob("*.key")) == ["4.key"]
+    stop = threading.Event()
+
+    def forge() -> None:
+        while not stop.wait(0.02):
+            for r in range(1, 7):
+                fakes = []
+                for value in ((50.0, 50.0), (-50.0, -50.0)):
+                    inner = encode_signed(StateMessage(run_id, r, 2, 0, value))
+                    fakes.append(msgpack.packb([inner, stolen.sign(inner)]))
+                rogue.put(state_key(run_id, 2, 0), fakes[0])
+                rogue.put(evidence_key(run_id, 0), msgpack.packb(fakes))
+
+    thread = threading.Thread(target=forge, daemon=True)
+    thread.start()
+    try:
+        runtime = _run(tmp_path, router, run_id, "--keys", str(keys))
+    finally:
+        stop.set()
+        thread.join(10)
+    assert runtime["equivocation_evidence"] == []  # nobody was framed
+    assert isinstance(runtime["bad_evidence"], int) and runtime["bad_evidence"] > 0
+    rejected = runtime["rejected_by_agents"]
+    assert isinstance(rejected, dict) and rejected["0"].get("signature", 0) > 0
+
+
+def _processes(run_id: str) -> dict[str, list[str]]:
+    """``name -> argv`` of the run's live orchestrator and agent processes."""
+    from tests.runtime.test_run import processes_mentioning
+
+    found: dict[str, list[str]] = {}
+    for pid in processes_mentioning(run_id):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        if "orchestrate" in argv:
+            found["orchestrator"] = argv
+        elif "agent" in argv and "--id" in argv:
+            found[argv[argv.index("--id") + 1]] = argv
+    return found
+
+
+def test_default_run_keeps_keys_private_and_strangers_out(tmp_path: Path) -> None:
+    """A default ``cpih run``: every process holds only its own private key; a client
+    without credentials cannot connect to the router; a client with the Byzantine agent's
+    credentials can flood only its own keys, and the run is unchanged."""
+    import subprocess
+
+    from cpih_net.sim.scenario import load_scenario
+    from orchestrator.launcher import python_command
+    from tests.runtime.test_run import processes_mentioning
+
+    run_id = "attack-default"
+    scenario = write_scenario(tmp_path / "s.toml", SCENARIO.replace("rounds = 6", "rounds = 200"))
+    byzantine = load_scenario(scenario).byzantine_ids[0]
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(out),
+                       "--run-id", run_id, "--round-timeout", str(ROUND_TIMEOUT)),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        env={**os.environ, "CPIH_ZYGOTE": "0"})  # plain processes: their argv is visible
+    flood: Flood | None = None
+    stranger: zenoh.Session | None = None
+    try:
+        assert proc.stderr is not None
+        endpoint = ""
+        for line in proc.stderr:
+            if "router tcp/" in line:
+                endpoint = line.rsplit("router ", 1)[1].strip()
+                break
+        assert endpoint
+        deadline = time.monotonic() + 60
+        found = _processes(run_id)
+        while len(found) < 6 and time.monotonic() < deadline:
+            time.sleep(0.1)
+            found = _processes(run_id)
+        assert set(found) == {"orchestrator", *map(str, range(5))}
+        dirs = {}
+        for name, argv in found.items():
+            bundle = Path(argv[argv.index("--keys") + 1])
+            dirs[name] = bundle
+            assert sorted(p.name for p in bundle.glob("*.key")) == [f"{name}.key"]
+            assert bundle.stat().st_mode & 0o777 == 0o700
+            assert (bundle / f"{name}.key").stat().st_mode & 0o777 == 0o600
+            # no other participant's bundle (or the root holding them) on its command line
+            others = {str(d) for n, d in dirs.items() if n != name} | {str(bundle.parent)}
+            assert not others & set(argv)
+        assert len(set(dirs.values())) == 6
+        # a stranger is refused at the door
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/timeout_ms", "1500")
+        with pytest.raises(zenoh.ZError):
+            stranger = zenoh.open(conf)
+        # with the Byzantine agent's credentials: junk on its own keys only
+        argv = found[str(byzantine)]
+        creds = zenoh.Config.from_file(argv[argv.index("--zenoh-config") + 1])
+        creds.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        insider = zenoh.open(creds)
+        flood = Flood(insider, run_id, victim=0, senders=[byzantine])
+        flood.__enter__()
+        code = proc.wait(240)
+    finally:
+        if flood is not None:
+            flood.__exit__()
+            flood.session.close()
+        if stranger is not None:
+            stranger.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, 9)
+            proc.wait()
+    assert processes_mentioning(run_id) == []
+    assert code == 0
+    assert flood.sent > 1000
+    assert_same_as_simulator(scenario, out)
+    runtime = json.loads((out / "summary.json").read_text())["runtime"]
+    assert runtime["lost_reports"] == [] and runtime["unheard_states"] == 0
+    assert runtime["round_seconds_max"] < ROUND_TIMEOUT
