@@ -3,6 +3,11 @@
 #
 #   docker-compose up --build --abort-on-container-exit orchestrator
 #
+# Keys: the `keys` service writes one bundle per participant (docs/protocol.md, section 7),
+# each into its own volume (keys-orchestrator, keys-0 .. keys-5), owned by the image's user
+# (uid 1000); every other service mounts only its own bundle, read-only, at /keys. No
+# container can read another participant's private key.
+#
 # Every command below is checked by tests/runtime/test_deploy.py against the real CLI.
 version: "3.8"
 
@@ -14,9 +19,6 @@ x-run: &run
       condition: service_started
     keys:
       condition: service_completed_successfully
-  volumes:
-    - keys:/keys:ro
-    - ./examples:/app/examples:ro
 
 services:
   router:
@@ -32,9 +34,16 @@ services:
     build: .
     user: root
     command: ["orchestrate", "examples/paper/paper.toml", "--run-id", "compose-paper",
-              "--keys", "/keys", "--init-keys", "--out", "/tmp/unused"]
+              "--keys", "/keys", "--init-keys", "--key-owner", "1000:1000",
+              "--out", "/tmp/unused"]
     volumes:
-      - keys:/keys
+      - keys-orchestrator:/keys/orchestrator
+      - keys-0:/keys/0
+      - keys-1:/keys/1
+      - keys-2:/keys/2
+      - keys-3:/keys/3
+      - keys-4:/keys/4
+      - keys-5:/keys/5
 
   orchestrator:
     <<: *run
@@ -43,7 +52,7 @@ services:
               "--connect", "tcp/router:7447", "--keys", "/keys", "--out", "/results",
               "--progress"]
     volumes:
-      - keys:/keys:ro
+      - keys-orchestrator:/keys:ro
       - ./examples:/app/examples:ro
       - ./results:/results
 
@@ -51,26 +60,55 @@ services:
     <<: *run
     command: ["agent", "--id", "0", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-0:/keys:ro
+      - ./examples:/app/examples:ro
+
   agent-1:
     <<: *run
     command: ["agent", "--id", "1", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-1:/keys:ro
+      - ./examples:/app/examples:ro
+
   agent-2:
     <<: *run
     command: ["agent", "--id", "2", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-2:/keys:ro
+      - ./examples:/app/examples:ro
+
   agent-3:
     <<: *run
     command: ["agent", "--id", "3", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-3:/keys:ro
+      - ./examples:/app/examples:ro
+
   agent-4:
     <<: *run
     command: ["agent", "--id", "4", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-4:/keys:ro
+      - ./examples:/app/examples:ro
+
   agent-5:
     <<: *run
     command: ["agent", "--id", "5", "examples/paper/paper.toml", "--run-id", "compose-paper",
               "--connect", "tcp/router:7447", "--keys", "/keys"]
+    volumes:
+      - keys-5:/keys:ro
+      - ./examples:/app/examples:ro
 
 volumes:
-  keys:
+  keys-orchestrator:
+  keys-0:
+  keys-1:
+  keys-2:
+  keys-3:
+  keys-4:
+  keys-5:

@@ -67,6 +67,56 @@ def test_every_compose_command_parses_with_the_real_cli() -> None:
         assert load_scenario(scenario).agents == len(agents)
 
 
+def test_each_compose_service_mounts_only_its_own_key_bundle() -> None:
+    doc = yaml.safe_load(COMPOSE.read_text())
+    services = doc["services"]
+    keys = [v.split(":") for v in services["keys"]["volumes"]]
+    written = {target.rsplit("/", 1)[1]: volume for volume, target in keys}
+    assert parse_command(services["keys"]["command"]).key_owner == "1000:1000"
+    participants = {name: ("orchestrator" if name == "orchestrator" else
+                           str(parse_command(svc["command"]).agent))
+                    for name, svc in services.items()
+                    if name == "orchestrator" or name.startswith("agent-")}
+    assert set(written) == set(participants.values())
+    for name, who in participants.items():
+        mounts = [v.split(":") for v in services[name]["volumes"]]
+        key_mounts = [m for m in mounts if m[1] == "/keys"]
+        assert key_mounts == [[written[who], "/keys", "ro"]], name
+        assert not any(m[0].startswith("keys-") and m[1] != "/keys" for m in mounts), name
+    assert set(doc["volumes"]) == set(written.values())
+
+
+def test_init_keys_writes_one_private_bundle_per_participant(tmp_path: Path) -> None:
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("agents = 3\nrounds = 2\n")
+    done = subprocess.run(python_command(
+        "-m", "cpih_net.cli", "orchestrate", str(scenario), "--run-id", "k", "--keys",
+        str(tmp_path / "keys"), "--init-keys", "--out", str(tmp_path / "o")),
+        capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 0, done.stderr
+    from cpih_net.wire.signing import KeyRing, Signer, check_bundle
+
+    ring = KeyRing.load(tmp_path / "keys")
+    for who, name in [(0, "0"), (1, "1"), (2, "2"), (-1, "orchestrator")]:
+        bundle = tmp_path / "keys" / name
+        assert sorted(p.name for p in bundle.iterdir()) == [f"{name}.key", "public.json"]
+        assert bundle.stat().st_mode & 0o777 == 0o700
+        assert (bundle / f"{name}.key").stat().st_mode & 0o777 == 0o600
+        check_bundle(bundle, who)
+        signer = Signer.load(bundle, who)
+        ring.verify(who, b"x", signer.sign(b"x"))
+    # the flat directory of every key, as before, is refused: it would hand out all keys
+    from cpih_net.errors import InvalidInputError
+    from cpih_net.wire.signing import generate_keys
+
+    generate_keys(tmp_path / "flat", [0, 1, -1])
+    with pytest.raises(InvalidInputError, match="other participants"):
+        check_bundle(tmp_path / "flat", 0)
+    (tmp_path / "keys" / "0").chmod(0o755)
+    with pytest.raises(InvalidInputError, match="readable by others"):
+        check_bundle(tmp_path / "keys" / "0", 0)
+
+
 # --------------------------------------------------------------------------- namespaces
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["ip", *args], capture_output=True, text=True, check=False)
