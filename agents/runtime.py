@@ -307,6 +307,8 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                         pub.put(envelopes[k])
                 received = await _collect(sub, acceptor, plan, r, pending)
                 acceptor.forget_before(r)
+                if sub.dropped:  # a flood filled the queue
+                    acceptor.rejected["overflow"] = sub.dropped
                 if plan.wait_for_senders:
                     for j in set(plan.senders) - received.keys():
                         stats.silent[j] += 1

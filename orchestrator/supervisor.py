@@ -327,6 +327,8 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
         else:
             await asyncio.sleep(0)  # a busy queue (a flood): still let the rest run
     result.rejected = dict(acceptor.rejected)
+    if sub.dropped:  # a flood filled the queue
+        result.rejected["overflow"] = sub.dropped
     if stop.is_set():
         result.aborted = True
         control.abort(current)

@@ -205,6 +205,7 @@ class ControlAcceptor:
     joined: dict[int, int] = field(default_factory=dict)
     left: set[int] = field(default_factory=set)
     _failed: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
+    _last: dict[int, bytes] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.policy == "ed25519" and self.keyring is None:
@@ -255,10 +256,17 @@ class ControlAcceptor:
             self.left.discard(who)
         else:
             self.left.add(who)
+        self._last[who] = bytes(payload)
         return msg
 
     def accept(self, key: str, payload: bytes, epoch: int = 0) -> ControlMessage | None:
-        """Like :meth:`check`, but count a rejection by reason and return ``None``."""
+        """Like :meth:`check`, but count a rejection by reason and return ``None``.
+
+        An exact repeat of the last message accepted from the same participant (agents repeat
+        their ``join``) is ignored without being counted.
+        """
+        if payload in self._last.values():
+            return None
         try:
             return self.check(key, payload, epoch)
         except ProtocolError as exc:

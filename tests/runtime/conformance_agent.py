@@ -1,25 +1,54 @@
-"""An agent written from docs/protocol.md (version 2) alone: zenoh and msgpack, no cpih_net import.
+"""An agent written from docs/protocol.md (version 3) alone: zenoh, msgpack and cryptography,
+no cpih_net import.
 
-It plays agent ID of an unsigned run on a complete graph, with the update
-``x <- x + alpha * (mean(own and heard values) - x)`` (the scenario rule "mean", imprecision 0),
-and sends its true state to everyone.
+Two behaviours, both on a complete graph:
 
-Usage: python conformance_agent.py ENDPOINT RUN_ID ID N ROUNDS ALPHA X0 [X0 ...]
+* ``mean ALPHA X0...``: an honest agent whose update is
+  ``x <- x + alpha * (mean(own and heard values) - x)`` (the scenario rule "mean",
+  imprecision 0); it sends its true state to everyone and reports every round;
+* ``static P...``: a Byzantine agent that shows everyone the fixed point P every round (the
+  scenario strategy "static" with ``point = P``) and sends no reports.
+
+KEYS is the agent's own key bundle (section 7: its private key and public.json), or ``none``
+for an unsigned run.
+
+Usage: python conformance_agent.py ENDPOINT RUN_ID ID N ROUNDS KEYS|none mean ALPHA X0 [X0 ...]
+       python conformance_agent.py ENDPOINT RUN_ID ID N ROUNDS KEYS|none static P [P ...]
 """
 
+import json
 import sys
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import zenoh
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+
+VERSION = 3
+STATE, REPORT, CONTROL = 1, 2, 3
+CONTEXT = b"cpih-net/v1/message\x00"  # section 4.1
 
 
 def main() -> int:
-    endpoint, run, me, n, rounds, alpha = sys.argv[1:7]
-    me, n, rounds, alpha = int(me), int(n), int(rounds), float(alpha)
-    state = [float(v) for v in sys.argv[7:]]
+    endpoint, run, me, n, rounds, keys, mode = sys.argv[1:8]
+    me, n, rounds = int(me), int(n), int(rounds)
+    params = [float(v) for v in sys.argv[8:]]
+    if mode == "mean":
+        alpha, state = params[0], params[1:]
+    else:
+        alpha, state = 0.0, params  # static: the point shown to everyone
     others = [j for j in range(n) if j != me]
+    signed = keys != "none"
+    if signed:  # section 7: the own bundle only
+        bundle = Path(keys)
+        secret = Ed25519PrivateKey.from_private_bytes(
+            bytes.fromhex((bundle / f"{me}.key").read_text().strip()))
+        public = {name: Ed25519PublicKey.from_public_bytes(bytes.fromhex(value)) for name, value
+                  in json.loads((bundle / "public.json").read_text())["keys"].items()}
+        orchestrator_key = public["orchestrator"]
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -28,84 +57,140 @@ def main() -> int:
     session = zenoh.open(conf)
     lock = threading.Condition()
     inbox = {}      # (round, sender) -> value
-    tokens = set()  # (round, participant name)
-    abort = []
+    control = {"opened": 0, "aborted": False}
+
+    def seal(inner):
+        data = msgpack.packb(inner, use_bin_type=True)
+        signature = secret.sign(CONTEXT + data) if signed else b""
+        return msgpack.packb([data, signature], use_bin_type=True)
 
     def on_state(sample):
+        if mode != "mean":
+            return  # a Byzantine agent ignores what it is shown
         try:
-            outer = msgpack.unpackb(sample.payload.to_bytes())
-            version, kind, run_id, rnd, sender, receiver, body = msgpack.unpackb(outer[0])
+            data, signature = msgpack.unpackb(sample.payload.to_bytes())
+            version, kind, run_id, rnd, sender, receiver, body = msgpack.unpackb(data)
             key_sender = int(str(sample.key_expr).split("/")[3])
         except (ValueError, TypeError, IndexError):
             return  # malformed: dropped
-        ok = (version == 2 and kind == 1 and run_id == run and receiver == me
+        ok = (version == VERSION and kind == STATE and run_id == run and receiver == me
               and sender == key_sender and sender in others and len(body) == len(state))
+        if ok and signed:
+            try:
+                public[str(sender)].verify(signature, CONTEXT + data)
+            except (InvalidSignature, KeyError):
+                ok = False
+        elif signature:
+            ok = False
         if ok:
             with lock:
                 inbox.setdefault((rnd, sender), [float(x) for x in body])
                 lock.notify_all()
 
-    def on_barrier(sample):
-        if sample.kind == zenoh.SampleKind.PUT:
-            parts = str(sample.key_expr).split("/")
-            with lock:
-                tokens.add((int(parts[3]), parts[4]))
-                lock.notify_all()
-
-    def on_abort(sample):
+    def take_control(payload):
+        """Section 5.1 and 6: act on the orchestrator's open/abort only once it is checked."""
+        try:
+            if len(payload) > 512:
+                return
+            data, signature = msgpack.unpackb(payload)
+            version, kind, run_id, rnd, sender, receiver, body = msgpack.unpackb(data)
+            op = body["op"]
+        except (ValueError, TypeError, KeyError, IndexError):
+            return
+        if (version != VERSION or kind != CONTROL or run_id != run or sender != -1
+                or receiver != -1 or op not in ("open", "abort")):
+            return
         with lock:
-            abort.append(True)
+            if op == "open" and not control["opened"] < rnd <= rounds + 1:
+                return  # stale or out of range: no signature check needed
+            if op == "abort" and control["aborted"]:
+                return
+        if signed:
+            try:
+                orchestrator_key.verify(signature, CONTEXT + data)
+            except InvalidSignature:
+                return
+        elif signature:
+            return
+        with lock:
+            if op == "open":
+                control["opened"] = max(control["opened"], rnd)
+            else:
+                control["aborted"] = True
             lock.notify_all()
 
     live = session.liveliness()
-    # section 3: subscriptions first, then the alive token
+    # section 3 and 5.2 step 0: subscriptions first, then the alive token and the join
     subs = [
         session.declare_subscriber(f"cpih/{run}/state/*/{me}", on_state),
-        live.declare_subscriber(f"cpih/{run}/barrier/*/orchestrator", on_barrier, history=True),
-        live.declare_subscriber(f"cpih/{run}/control/abort", on_abort, history=True),
+        session.declare_subscriber(f"cpih/{run}/control/orchestrator",
+                                   lambda s: take_control(s.payload.to_bytes())),
     ]
-    held = {"alive": live.declare_token(f"cpih/{run}/alive/{me}")}
+    held = {"alive": live.declare_token(f"cpih/{run}/alive/{me}"),
+            1: live.declare_token(f"cpih/{run}/barrier/1/{me}")}
     pubs = {k: session.declare_publisher(f"cpih/{run}/state/{me}/{k}",
                                          congestion_control=zenoh.CongestionControl.BLOCK)
             for k in others}
     report_pub = session.declare_publisher(f"cpih/{run}/report/{me}",
                                            congestion_control=zenoh.CongestionControl.BLOCK)
+    control_pub = session.declare_publisher(f"cpih/{run}/control/{me}",
+                                            congestion_control=zenoh.CongestionControl.BLOCK)
+    join = seal([VERSION, CONTROL, run, 1, me, -1, {"op": "join"}])
 
-    def seal(inner):
-        return msgpack.packb([msgpack.packb(inner, use_bin_type=True), b""], use_bin_type=True)
+    def ask_cache():
+        """Section 5.3: the orchestrator's latest open and abort, at most 8 replies."""
+        replies = session.get(f"cpih/{run}/control/orchestrator", timeout=1.0,
+                              consolidation=zenoh.ConsolidationMode.NONE)
+        for k, reply in enumerate(replies):
+            if reply.ok is not None and k < 8:
+                take_control(reply.ok.payload.to_bytes())
 
-    def barrier(rnd, timeout):
-        # section 5: our own token in round 1 (dropped in round 3) and after the last round;
-        # then wait for the orchestrator's token of rnd
-        if rnd in (1, rounds + 1):
-            held[rnd] = live.declare_token(f"cpih/{run}/barrier/{rnd}/{me}")
-        if rnd - 2 in held:
-            held.pop(rnd - 2).undeclare()
+    def wait_open(rnd, timeout):
+        # section 5.2 step 1; in round 1 also repeat the join every 0.25 s
         deadline = time.monotonic() + timeout
-        with lock:
-            while not abort and (rnd, "orchestrator") not in tokens:
-                if not lock.wait(max(0.0, deadline - time.monotonic())):
-                    break
-            return not abort
+        next_ask = time.monotonic() + 0.5
+        next_join = time.monotonic()
+        while True:
+            with lock:
+                if control["aborted"] or control["opened"] >= rnd:
+                    return not control["aborted"]
+            now = time.monotonic()
+            if now >= deadline:
+                return True  # go on anyway
+            if rnd == 1 and now >= next_join:
+                control_pub.put(join)
+                next_join = now + 0.25
+            if now >= next_ask:
+                ask_cache()
+                next_ask = time.monotonic() + 0.5
+            with lock:
+                lock.wait(max(0.0, min(deadline, next_ask, next_join if rnd == 1 else deadline)
+                              - time.monotonic()))
 
     try:
         for r in range(1, rounds + 1):
-            if not barrier(r, 60 if r == 1 else 10):
+            if r == 3:
+                held.pop(1).undeclare()
+            if not wait_open(r, 60 if r == 1 else 10):
                 return 1
             for k, pub in pubs.items():
-                pub.put(seal([2, 1, run, r, me, k, state]))
+                pub.put(seal([VERSION, STATE, run, r, me, k, state]))
+            if mode != "mean":
+                continue  # Byzantine: no collecting, no report
             deadline = time.monotonic() + 10
             with lock:
                 while not all((r, j) in inbox for j in others):
                     if not lock.wait(max(0.0, deadline - time.monotonic())):
                         break
-                heard = sorted(j for j in others if (r, j) in inbox)
+                heard = sorted(j for j in others if (r, j) in inbox)  # ascending, not itself
                 values = [state] + [inbox[(r, j)] for j in heard]
             mean = [sum(v[c] for v in values) / len(values) for c in range(len(state))]
             state = [x + alpha * (m - x) for x, m in zip(state, mean, strict=True)]
             body = {"state": state, "heard": heard, "rejected": {}, "empty": False}
-            report_pub.put(seal([2, 2, run, r, me, -1, body]))
-        barrier(rounds + 1, 30)
+            report_pub.put(seal([VERSION, REPORT, run, r, me, -1, body]))
+        held[rounds + 1] = live.declare_token(f"cpih/{run}/barrier/{rounds + 1}/{me}")
+        if wait_open(rounds + 1, 30):
+            control_pub.put(seal([VERSION, CONTROL, run, rounds + 1, me, -1, {"op": "leave"}]))
         return 0
     finally:
         for s in subs:

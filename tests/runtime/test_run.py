@@ -167,7 +167,7 @@ alpha = {alpha}
     assert "cpih_net" not in text.replace("no cpih_net import", "")
     external = group.start("doc-agent", python_command(
         str(HERE / "conformance_agent.py"), router, "runtest-conf", "2", str(n), str(rounds),
-        str(alpha), *map(str, x0[2])), log_path=tmp_path / "doc-agent.log")
+        "none", "mean", str(alpha), *map(str, x0[2])), log_path=tmp_path / "doc-agent.log")
     out = tmp_path / "out"
     done = cpih_run(scenario, out, "runtest-conf", "--connect", router, "--unsigned",
                     "--external", "2", "--quiet")
@@ -178,6 +178,54 @@ alpha = {alpha}
     assert runtime["rounds_completed"] == rounds and runtime["lost_reports"] == []
     assert runtime["rejected_by_orchestrator"] == {}
     assert all(v == {} for v in runtime["rejected_by_agents"].values())
+    assert_same_as_simulator(scenario, out)
+
+
+def test_conformance_agent_is_the_byzantine_agent_of_a_signed_cpih_run(
+        tmp_path: Path, router: str, group: ProcessGroup) -> None:
+    """Agent 4, Byzantine (strategy static), is tests/runtime/conformance_agent.py with its own
+    key bundle: signed joins, verified openings, signed STATE messages, a signed leave."""
+    from cpih_net.wire.messages import ORCHESTRATOR
+    from cpih_net.wire.signing import bundle_dir, write_bundles
+
+    point = [2.5, -1.0]
+    scenario = write_scenario(tmp_path / "c.toml", f"""
+name = "conformance-signed"
+seed = 4
+rounds = 5
+agents = 5
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.4
+[rule]
+name = "cpih"
+[adversary]
+count = 1
+ids = [4]
+strategy = "static"
+params = {{ point = [{point[0]}, {point[1]}] }}
+[checks]
+max_final_diameter = 100.0
+""")
+    keys = tmp_path / "keys"
+    write_bundles(keys, [*range(5), ORCHESTRATOR])
+    external = group.start("doc-agent", python_command(
+        str(HERE / "conformance_agent.py"), router, "runtest-conf-signed", "4", "5", "5",
+        str(bundle_dir(keys, 4)), "static", *map(str, point)),
+        log_path=tmp_path / "doc-agent.log")
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "runtest-conf-signed", "--connect", router, "--keys",
+                    str(keys), "--external", "4", "--quiet")
+    assert external.process.wait(60) == 0, (tmp_path / "doc-agent.log").read_text()
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    runtime = summary["runtime"]
+    assert runtime["signing"] == "ed25519"
+    assert runtime["rounds_completed"] == 5 and runtime["lost_reports"] == []
+    assert runtime["unheard_states"] == 0  # every normal agent heard agent 4 every round
+    assert all(v == {} for v in runtime["rejected_by_agents"].values())
+    assert runtime["rejected_control"] == {} and runtime["unsigned_control"] == {}
     assert_same_as_simulator(scenario, out)
 
 
