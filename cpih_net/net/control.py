@@ -50,6 +50,8 @@ log = logging.getLogger("cpih.control")
 JOIN_EVERY = 0.25
 #: most replies of one query that are checked (the rest cost nothing)
 MAX_REPLIES = 8
+#: forged control messages the orchestrator decodes to count them by op (then: "unread")
+FOREIGN_DECODED = 1024
 
 
 def _wake(waiter: asyncio.Future[None]) -> None:
@@ -153,7 +155,9 @@ class ControlPlane:
 
     def _count_foreign(self, payload: bytes) -> None:
         op = "junk"
-        if len(payload) <= MAX_CONTROL_BYTES:
+        if sum(self.foreign.values()) >= FOREIGN_DECODED:
+            op = "unread"  # a flood: counted, no longer decoded
+        elif len(payload) <= MAX_CONTROL_BYTES:
             with contextlib.suppress(ProtocolError):
                 msg = decode(payload).message
                 if isinstance(msg, ControlMessage):
