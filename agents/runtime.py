@@ -44,7 +44,13 @@ from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.control import ControlPlane
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.keys import alive_key, barrier_key, report_key, state_inbox, state_key
-from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage, StateMessage
+from cpih_net.wire.messages import (
+    MAX_MESSAGE_BYTES,
+    ORCHESTRATOR,
+    Kind,
+    ReportMessage,
+    StateMessage,
+)
 from cpih_net.wire.signing import KeyRing, Signer, seal
 
 __all__ = ["AgentPlan", "AgentStats", "Behaviour", "Update", "run_agent"]
@@ -149,44 +155,67 @@ class AgentStats:
     control_rejected: Counter[str] = field(default_factory=Counter)
 
 
-#: messages handled between two looks at the clock while collecting
-CLOCK_EVERY = 64
+#: STATE messages checked in one go before the event loop gets a turn (timers, deadlines)
+CHECK_AT_ONCE = 1024
 
 
-async def _collect(sub: AsyncSubscriber, acceptor: Acceptor, plan: AgentPlan, round_: int,
-                   pending: dict[int, dict[int, Vector]]) -> dict[int, Vector]:
+class _Inbox:
+    """Checks STATE messages as they arrive, whatever the agent is doing.
+
+    Every hand-over from Zenoh is checked at once (:meth:`drain`, at most
+    :data:`CHECK_AT_ONCE` messages before the event loop gets a turn), against the round the
+    agent is in (``current``): accepted values wait in ``pending`` by round, everything else
+    is counted and dropped. So a flood is consumed while the agent waits for an opening or
+    computes, and never piles up (docs/protocol.md, section 6).
+    """
+
+    def __init__(self, acceptor: Acceptor, loop: asyncio.AbstractEventLoop) -> None:
+        self.acceptor = acceptor
+        self.current = 1
+        self.pending: dict[int, dict[int, Vector]] = {}
+        self.sub: AsyncSubscriber | None = None
+        self._loop = loop
+        self._again = False
+
+    def drain(self) -> None:
+        self._again = False
+        sub = self.sub
+        if sub is None:
+            return
+        queue = sub.queue
+        news = False
+        for _ in range(min(queue.qsize(), CHECK_AT_ONCE)):
+            key, payload = queue.get_nowait()
+            msg = self.acceptor.accept(key, payload, self.current)
+            if msg is not None:
+                assert isinstance(msg, StateMessage)
+                self.pending.setdefault(msg.round, {})[msg.sender] = msg.value
+                news = True
+        if news:
+            sub.notify()
+        if not queue.empty() and not self._again:
+            self._again = True
+            self._loop.call_soon(self.drain)  # the rest after the timers and the waiters
+
+
+async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan,
+                   round_: int) -> dict[int, Vector]:
     """Gather round ``round_``'s values until every sender delivered or the deadline passed.
 
-    The deadline holds however busy the queue is: a flood of junk is read (and rejected) only
-    until then.
+    The deadline holds however busy the inbox is: checking happens as messages arrive, and
+    this only waits for the next hand-over.
     """
-    got = pending.pop(round_, {})
     wanted = set(plan.senders) if plan.wait_for_senders else set()
     deadline = time.monotonic() + plan.round_timeout
-    queue = sub.queue
-    handled = 0
-    while True:
-        if not queue.empty():  # what is already here first (drain: never let it grow)
-            key, payload = queue.get_nowait()
-            handled += 1
-            if handled % CLOCK_EVERY == 0:
-                if time.monotonic() >= deadline:
-                    break
-                await asyncio.sleep(0)  # let the control plane and the timers run
-        elif wanted <= got.keys():
-            break
-        else:
-            if not await sub.wait_nonempty(deadline - time.monotonic()):
-                break  # the deadline passed
-            continue
-        msg = acceptor.accept(key, payload, round_)
-        if msg is None:
-            continue
-        assert isinstance(msg, StateMessage)
-        target = got if msg.round == round_ else pending.setdefault(msg.round, {})
-        target[msg.sender] = msg.value
-        if wanted and wanted <= got.keys():
-            break
+    inbox.drain()
+    while not wanted <= inbox.pending.get(round_, {}).keys():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break  # the deadline passed
+        await sub.wait_nonempty(remaining)
+    got = inbox.pending.pop(round_, {})
+    for old in [k for k in inbox.pending if k < round_]:
+        del inbox.pending[old]  # rounds skipped (a pause): never collected
     return got
 
 
@@ -254,7 +283,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     if wrap is not None:
         publishers = {k: wrap(k, pub) for k, pub in publishers.items()}
         reporter = wrap(ORCHESTRATOR, reporter)
-    pending: dict[int, dict[int, Vector]] = {}
+    inbox = _Inbox(acceptor, loop)
     skip_to = max(plan.first_round, plan.resume_round)
     ahead = bool(getattr(behaviour, "outgoing_ahead", False))
     sealed: tuple[int, dict[int, bytes]] | None = None  # next round's envelopes, made early
@@ -269,10 +298,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 hints.pop(key).undeclare()
 
     try:
-        with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop) as sub,
+        with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop,
+                              max_sample=MAX_MESSAGE_BYTES, on_batch=inbox.drain) as sub,
               ControlPlane(session, plan.run_id, plan.agent, loop, rounds=plan.rounds,
                            agents=frozenset(range(plan.n_agents)), signer=signer,
                            keyring=keyring, policy=plan.policy) as control):
+            inbox.sub = sub
             # subscriptions first: the join (and the alive hint) say they are in place
             hint(alive_key(plan.run_id, plan.agent))
             if skip_to == 1:
@@ -283,7 +314,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
                     continue
                 start = time.monotonic()
-                control.epoch = r
+                control.epoch = inbox.current = r
                 # the orchestrator opens round r once round r-1 is closed (a signed ``open``);
                 # if it is gone, wait for its successor, bounded by the deadline
                 if r == 3:
@@ -305,7 +336,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 for k, pub in publishers.items():
                     if k in envelopes:
                         pub.put(envelopes[k])
-                received = await _collect(sub, acceptor, plan, r, pending)
+                received = await _collect(sub, inbox, plan, r)
                 acceptor.forget_before(r)
                 if sub.dropped:  # a flood filled the queue
                     acceptor.rejected["overflow"] = sub.dropped

@@ -38,6 +38,8 @@ log = logging.getLogger("cpih.orchestrator")
 
 #: how many times a lost report is asked for from the agents' caches (0.5 s apart)
 RECOVERY_ATTEMPTS = 6
+#: evidence messages checked after this many bad ones are counted as bad unchecked
+MAX_BAD_EVIDENCE = 64
 #: reports read from the queue before the loop looks at the clock and the agents again
 DRAIN_AT_ONCE = 4096
 #: a round open this long (seconds; or ten times the recent median round, if longer) makes the
@@ -176,7 +178,8 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
                         keyring=keyring, policy=plan.policy, window=plan.rounds)
     t0 = time.monotonic()
     with (AsyncSubscriber(session, report_pattern(plan.run_id), loop) as sub,
-          AsyncSubscriber(session, evidence_pattern(plan.run_id), loop) as evidence,
+          AsyncSubscriber(session, evidence_pattern(plan.run_id), loop, maxsize=1024,
+                          max_bytes=4 * 2**20) as evidence,
           ControlPlane(session, plan.run_id, ORCHESTRATOR, loop, rounds=plan.rounds,
                        agents=agents, signer=signer, keyring=keyring,
                        policy=plan.policy) as control,
@@ -194,10 +197,11 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
 
 def _check_evidence(sub: AsyncSubscriber, keyring: KeyRing | None, result: Supervision) -> None:
     seen: set[tuple[int, int, int]] = set()
+    result.bad_evidence += sub.dropped  # a flood: dropped unread
     while not sub.queue.empty():
         key, payload = sub.queue.get_nowait()
-        if keyring is None:
-            result.bad_evidence += 1
+        if keyring is None or result.bad_evidence >= MAX_BAD_EVIDENCE:
+            result.bad_evidence += 1  # unsigned runs have no evidence; a flood: unchecked
             continue
         try:
             ev = Evidence.from_bytes(payload, keyring)

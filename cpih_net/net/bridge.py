@@ -41,6 +41,19 @@ def threadsafe_callback(loop: asyncio.AbstractEventLoop,
     return zenoh.handlers.Callback(on_sample, indirect=False)
 
 
+class _SizedQueue(asyncio.Queue[tuple[str, bytes]]):
+    """A queue that tells its subscriber how many payload bytes left it."""
+
+    def __init__(self, owner: AsyncSubscriber) -> None:
+        super().__init__()
+        self._owner = owner
+
+    def _get(self) -> tuple[str, bytes]:
+        item: tuple[str, bytes] = super()._get()
+        self._owner._release(len(item[1]))
+        return item
+
+
 def _resolve(waiter: asyncio.Future[bool], value: bool) -> None:
     if not waiter.done():
         waiter.set_result(value)
@@ -60,6 +73,11 @@ class AsyncSubscriber:
     maxsize : int
         Most samples held (handed over or queued); further ones are dropped and counted in
         :attr:`dropped`, so a flood cannot exhaust memory.
+    max_bytes : int
+        Most payload bytes held; samples beyond it, and any single sample larger than
+        ``max_sample`` bytes, are dropped on arrival and counted in :attr:`dropped`.
+    max_sample : int
+        Largest payload kept (default: no wire message is larger, section 4.1).
     on_batch : callable, optional
         Called on the loop after each hand-over (to consume the queue at once).
 
@@ -73,10 +91,14 @@ class AsyncSubscriber:
 
     def __init__(self, session: zenoh.Session, key_expr: str,
                  loop: asyncio.AbstractEventLoop, *, maxsize: int = 65_536,
+                 max_bytes: int = 32 * 2**20, max_sample: int = 2 * 65_536 + 64,
                  on_batch: Callable[[], None] | None = None) -> None:
         self.key_expr = key_expr
-        self.queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        self.queue: asyncio.Queue[tuple[str, bytes]] = _SizedQueue(self)
         self.maxsize = maxsize
+        self.max_bytes = max_bytes
+        self.max_sample = max_sample
+        self._held = 0  # payload bytes handed over or queued
         self.received = 0
         self.dropped = 0
         self._on_batch = on_batch
@@ -91,11 +113,15 @@ class AsyncSubscriber:
         """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
         if sample.kind != zenoh.SampleKind.PUT:
             return
+        payload = sample.payload.to_bytes()
+        size = len(payload)
         with self._lock:
-            if len(self._batch) >= self.maxsize:
-                self.dropped += 1  # the loop is far behind: a flood
+            if (len(self._batch) >= self.maxsize or size > self.max_sample
+                    or self._held + size > self.max_bytes):
+                self.dropped += 1  # too large, or the loop is far behind: a flood
                 return
-            self._batch.append((str(sample.key_expr), sample.payload.to_bytes()))
+            self._held += size
+            self._batch.append((str(sample.key_expr), payload))
             first = len(self._batch) == 1
         if first:
             with contextlib.suppress(RuntimeError):  # loop closed: the receiver is gone
@@ -105,18 +131,28 @@ class AsyncSubscriber:
         with self._lock:
             batch, self._batch = self._batch, []
         self.received += len(batch)
-        room = self.maxsize - self.queue.qsize()
+        room = max(self.maxsize - self.queue.qsize(), 0)
         if len(batch) > room:
-            self.dropped += len(batch) - max(room, 0)
-            batch = batch[:max(room, 0)]
+            self.dropped += len(batch) - room
+            self._release(sum(len(p) for _, p in batch[room:]))
+            batch = batch[:room]
         for item in batch:
             self.queue.put_nowait(item)
         if self._on_batch is not None:
             self._on_batch()
+        self.notify()
+
+    def notify(self) -> None:
+        """Wake every :meth:`wait_nonempty` (a consumer that checks messages as they arrive
+        calls it when it has something new)."""
         waiters, self._waiters = self._waiters, []
         for waiter in waiters:
             if not waiter.done():
                 waiter.set_result(True)
+
+    def _release(self, size: int) -> None:
+        with self._lock:
+            self._held -= size
 
     async def wait_nonempty(self, timeout: float) -> bool:
         """Wait until :attr:`queue` holds something (``True``) or ``timeout`` seconds passed.

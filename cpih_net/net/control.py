@@ -108,7 +108,8 @@ class ControlPlane:
             control_key(run_id, me), congestion_control=zenoh.CongestionControl.BLOCK)
         self._sub = AsyncSubscriber(
             session, control_pattern(run_id) if me == ORCHESTRATOR else
-            control_key(run_id, ORCHESTRATOR), loop, maxsize=4096, on_batch=self._drain)
+            control_key(run_id, ORCHESTRATOR), loop, maxsize=4096, max_bytes=2**20,
+            max_sample=MAX_CONTROL_BYTES, on_batch=self._drain)
         if me == ORCHESTRATOR:
             self._queryable = session.declare_queryable(
                 control_key(run_id, ORCHESTRATOR),
