@@ -1,5 +1,12 @@
 """A round barrier built from Zenoh liveliness tokens.
 
+In protocol version 3 these tokens are **hints** only: any client can declare any token, so
+nothing that changes what a participant does may rest on them (rounds are opened, runs aborted
+and agents joined by signed control messages, :mod:`cpih_net.net.control`). The orchestrator
+still declares its barrier tokens and follows the alive tokens through this class: fault
+harnesses read the former, and a vanished alive token makes it *ask the router* whether the
+participant departed. What follows describes the version-2 mechanism the class implements.
+
 Protocol (``docs/protocol.md``, section *Rounds and the barrier*, version 2): a participant ready
 for round ``r`` declares the token ``cpih/<run>/barrier/<r>/<participant>``, and passes the
 barrier once it has seen the token of round ``r`` of every participant it waits for. Arrival is
