@@ -301,3 +301,29 @@ def test_default_run_keeps_keys_private_and_strangers_out(tmp_path: Path) -> Non
     runtime = json.loads((out / "summary.json").read_text())["runtime"]
     assert runtime["lost_reports"] == [] and runtime["unheard_states"] == 0
     assert runtime["round_seconds_max"] < ROUND_TIMEOUT
+
+
+def test_alive_tokens_that_come_and_go_make_nobody_departed(
+        tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
+    """Copies of every agent's alive token, declared and undeclared over and over during the
+    run: a vanished token is only a hint, and the router still sees the real one."""
+    run_id = "attack-depart"
+    stop = threading.Event()
+
+    def flicker() -> None:
+        live = rogue.liveliness()
+        while not stop.is_set():
+            tokens = [live.declare_token(alive_key(run_id, i)) for i in range(5)]
+            time.sleep(0.01)
+            for token in tokens:
+                token.undeclare()
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=flicker, daemon=True)
+    thread.start()
+    try:
+        runtime = _run(tmp_path, router, run_id)
+    finally:
+        stop.set()
+        thread.join(10)
+    assert runtime["down_agent_rounds"] == []
