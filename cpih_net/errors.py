@@ -12,8 +12,10 @@ __all__ = [
     "DimensionMismatchError",
     "InvalidInputError",
     "InvalidRegionError",
+    "InventoryError",
     "LevelOutOfRangeError",
     "NumericalError",
+    "PluginError",
     "ProtocolError",
     "ScenarioError",
 ]
@@ -64,8 +66,22 @@ class ProtocolError(CpihError, ValueError):
         return (type(self), (self.reason, self.detail))
 
 
+class InventoryError(InvalidInputError):
+    """A deployment inventory that cannot be used; the message names the field."""
+
+
 class ScenarioError(InvalidInputError):
     """A scenario that cannot be run: an unknown field, a wrong type or an invalid value.
 
     The message starts with the dotted name of the offending field (``rule.alpha: ...``).
+    """
+
+
+class PluginError(ScenarioError):
+    """A Byzantine strategy (built in or a plug-in by dotted path) that failed: it could not be
+    imported or built, raised while the run went on, or returned something other than one
+    vector of ``dim`` finite numbers per receiver.
+
+    A run whose adversary did not run as configured cannot be judged (exit code 2). The
+    message starts with ``adversary.strategy:`` and is one line.
     """

@@ -5,14 +5,15 @@
 ``DIR/zenoh-router-acl.json5``
     A router configuration with user/password authentication (``transport/auth/usrpwd``) and
     ``access_control`` with ``default_permission: "deny"``: agent ``i`` (user ``agent-i``)
-    may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i`` and
-    evidence ``cpih/*/evidence/i``, declare only its own liveliness tokens
-    (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``), its signed control messages
-    ``cpih/*/control/i`` and its report cache; the orchestrator (user ``orchestrator``) alone
-    may put on and answer queries for ``cpih/*/control/orchestrator`` (round openings, abort),
-    and nobody may declare the old abort token ``cpih/*/control/abort``. Everything may be delivered to
-    everyone (integrity, not secrecy, is the goal: the signatures already give it end to
-    end, this stops a Byzantine agent from even injecting messages in another's name).
+    may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i``,
+    evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only
+    its own liveliness tokens (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``), put its signed
+    control messages ``cpih/*/control/i`` and serve its report cache; the orchestrator (user
+    ``orchestrator``) alone may put on and answer queries for ``cpih/*/control/orchestrator``
+    (round openings, abort), and nobody may declare the old abort token
+    ``cpih/*/control/abort``. Everything may be delivered to everyone (integrity, not secrecy,
+    is the goal: the signatures already give it end to end, this stops a Byzantine agent from
+    even injecting messages in another's name).
 ``DIR/credentials.txt``
     The router's user/password dictionary (``user:password`` per line, mode 0600).
 ``DIR/<participant>.json5``
@@ -54,7 +55,7 @@ def _user(participant: int | str) -> str:
 def acl_rules(n_agents: int) -> dict[str, Any]:
     """The ``access_control`` section for agents ``0 .. n_agents - 1`` and the orchestrator."""
     listen_keys = ["cpih/*/state/**", "cpih/*/report/*", "cpih/*/evidence/*",
-                   "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
+                   "cpih/*/failed/*", "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
                    "cpih/*/control/*"]
     rules: list[dict[str, Any]] = [{
         "id": "deliver", "permission": "allow", "flows": ["egress"],
@@ -85,7 +86,7 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
             speak.append({"id": f"{name}-put", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put"],
                           "key_exprs": [f"cpih/*/state/{me}/*", f"cpih/*/report/{me}",
-                                        f"cpih/*/evidence/{me}"]})
+                                        f"cpih/*/evidence/{me}", f"cpih/*/failed/{me}"]})
             speak.append({"id": f"{name}-cache", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"],
                           "key_exprs": [f"cpih/*/reports/{me}"]})

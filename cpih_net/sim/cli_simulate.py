@@ -52,8 +52,10 @@ def run(args: argparse.Namespace) -> int:
             faulty = simulate_faulty(scenario)
             result = faulty.result
             if not args.quiet:
-                hits = ", ".join(f"{k} {v}" for k, v in sorted(faulty.counts.items()) if v)
-                print(f"faults: {len(faulty.faults)} injected ({hits or 'nothing hit'})")
+                from cpih_net.format import count_of
+
+                hits = count_of({k.replace("_", " "): v for k, v in faulty.counts.items()})
+                print(f"faults: {len(faulty.faults)} injected ({hits})")
         written = write_outputs(
             result,
             args.out,
@@ -68,16 +70,12 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     if not args.quiet:
-        s, a = result.safety, result.agreement
-        print(
-            f"{scenario.name}: {result.verdict} | rule {scenario.rule.name}, seed {scenario.seed}, "
-            f"{scenario.rounds} rounds in {result.elapsed:.2f} s | safety "
-            f"{'held' if s.held else f'violated at round {s.first_violation_round}'} "
-            f"(max {s.max_violation:.3g}) | diameter {a.initial_diameter:.4g} -> "
-            f"{a.final_diameter:.4g} | empty safe regions in {result.empty_safe_region_rounds} "
-            f"rounds | wrote {len(written)} files to {args.out}"
-        )
-        if not result.resilience.all_sharp:
-            print(f"note: agents {list(result.resilience.failing)} have more Byzantine neighbours "
-                  "than the resilience bound allows", file=sys.stderr)
+        from cpih_net.format import summary_line
+
+        print(f"{scenario.name}: " + summary_line(result.summary(), elapsed=result.elapsed,
+                                                  where=f"wrote {len(written)} files to "
+                                                        f"{args.out}"))
+        warning = result.resilience.warning()
+        if warning is not None:
+            print(f"note: {warning}", file=sys.stderr)
     return 1 if result.verdict == "fail" else 0
