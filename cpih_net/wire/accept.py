@@ -9,6 +9,7 @@ a malformed message can never change a receiver's state.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from collections.abc import Callable, Container
 from dataclasses import dataclass, field
@@ -59,8 +60,9 @@ class Acceptor:
     window : int
         How many rounds ahead of the current one a message may be (and is buffered).
     budget : int
-        Failed signature checks one sender may cause per round (a flood costs the receiver
-        at most this many verifications per sender and round).
+        Failed signature checks one sender may cause per round within ``budget_window``
+        seconds (a flood costs the receiver at most ``budget / budget_window`` verifications
+        per second per sender and round).
     """
 
     run_id: str
@@ -78,8 +80,12 @@ class Acceptor:
     #: failed signature checks a sender may cause per round before its messages of that
     #: round are dropped unchecked (``reason="budget"``)
     budget: int = 8
+    #: seconds after which a spent budget is given back (so a forger without access control
+    #: cannot silence an honest sender for a whole round, at a bounded cost)
+    budget_window: float = 0.1
     _seen: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
-    _failed: dict[tuple[int, int], int] = field(default_factory=dict, repr=False)
+    _failed: dict[tuple[int, int], tuple[int, float]] = field(default_factory=dict,
+                                                               repr=False)
     _convicted: set[tuple[int, int]] = field(default_factory=set, repr=False)
 
     def __post_init__(self) -> None:
@@ -125,13 +131,17 @@ class Acceptor:
             raise ProtocolError("duplicate", f"second message from {msg.sender} for {msg.round}")
         if self.policy == "ed25519":
             assert self.keyring is not None
-            if self._failed.get(slot, 0) >= self.budget:
-                raise ProtocolError("budget", f"sender {msg.sender}, round {msg.round}: "
-                                              f"{self.budget} bad signatures already")
+            failed, since = self._failed.get(slot, (0, 0.0))
+            if failed >= self.budget:
+                now = time.monotonic()
+                if now - since < self.budget_window:
+                    raise ProtocolError("budget", f"sender {msg.sender}, round {msg.round}: "
+                                                  f"{self.budget} bad signatures already")
+                failed, since = 0, now  # a new window: the sender's budget is back
             try:
                 self.keyring.verify(msg.sender, env.signed, env.signature)
             except ProtocolError:
-                self._failed[slot] = self._failed.get(slot, 0) + 1
+                self._failed[slot] = (failed + 1, since if failed else time.monotonic())
                 raise
         elif env.signature:
             raise ProtocolError("signature", "signature present in an unsigned run")

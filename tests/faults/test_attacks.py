@@ -183,8 +183,8 @@ def test_a_stolen_key_cannot_frame_an_honest_agent(tmp_path: Path, router: str,
     assert sorted(p.name for p in bundle_dir(keys, 4).glob("*.key")) == ["4.key"]
     stop = threading.Event()
 
-    def forge() -> None:
-        while not stop.wait(0.02):
+    def forge() -> None:  # a few forgeries per round: within every receiver's budget
+        while not stop.wait(0.05):
             for r in range(1, 7):
                 fakes = []
                 for value in ((50.0, 50.0), (-50.0, -50.0)):

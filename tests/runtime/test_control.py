@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import time
 from collections.abc import Callable
 
 import msgpack
@@ -80,7 +81,8 @@ def test_junk_costs_no_signature_check(signers: dict[int, Signer]) -> None:
 def test_budget_bounds_signature_checks_per_sender_and_round(signers: dict[int, Signer]
                                                              ) -> None:
     ring = CountingRing(signers)
-    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1, 2}), keyring=ring, budget=8)
+    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1, 2}), keyring=ring, budget=8,
+                   budget_window=3600.0)
     for _ in range(1000):
         acc.accept(state_key(RUN, 1, 0), forged_state(3), 3)
     assert ring.checks == 8
@@ -91,6 +93,21 @@ def test_budget_bounds_signature_checks_per_sender_and_round(signers: dict[int, 
     acc.forget_before(4)
     good = seal(StateMessage(RUN, 4, 1, 0, (0.0, 0.0)), signers[1])
     assert acc.accept(state_key(RUN, 1, 0), good, 4) is not None
+
+
+def test_a_spent_budget_comes_back_so_the_honest_message_gets_through(
+        signers: dict[int, Signer]) -> None:
+    """A forger without access control spends sender 1's budget; after the window the
+    genuine message is checked and accepted, and the forger's cost per window stays 8."""
+    ring = CountingRing(signers)
+    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=ring, budget=8,
+                   budget_window=0.05)
+    for _ in range(100):
+        acc.accept(state_key(RUN, 1, 0), forged_state(3), 3)
+    assert ring.checks <= 16  # 8, or 16 if the window turned on a slow machine
+    genuine = seal(StateMessage(RUN, 3, 1, 0, (0.5, 0.5)), signers[1])
+    time.sleep(0.06)
+    assert acc.accept(state_key(RUN, 1, 0), genuine, 3) is not None
 
 
 def test_an_accepted_message_is_never_checked_again(signers: dict[int, Signer]) -> None:
