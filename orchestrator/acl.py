@@ -7,16 +7,19 @@
     ``access_control`` with ``default_permission: "deny"``: agent ``i`` (user ``agent-i``)
     may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i``,
     evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only
-    its own liveliness tokens (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``) and its report
-    cache; the orchestrator (user ``orchestrator``) alone may declare the abort token.
-    Everything may be delivered to everyone (integrity, not secrecy, is the goal: the
-    signatures already give it end to end, this stops a Byzantine agent from even injecting
-    messages in another's name).
+    its own liveliness tokens (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``), put its signed
+    control messages ``cpih/*/control/i`` and serve its report cache; the orchestrator (user
+    ``orchestrator``) alone may put on and answer queries for ``cpih/*/control/orchestrator``
+    (round openings, abort), and nobody may declare the old abort token
+    ``cpih/*/control/abort``. Everything may be delivered to everyone (integrity, not secrecy,
+    is the goal: the signatures already give it end to end, this stops a Byzantine agent from
+    even injecting messages in another's name).
 ``DIR/credentials.txt``
     The router's user/password dictionary (``user:password`` per line, mode 0600).
 ``DIR/<participant>.json5``
     One client configuration per participant with its credentials (mode 0600), to pass as
-    ``--zenoh-config``.
+    ``--zenoh-config`` (users ``agent-<i>``, ``orchestrator``, and ``observer``, which may
+    only listen: for a fault harness or a monitor).
 
 Only a trusted router enforces these rules; the Ed25519 signatures of the wire protocol are
 the end-to-end guarantee.
@@ -33,11 +36,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ALL_MESSAGES", "acl_rules", "main", "write_deploy_config"]
+__all__ = ["ALL_MESSAGES", "OBSERVER", "acl_rules", "client_config", "main",
+           "write_deploy_config"]
 
 #: The message kinds of zenoh 1.x access control.
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
+
+
+#: The user of a process that only listens (a fault harness, a monitor).
+OBSERVER = "observer"
 
 
 def _user(participant: int | str) -> str:
@@ -48,7 +56,7 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
     """The ``access_control`` section for agents ``0 .. n_agents - 1`` and the orchestrator."""
     listen_keys = ["cpih/*/state/**", "cpih/*/report/*", "cpih/*/evidence/*",
                    "cpih/*/failed/*", "cpih/*/reports/*", "cpih/*/barrier/*/*", "cpih/*/alive/*",
-                   "cpih/*/control/abort"]
+                   "cpih/*/control/*"]
     rules: list[dict[str, Any]] = [{
         "id": "deliver", "permission": "allow", "flows": ["egress"],
         "messages": list(ALL_MESSAGES), "key_exprs": ["cpih/**"],
@@ -66,9 +74,14 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
         speak: list[dict[str, Any]] = [
             {"id": f"{name}-tokens", "permission": "allow", "flows": ["ingress"],
              "messages": ["liveliness_token"],
-             "key_exprs": [f"cpih/*/alive/{me}", f"cpih/*/barrier/*/{me}"]
-             + (["cpih/*/control/abort"] if i == "orchestrator" else [])},
+             "key_exprs": [f"cpih/*/alive/{me}", f"cpih/*/barrier/*/{me}"]},
+            {"id": f"{name}-control", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put"], "key_exprs": [f"cpih/*/control/{me}"]},
         ]
+        if i == "orchestrator":
+            speak.append({"id": f"{name}-control-cache", "permission": "allow",
+                          "flows": ["ingress"], "messages": ["declare_queryable", "reply"],
+                          "key_exprs": ["cpih/*/control/orchestrator"]})
         if i != "orchestrator":
             speak.append({"id": f"{name}-put", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put"],
@@ -81,6 +94,10 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"id": f"{name}-policy", "subjects": [name],
                          "rules": ["deliver", "listen", *[r["id"] for r in speak]]})
+    # a fault harness or a monitor: listens, says nothing
+    subjects.append({"id": OBSERVER, "usernames": [OBSERVER]})
+    policies.append({"id": f"{OBSERVER}-policy", "subjects": [OBSERVER],
+                     "rules": ["deliver", "listen"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -108,6 +125,7 @@ def write_deploy_config(directory: str | os.PathLike[str], n_agents: int, *,
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
     passwords = {_user(i): secrets.token_hex(16) for i in [*range(n_agents), "orchestrator"]}
+    passwords[OBSERVER] = secrets.token_hex(16)
     router_user, router_password = "router", secrets.token_hex(16)
     dictionary = root / "credentials.txt"
     _write_private(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
@@ -128,6 +146,13 @@ def write_deploy_config(directory: str | os.PathLike[str], n_agents: int, *,
                   "transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}
         _write_private(root / f"{user}.json5", json.dumps(client, indent=2) + "\n")
     return passwords
+
+
+def client_config(directory: str | os.PathLike[str], participant: int | str) -> Path:
+    """The client configuration :func:`write_deploy_config` wrote for ``participant`` (an
+    agent id, ``-1`` or ``"orchestrator"``, or :data:`OBSERVER`)."""
+    name = OBSERVER if participant == OBSERVER else _user(participant)
+    return Path(directory) / f"{name}.json5"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
