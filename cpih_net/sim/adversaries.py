@@ -23,6 +23,10 @@ name               value sent to receiver ``i``
                    another strategy
 ``omniscient``     sees every true state and what ``i`` observes, simulates ``i``'s rule on
                    candidate values and sends the worst (expensive: one rule call per candidate)
+``evaluating``     the omniscient attacker with a hostile candidate pool (near the hull, on its
+                   boundary, exact and 1-ulp ties with honest values, collinear, far at several
+                   magnitudes up to ``1e300``), a fixed budget of rule calls per receiver, and
+                   a separate value per Byzantine neighbour and receiver
 ``random``         uniform in the normal agents' initial bounding box, inflated by ``scale``
 =================  ================================================================================
 
@@ -49,6 +53,7 @@ array([5., 5.])
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -72,6 +77,7 @@ __all__ = [
     "Collude",
     "DriftAway",
     "Equivocate",
+    "Evaluating",
     "HullEscape",
     "InitialSummary",
     "MimicThenDefect",
@@ -380,6 +386,10 @@ def _direction(dim: int, direction: FloatArray | None) -> FloatArray:
     return _unit(direction)
 
 
+#: the largest coordinate the hostile strategies place (finite whatever is added to it)
+_HUGE = 1e300
+
+
 def _rows(row: FloatArray, count: int) -> FloatArray:
     """``count`` copies of ``row``, shape ``(count, d)``."""
     out = np.empty((count, row.size))
@@ -408,6 +418,11 @@ class StaticOutlier:
         See ``point``.
     direction : array_like, optional
         Default ``(1, ..., 1)``.
+    magnitude : float, optional
+        Instead of ``distance``: the point ``anchor + magnitude * u``, an absolute distance
+        from the normal centroid (negative: the opposite direction), so one sweep key places
+        the outlier at ``1e3 .. 1e300`` in any dimension. Coordinates are clipped to
+        ``+-1e300`` (finite).
     """
 
     def __init__(
@@ -415,10 +430,14 @@ class StaticOutlier:
         point: ArrayLike | None = None,
         distance: float = 2.0,
         direction: ArrayLike | None = None,
+        magnitude: float | None = None,
     ) -> None:
         self.point = _vector(point, "point")
         self.distance = float(distance)
         self.direction = _vector(direction, "direction")
+        self.magnitude = None if magnitude is None else float(magnitude)
+        if self.magnitude is not None and not math.isfinite(self.magnitude):
+            raise InvalidInputError(f"magnitude must be finite, got {magnitude!r}")
         self._derived: tuple[InitialSummary, FloatArray] | None = None
 
     def _target(self, dim: int, summary: InitialSummary) -> FloatArray:
@@ -431,7 +450,11 @@ class StaticOutlier:
             return self.point
         if self._derived is None or self._derived[0] is not summary:  # once per run
             u = _direction(dim, self.direction)
-            self._derived = (summary, summary.anchor + (1.0 + self.distance) * summary.spread * u)
+            if self.magnitude is None:
+                point = summary.anchor + (1.0 + self.distance) * summary.spread * u
+            else:
+                point = np.clip(summary.anchor + self.magnitude * u, -_HUGE, _HUGE)
+            self._derived = (summary, np.asarray(point))
         return self._derived[1]
 
     def value(self, ctx: AdversaryContext) -> FloatArray:
@@ -744,6 +767,190 @@ class Omniscient:
         return np.asarray(chosen)
 
 
+class Evaluating:
+    """The omniscient attacker with a hostile candidate pool and a bounded budget.
+
+    For every (round, receiver) it builds a pool of candidate values from everything it
+    knows (the true states, what the receiver observes, the imprecision sizes):
+
+    * near the hull: the support point of the normal values in ``directions`` spread
+      directions, pushed out by ``0, 0.5, 1, 2`` imprecision sizes (and by 1e-9 of the spread);
+    * on the boundary: the receiver's observed normal values, the receiver's own state, the
+      midpoints between them;
+    * ties: exact copies of those values and the same moved by one ulp towards or away from
+      the normal centroid;
+    * collinear: on the line through two observed normal values, far beyond either end;
+    * far: the centroid plus ``magnitudes`` times the spread in every direction (both signs;
+      coordinates clipped to ``+-1e300``), and one coordinate huge with the others tied with
+      an honest value;
+    * ``random`` more drawn from the receiver's stream: far in a random direction at a random
+      magnitude (``1e0 .. 1e300`` spreads), or just outside a random boundary point;
+
+    then evaluates the receiver's own rule on what the receiver will see
+    (:func:`~cpih_net.sim.step.agent_step`, the function the agents call) for at most
+    ``budget`` assignments of candidates to the receiver's Byzantine neighbours (first all of
+    them sending one candidate, then mixed assignments drawn from the receiver's stream), and
+    sends the assignment whose next state is farthest outside the hull of the receiver's
+    normal neighbours' current true states (the property CPIH promises), then, on ties,
+    farthest from the normal centroid (against agreement). Each receiver gets its own values
+    (equivocation); each Byzantine neighbour its own component.
+
+    Every random choice comes from ``stream(seed, ADVERSARY, round, receiver, receiver)``, a
+    key no (sender, receiver) pair uses, so the choice does not depend on which Byzantine
+    neighbour asks first. Without the receiver's observations or rule (the distributed
+    agents) it falls back to :class:`HullEscape`.
+
+    Cost: at most ``budget`` rule evaluations per receiver and round, whatever the values.
+
+    Parameters
+    ----------
+    budget : int
+        Rule evaluations per receiver and round (default 96).
+    directions : int
+        Directions of the near-hull and far candidates.
+    magnitudes : sequence of float
+        Far distances from the normal centroid, in hull radii (``spread``).
+    random : int
+        Random candidates added to the pool.
+    """
+
+    def __init__(self, budget: int = 96, directions: int = 8,
+                 magnitudes: Sequence[float] = (1e3, 1e9, 1e100, 1e300),
+                 random: int = 32) -> None:
+        if int(budget) < 1:
+            raise InvalidInputError(f"budget must be >= 1, got {budget!r}")
+        if int(random) < 0:
+            raise InvalidInputError(f"random must be >= 0, got {random!r}")
+        self.budget = int(budget)
+        self.random = int(random)
+        self.directions = max(int(directions), 2)
+        self.magnitudes = tuple(float(m) for m in magnitudes)
+        if not all(math.isfinite(m) and m > 0 for m in self.magnitudes):
+            raise InvalidInputError(f"magnitudes must be finite and positive, got {magnitudes!r}")
+        self._cache: dict[tuple[object, ...], dict[int, FloatArray]] = {}
+        #: rule evaluations made so far (for tests and benchmarks)
+        self.evaluations = 0
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        if ctx.observed is None or ctx.rule is None:
+            return HullEscape().value(ctx)
+        observed = np.asarray(ctx.observed, dtype=np.float64)
+        key = (ctx.seed, ctx.round, ctx.receiver, ctx.neighbours, ctx.states.tobytes(),
+               observed.tobytes(), ctx.alpha, ctx.kind)
+        chosen = self._cache.get(key)
+        if chosen is None:
+            if len(self._cache) > 4096:  # one round's receivers are what matters
+                self._cache.clear()
+            chosen = self._choose(ctx, observed)
+            self._cache[key] = chosen
+        return chosen[ctx.sender].copy()
+
+    def candidates(self, ctx: AdversaryContext, observed: FloatArray,
+                   rng: np.random.Generator | None = None) -> FloatArray:
+        """The candidate pool for this receiver and round, shape ``(C, d)`` (all finite);
+        the random ones come from ``rng`` (none without one)."""
+        d = ctx.dim
+        hood = list(ctx.neighbours)
+        honest_rows = [k for k, j in enumerate(hood) if j not in ctx.byzantine]
+        seen = observed[honest_rows]
+        truth = ctx.states[[hood[k] for k in honest_rows]]
+        pool = np.vstack([seen, truth])
+        centre = truth.mean(axis=0)
+        spread = max(float(np.max(np.abs(pool - centre))), ctx.spread * 1e-9, 1e-300)
+        size = float(np.max(ctx.sizes[hood])) if len(hood) else 0.0
+        out: list[FloatArray] = []
+        units = _spread_directions(d, self.directions)
+        units = np.vstack([units, -units]) if d > 2 else units
+        for u in units:
+            support = pool[int(np.argmax(pool @ u))]
+            for m in (0.0, 0.5, 1.0, 2.0):
+                out.append(support + m * size * u)
+            out.append(support + 1e-9 * spread * u)
+        out.extend(pool)
+        for a in range(len(seen)):
+            for b in range(a + 1, len(seen)):
+                out.append(0.5 * (seen[a] + seen[b]))
+                for t in (-1e9, 1e12):
+                    out.append(seen[a] + t * (seen[b] - seen[a]))
+        for p in pool:
+            out.append(np.nextafter(p, centre))
+            out.append(np.nextafter(p, 2.0 * p - centre))
+        for m in self.magnitudes:
+            reach = min(m * spread, _HUGE)
+            for u in units:
+                out.append(centre + reach * u)
+            for k in range(d):
+                for sign in (-1.0, 1.0):
+                    one = seen[0].copy() if len(seen) else centre.copy()
+                    one[k] = sign * reach
+                    out.append(one)
+        for _ in range(self.random if rng is not None else 0):
+            assert rng is not None
+            u = rng.standard_normal(d)
+            u /= max(float(np.linalg.norm(u)), 1e-300)
+            if rng.random() < 0.6:
+                out.append(centre + min(10.0 ** rng.uniform(0.0, 300.0) * spread, _HUGE) * u)
+            else:
+                a, b = pool[rng.integers(0, len(pool), 2)]
+                out.append(a + rng.random() * (b - a) + rng.uniform(0.0, 2.0) * size * u)
+        cands = np.clip(np.array(out, dtype=np.float64).reshape(-1, d), -_HUGE, _HUGE)
+        return np.asarray(cands[np.all(np.isfinite(cands), axis=1)])
+
+    def _choose(self, ctx: AdversaryContext, observed: FloatArray) -> dict[int, FloatArray]:
+        assert ctx.rule is not None
+        hood = list(ctx.neighbours)
+        own_row = hood.index(ctx.receiver)
+        byz_rows = [k for k, j in enumerate(hood) if j in ctx.byzantine]
+        x = ctx.states[ctx.receiver]
+        truth = ctx.states[[j for j in hood if j not in ctx.byzantine]]
+        centre = truth.mean(axis=0)
+        sizes = ctx.sizes[hood]
+        rng = stream(ctx.seed, StreamKind.ADVERSARY, ctx.round, ctx.receiver, ctx.receiver)
+        cands = self.candidates(ctx, observed, rng)
+        count = len(cands)
+        # the assignments: every Byzantine row the same candidate first, then mixed ones
+        same = min(count, self.budget)
+        picks = rng.choice(count, size=same, replace=False) if same < count else np.arange(count)
+        plans = [np.full(len(byz_rows), int(c), dtype=np.intp) for c in picks]
+        if len(byz_rows) > 1:
+            extra = self.budget - len(plans)
+            plans += [rng.integers(0, count, len(byz_rows)) for _ in range(max(extra, 0))]
+        nexts = np.empty((len(plans), ctx.dim))
+        for p, plan in enumerate(plans):
+            values = observed.copy()
+            values[byz_rows] = cands[plan]
+            nexts[p] = agent_step(ctx.rule, x, values, own_row, sizes=sizes, kind=ctx.kind,
+                                  alpha=ctx.alpha).state
+            self.evaluations += 1
+        outside = _outside_hull(nexts, truth)
+        finite = np.all(np.isfinite(nexts), axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            away = np.where(finite, np.linalg.norm(nexts - centre, axis=1), math.inf)
+        best = max(range(len(plans)), key=lambda p: (float(outside[p]), float(away[p]), -p))
+        return {hood[k]: np.asarray(cands[int(best_c)])
+                for k, best_c in zip(byz_rows, plans[best], strict=True)}
+
+
+def _outside_hull(points: FloatArray, hull_points: FloatArray) -> FloatArray:
+    """How far each of ``points`` lies outside ``conv(hull_points)``: the bounding-box gap
+    where there is one (exact), else the Euclidean distance (0 inside); ``inf`` for a
+    non-finite point. Never raises on degenerate or huge hulls (the box gap stands)."""
+    from cpih_net.sim.checks import HullDistance
+
+    out = np.full(len(points), math.inf)
+    finite = np.all(np.isfinite(points), axis=1)
+    lo, hi = hull_points.min(axis=0), hull_points.max(axis=0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        gap = np.maximum(np.max(lo - points, axis=1), np.max(points - hi, axis=1))
+    out[finite] = np.maximum(gap[finite], 0.0)
+    inside = finite & (gap <= 0)
+    if inside.any():
+        # a flat or overflowing hull (qhull gives up): the box gap stands
+        with contextlib.suppress(ValueError, ArithmeticError, RuntimeError):
+            out[inside] = HullDistance(hull_points)(points[inside])
+    return out
+
+
 #: strategy name -> class
 STRATEGIES: dict[str, type[Any]] = {
     "static": StaticOutlier,
@@ -753,6 +960,7 @@ STRATEGIES: dict[str, type[Any]] = {
     "collude": Collude,
     "mimic": MimicThenDefect,
     "omniscient": Omniscient,
+    "evaluating": Evaluating,
     "random": RandomValue,
 }
 

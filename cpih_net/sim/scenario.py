@@ -101,6 +101,7 @@ ADVERSARY_STRATEGIES = (
     "collude",
     "mimic",
     "omniscient",
+    "evaluating",
     "random",
 )
 

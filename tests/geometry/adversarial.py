@@ -141,10 +141,10 @@ def hostile_value(rng: np.random.Generator, placement: str, honest: FloatArray,
     pick = pool[int(rng.integers(0, len(pool)))]
     if placement == "far":
         magnitude = float(rng.choice(MAGNITUDES))
-        if rng.random() < 0.5:  # relative to the honest scale, from the centroid
-            out = centre + magnitude * scale * _unit(rng, d)
-        else:  # absolute
-            out = magnitude * _unit(rng, d)
+        # relative to the honest scale from the centroid, or absolute
+        relative = rng.random() < 0.5
+        reach = min(magnitude * scale, 1e300) if relative else magnitude
+        out = (centre if relative else 0.0) + reach * _unit(rng, d)
         return np.asarray(np.clip(out, -1e300, 1e300))
     if placement == "huge_coords":
         exps = rng.integers(0, 301, d).astype(float)
@@ -235,7 +235,7 @@ def draw_instance(seed: int, *, d: int, n: int, kind: str, model: str, imprecisi
     values use ``placements`` in turn (one per Byzantine neighbour, cycling).
     """
     rng = np.random.default_rng(seed)
-    normal, f = sharp_split(n, d)
+    normal, _f = sharp_split(n, d)
     honest = honest_states(rng, normal, d, shape, low, extent)
     if imprecision == "exact":
         sizes = np.zeros(n)

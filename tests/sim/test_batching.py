@@ -136,9 +136,10 @@ def test_batch_values_equal_the_per_call_values(name: str, params: dict[str, Any
     np.testing.assert_array_equal(np.array([again.value(c) for c in batch.contexts()]), want)
 
 
-def test_every_builtin_but_omniscient_has_a_batch_method() -> None:
+def test_every_builtin_but_the_evaluating_ones_has_a_batch_method() -> None:
     for name, cls in STRATEGIES.items():
-        assert callable(getattr(cls, "values", None)) == (name != "omniscient"), name
+        assert callable(getattr(cls, "values", None)) == (
+            name not in ("omniscient", "evaluating")), name
 
 
 def test_a_subclass_that_changes_value_only_is_asked_pair_by_pair() -> None:

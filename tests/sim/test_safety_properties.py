@@ -19,7 +19,7 @@ from cpih_net.sim.network import sharp_bound
 from cpih_net.sim.scenario import Scenario, load_scenario, scenario_from_dict
 
 PAPER = Path(__file__).resolve().parents[2] / "examples" / "paper"
-CHEAP_STRATEGIES = sorted(set(STRATEGIES) - {"omniscient"})
+CHEAP_STRATEGIES = sorted(set(STRATEGIES) - {"omniscient", "evaluating"})
 
 
 def random_scenario(
