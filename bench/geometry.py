@@ -4,6 +4,7 @@ Run from the repository root::
 
     python bench/geometry.py            # the full table (about 1.5 minutes)
     python bench/geometry.py --quick    # a reduced set in a few seconds
+    python bench/geometry.py --outliers # only the honest-vs-far-outlier table
 
 For every case (dimension, equal or unequal boxes, N) the script builds one seeded
 random instance (centres uniform in [0, 10]^d; half-width 0.3 on every axis for equal
@@ -484,13 +485,104 @@ def point_among_boxes_table(ns: list[int], seed: int, budget: float) -> str:
                    "hausdorff"], out)
 
 
+# ---------------------------------------------------------------------------------------------
+# honest instances against the same instances with far outliers (issue 9: bounded cost)
+
+OUTLIER_MAGNITUDES = (1e3, 1e9, 1e100, 1e300)
+#: (d, N) of the outlier table: one Byzantine neighbour at the sharp bound in each case
+OUTLIER_SIZES = ((1, 4), (2, 6), (3, 6))
+
+
+def outlier_instance(d: int, n: int, kind: str, magnitude: float | None, seed: int
+                     ) -> tuple[FloatArray, FloatArray, int, FloatArray]:
+    """One receiver's round: ``(own, values, self_index, sizes)``. The receiver is row 0
+    (exact), the normal neighbours are seen within imprecision 0.5 of their states in
+    ``[0, 40]^d``, and the ``F = ceil(N / (d + 1)) - 1`` Byzantine rows are either honest-looking
+    (``magnitude`` None: a point drawn like a normal state) or ``magnitude`` away from the
+    normal centroid in a seeded random direction. The honest part is the same for every
+    magnitude."""
+    rng = np.random.default_rng(seed * 1009 + d * 31 + n)
+    f = math.ceil(n / (d + 1)) - 1
+    states = rng.uniform(0.0, 40.0, (n, d))
+    values = states.copy()
+    values[1:] += rng.uniform(-0.5, 0.5, (n - 1, d)) if kind == "box" else 0.0
+    if kind == "ball":
+        u = rng.standard_normal((n - 1, d))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        values[1:] += 0.5 * rng.random((n - 1, 1)) ** (1.0 / d) * u
+    directions = rng.standard_normal((f, d))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    if magnitude is not None:
+        centre = states[: n - f].mean(axis=0)
+        values[n - f:] = np.clip(centre + magnitude * directions, -1e300, 1e300)
+    sizes = np.full(n, 0.5)
+    sizes[0] = 0.0
+    return states[0], values, 0, sizes
+
+
+def peak_memory(fn: Callable[[], Any]) -> int:
+    """Peak bytes allocated by Python during one ``fn()`` (``tracemalloc``)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        fn()
+        return max(tracemalloc.get_traced_memory()[1] - base, 0)
+    finally:
+        tracemalloc.stop()
+
+
+def _fmt_bytes(b: float) -> str:
+    return f"{b / 1024:.0f} KiB" if b < 1024**2 else f"{b / 1024**2:.1f} MiB"
+
+
+def outlier_table(seed: int, budget: float, rules: tuple[str, ...] = ("cpih", "cpih_self"),
+                  magnitudes: tuple[float, ...] = OUTLIER_MAGNITUDES) -> str:
+    """Time and peak memory of one agent step (``cpih_net.sim.step.agent_step``, the function
+    the simulator and the agents call), honest instance against the same instance with the
+    Byzantine values far away; ratios outlier/honest from the same run."""
+    from cpih_net.sim.rules import make_rule
+    from cpih_net.sim.step import agent_step
+
+    out = []
+    for d, n in OUTLIER_SIZES:
+        for kind in ("box", "ball"):
+            for rule_name in rules:
+                rule = make_rule(rule_name)
+
+                def step(m: float | None, rule: Any = rule, d: int = d, n: int = n,
+                         kind: str = kind) -> Any:
+                    own, values, idx, sizes = outlier_instance(d, n, kind, m, seed)
+                    return agent_step(rule, own, values, idx, sizes=sizes, kind=kind, alpha=0.5)
+
+                t_honest, _ = median_time(partial(step, None), budget)
+                m_honest = peak_memory(partial(step, None))
+                for m in magnitudes:
+                    t_far, _ = median_time(partial(step, m), budget)
+                    m_far = peak_memory(partial(step, m))
+                    out.append([str(d), kind, rule_name, str(n), f"{m:.0e}",
+                                _fmt_time(t_honest), _fmt_time(t_far),
+                                _fmt_ratio(t_far / t_honest), _fmt_bytes(m_honest),
+                                _fmt_bytes(m_far), _fmt_ratio(m_far / max(m_honest, 1))])
+                print(f"#   outliers d={d} {kind} {rule_name}: honest {_fmt_time(t_honest)}",
+                      file=sys.stderr, flush=True)
+    return _table(["d", "region", "rule", "N", "outlier at", "honest time", "outlier time",
+                   "time ratio", "honest peak", "outlier peak", "memory ratio"], out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a reduced set in a few seconds")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instances")
     parser.add_argument("--strict", action="store_true",
                         help="exit 1 when a timing target is missed")
+    parser.add_argument("--outliers", action="store_true",
+                        help="only the honest-vs-outlier table (time and peak memory per step)")
     args = parser.parse_args(argv)
+    if args.outliers:
+        return outliers_main(args)
 
     cases = QUICK_CASES if args.quick else FULL_CASES
     limit = 2_000 if args.quick else 50_000
@@ -529,6 +621,9 @@ def main(argv: list[str] | None = None) -> int:
     print(point_among_boxes_table([6, 25, 100] if args.quick else [6, 12, 25, 50, 100],
                                   args.seed, budget))
 
+    print(OUTLIER_CAPTION)
+    print(outlier_table(args.seed, budget, rules=("cpih",) if args.quick else ("cpih", "cpih_self")))
+
     haus_ok = all(r.hausdorff is None or r.hausdorff <= HAUSDORFF_TOL for r in rows)
     timing_ok = all(target_of(r)[1] is not False for r in rows)
     print(f"\ncorrectness: {'PASS' if correct and haus_ok else 'FAIL'}; "
@@ -536,6 +631,24 @@ def main(argv: list[str] | None = None) -> int:
     if not (correct and haus_ok):
         return 1
     return 1 if args.strict and not timing_ok else 0
+
+
+OUTLIER_CAPTION = ("\nOne agent step, honest instance vs the same instance with the Byzantine "
+                   "value far away (time: wall-clock median; peak: tracemalloc; ratio = "
+                   "outlier / honest, same run)\n")
+
+
+def outliers_main(args: argparse.Namespace) -> int:
+    """``--outliers``: the honest-vs-outlier table alone."""
+    budget = 0.05 if args.quick else 0.3
+    print(f"# one agent step, honest vs far outliers ({time.strftime('%Y-%m-%d %H:%M')}, "
+          f"python {platform.python_version()}, numpy {np.__version__}, "
+          f"scipy {scipy.__version__}, seed {args.seed})")
+    print(f"# {source_state()}; {os.cpu_count()} CPUs, load average "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()), flush=True)
+    print(OUTLIER_CAPTION)
+    print(outlier_table(args.seed, budget))
+    return 0
 
 
 if __name__ == "__main__":
