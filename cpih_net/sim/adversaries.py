@@ -906,7 +906,8 @@ class Evaluating:
         centre = truth.mean(axis=0)
         sizes = ctx.sizes[hood]
         rng = stream(ctx.seed, StreamKind.ADVERSARY, ctx.round, ctx.receiver, ctx.receiver)
-        cands = self.candidates(ctx, observed, rng)
+        with np.errstate(over="ignore", invalid="ignore"):  # far candidates are clipped
+            cands = self.candidates(ctx, observed, rng)
         count = len(cands)
         # the assignments: every Byzantine row the same candidate first, then mixed ones
         same = min(count, self.budget)

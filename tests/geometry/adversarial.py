@@ -205,6 +205,20 @@ class Instance:
     honest_sizes: FloatArray
     placements: tuple[str, ...]
     byzantine_rows: tuple[int, ...]
+    shape: str = "generic"
+
+    @property
+    def robustly_live(self) -> bool:
+        """Whether the exact CPIH region is known to have interior: exact states in general
+        position (generic honest shape, Byzantine values far away) and a neighbourhood size
+        that is not the tight case ``N = (d + 1)(t - 1) + 1`` of the centerpoint theorem, where
+        the region is generically a single point (four points in the plane: the diagonals'
+        crossing), which a computation that may only shrink the region can lose."""
+        n, d = len(self.values), self.d
+        t = -(-n // (d + 1))
+        far = set(self.placements) <= {"far", "huge_coords"}
+        return (not self.sizes.any() and self.shape == "generic" and far
+                and n != (d + 1) * (t - 1) + 1)
 
     @property
     def honest_rows(self) -> list[int]:
@@ -267,4 +281,4 @@ def draw_instance(seed: int, *, d: int, n: int, kind: str, model: str, imprecisi
         values[row] = hostile_value(rng, placement, honest, seen_arr, float(sizes[row]))
     return Instance(d=d, kind=kind, model=model, values=values, self_index=self_row,
                     sizes=sizes, honest=honest, honest_sizes=honest_sizes,
-                    placements=tuple(used), byzantine_rows=tuple(byz_rows))
+                    placements=tuple(used), byzantine_rows=tuple(byz_rows), shape=shape)

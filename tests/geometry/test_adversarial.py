@@ -15,8 +15,9 @@ Further properties at the geometry level:
 
 * ``cpih_region`` and ``safe_point`` lie in the hull of the honest regions' true points, for
   true points drawn anywhere in the honest regions (corners included);
-* with exact states the CPIH safe region is never empty at the sharp bound (the centerpoint
-  theorem), whatever the Byzantine values (an attacker must not freeze the agents);
+* with exact states in general position the CPIH safe region is never empty at the sharp
+  bound (the centerpoint theorem; outside its tight case the region has interior), whatever
+  far values the Byzantine neighbours send (an attacker must not freeze the agents);
 * moving a far Byzantine value farther out along its ray (``1e9`` to ``1e300`` times the
   honest scale) changes the safe region by no more than rounding of the honest scale
   (the numerics do not depend on the adversary's magnitude).
@@ -87,9 +88,9 @@ def check_step(inst: Instance, rule: str, point_rule: str) -> None:
         f"{rule}/{point_rule}: next state {out.state.tolist()} is {gap:.3g} outside the honest "
         f"hull (tolerance {tol:.3g}, honest scale {honest_scale(inst.honest):.3g})\n"
         + inst.snippet(rule, point_rule))
-    if not inst.sizes.any():
-        # exact states at the sharp bound: the safe region contains a centerpoint of the
-        # honest states, it is never empty
+    if inst.robustly_live:
+        # exact states in general position at the sharp bound: the safe region contains a
+        # centerpoint of the states and has interior; far values must not empty it (freeze)
         assert out.target is not None, (
             f"{rule}/{point_rule}: empty safe region with exact states\n"
             + inst.snippet(rule, point_rule))
@@ -262,7 +263,9 @@ def test_far_outliers_do_not_change_the_safe_region(seed: int, d: int, kind: str
                 if a.is_empty is False else
                 f"the outlier at 1e6 scales emptied a region that at {far:g} has extent "
                 f"{extent:.3g}")
-        if size == 0:
+        t = -(-n // (d + 1))
+        if size == 0 and n != (d + 1) * (t - 1) + 1:
+            # exact states in general position, not the tight case (a single point)
             raise AssertionError("exact states: the safe region must not be empty")
         return
     distance = a.hausdorff_distance(b)

@@ -200,10 +200,16 @@ def test_evaluating_breaks_a_rule_that_is_not_resilient() -> None:
     assert not r.safety.held and r.safety.first_violation_round == 1
 
 
-def test_evaluating_breaks_the_centerpoint_baseline_under_imprecision() -> None:
+@pytest.mark.parametrize("size", [0.0, 1.0])
+def test_evaluating_breaks_cpih_one_adversary_above_the_bound(size: float) -> None:
+    # control: with F = 2 of N = 6 in the plane (the sharp bound is 1) the attacker finds a
+    # value that drags an agent out in round 1, where hull_escape and collude find none
     s = load_scenario(SWEEPS / "evaluating.toml",
-                      [("rounds", 4), ("rule.name", "centerpoint"), ("adversary.params.budget", 32)])
-    assert not simulate(s).safety.held
+                      [("rounds", 1), ("adversary.count", 2), ("imprecision.size", size),
+                       ("adversary.params.budget", 32)])
+    r = simulate(s)
+    assert not r.resilience.all_sharp
+    assert not r.safety.held and r.safety.first_violation_round == 1
 
 
 def test_evaluating_values_are_reproducible_across_runs() -> None:
