@@ -40,6 +40,18 @@ The baseline's invariant hull of a subset C
   on each coordinate plane, with normals in the quadrant. This is exact: the level
   function is linear between those directions.
 
+Honest instances against far outliers
+-------------------------------------
+The last table (also alone with ``--outliers``) times one agent step,
+``cpih_net.sim.step.agent_step`` (the function the simulator and the agents call), for
+``d = 1, 2, 3`` (N = 4, 6, 6, one Byzantine neighbour: the sharp bound), boxes and balls of
+imprecision 0.5, rules ``cpih`` and ``cpih_self``: first on an honest instance (the Byzantine
+value drawn like a normal state), then on the same instance with the Byzantine value
+``1e3``, ``1e9``, ``1e100`` and ``1e300`` away from the normal centroid. It prints the median
+time and the peak memory (``tracemalloc``, Python allocations during one step) of each, and
+the ratios outlier/honest of the same run: the cost of a step must not depend on what the
+adversary sends.
+
 Only numpy, scipy and the standard library (and ``cpih_net`` for "ours").
 """
 

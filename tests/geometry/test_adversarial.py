@@ -80,8 +80,13 @@ def instances(draw: st.DrawFn, dims: tuple[int, ...] = (1, 2, 3)) -> Instance:
 
 def check_step(inst: Instance, rule: str, point_rule: str) -> None:
     """The next state (alpha 1: the target itself) is inside the honest hull."""
-    out = agent_step(make_rule(rule, safe_point=point_rule), inst.values[inst.self_index],
-                     inst.values, inst.self_index, sizes=inst.sizes, kind=inst.kind, alpha=1.0)
+    try:
+        out = agent_step(make_rule(rule, safe_point=point_rule), inst.values[inst.self_index],
+                         inst.values, inst.self_index, sizes=inst.sizes, kind=inst.kind,
+                         alpha=1.0)
+    except Exception as exc:  # a crash on hostile input is a failure too: show the reproducer
+        raise AssertionError(f"{rule}/{point_rule}: the step raised {exc!r}\n"
+                             + inst.snippet(rule, point_rule)) from exc
     tol = honest_tolerance(inst.honest, inst.honest_sizes)
     gap = excursion(out.state, inst.honest)
     assert gap <= tol, (
