@@ -45,12 +45,15 @@ def honest_scale(points: FloatArray, sizes: FloatArray | None = None) -> float:
 
 
 def honest_tolerance(points: FloatArray, sizes: FloatArray | None = None) -> float:
-    """``1e-9`` of the honest scale, plus a few ulps of the honest coordinates' magnitude.
+    """``1e-8`` of the honest scale, plus about a thousand ulps of the honest coordinates'
+    magnitude (the back-translation from the computation's frame).
 
-    Nothing the Byzantine agents send enters it.
+    Nothing the Byzantine agents send enters it. The factor is the numerical model's bound
+    (docs/geometry.md): one tolerance of ``1e-9`` of a frame scale that is a power of two at
+    most twice the honest extent plus the honest sizes, a few tolerances of slack.
     """
     magnitude = float(np.max(np.abs(points))) if len(points) else 0.0
-    return 1e-9 * honest_scale(points, sizes) + 1e-13 * magnitude + 1e-300
+    return 1e-8 * honest_scale(points, sizes) + 1e-13 * magnitude + 1e-300
 
 
 def excursion(p: FloatArray, points: FloatArray) -> float:
