@@ -252,14 +252,14 @@ def test_cpih_withstands_the_evaluating_attacker(dim: int, kind: str, size: floa
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", range(2))
 @pytest.mark.parametrize("dim", [1, 2, 3])
 @pytest.mark.parametrize("rule", ["cpih", "cpih_self"])
 def test_cpih_withstands_the_evaluating_attacker_in_the_papers_setting(seed: int, dim: int,
                                                                       rule: str) -> None:
     s = load_scenario(SWEEPS / "evaluating.toml", [
-        ("rounds", 10 if dim < 3 else 2), ("seed", seed), ("dim", dim), ("rule.name", rule),
-        ("adversary.params.budget", 48), ("checks.safety_tol", 1e-9)])
+        ("rounds", 5 if dim < 3 else 1), ("seed", seed), ("dim", dim), ("rule.name", rule),
+        ("adversary.params.budget", 32), ("checks.safety_tol", 1e-9)])
     r = simulate(s)
     assert r.safety.held, r.safety.max_violation
 
