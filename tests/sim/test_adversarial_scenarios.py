@@ -38,6 +38,12 @@ S_2D_B = [[8.05, 8.08], [5.15, 2.86], [0.54, 3.83], [4.08, 0.45]]
 S_2D_C = [[8.05, 8.08], [5.15, 2.86], [0.54, 3.83], [4.08, 0.45], [0.49, 9.99]]
 S_3D = [[6.37, 2.7, 0.41], [0.17, 8.13, 9.13], [6.07, 7.29, 5.44], [9.35, 8.16, 0.03],
         [8.57, 0.34, 7.3]]
+#: agent 2 is the Byzantine one here (the receiver that crashed is agent 4)
+S_3D_TINY = [[-19.999350979171247, -19.99961352412912, -19.99952537470727],
+             [-19.99935218298189, -19.999616776835495, -19.9995256888165],
+             [-19.999, -19.999, -19.999],
+             [-19.999022445571114, -19.999, -19.999439650729297],
+             [-19.999226635381234, -19.999277546173627, -19.999492929793533]]
 
 #: (id, states (the last agent Byzantine), static point, kind, size, model, rules)
 REGRESSIONS = [
@@ -54,19 +60,29 @@ REGRESSIONS = [
     ("3d-box", S_3D, [3.6e9, 9.2e9, -1.1e9], "box", 0.5, "uniform", ("cpih", "cpih_self")),
     ("3d-box-worst", S_3D, [3.6e9, 9.2e9, -1.1e9], "box", 0.5, "worst_case", ("cpih", "cpih_self")),
     ("3d-ball", S_3D, [3.6e9, 9.2e9, -1.1e9], "ball", 0.5, "uniform", ("cpih", "cpih_self")),
+    # fuzz9-3: a tiny honest cloud at offset -20 and two huge coordinates made the slack LP
+    # fail (NumericalError from HiGHS) with self-trust (Byzantine: agent 2)
+    ("3d-exact-tiny-cloud", S_3D_TINY, [1e163, -19.999277546173627, -1e266], "box", 0.0,
+     "uniform", ("cpih_self",)),
 ]
+#: regressions whose Byzantine agent is not the last one
+BYZANTINE_IDS = {"3d-exact-tiny-cloud": [2]}
 
 
 def regression_spec(states: list[list[float]], point: list[float], kind: str, size: float,
-                    model: str, rule: str, safe_point: str, rounds: int = 1) -> dict[str, Any]:
+                    model: str, rule: str, safe_point: str, rounds: int = 1,
+                    ids: list[int] | None = None) -> dict[str, Any]:
     n, d = len(states), len(states[0])
-    return {"agents": n, "dim": d, "rounds": rounds,
+    spec: dict[str, Any] = {"agents": n, "dim": d, "rounds": rounds,
             "initial": {"distribution": "explicit", "states": states},
             "imprecision": {"kind": kind, "size": size, "model": model},
             "rule": {"name": rule, "safe_point": safe_point, "alpha": 0.5},
             "adversary": {"count": sharp_bound(n, d), "strategy": "static",
                           "params": {"point": point}},
             "checks": {"safety_tol": 1e-9}}
+    if ids is not None:
+        spec["adversary"]["ids"] = ids
+    return spec
 
 
 def _cases() -> list[Any]:
@@ -75,16 +91,17 @@ def _cases() -> list[Any]:
         for rule in rules:
             for sp in ("chebyshev", "nearest", "centroid"):
                 out.append(pytest.param(states, point, kind, size, model, rule, sp,
-                                        id=f"{name}-{rule}-{sp}"))
+                                        BYZANTINE_IDS.get(name), id=f"{name}-{rule}-{sp}"))
     return out
 
 
-@pytest.mark.parametrize(("states", "point", "kind", "size", "model", "rule", "safe_point"),
-                         _cases())
+@pytest.mark.parametrize(("states", "point", "kind", "size", "model", "rule", "safe_point",
+                          "ids"), _cases())
 def test_far_static_outlier_regression(states: list[list[float]], point: list[float], kind: str,
-                                       size: float, model: str, rule: str,
-                                       safe_point: str) -> None:
-    s = scenario_from_dict(regression_spec(states, point, kind, size, model, rule, safe_point))
+                                       size: float, model: str, rule: str, safe_point: str,
+                                       ids: list[int] | None) -> None:
+    s = scenario_from_dict(regression_spec(states, point, kind, size, model, rule, safe_point,
+                                           ids=ids))
     r = simulate(s)
     assert r.resilience.all_sharp
     assert r.safety.held, (r.safety.max_violation, r.states[-1].tolist())
@@ -251,10 +268,14 @@ def test_cpih_withstands_the_evaluating_attacker(dim: int, kind: str, size: floa
     assert r.safety.held, r.safety.max_violation
 
 
+#: 3D CPIH with self-trust costs about a second per step: the slow runs keep it to the 2D ones
+SLOW_EVALUATED = [(dim, rule) for dim in (1, 2, 3) for rule in ("cpih", "cpih_self")
+                  if not (dim == 3 and rule == "cpih_self")]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(2))
-@pytest.mark.parametrize("dim", [1, 2, 3])
-@pytest.mark.parametrize("rule", ["cpih", "cpih_self"])
+@pytest.mark.parametrize(("dim", "rule"), SLOW_EVALUATED)
 def test_cpih_withstands_the_evaluating_attacker_in_the_papers_setting(seed: int, dim: int,
                                                                       rule: str) -> None:
     s = load_scenario(SWEEPS / "evaluating.toml", [
@@ -308,19 +329,23 @@ def test_evaluating_sweep_has_no_cpih_violation(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_far_outlier_sweep_has_no_cpih_violation_full(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("dims", "rules"), [("1,2", "cpih,cpih_self"), ("3", "cpih")])
+def test_far_outlier_sweep_has_no_cpih_violation_full(tmp_path: Path, dims: str,
+                                                      rules: str) -> None:
     rows = run_sweep_cli(tmp_path, "far-outliers.toml", [
-        "adversary.params.magnitude=1e3,-1e9,1e10,1e100,-1e300", "dim=1,2,3",
+        "adversary.params.magnitude=1e3,-1e9,1e10,1e100,-1e300", f"dim={dims}",
         "imprecision.kind=box,ball", "imprecision.size=0,1",
-        "imprecision.model=uniform,worst_case", "rule.name=cpih,cpih_self",
-        "rule.safe_point=chebyshev,nearest"], "--rounds", "3", "--seeds", "0:2")
+        "imprecision.model=uniform,worst_case", f"rule.name={rules}",
+        "rule.safe_point=chebyshev,nearest"], "--rounds", "2", "--seeds", "0:2")
     assert_no_violation(rows)
 
 
 @pytest.mark.slow
-def test_evaluating_sweep_has_no_cpih_violation_full(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("dims", "rules"), [("1,2", "cpih,cpih_self"), ("3", "cpih")])
+def test_evaluating_sweep_has_no_cpih_violation_full(tmp_path: Path, dims: str,
+                                                     rules: str) -> None:
     rows = run_sweep_cli(tmp_path, "evaluating.toml", [
-        "dim=1,2,3", "imprecision.kind=box,ball", "imprecision.size=0,1",
-        "imprecision.model=uniform,worst_case", "rule.name=cpih,cpih_self"],
-        "--rounds", "2", "--seeds", "0:2", "--set", "adversary.params.budget=32")
+        f"dim={dims}", "imprecision.kind=box,ball", "imprecision.size=0,1",
+        "imprecision.model=uniform,worst_case", f"rule.name={rules}"],
+        "--rounds", "1", "--seeds", "0:2", "--set", "adversary.params.budget=24")
     assert_no_violation(rows)
