@@ -297,18 +297,25 @@ def run_sweep_cli(tmp_path: Path, scenario: str, grid: list[str], *more: str) ->
         args += ["--grid", g]
     code = main(args)
     rows = list(csv.DictReader(out.open()))
-    errors = [r for r in rows if r["verdict"] == "error"]
-    assert not errors, errors[:3]
-    assert code == 0
+    rows[0]["_exit_code"] = str(code)
     return rows
 
 
+def _point(r: dict[str, str]) -> dict[str, str]:
+    return {k: r[k] for k in r if "." in k or k in ("seed", "max_violation", "error")}
+
+
 def assert_no_violation(rows: list[dict[str, str]]) -> None:
+    """No run violated safety (judged first, on the runs that completed), no run raised,
+    the sweep exited 0."""
     assert rows
-    assert all(r["within_sharp_bound"] == "True" for r in rows)
-    broken = [{k: r[k] for k in r if "." in k or k in ("seed", "max_violation")}
-              for r in rows if r["safety_held"] != "True"]
+    done = [r for r in rows if r["verdict"] != "error"]
+    assert all(r["within_sharp_bound"] == "True" for r in done)
+    broken = [_point(r) for r in done if r["safety_held"] != "True"]
     assert not broken, f"{len(broken)} of {len(rows)} runs violated safety: {broken[:5]}"
+    errors = [_point(r) for r in rows if r["verdict"] == "error"]
+    assert not errors, f"{len(errors)} of {len(rows)} runs raised: {errors[:3]}"
+    assert rows[0]["_exit_code"] == "0"
 
 
 def test_far_outlier_sweep_has_no_cpih_violation(tmp_path: Path) -> None:
