@@ -10,10 +10,13 @@ from __future__ import annotations
 __all__ = [
     "CpihError",
     "DimensionMismatchError",
+    "ExecutorError",
     "InvalidInputError",
     "InvalidRegionError",
+    "InventoryError",
     "LevelOutOfRangeError",
     "NumericalError",
+    "PluginError",
     "ProtocolError",
     "ScenarioError",
 ]
@@ -21,6 +24,13 @@ __all__ = [
 
 class CpihError(Exception):
     """Base class of every error raised by cpih-net."""
+
+
+class ExecutorError(CpihError, RuntimeError):
+    """The runs could not be executed: the cluster cannot be reached or its workers cannot run them.
+
+    A run that fails by itself is not this error: it is recorded with the run's results.
+    """
 
 
 class InvalidInputError(CpihError, ValueError):
@@ -64,8 +74,22 @@ class ProtocolError(CpihError, ValueError):
         return (type(self), (self.reason, self.detail))
 
 
+class InventoryError(InvalidInputError):
+    """A deployment inventory that cannot be used; the message names the field."""
+
+
 class ScenarioError(InvalidInputError):
     """A scenario that cannot be run: an unknown field, a wrong type or an invalid value.
 
     The message starts with the dotted name of the offending field (``rule.alpha: ...``).
+    """
+
+
+class PluginError(ScenarioError):
+    """A Byzantine strategy (built in or a plug-in by dotted path) that failed: it could not be
+    imported or built, raised while the run went on, or returned something other than one
+    vector of ``dim`` finite numbers per receiver.
+
+    A run whose adversary did not run as configured cannot be judged (exit code 2). The
+    message starts with ``adversary.strategy:`` and is one line.
     """

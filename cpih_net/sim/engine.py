@@ -32,7 +32,6 @@ True
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -41,16 +40,18 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from cpih_net.errors import ScenarioError
+from cpih_net.errors import PluginError, ScenarioError
 from cpih_net.sim.adversaries import (
     AdversaryBatch,
     InitialSummary,
     Strategy,
     batch_values,
+    checked_values,
     make_strategy,
+    strategy_values,
 )
 from cpih_net.sim.checks import RunMonitor
-from cpih_net.sim.network import check_resilience, make_network
+from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
 from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
@@ -66,6 +67,7 @@ __all__ = [
     "byzantine_values",
     "checked_values",
     "initial_states",
+    "resilience_for",
     "rule_for",
     "simulate",
     "strategy_for",
@@ -139,10 +141,21 @@ def rule_for(scenario: Scenario) -> UpdateRule:
     return make_rule(r.name, **params)
 
 
+def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
+    """The resilience report of a scenario on its network, at the depth level in force (a
+    ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
+    :func:`~cpih_net.sim.network.check_resilience`)."""
+    level = scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self") else None
+    return check_resilience(network, scenario.byzantine_ids, scenario.dim,
+                            declared=scenario.adversary.count, level=level)
+
+
 def strategy_for(scenario: Scenario) -> Strategy:
     """The Byzantine strategy a scenario describes (one instance serves every Byzantine agent)."""
     try:
         return make_strategy(scenario.adversary.strategy, **dict(scenario.adversary.params))
+    except PluginError as exc:
+        raise PluginError(f"adversary.strategy: {exc}") from exc.__cause__
     except ValueError as exc:
         raise ScenarioError(f"adversary.strategy: {exc}") from exc
 
@@ -171,7 +184,7 @@ def simulate(
     bad = frozenset(byzantine)
     normal = np.array([i for i in range(n) if i not in bad], dtype=np.intp)
     network = make_network(scenario.network, n, x0, seed)
-    resilience = check_resilience(network, byzantine, d, declared=scenario.adversary.count)
+    resilience = resilience_for(scenario, network)
     rule = rule_for(scenario)
     strategy = strategy_for(scenario) if bad else None
     name = scenario.adversary.strategy
@@ -210,7 +223,7 @@ def simulate(
             batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
                                sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
                                initial=summary)
-            lies = checked_values(batch_values(strategy, batch), byz_count, d, name)
+            lies = strategy_values(strategy, batch, name)
             plan.fill(blocks, lies)
             first_lies[r - 1] = lies[: first_pairs.size]
         if snapshot is None and normal.size:
@@ -495,31 +508,3 @@ def byzantine_values(strategy: Strategy, rows: Sequence[int], *, round_: int, re
         neighbours=[hood] * len(rows), sizes=sizes, kind=kind,
         observed=lambda _receiver: observed, rule=rule, alpha=alpha, initial=initial)
     return list(batch_values(strategy, batch))
-
-
-def checked_values(raw: list[object] | FloatArray, count: int, d: int, name: str) -> FloatArray:
-    """``raw`` as a ``(count, d)`` array of finite numbers, else a ScenarioError naming the
-    first bad value (as :func:`_checked` would for it alone)."""
-    if type(raw) is np.ndarray and raw.dtype is _F64 and raw.shape == (count, d):
-        # a finite sum means finite entries (inf or NaN anywhere makes it inf or NaN); an
-        # overflowing sum only sends finite values down the slow path, which accepts them
-        if math.isfinite(np.add.reduce(raw, axis=None)):
-            return raw
-        return np.array([_checked(v, d, name) for v in raw]).reshape(count, d)
-    if len(raw) != count:
-        raise ScenarioError(
-            f"adversary.strategy: {name!r} returned {len(raw)} values for {count} receivers"
-        )
-    out = np.empty((count, d))
-    for k, value in enumerate(raw):
-        out[k] = _checked(value, d, name)
-    return out
-
-
-def _checked(value: object, d: int, name: str) -> FloatArray:
-    v = np.asarray(value, dtype=np.float64).reshape(-1)
-    if v.shape != (d,) or not np.isfinite(v).all():
-        raise ScenarioError(
-            f"adversary.strategy: {name!r} returned {value!r}, expected {d} finite numbers"
-        )
-    return v
