@@ -179,8 +179,9 @@ def _cut_later(net: Mesh, links: list[tuple[int, int]], results: Path, at_round:
 ], ids=["short-cut", "long-cut", "isolated-host"])
 def test_a_link_cut_between_hosts_mid_run(tmp_path: Path, links: list[tuple[int, int]],
                                           seconds: float) -> None:
-    """A real cut (veths down, then up) in the middle of a run. The run ends, judged, with
-    every report in, and the normal agents stayed in their initial hull."""
+    """A real cut (veths down, then up) in the middle of a run, shorter than the round timeout.
+    The run ends, judged, with every report in, the normal agents in their initial hull, and
+    the trajectories equal to the simulator's."""
     logs = tmp_path / "logs"
     rounds = 40
     record: list[int] = []
@@ -208,6 +209,9 @@ def test_a_link_cut_between_hosts_mid_run(tmp_path: Path, links: list[tuple[int,
     # whatever the cut did to the messages, the normal agents stayed in their initial hull
     excursion = HullDistance(states[0, normal])(states[:, normal].reshape(-1, 2)).max()
     assert excursion <= 1e-9, excursion
+    # a cut shorter than the round timeout loses nothing: the rounds wait for it, and the run
+    # is the simulator's, bit for bit
+    assert np.array_equal(states, simulate(load_scenario(tmp_path / "scenario.toml")).states)
     assert summary["safety"]["held"] is True
 
 
