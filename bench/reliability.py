@@ -43,11 +43,9 @@ def fuzz_counts(n: int, seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     run = "fuzz"
     # deterministic keys from the seed, so the counts are reproducible
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
-
-    signers = {i: Signer(i, Ed25519PrivateKey.from_private_bytes(
-        rng.integers(0, 256, 32, dtype=np.uint8).tobytes())) for i in range(4)}
-    ring = KeyRing({i: s.key.public_key() for i, s in signers.items()})
+    signers = {i: Signer(i, rng.integers(0, 256, 32, dtype=np.uint8).tobytes())
+               for i in range(4)}
+    ring = KeyRing({i: s.public_bytes() for i, s in signers.items()})
     agent = NormalBehaviour(RunSetup(scenario_from_dict({"agents": 4, "rounds": 5})), 0)
     before = agent.state.copy()
     kinds: Counter[str] = Counter()

@@ -91,14 +91,14 @@ def _process_name(participant: str) -> str:
 
 def _key_material(participants: Iterable[str]) -> tuple[dict[str, str], dict[str, str]]:
     """Fresh Ed25519 keys: ``(private hex by participant, public hex by participant)``."""
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from cpih_net.wire.signing import Signer
 
     private: dict[str, str] = {}
     public: dict[str, str] = {}
     for name in participants:
-        key = Ed25519PrivateKey.generate()
-        private[name] = key.private_bytes_raw().hex()
-        public[name] = key.public_key().public_bytes_raw().hex()
+        signer = Signer.generate(0)
+        private[name] = signer.seed.hex()
+        public[name] = signer.public_hex()
     return private, public
 
 

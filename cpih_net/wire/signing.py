@@ -36,15 +36,19 @@ import ctypes.util
 import functools
 import json
 import os
+import secrets
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final
-
-from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from typing import TYPE_CHECKING, Final
 
 from cpih_net.errors import InvalidInputError, ProtocolError
+
+if TYPE_CHECKING:  # imported where used: with libsodium present an agent never loads it
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import (
+        Ed25519PrivateKey,
+        Ed25519PublicKey,
+    )
 from cpih_net.wire.messages import (
     ORCHESTRATOR,
     SIGNATURE_BYTES,
@@ -131,36 +135,58 @@ class Signer:
     ----------
     participant : int
         The agent id (or :data:`~cpih_net.wire.messages.ORCHESTRATOR`) the key belongs to.
-    key : Ed25519PrivateKey
-        Its private key.
+    seed : bytes
+        Its 32-byte Ed25519 private key (the RFC 8032 seed, as in the key files). Never shown
+        in ``repr``.
     """
 
     participant: int
-    key: Ed25519PrivateKey
+    seed: bytes = field(repr=False)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.seed, bytes) or len(self.seed) != 32:
+            raise InvalidInputError("an Ed25519 private key is 32 bytes")
         sodium = _sodium()
-        secret = sodium.secret_key(self.key.private_bytes_raw()) if sodium is not None else None
+        secret = sodium.secret_key(self.seed) if sodium is not None else None
         object.__setattr__(self, "_sodium_secret", secret)
 
     @classmethod
+    def from_key(cls, participant: int, key: Ed25519PrivateKey) -> Signer:
+        """A signer for a ``cryptography`` private key."""
+        return cls(participant, key.private_bytes_raw())
+
+    @classmethod
     def generate(cls, participant: int) -> Signer:
-        """A signer with a fresh random key."""
-        return cls(participant, Ed25519PrivateKey.generate())
+        """A signer with a fresh random key (from the operating system's random source)."""
+        return cls(participant, secrets.token_bytes(32))
 
     @classmethod
     def load(cls, directory: str | os.PathLike[str], participant: int) -> Signer:
         """Load ``<directory>/<participant>.key``."""
         path = Path(directory) / f"{participant_name(participant)}.key"
         try:
-            raw = bytes.fromhex(path.read_text(encoding="ascii").strip())
-            return cls(participant, Ed25519PrivateKey.from_private_bytes(raw))
+            return cls(participant, bytes.fromhex(path.read_text(encoding="ascii").strip()))
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"cannot read private key {path}: {exc}") from exc
 
+    @functools.cached_property
+    def key(self) -> Ed25519PrivateKey:
+        """The same key as a ``cryptography`` object (imported on first use: with libsodium
+        present, an agent never loads ``cryptography``)."""
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+        return Ed25519PrivateKey.from_private_bytes(self.seed)
+
+    def public_bytes(self) -> bytes:
+        """The raw 32-byte public key."""
+        secret: bytes | None = getattr(self, "_sodium_secret", None)
+        if secret is not None:
+            return secret[32:]  # libsodium's secret key is the seed, then the public key
+        return self.key.public_key().public_bytes_raw()
+
     def public_hex(self) -> str:
         """The raw public key as 64 hex digits."""
-        return self.key.public_key().public_bytes_raw().hex()
+        return self.public_bytes().hex()
 
     def sign(self, signed: bytes) -> bytes:
         """The 64-byte signature of ``SIGNATURE_CONTEXT + signed``."""
@@ -192,13 +218,17 @@ class KeyRing:
 
     Parameters
     ----------
-    keys : mapping of int to Ed25519PublicKey
-        Participant id -> public key.
+    keys : mapping of int to bytes or Ed25519PublicKey
+        Participant id -> public key (raw 32 bytes, or a ``cryptography`` key).
     """
 
-    def __init__(self, keys: Mapping[int, Ed25519PublicKey]) -> None:
-        self._keys = dict(keys)
-        self._raw = {k: v.public_bytes_raw() for k, v in self._keys.items()}
+    def __init__(self, keys: Mapping[int, bytes | Ed25519PublicKey]) -> None:
+        self._raw = {k: v if isinstance(v, bytes) else v.public_bytes_raw()
+                     for k, v in keys.items()}
+        bad = [k for k, v in self._raw.items() if len(v) != 32]
+        if bad:
+            raise InvalidInputError(f"public keys of {bad} are not 32 bytes")
+        self._openssl: dict[int, Ed25519PublicKey] = {}
 
     @classmethod
     def load(cls, directory: str | os.PathLike[str]) -> KeyRing:
@@ -208,20 +238,19 @@ class KeyRing:
             doc = json.loads(path.read_text(encoding="utf-8"))
             if doc.get("algorithm") != "ed25519":
                 raise ValueError(f"algorithm {doc.get('algorithm')!r} is not 'ed25519'")
-            keys = {
-                (ORCHESTRATOR if name == "orchestrator" else int(name)):
-                    Ed25519PublicKey.from_public_bytes(bytes.fromhex(value))
+            keys: dict[int, bytes | Ed25519PublicKey] = {
+                (ORCHESTRATOR if name == "orchestrator" else int(name)): bytes.fromhex(value)
                 for name, value in doc["keys"].items()
             }
+            return cls(keys)
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             raise InvalidInputError(f"cannot read public keys {path}: {exc}") from exc
-        return cls(keys)
 
     def __contains__(self, participant: object) -> bool:
-        return participant in self._keys
+        return participant in self._raw
 
     def __len__(self) -> int:
-        return len(self._keys)
+        return len(self._raw)
 
     def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
         """Check that ``signature`` is ``sender``'s signature of ``signed``.
@@ -232,16 +261,22 @@ class KeyRing:
             ``reason="signature"`` when the sender has no key, the signature is missing or
             malformed, or it does not verify.
         """
-        key = self._keys.get(sender)
-        if key is None:
+        raw = self._raw.get(sender)
+        if raw is None:
             raise ProtocolError("signature", f"no public key for sender {sender}")
         if len(signature) != SIGNATURE_BYTES:
             raise ProtocolError("signature", f"message from {sender} is not signed")
         sodium = _sodium()
         if sodium is not None:
-            if not sodium.verify(self._raw[sender], bytes(signature), SIGNATURE_CONTEXT + signed):
+            if not sodium.verify(raw, bytes(signature), SIGNATURE_CONTEXT + signed):
                 raise ProtocolError("signature", f"bad signature for sender {sender}")
             return
+        from cryptography.exceptions import InvalidSignature
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+        key = self._openssl.get(sender)
+        if key is None:
+            key = self._openssl[sender] = Ed25519PublicKey.from_public_bytes(raw)
         try:
             key.verify(signature, SIGNATURE_CONTEXT + signed)
         except InvalidSignature:
@@ -256,16 +291,16 @@ def generate_keys(directory: str | os.PathLike[str], participants: Iterable[int]
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
     public: dict[str, str] = {}
-    keys: dict[int, Ed25519PublicKey] = {}
+    keys: dict[int, bytes | Ed25519PublicKey] = {}
     for participant in participants:
         signer = Signer.generate(participant)
         name = participant_name(participant)
         path = root / f"{name}.key"
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w", encoding="ascii") as fh:
-            fh.write(signer.key.private_bytes_raw().hex() + "\n")
+            fh.write(signer.seed.hex() + "\n")
         public[name] = signer.public_hex()
-        keys[participant] = signer.key.public_key()
+        keys[participant] = signer.public_bytes()
     doc = {"algorithm": "ed25519", "keys": public}
     (root / "public.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return KeyRing(keys)
@@ -293,13 +328,13 @@ def write_bundles(root: str | os.PathLike[str], participants: Iterable[int], *,
     base.mkdir(parents=True, exist_ok=True)
     participants = list(participants)
     public: dict[str, str] = {}
-    keys: dict[int, Ed25519PublicKey] = {}
-    secrets: dict[int, str] = {}
+    keys: dict[int, bytes | Ed25519PublicKey] = {}
+    private: dict[int, str] = {}
     for participant in participants:
         signer = Signer.generate(participant)
         public[participant_name(participant)] = signer.public_hex()
-        keys[participant] = signer.key.public_key()
-        secrets[participant] = signer.key.private_bytes_raw().hex()
+        keys[participant] = signer.public_bytes()
+        private[participant] = signer.seed.hex()
     doc = json.dumps({"algorithm": "ed25519", "keys": public}, indent=2) + "\n"
     (base / "public.json").write_text(doc, encoding="utf-8")
     for participant in participants:
@@ -311,7 +346,7 @@ def write_bundles(root: str | os.PathLike[str], participants: Iterable[int], *,
         path = bundle / f"{participant_name(participant)}.key"
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w", encoding="ascii") as fh:
-            fh.write(secrets[participant] + "\n")
+            fh.write(private[participant] + "\n")
         (bundle / "public.json").write_text(doc, encoding="utf-8")
         if owner is not None:
             for item in (bundle, path, bundle / "public.json"):

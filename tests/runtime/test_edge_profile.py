@@ -1,6 +1,7 @@
 """The edge profile: an agent process for the common case (CPIH among boxes in 2D) imports
-neither SciPy nor matplotlib, through its whole path from start-up to many update steps; the
-general route (3D, balls) still loads SciPy when it needs it."""
+neither SciPy nor matplotlib, nor (where libsodium signs) ``cryptography``, through its whole
+path from start-up to many update steps and signatures; the general route (3D, balls) still
+loads SciPy when it needs it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+from cpih_net.wire.signing import write_bundles
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,7 +32,14 @@ for trial in range(200):
         values[5] = rng.standard_normal({dim}) * 10.0 ** rng.integers(3, 300)  # an outlier
     out = agent_step(rule, values[0], values, 0, sizes=[{size}] * 6, kind="{kind}", alpha=0.5)
     outcomes.append(out.target is not None)
-loaded = sorted({{m.split(".")[0] for m in sys.modules}} & {{"scipy", "matplotlib", "tqdm"}})
+from cpih_net.wire.signing import KeyRing, Signer, _sodium
+signer = Signer.load(sys.argv[2], 1)
+ring = KeyRing.load(sys.argv[2])
+ring.verify(1, b"round", signer.sign(b"round"))
+heavy = {{"scipy", "matplotlib", "tqdm", "cryptography"}}
+loaded = sorted({{m.split(".")[0] for m in sys.modules}} & heavy)
+if _sodium() is None:  # without libsodium the signatures need cryptography (OpenSSL)
+    loaded.remove("cryptography")
 print(json.dumps({{"loaded": loaded, "moved": sum(outcomes)}}))
 """
 
@@ -39,7 +49,9 @@ def _modules_after_steps(tmp_path: Path, dim: int, kind: str, size: float) -> di
     scenario.write_text(f'name = "edge"\nagents = 6\ndim = {dim}\nrounds = 5\n'
                         f'[imprecision]\nkind = "{kind}"\nsize = {size}\n[rule]\nname = "cpih"\n')
     code = PROGRAM.format(dim=dim, kind=kind, size=size)
-    done = subprocess.run([sys.executable, "-c", code, str(scenario)], cwd=ROOT,
+    keys = tmp_path / "keys"
+    write_bundles(keys, [1])
+    done = subprocess.run([sys.executable, "-c", code, str(scenario), str(keys / "1")], cwd=ROOT,
                           capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stderr
     result: dict[str, object] = json.loads(done.stdout.strip().splitlines()[-1])
