@@ -16,6 +16,7 @@ within the round (from the reports' ``heard`` lists). Agents are forked from the
 ``subprocess``. Usage::
 
     python bench/runtime.py [--sizes 6 20 50] [--rounds 100]
+    python bench/runtime.py --edge      # an agent's memory and start-up (bench/edge.py)
 """
 
 from __future__ import annotations
@@ -111,7 +112,15 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[6, 20, 50])
     parser.add_argument("--rounds", type=int, default=100)
     parser.add_argument("--modes", nargs="+", default=["floor", "cpih"])
+    parser.add_argument("--edge", action="store_true",
+                        help="instead: the edge profile of an agent (memory, start-up; "
+                             "bench/edge.py)")
     args = parser.parse_args()
+    if args.edge:
+        import edge
+
+        edge.main([])
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
