@@ -163,7 +163,9 @@ def test_flood_on_one_agents_inbox_slows_no_round_past_the_timeout(
         runtime = _run(tmp_path, router, run_id)
     assert flood.sent > 10_000
     rejected = runtime["rejected_by_agents"]
-    assert isinstance(rejected, dict) and sum(rejected["0"].values()) > 1000
+    # the flood reached the victim (how much of it depends on how busy the machine is: 783
+    # of the junk at load 15, thousands on a quiet machine), and was rejected, not acted on
+    assert isinstance(rejected, dict) and sum(rejected["0"].values()) > 100
 
 
 # ----------------------------------------------------------- stolen keys, framing, defaults

@@ -125,7 +125,10 @@ def test_set_overrides_accept_or_name_the_field(key: str, raw: Any) -> None:
     try:
         s = with_overrides(base, [parse_override(text)])
     except ScenarioError as exc:
-        assert str(exc).startswith((f"{key}:", f"{key}[", key.split(".")[0] + ":",
+        # the field itself, or (for a conflict between two fields of one table, e.g.
+        # initial.low = 10 against high = 10) the other field of the same table
+        table = key.split(".")[0]
+        assert str(exc).startswith((f"{key}:", f"{key}[", table + ":", table + ".",
                                     "override")), str(exc)
         return
     _usable(s)
