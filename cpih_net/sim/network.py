@@ -136,24 +136,56 @@ def erdos_renyi(n: int, p: float, rng: np.random.Generator) -> Network:
     return _symmetric(rng.random((n, n)) < p)
 
 
-def _distances(positions: ArrayLike) -> NDArray[np.float64]:
-    x = np.asarray(positions, dtype=np.float64)
-    diff = x[:, None, :] - x[None, :, :]
+#: rows of the distance matrix computed at once (memory ``ROWS_PER_CHUNK * n * (d + 1)``
+#: doubles, not ``n * n * d``)
+ROWS_PER_CHUNK = 256
+
+
+def _distance_rows(x: NDArray[np.float64], start: int, stop: int) -> NDArray[np.float64]:
+    """Rows ``start:stop`` of the Euclidean distance matrix of ``x``, exactly as the whole
+    matrix would hold them."""
+    diff = x[start:stop, None, :] - x[None, :, :]
     return np.asarray(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)))
+
+
+def _distance_chunks(positions: ArrayLike) -> Iterable[tuple[int, NDArray[np.float64]]]:
+    x = np.asarray(positions, dtype=np.float64)
+    for start in range(0, len(x), ROWS_PER_CHUNK):
+        yield start, _distance_rows(x, start, min(start + ROWS_PER_CHUNK, len(x)))
 
 
 def random_geometric(positions: ArrayLike, radius: float) -> Network:
     """Agents within ``radius`` of each other (Euclidean distance of ``positions``) are joined."""
-    return _symmetric(_distances(positions) <= radius)
+    n = len(np.asarray(positions))
+    near = np.zeros((n, n), dtype=bool)
+    for start, rows in _distance_chunks(positions):
+        near[start:start + len(rows)] = rows <= radius
+    return _symmetric(near)
 
 
 def k_nearest(positions: ArrayLike, k: int) -> Network:
-    """Each agent observes its ``k`` nearest other agents (ties broken by lower id)."""
-    dist = _distances(positions)
-    n = len(dist)
-    np.fill_diagonal(dist, -np.inf)  # self first
-    order = np.argsort(dist, axis=1, kind="stable")[:, : min(k, n - 1) + 1]
-    return Network(tuple(tuple(row.tolist()) for row in order))
+    """Each agent observes its ``k`` nearest other agents (ties broken by lower id).
+
+    Row by row (in chunks): the ``k``-th smallest distance bounds the candidates, which are
+    then ordered by distance and id, so memory stays linear in the number of agents.
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    n = len(x)
+    keep = min(k, n - 1) + 1  # self first
+    hoods: list[tuple[int, ...]] = []
+    for start, dist in _distance_chunks(x):
+        rows = np.arange(len(dist))
+        dist[rows, start + rows] = -np.inf
+        if not np.isfinite(dist.max()):  # an infinite or NaN distance: the plain sort
+            order = np.argsort(dist, axis=1, kind="stable")[:, :keep]
+            hoods.extend(tuple(row.tolist()) for row in order)
+            continue
+        bound = np.partition(dist, keep - 1, axis=1)[:, keep - 1]
+        for row, limit in zip(dist, bound.tolist(), strict=True):
+            near = np.flatnonzero(row <= limit)
+            order = near[np.argsort(row[near], kind="stable")[:keep]]
+            hoods.append(tuple(order.tolist()))
+    return Network(tuple(hoods))
 
 
 def from_edge_list(path: str | Path, n: int, *, directed: bool = False) -> Network:

@@ -24,10 +24,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
+from cpih_net.geometry.boxes import FAN
+from cpih_net.geometry.depth import DENSE_PAIRS
 from cpih_net.sim.observe import region_around
 from cpih_net.sim.rules import CpihRule, UpdateRule
 
-__all__ = ["StepOutcome", "agent_step", "agent_steps", "build_regions"]
+__all__ = ["StepOutcome", "agent_step", "agent_steps", "build_regions", "receivers_per_chunk"]
 
 FloatArray = NDArray[np.float64]
 
@@ -188,13 +190,44 @@ def agent_steps(
             out[b] = outcome.state
             empty[b] = outcome.empty
         return out, empty
-    targets = _targets_among_boxes(rule, x, vals, idx, size)
+    targets: list[FloatArray | None] = []
+    chunk = receivers_per_chunk(vals.shape[1] - 1)
+    for start in range(0, batch, chunk):
+        part = slice(start, start + chunk)
+        targets.extend(_targets_among_boxes(rule, x[part], vals[part], idx[part], size[part]))
     empty = np.array([t is None for t in targets], dtype=bool)
     out = x.copy()
     for b, target in enumerate(targets):
         if target is not None:
             out[b] = x[b] + alpha * (target - x[b])
     return out, empty
+
+
+#: How many cells (one candidate direction of one receiver against one of its regions) the
+#: among-boxes route may hold at once: receivers go through it in chunks of at most this much
+#: work, so a round's memory stays bounded (about 8 bytes a cell, a few arrays of that size)
+#: however many receivers share a neighbourhood size. Each receiver's region depends only on
+#: its own row, so the chunking changes no bit of the result.
+CELLS_PER_CHUNK = 1 << 18
+
+
+def receivers_per_chunk(neighbours: int) -> int:
+    """How many receivers with ``neighbours`` other neighbours the among-boxes route takes at
+    once (at least one).
+
+    The route compares every receiver's candidate directions against its ``neighbours + 1``
+    regions: the four axes and the lines through the own state and each box corner, plus,
+    for a few neighbours, the normals of every pair of centres and, for many, a fan of
+    directions (:mod:`cpih_net.geometry.boxes`).
+
+    Examples
+    --------
+    >>> receivers_per_chunk(5), receivers_per_chunk(999)
+    (682, 1)
+    """
+    m = max(int(neighbours), 0)
+    directions = 4 + 8 * m + (m * (m - 1) if m <= DENSE_PAIRS else FAN)
+    return max(1, CELLS_PER_CHUNK // (directions * (m + 1)))
 
 
 def _among_boxes(rule: UpdateRule, vals: FloatArray, idx: NDArray[np.intp], size: FloatArray,

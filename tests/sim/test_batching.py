@@ -275,3 +275,32 @@ def test_byzantine_values_for_one_receiver_is_the_per_call_loop() -> None:
         fresh = make_strategy(name)
         want = [fresh.value(contexts[k]) for k in rows_of]
         np.testing.assert_array_equal(np.array(got, dtype=np.float64), np.array(want))
+
+
+@pytest.mark.parametrize(("neighbours", "spread"), [(5, 3.0), (20, 6.0), (30, 40.0)])
+def test_among_boxes_in_chunks_equals_one_batch(neighbours: int, spread: float,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """Receivers go through the among-boxes route in chunks (bounded memory): every chunking,
+    down to one receiver at a time, gives exactly the one-batch states and empties; the
+    batches mix settled, clipped and empty regions, far outliers and duplicate values."""
+    import cpih_net.sim.step as step
+
+    rng = np.random.default_rng(neighbours)
+    batch, m = 23, neighbours + 1
+    own = rng.uniform(0, spread, (batch, 2))
+    values = rng.uniform(0, spread, (batch, m, 2))
+    values[::4, -1] = [1e6, -1e6]  # far outliers
+    values[1::5, 1] = values[1::5, 2]  # duplicates
+    values[2] = np.round(values[2])  # ties
+    idx = rng.integers(0, m, batch)
+    sizes = np.full((batch, m), 0.3)
+    rule = make_rule("cpih")
+    monkeypatch.setattr(step, "CELLS_PER_CHUNK", 1 << 40)
+    assert step.receivers_per_chunk(neighbours) >= batch
+    whole = step.agent_steps(rule, own, values, idx, sizes=sizes, alpha=0.5)
+    assert not whole[1].all()  # some regions are not empty: the clipping runs
+    for cells in (1, 3 * step.receivers_per_chunk(neighbours) // batch + 1, 5000):
+        monkeypatch.setattr(step, "CELLS_PER_CHUNK", cells)
+        part = step.agent_steps(rule, own, values, idx, sizes=sizes, alpha=0.5)
+        np.testing.assert_array_equal(part[0], whole[0])
+        np.testing.assert_array_equal(part[1], whole[1])

@@ -134,3 +134,36 @@ def test_resilience_is_local() -> None:
     assert by_agent[1].byzantine == 1 and by_agent[4].byzantine == 0
     assert by_agent[4].worst_case == 3 and not by_agent[4].meets_paper_worst_case
     assert report.all_sharp
+
+
+def _dense_knn(positions: np.ndarray, k: int) -> tuple[tuple[int, ...], ...]:
+    """The definition on the whole distance matrix (the former implementation)."""
+    diff = positions[:, None, :] - positions[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    np.fill_diagonal(dist, -np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")[:, : min(k, len(dist) - 1) + 1]
+    return tuple(tuple(sorted(row.tolist())) for row in order)
+
+
+@pytest.mark.parametrize("case", ["uniform", "grid", "duplicates", "far", "few"])
+def test_chunked_k_nearest_and_geometric_equal_the_whole_matrix(
+        case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Rows in chunks (a chunk smaller than the swarm) give exactly the dense answer, ties by
+    lower id included: a grid and stacked duplicates are all ties."""
+    import cpih_net.sim.network as network
+
+    rng = np.random.default_rng(7)
+    x = {"uniform": rng.uniform(0, 10, (300, 2)),
+         "grid": np.array([[i % 9, i // 9] for i in range(300)], dtype=float),
+         "duplicates": np.repeat(rng.uniform(0, 1, (30, 3)), 10, axis=0),
+         "far": np.vstack([rng.uniform(0, 1, (299, 2)), [[1e300, -1e300]]]),
+         "few": rng.uniform(0, 1, (4, 2))}[case]
+    monkeypatch.setattr(network, "ROWS_PER_CHUNK", 37)
+    for k in (1, 5, 20):
+        assert k_nearest(x, k).neighbours == _dense_knn(x, k)
+    diff = x[:, None, :] - x[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    for radius in (0.0, 0.5, 2.0):
+        near = np.triu(dist <= radius, 1)
+        dense = Network.from_adjacency(near | near.T | np.eye(len(x), dtype=bool))
+        assert random_geometric(x, radius).neighbours == dense.neighbours
