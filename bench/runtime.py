@@ -5,7 +5,14 @@ through one Python router, signed messages) two runs are made back to back:
 
 * ``cpih``: the scenario's CPIH rule with box imprecision (the real workload);
 * ``floor``: the same processes, message pattern and barrier, with rule ``mean`` and no
-  imprecision, so no geometry at all: what the transport and the barrier cost alone.
+  imprecision, so no geometry at all: what the protocol stack costs without the rule;
+* ``zenoh``: the bare-Zenoh floor (``bench/zenoh_floor.py``): the same number of processes
+  (router, collector, agents) putting payloads of the same sizes on the same per-receiver
+  keys, a REPORT to the collector per round and one ``go`` put as the barrier, with no
+  signing, encoding, checks, rule or asyncio: what the message pattern itself costs.
+
+``vs zenoh`` is each run's median round over the ``zenoh`` run's at the same size, measured in
+the same session (the issue's target for ``cpih``: within 1.5x).
 
 Printed per run: round latency median and p95 (time between consecutive rounds closing at the
 orchestrator), STATE+REPORT messages per second, mean and max resident memory per agent (sampled
@@ -24,6 +31,7 @@ import argparse
 import json
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -31,6 +39,9 @@ from pathlib import Path
 from cpih_net.wire.messages import ORCHESTRATOR
 from cpih_net.wire.signing import generate_keys
 from orchestrator.launcher import ProcessGroup, python_command, start_router
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import zenoh_floor  # bench/zenoh_floor.py, beside this file
 
 SCENARIO = """
 name = "bench-{mode}-{n}"
@@ -59,6 +70,12 @@ def rss_mb(pid: int) -> float | None:
 
 
 def one_run(n: int, rounds: int, mode: str, work: Path) -> dict[str, object]:
+    if mode == "zenoh":
+        row = zenoh_floor.one_run(n, rounds, work)
+        return {"n": n, "mode": mode, "rounds": row["rounds"], "median_ms": row["median_ms"],
+                "p95_ms": row["p95_ms"], "msgs_per_s": row["msgs_per_s"],
+                "rss_mean_mb": float("nan"), "rss_max_mb": float("nan"),
+                "first_round_s": float("nan"), "lost": row["lost"]}
     rule, size = ("cpih", 0.3) if mode == "cpih" else ("mean", 0.0)
     scenario = work / f"{mode}-{n}.toml"
     scenario.write_text(SCENARIO.format(mode=mode, n=n, rounds=rounds, rule=rule, size=size))
@@ -108,7 +125,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[6, 20, 50])
     parser.add_argument("--rounds", type=int, default=100)
-    parser.add_argument("--modes", nargs="+", default=["floor", "cpih"])
+    parser.add_argument("--modes", nargs="+", default=["zenoh", "floor", "cpih"],
+                        choices=["zenoh", "floor", "cpih"])
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,15 +136,21 @@ def main() -> None:
                 print(json.dumps(rows[-1]), flush=True)
     print()
     print("| agents | run | rounds | median ms | p95 ms | msgs/s | RSS/agent MB (max) | "
-          "launch to round 1 s | lost | vs floor |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "launch to round 1 s | lost | vs floor | vs zenoh |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     floor = {r["n"]: r["median_ms"] for r in rows if r["mode"] == "floor"}
+    bare = {r["n"]: r["median_ms"] for r in rows if r["mode"] == "zenoh"}
+
+    def over(base: dict[object, object], r: dict[str, object]) -> str:
+        if r["n"] not in base:
+            return "-"
+        return f"{r['median_ms'] / base[r['n']]:.2f}"  # type: ignore[operator]
+
     for r in rows:
-        ratio = r["median_ms"] / floor[r["n"]] if r["n"] in floor else float("nan")  # type: ignore[operator]
         print(f"| {r['n']} | {r['mode']} | {r['rounds']} | {r['median_ms']:.1f} | "
               f"{r['p95_ms']:.1f} | {r['msgs_per_s']:.0f} | {r['rss_mean_mb']:.0f} "
               f"({r['rss_max_mb']:.0f}) | {r['first_round_s']:.2f} | {r['lost']} | "
-              f"{ratio:.2f} |")
+              f"{over(floor, r)} | {over(bare, r)} |")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,16 @@ full run is the real answer. The per-round table against N always measures a pre
 rule: geometry for CPIH); ``loop`` is the rest (observations, adversaries, checks), so the two
 halves of the simulator can be judged apart.
 
+**Scale** (``--scale``, about two to three minutes): each row runs in a fresh process, which
+reports the round loop's time per round and its peak resident memory (``ru_maxrss``):
+
+* complete graph of 1,000 agents (box 0.5, 332 static Byzantine), one round: target peak
+  memory under 2 GiB;
+* k-nearest graphs, k = 20, 2D, box 0.3, CPIH, 5 % equivocating Byzantine agents, centres
+  uniform in a square of side ``10 sqrt(N / 1000)`` (the density of the geometry bench):
+  1,000 agents (target under 50 ms per round) and 10,000 agents (target under 1 s per round),
+  each against the ``mean`` rule on the same scenario (``ratio``).
+
 ``--repeat K`` runs every measurement K times and reports the median (the machine may be
 shared: the load average is printed before and after).
 
@@ -35,7 +45,9 @@ The exit status is 1 with ``--strict`` when a target is missed, else 0.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -137,7 +149,82 @@ def complete_graph(n: int, rounds: int) -> Scenario:
     })
 
 
+def k_nearest_swarm(n: int, rounds: int, rule: str = "cpih") -> Scenario:
+    side = 10.0 * (n / 1000) ** 0.5
+    return scenario_from_dict({
+        "name": f"knn-{n}", "seed": 0, "rounds": rounds, "agents": n, "dim": 2,
+        "initial": {"low": 0.0, "high": side},
+        "network": {"topology": "knn", "k": 20},
+        "imprecision": {"kind": "box", "size": 0.3},
+        "rule": {"name": rule},
+        "adversary": {"count": n // 20, "strategy": "equivocate"},
+    })
+
+
+SCALE_CASES: dict[str, Any] = {
+    "complete": complete_graph,
+    "knn": k_nearest_swarm,
+}
+
+
+def _scale_child(case: str, n: int, rounds: int, rule: str) -> None:
+    """In a fresh process: run one scale case and print its figures as JSON."""
+    import resource
+
+    scenario = SCALE_CASES[case](n, rounds)
+    if rule != scenario.rule.name:
+        scenario = with_overrides(scenario, [("rule.name", rule)])
+    started = time.perf_counter()
+    result = simulate(scenario)
+    total = time.perf_counter() - started
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
+    print(json.dumps({"ms_per_round": 1000.0 * result.elapsed / rounds,
+                      "setup_s": total - result.elapsed, "peak_bytes": peak}))
+
+
+def _scale_row(case: str, n: int, rounds: int, rule: str) -> dict[str, float]:
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", case, str(n), str(rounds), rule],
+        check=True, capture_output=True, text=True)
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def scale_table() -> bool:
+    """The scale rows (each in a fresh process); whether every target was met."""
+    gib = float(1 << 30)
+    rows = [  # case, N, rounds, target ms per round, target peak GiB
+        ("complete", 1000, 1, None, 2.0),
+        ("knn", 1000, 20, 50.0, None),
+        ("knn", 10000, 3, 1000.0, None),
+    ]
+    print("\nScale (each row a fresh process; peak = peak resident memory of that process)\n")
+    print("| case | N | rounds | ms/round | setup s | peak MiB | mean ms/round | ratio | "
+          "target |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
+    met_all = True
+    for case, n, rounds, target_ms, target_gib in rows:
+        ours = _scale_row(case, n, rounds, "cpih")
+        base = _scale_row(case, n, rounds, "mean")
+        goals = []
+        if target_ms is not None:
+            met = ours["ms_per_round"] <= target_ms
+            goals.append(f"< {target_ms:g} ms {'met' if met else 'MISSED'}")
+            met_all &= met
+        if target_gib is not None:
+            met = ours["peak_bytes"] <= target_gib * gib
+            goals.append(f"peak < {target_gib:g} GiB {'met' if met else 'MISSED'}")
+            met_all &= met
+        print(f"| {case} | {n} | {rounds} | {ours['ms_per_round']:.1f} | "
+              f"{ours['setup_s']:.2f} | {ours['peak_bytes'] / (1 << 20):.0f} | "
+              f"{base['ms_per_round']:.1f} | {ours['ms_per_round'] / base['ms_per_round']:.1f}x"
+              f" | {'; '.join(goals)} |", flush=True)
+    return met_all
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
+        _scale_child(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5])
+        return 0
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="measure the targets on a prefix of --rounds rounds and project")
@@ -145,12 +232,19 @@ def main(argv: list[str] | None = None) -> int:
                         help="rounds measured per prefix (default 100; N >= 50 uses a tenth)")
     parser.add_argument("--sizes", type=int, nargs="*", default=[6, 12, 25, 50, 100])
     parser.add_argument("--strict", action="store_true", help="exit 1 when a target is missed")
+    parser.add_argument("--scale", action="store_true",
+                        help="also the scale rows: 1,000 and 10,000 agents, peak memory")
+    parser.add_argument("--only-scale", action="store_true", help="only the scale rows")
     parser.add_argument("--repeat", type=int, default=1,
                         help="runs per measurement, the median is reported (default 1)")
     args = parser.parse_args(argv)
     global REPEAT
     REPEAT = max(args.repeat, 1)
     print(f"{_load()}; median of {REPEAT} run(s) per measurement\n")
+    if args.only_scale:
+        met = scale_table()
+        print(f"\n{_load()}")
+        return 1 if args.strict and not met else 0
 
     paper = load_scenario(ROOT / "examples" / "paper" / "cpih-delta-1.toml")
     big = complete_graph(100, 200)
@@ -187,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{row.ms_per_round / steps:.3f} | {row.loop_ms_per_round:.2f} | "
               f"{row.baseline_ms_per_round:.2f} | {row.baseline_loop_ms_per_round:.2f} | "
               f"{row.ratio:.1f}x |", flush=True)
+    if args.scale:
+        missed |= not scale_table()
     print(f"\n{_load()}")
     return 1 if args.strict and missed else 0
 
