@@ -163,16 +163,37 @@ def random_geometric(positions: ArrayLike, radius: float) -> Network:
     return _symmetric(near)
 
 
+#: from this many agents on, :func:`k_nearest` finds its candidates with a k-d tree
+KD_TREE_AGENTS = 2048
+
+
+def _nearest_of_row(row: NDArray[np.float64], ids: NDArray[np.intp], keep: int
+                    ) -> tuple[int, ...]:
+    """The ``keep`` smallest of ``row`` (distances to ``ids``, ascending ids), ties by id."""
+    if row.size > keep:
+        limit = np.partition(row, keep - 1)[keep - 1]
+        near = np.flatnonzero(row <= limit)
+        row, ids = row[near], ids[near]
+    return tuple(ids[np.argsort(row, kind="stable")[:keep]].tolist())
+
+
 def k_nearest(positions: ArrayLike, k: int) -> Network:
     """Each agent observes its ``k`` nearest other agents (ties broken by lower id).
 
-    Row by row (in chunks): the ``k``-th smallest distance bounds the candidates, which are
-    then ordered by distance and id, so memory stays linear in the number of agents.
+    The distances are those of the whole distance matrix, but only rows of it are ever
+    held: chunks of rows for a small swarm, and for a large one (from
+    :data:`KD_TREE_AGENTS` agents) the candidates a k-d tree finds within a slightly larger
+    radius than the ``k``-th neighbour's, whose distances are then computed the same way, so
+    the neighbourhoods (ties included) are exactly the dense ones.
     """
     x = np.asarray(positions, dtype=np.float64)
     n = len(x)
     keep = min(k, n - 1) + 1  # self first
+    if n >= KD_TREE_AGENTS and x.size and bool(np.isfinite(x).all()) \
+            and float(np.abs(x).max()) < 1e150:
+        return _k_nearest_by_tree(x, keep)
     hoods: list[tuple[int, ...]] = []
+    ids = np.arange(n)
     for start, dist in _distance_chunks(x):
         rows = np.arange(len(dist))
         dist[rows, start + rows] = -np.inf
@@ -180,11 +201,26 @@ def k_nearest(positions: ArrayLike, k: int) -> Network:
             order = np.argsort(dist, axis=1, kind="stable")[:, :keep]
             hoods.extend(tuple(row.tolist()) for row in order)
             continue
-        bound = np.partition(dist, keep - 1, axis=1)[:, keep - 1]
-        for row, limit in zip(dist, bound.tolist(), strict=True):
-            near = np.flatnonzero(row <= limit)
-            order = near[np.argsort(row[near], kind="stable")[:keep]]
-            hoods.append(tuple(order.tolist()))
+        hoods.extend(_nearest_of_row(row, ids, keep) for row in dist)
+    return Network(tuple(hoods))
+
+
+def _k_nearest_by_tree(x: NDArray[np.float64], keep: int) -> Network:
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(x)
+    reach, _ = tree.query(x, k=keep)
+    reach = np.asarray(reach).reshape(len(x), -1)[:, -1]
+    # the tree's distances may differ from ours in the last bits: a relative margin far
+    # above rounding takes in every point the dense rows would rank within the k nearest
+    radius = reach * (1.0 + 1e-6) + 1e-300
+    hoods: list[tuple[int, ...]] = []
+    for i, found in enumerate(tree.query_ball_point(x, radius)):
+        ids = np.array(sorted(found), dtype=np.intp)
+        diff = x[i][None, None, :] - x[ids][None, :, :]
+        row = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))[0]
+        row[ids == i] = -np.inf
+        hoods.append(_nearest_of_row(row, ids, keep))
     return Network(tuple(hoods))
 
 

@@ -145,7 +145,7 @@ def _dense_knn(positions: np.ndarray, k: int) -> tuple[tuple[int, ...], ...]:
     return tuple(tuple(sorted(row.tolist())) for row in order)
 
 
-@pytest.mark.parametrize("case", ["uniform", "grid", "duplicates", "far", "few"])
+@pytest.mark.parametrize("case", ["uniform", "grid", "duplicates", "far", "few", "rings"])
 def test_chunked_k_nearest_and_geometric_equal_the_whole_matrix(
         case: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Rows in chunks (a chunk smaller than the swarm) give exactly the dense answer, ties by
@@ -157,10 +157,16 @@ def test_chunked_k_nearest_and_geometric_equal_the_whole_matrix(
          "grid": np.array([[i % 9, i // 9] for i in range(300)], dtype=float),
          "duplicates": np.repeat(rng.uniform(0, 1, (30, 3)), 10, axis=0),
          "far": np.vstack([rng.uniform(0, 1, (299, 2)), [[1e300, -1e300]]]),
-         "few": rng.uniform(0, 1, (4, 2))}[case]
+         "few": rng.uniform(0, 1, (4, 2)),
+         "rings": np.array([[np.cos(a), np.sin(a)] for a in np.arange(300) * 0.1]) * 3.0,
+         }[case]
     monkeypatch.setattr(network, "ROWS_PER_CHUNK", 37)
     for k in (1, 5, 20):
-        assert k_nearest(x, k).neighbours == _dense_knn(x, k)
+        dense = _dense_knn(x, k)
+        assert k_nearest(x, k).neighbours == dense
+        monkeypatch.setattr(network, "KD_TREE_AGENTS", 2)  # the k-d tree route
+        assert k_nearest(x, k).neighbours == dense
+        monkeypatch.setattr(network, "KD_TREE_AGENTS", 10**9)
     diff = x[:, None, :] - x[None, :, :]
     dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     for radius in (0.0, 0.5, 2.0):
