@@ -33,6 +33,7 @@ import numpy as np
 
 from cpih_net.sim.faults import DEFAULT_RANDOM_KINDS, FaultSchedule, RandomFaults
 from cpih_net.sim.scenario import Scenario, scenario_from_dict, scenario_to_dict
+from cpih_net.sim.sweep import keep_freed_memory
 
 __all__ = [
     "CPIH_RULES",
@@ -366,7 +367,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     workers = jobs or os.cpu_count() or 1
     if runs:
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                 initializer=keep_freed_memory) as pool:
             futures = [pool.submit(run_in_process, i, d) for i, d in enumerate(scenarios)]
             for fut in as_completed(futures):
                 outcomes.append(fut.result())

@@ -35,7 +35,13 @@ from typing import Any
 from cpih_net.errors import CpihError
 from cpih_net.sim.scenario import Scenario, scenario_to_dict, with_overrides
 
-__all__ = ["SweepPoint", "expand_grid", "run_point", "run_sweep", "write_table"]
+__all__ = ["SweepPoint", "expand_grid", "keep_freed_memory", "run_point", "run_sweep",
+           "write_table"]
+
+#: glibc ``mallopt`` parameters (``malloc.h``)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: arrays below this size come from the heap, and this much freed memory stays there
+_KEEP_BYTES = 64 << 20
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,28 @@ def run_point(base: dict[str, Any], point: SweepPoint) -> dict[str, Any]:
     return {**columns, **record, "error": ""}
 
 
+def keep_freed_memory() -> bool:
+    """Let this process's allocator reuse freed memory instead of returning it at once.
+
+    A run allocates and frees arrays of a few hundred kilobytes to a few megabytes every
+    round; glibc's default gives each of them fresh pages from the kernel (``mmap``) and hands
+    them back when freed, so a sweep worker spends a large part of its time in page faults.
+    With the threshold raised, such arrays come from the heap and freed memory is kept for
+    the next round (at most :data:`_KEEP_BYTES` more per process). The sweep's worker
+    processes call this at start-up. Nothing changes but where the memory comes from: the
+    results are the same. Returns whether it took effect (``False`` off glibc).
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES)
+                and mallopt(_M_TRIM_THRESHOLD, 2 * _KEEP_BYTES))
+
+
 def _error_row(columns: dict[str, Any], seed: int, message: str) -> dict[str, Any]:
     return {**columns, "seed": seed, "verdict": "error", "error": " ".join(message.split())}
 
@@ -124,7 +152,8 @@ def run_sweep(
                 bar.update(1)
         else:
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                     initializer=keep_freed_memory) as pool:
                 futures: dict[Future[dict[str, Any]], int] = {
                     pool.submit(run_point, base, point): k for k, point in enumerate(points)
                 }

@@ -180,8 +180,9 @@ def test_cli_simulate_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_sweep_in_process_and_on_two_cores(tmp_path: Path) -> None:
+    """The workers (allocator tuned by ``keep_freed_memory``) give the in-process records."""
     base = scenario(rounds=4, adversary={"count": 1})
-    grid: dict[str, list[object]] = {"rule.name": ["mean", "wmsr"],
+    grid: dict[str, list[object]] = {"rule.name": ["mean", "wmsr", "cpih"],
                                      "imprecision.size": [0.0, 0.5]}
     one = run_sweep(base, grid, [0, 1], jobs=1, progress=False)
     two = run_sweep(base, grid, [0, 1], jobs=2, progress=False)
@@ -191,7 +192,7 @@ def test_sweep_in_process_and_on_two_cores(tmp_path: Path) -> None:
         [("mean", 0.0, 0), ("mean", 0.0, 1), ("mean", 0.5, 0)]
     path = write_table(one, tmp_path / "t.csv")
     lines = path.read_text().splitlines()
-    assert len(lines) == 9 and lines[0].startswith("rule.name,imprecision.size,name,rule,")
+    assert len(lines) == 13 and lines[0].startswith("rule.name,imprecision.size,name,rule,")
 
 
 def test_sweep_records_errors_per_point() -> None:
