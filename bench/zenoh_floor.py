@@ -29,6 +29,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import queue
 import statistics
@@ -99,10 +100,18 @@ def agent(args: argparse.Namespace) -> int:
             for k in range(n) if k != me}
         reporter = session.declare_publisher(f"{base}/report/{me}",
                                              congestion_control=zenoh.CongestionControl.BLOCK)
-        session.put(f"{base}/hello/{me}", b"")
+        # the collector may subscribe after our first hello: repeat it until round 1 opens
+        opened = 0
+        joined_by = time.monotonic() + args.join_timeout
+        while not opened and time.monotonic() < joined_by:
+            session.put(f"{base}/hello/{me}", b"")
+            with contextlib.suppress(queue.Empty):
+                opened = go.get(timeout=0.25)
+        if not opened:
+            return 2
         for r in range(1, args.rounds + 1):
-            while go.get(timeout=args.timeout) < r:
-                pass
+            while opened < r:
+                opened = go.get(timeout=args.timeout)
             for pub in pubs.values():
                 pub.put(_payload(args.state_bytes, r, me))
             deadline = time.monotonic() + args.timeout
@@ -112,8 +121,8 @@ def agent(args: argparse.Namespace) -> int:
                 heard = len(got.pop(r, ()))
             lost += n - 1 - heard
             reporter.put(_payload(args.report_bytes, r, me, heard))
-        while go.get(timeout=args.timeout) <= args.rounds:  # released after the last round
-            pass
+        while opened <= args.rounds:  # released after the last round
+            opened = go.get(timeout=args.timeout)
         for sub in subs:
             sub.undeclare()
     finally:
@@ -147,6 +156,11 @@ def collector(args: argparse.Namespace) -> int:
         go = session.declare_publisher(f"{base}/go")
         with lock:
             lock.wait_for(lambda: len(hello) == n, timeout=args.join_timeout)
+            joined = len(hello)
+        if joined < n:
+            print(json.dumps({"n": n, "mode": "zenoh", "error": f"only {joined} joined"}),
+                  flush=True)
+            return 2
         started = time.monotonic()
         for r in range(1, args.rounds + 1):
             go.put(_payload(HEADER.size, r, 0))
@@ -200,6 +214,8 @@ def one_run(n: int, rounds: int, work: Path | None = None) -> dict[str, Any]:
         coll.process.wait()
         codes = [a.process.wait(60) for a in agents]
     row: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    if "error" in row:
+        raise RuntimeError(f"zenoh floor, {n} agents: {row['error']}")
     messages = n * (n - 1) + n
     row.update(msgs_per_s=messages / (row["median_ms"] / 1000), state_bytes=state_bytes,
                report_bytes=report_bytes, agents_failed=sum(c != 0 for c in codes),
