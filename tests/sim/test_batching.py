@@ -304,3 +304,26 @@ def test_among_boxes_in_chunks_equals_one_batch(neighbours: int, spread: float,
         part = step.agent_steps(rule, own, values, idx, sizes=sizes, alpha=0.5)
         np.testing.assert_array_equal(part[0], whole[0])
         np.testing.assert_array_equal(part[1], whole[1])
+
+
+@pytest.mark.slow
+def test_a_complete_graph_round_runs_in_bounded_memory() -> None:
+    """300 agents on a complete graph (199 normal receivers of 299 boxes each): one batch of
+    them at once peaked at about 800 MiB (tracemalloc); in chunks the round stays near 11 MiB."""
+    import tracemalloc
+
+    from cpih_net.sim.engine import simulate
+    from cpih_net.sim.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict({
+        "rounds": 1, "agents": 300, "dim": 2, "initial": {"low": 0.0, "high": 40.0},
+        "imprecision": {"kind": "box", "size": 0.5}, "rule": {"name": "cpih"},
+        "adversary": {"count": 99, "strategy": "static"}})
+    tracemalloc.start()
+    try:
+        result = simulate(scenario)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert result.states.shape == (2, 300, 2)
+    assert peak < 256 << 20, f"peak {peak / 2**20:.0f} MiB"
