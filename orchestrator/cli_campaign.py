@@ -5,15 +5,17 @@
     cpih campaign --runs 500 --seed 1 --distributed 20 --out campaign-1/
 
 draws ``--runs`` scenarios (sizes, dimensions, topologies, imprecision, update rules, Byzantine
-strategies, random fault schedules) and simulates them in-process on every core, then runs
+strategies, random fault schedules) and simulates them in-process on every core (or on a Dask
+cluster with ``--scheduler tcp://HOST:8786``, see ``docs/cluster.md``), then runs
 ``--distributed`` small scenarios over Zenoh with real processes (crashes, pauses, router and
 orchestrator restarts included). It prints, per update rule, how many runs kept safety, and
 writes ``OUT/campaign.json``.
 
 Exit codes: 0 no CPIH run within the resilience bound violated safety; 1 one did (a minimal
-scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments, or some runs
-could not be judged because something failed (a strategy plug-in raised or returned garbage,
-the simulator raised): one line each is printed, and they are ``failed`` in ``campaign.json``.
+scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments, an
+unreachable cluster, Ctrl-C (the outstanding runs are cancelled), or some runs could not be
+judged because something failed (a strategy plug-in raised or returned garbage, the simulator
+raised): one line each is printed, and they are ``failed`` in ``campaign.json``.
 """
 
 from __future__ import annotations
@@ -54,12 +56,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--strategy", action="append", default=None, metavar="NAME",
                         help="a Byzantine strategy to draw from (a built-in name or a dotted "
                              "path package.module:Class; repeatable; default: the built-ins)")
+    from cpih_net.sim.executor import add_arguments
+
+    add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign; see the module docstring for the exit codes."""
     from cpih_net.errors import CpihError
     from cpih_net.sim.engine import strategy_for
+    from cpih_net.sim.executor import from_arguments
     from cpih_net.sim.scenario import scenario_from_dict
     from orchestrator.campaign import STRATEGIES, run_campaign
 
@@ -73,10 +79,20 @@ def run(args: argparse.Namespace) -> int:
     except CpihError as exc:
         print(f"cpih campaign: error: --strategy: {exc}", file=sys.stderr)
         return 2
-    report = run_campaign(args.runs, args.seed, distributed=args.distributed,
-                          jobs=args.jobs or None, out=Path(args.out) if args.out else None,
-                          progress=not args.quiet, round_timeout=args.round_timeout,
-                          strategies=strategies)
+    try:
+        with from_arguments(args, args.jobs or None,
+                            packages=("cpih_net", "orchestrator")) as executor:
+            report = run_campaign(args.runs, args.seed, distributed=args.distributed,
+                                  out=Path(args.out) if args.out else None,
+                                  progress=not args.quiet, round_timeout=args.round_timeout,
+                                  strategies=strategies, executor=executor)
+    except KeyboardInterrupt:
+        print("\ncpih campaign: interrupted; the outstanding runs were cancelled",
+              file=sys.stderr)
+        return 2
+    except (CpihError, OSError) as exc:
+        print(f"cpih campaign: error: {exc}", file=sys.stderr)
+        return 2
     table = report.per_rule()
     print(f"{'rule':<12} {'runs':>5} {'safe':>5} {'unsafe':>6} {'unknown':>7} "
           f"{'in bound':>8} {'safe in bound':>13}")

@@ -1,5 +1,12 @@
 """A round barrier built from Zenoh liveliness tokens.
 
+In protocol version 3 these tokens are **hints** only: any client can declare any token, so
+nothing that changes what a participant does may rest on them (rounds are opened, runs aborted
+and agents joined by signed control messages, :mod:`cpih_net.net.control`). The orchestrator
+still declares its barrier tokens and follows the alive tokens through this class: fault
+harnesses read the former, and a vanished alive token makes it *ask the router* whether the
+participant departed. What follows describes the version-2 mechanism the class implements.
+
 Protocol (``docs/protocol.md``, section *Rounds and the barrier*, version 2): a participant ready
 for round ``r`` declares the token ``cpih/<run>/barrier/<r>/<participant>``, and passes the
 barrier once it has seen the token of round ``r`` of every participant it waits for. Arrival is
@@ -95,6 +102,9 @@ class RoundBarrier:
         Key expression of the barrier tokens to follow (default: every barrier token of the
         run, :func:`~cpih_net.wire.keys.barrier_pattern`). Tokens outside it are never seen, so
         only wait for participants it covers.
+    watch_abort : bool
+        Follow the abort token (protocol version 2). In version 3 nothing follows it: an
+        abort is a signed control message (:mod:`cpih_net.net.control`).
 
     Notes
     -----
@@ -102,7 +112,8 @@ class RoundBarrier:
     """
 
     def __init__(self, session: zenoh.Session, run_id: str, me: int,
-                 loop: asyncio.AbstractEventLoop, *, watch: str | None = None) -> None:
+                 loop: asyncio.AbstractEventLoop, *, watch: str | None = None,
+                 watch_abort: bool = True) -> None:
         self.run_id = run_id
         self.me = me
         self._session = session
@@ -123,9 +134,10 @@ class RoundBarrier:
                 history=True),
             liveliness.declare_subscriber(
                 alive_pattern(run_id), threadsafe_callback(loop, self._on_alive), history=True),
-            liveliness.declare_subscriber(
-                abort_key(run_id), threadsafe_callback(loop, self._on_abort), history=True),
         ]
+        if watch_abort:
+            self._subs.append(liveliness.declare_subscriber(
+                abort_key(run_id), threadsafe_callback(loop, self._on_abort), history=True))
         # last: seeing it means this participant's subscriptions are in place
         self._alive_token: zenoh.LivelinessToken | None = liveliness.declare_token(
             alive_key(run_id, me))

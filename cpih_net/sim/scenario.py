@@ -106,6 +106,7 @@ ADVERSARY_STRATEGIES = (
     "collude",
     "mimic",
     "omniscient",
+    "evaluating",
     "random",
 )
 
