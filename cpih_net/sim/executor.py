@@ -64,6 +64,7 @@ __all__ = [
     "add_arguments",
     "environment_fingerprint",
     "from_arguments",
+    "keep_freed_memory",
     "run_chunk",
 ]
 
@@ -76,6 +77,31 @@ MAX_AUTO_CHUNK = 32
 MAX_RESUBMITS = 2
 #: the packages whose sources every Dask worker must share with this machine
 DEFAULT_PACKAGES = ("cpih_net",)
+#: glibc ``mallopt`` parameters (``malloc.h``)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: arrays below this size come from the heap, and this much freed memory stays there
+_KEEP_BYTES = 64 << 20
+
+
+def keep_freed_memory() -> bool:
+    """Let this process's allocator reuse freed memory instead of returning it at once.
+
+    A run allocates and frees arrays of a few hundred kilobytes to a few megabytes every
+    round; glibc's default gives each of them fresh pages from the kernel (``mmap``) and hands
+    them back when freed, so a worker spends a large part of its time in page faults. With
+    the threshold raised, such arrays come from the heap and freed memory is kept for the next
+    round (at most :data:`_KEEP_BYTES` more per process). The local pool's worker processes
+    call this at start-up. Nothing changes but where the memory comes from: the results are
+    the same. Returns whether it took effect (``False`` off glibc).
+    """
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES)
+                and mallopt(_M_TRIM_THRESHOLD, 2 * _KEEP_BYTES))
 
 
 @dataclass(frozen=True)
@@ -190,7 +216,8 @@ class LocalExecutor(Executor):
         if self._pool is None or self._pool_size < needed:
             self.close()
             self._pool = ProcessPoolExecutor(max_workers=needed,
-                                             mp_context=multiprocessing.get_context("spawn"))
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=keep_freed_memory)
             self._pool_size = needed
         return self._pool
 

@@ -136,24 +136,92 @@ def erdos_renyi(n: int, p: float, rng: np.random.Generator) -> Network:
     return _symmetric(rng.random((n, n)) < p)
 
 
-def _distances(positions: ArrayLike) -> NDArray[np.float64]:
-    x = np.asarray(positions, dtype=np.float64)
-    diff = x[:, None, :] - x[None, :, :]
+#: rows of the distance matrix computed at once (memory ``ROWS_PER_CHUNK * n * (d + 1)``
+#: doubles, not ``n * n * d``)
+ROWS_PER_CHUNK = 256
+
+
+def _distance_rows(x: NDArray[np.float64], start: int, stop: int) -> NDArray[np.float64]:
+    """Rows ``start:stop`` of the Euclidean distance matrix of ``x``, exactly as the whole
+    matrix would hold them."""
+    diff = x[start:stop, None, :] - x[None, :, :]
     return np.asarray(np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)))
+
+
+def _distance_chunks(positions: ArrayLike) -> Iterable[tuple[int, NDArray[np.float64]]]:
+    x = np.asarray(positions, dtype=np.float64)
+    for start in range(0, len(x), ROWS_PER_CHUNK):
+        yield start, _distance_rows(x, start, min(start + ROWS_PER_CHUNK, len(x)))
 
 
 def random_geometric(positions: ArrayLike, radius: float) -> Network:
     """Agents within ``radius`` of each other (Euclidean distance of ``positions``) are joined."""
-    return _symmetric(_distances(positions) <= radius)
+    n = len(np.asarray(positions))
+    near = np.zeros((n, n), dtype=bool)
+    for start, rows in _distance_chunks(positions):
+        near[start:start + len(rows)] = rows <= radius
+    return _symmetric(near)
+
+
+#: from this many agents on, :func:`k_nearest` finds its candidates with a k-d tree
+KD_TREE_AGENTS = 2048
+
+
+def _nearest_of_row(row: NDArray[np.float64], ids: NDArray[np.intp], keep: int
+                    ) -> tuple[int, ...]:
+    """The ``keep`` smallest of ``row`` (distances to ``ids``, ascending ids), ties by id."""
+    if row.size > keep:
+        limit = np.partition(row, keep - 1)[keep - 1]
+        near = np.flatnonzero(row <= limit)
+        row, ids = row[near], ids[near]
+    return tuple(ids[np.argsort(row, kind="stable")[:keep]].tolist())
 
 
 def k_nearest(positions: ArrayLike, k: int) -> Network:
-    """Each agent observes its ``k`` nearest other agents (ties broken by lower id)."""
-    dist = _distances(positions)
-    n = len(dist)
-    np.fill_diagonal(dist, -np.inf)  # self first
-    order = np.argsort(dist, axis=1, kind="stable")[:, : min(k, n - 1) + 1]
-    return Network(tuple(tuple(row.tolist()) for row in order))
+    """Each agent observes its ``k`` nearest other agents (ties broken by lower id).
+
+    The distances are those of the whole distance matrix, but only rows of it are ever
+    held: chunks of rows for a small swarm, and for a large one (from
+    :data:`KD_TREE_AGENTS` agents) the candidates a k-d tree finds within a slightly larger
+    radius than the ``k``-th neighbour's, whose distances are then computed the same way, so
+    the neighbourhoods (ties included) are exactly the dense ones.
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    n = len(x)
+    keep = min(k, n - 1) + 1  # self first
+    if n >= KD_TREE_AGENTS and x.size and bool(np.isfinite(x).all()) \
+            and float(np.abs(x).max()) < 1e150:
+        return _k_nearest_by_tree(x, keep)
+    hoods: list[tuple[int, ...]] = []
+    ids = np.arange(n)
+    for start, dist in _distance_chunks(x):
+        rows = np.arange(len(dist))
+        dist[rows, start + rows] = -np.inf
+        if not np.isfinite(dist.max()):  # an infinite or NaN distance: the plain sort
+            order = np.argsort(dist, axis=1, kind="stable")[:, :keep]
+            hoods.extend(tuple(row.tolist()) for row in order)
+            continue
+        hoods.extend(_nearest_of_row(row, ids, keep) for row in dist)
+    return Network(tuple(hoods))
+
+
+def _k_nearest_by_tree(x: NDArray[np.float64], keep: int) -> Network:
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(x)
+    reach, _ = tree.query(x, k=keep)
+    reach = np.asarray(reach).reshape(len(x), -1)[:, -1]
+    # the tree's distances may differ from ours in the last bits: a relative margin far
+    # above rounding takes in every point the dense rows would rank within the k nearest
+    radius = reach * (1.0 + 1e-6) + 1e-300
+    hoods: list[tuple[int, ...]] = []
+    for i, found in enumerate(tree.query_ball_point(x, radius)):
+        ids = np.array(sorted(found), dtype=np.intp)
+        diff = x[i][None, None, :] - x[ids][None, :, :]
+        row = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))[0]
+        row[ids == i] = -np.inf
+        hoods.append(_nearest_of_row(row, ids, keep))
+    return Network(tuple(hoods))
 
 
 def from_edge_list(path: str | Path, n: int, *, directed: bool = False) -> Network:
