@@ -215,6 +215,8 @@ class ByzantineBehaviour:
                 self._pending.setdefault(msg.round, {})[msg.sender] = msg.state
         for j, state in self._pending.pop(round_ - 1, {}).items():
             self.states[j] = state
+        for old in [r for r in self._pending if r < round_ - 1]:  # skipped rounds (bounded)
+            del self._pending[old]
         self.acceptor.forget_before(round_ - 1)
 
     def _observed_by(self, round_: int, receiver: int) -> FloatArray:

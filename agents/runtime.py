@@ -33,6 +33,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from array import array
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -150,7 +151,7 @@ class AgentStats:
     silent: Counter[int] = field(default_factory=Counter)
     barrier_timeouts: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
-    round_seconds: list[float] = field(default_factory=list)
+    round_seconds: array[float] = field(default_factory=lambda: array("d"))
     final_state: Vector | None = None
     control_rejected: Counter[str] = field(default_factory=Counter)
 
@@ -283,6 +284,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     if wrap is not None:
         publishers = {k: wrap(k, pub) for k, pub in publishers.items()}
         reporter = wrap(ORCHESTRATOR, reporter)
+    forget_reports: Callable[[int], None] | None = getattr(reporter, "forget_before", None)
     inbox = _Inbox(acceptor, loop)
     skip_to = max(plan.first_round, plan.resume_round)
     ahead = bool(getattr(behaviour, "outgoing_ahead", False))
@@ -338,6 +340,8 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                         pub.put(envelopes[k])
                 received = await _collect(sub, inbox, plan, r)
                 acceptor.forget_before(r)
+                if forget_reports is not None:  # only rounds still asked for (bounded memory)
+                    forget_reports(control.opened - 2)
                 if sub.dropped:  # a flood filled the queue
                     acceptor.rejected["overflow"] = sub.dropped
                 if plan.wait_for_senders:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import itertools
 import json
 import logging
 import signal
@@ -183,7 +182,8 @@ async def _main(args: argparse.Namespace) -> int:
                           round_timeout=3 * args.round_timeout + 5,
                           leave_timeout=3 * args.round_timeout,
                           policy="ed25519" if signed else "none",
-                          start_round=start_round, resume=resumed_from is not None)
+                          start_round=start_round, resume=resumed_from is not None,
+                          keep_records=False)
     settings = session_settings(args)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -220,16 +220,16 @@ async def _main(args: argparse.Namespace) -> int:
     if result.joined:
         _emit(args.progress, event="joined", seconds=round(result.join_seconds, 3))
 
-    completed = len(result.records) + start_round - 1
-    closes = [result.started_at] + [rec.closed_at for rec in result.records]
-    latencies = [b - a for a, b in itertools.pairwise(closes)]
+    completed = result.closed + start_round - 1
+    closes = np.concatenate(([result.started_at], np.frombuffer(result.closed_at)))
+    latencies = np.diff(closes).tolist()
     judged = (result.joined and not result.aborted and completed == rounds and not lost
               and not failures)
     sim = SimulationResult(
         scenario=scenario, states=history[: completed + 1], byzantine=byzantine,
         network=network, resilience=resilience, safety=monitor.safety(),
         agreement=monitor.agreement(), empty=empty[:completed],
-        elapsed=(closes[-1] - closes[0]) if completed else 0.0)
+        elapsed=float(closes[-1] - closes[0]) if completed else 0.0)
     verdict = sim.verdict if judged else "unknown"
     runtime = {
         "transport": "zenoh",

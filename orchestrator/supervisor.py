@@ -13,9 +13,11 @@ writes its history), so that work overlaps the agents' next round. Arriving at b
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import statistics
 import time
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -85,6 +87,9 @@ class SupervisorPlan:
     #: a restarted orchestrator resumes at this round (the agents are already running)
     start_round: int = 1
     resume: bool = False
+    #: keep every :class:`RoundRecord` in :attr:`Supervision.records` (tests); a long run passes
+    #: them to ``on_round`` only, so the orchestrator's memory does not grow with the rounds
+    keep_records: bool = True
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,12 @@ class Supervision:
     joined: bool = False
     missing_at_join: frozenset[int] = frozenset()
     aborted: bool = False
+    #: every round's record, only if the plan asks for them (``keep_records``)
     records: list[RoundRecord] = field(default_factory=list)
+    #: rounds closed by this orchestrator
+    closed: int = 0
+    #: ``time.monotonic()`` when each closed round closed (``closed_at[:closed]``; compact)
+    closed_at: array[float] = field(default_factory=lambda: array("d"))
     rejected: dict[str, int] = field(default_factory=dict)
     agent_rejected: dict[int, dict[str, int]] = field(default_factory=dict)
     started_at: float = 0.0
@@ -255,7 +265,7 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
     latest: dict[int, int] = {}
     cached: set[tuple[int, int]] = set()  # (round, sender) fetched from a report cache
     current, opened = plan.start_round, time.monotonic()
-    latencies: list[float] = []
+    latencies: collections.deque[float] = collections.deque(maxlen=20)  # the last 20 rounds
     probed = opened
     if plan.resume:  # what happened while no orchestrator was listening: from the caches
         await _recover(session, plan, keyring, current, by_round, plan.reporters, cached)
@@ -291,7 +301,7 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
         now = time.monotonic()
         # a round far slower than usual: reports may have been lost (router restart), and the
         # agents cannot move on before this round closes, so ask their caches now and then
-        patience = max(PROBE_AFTER, 10 * statistics.median(latencies[-20:])) if latencies \
+        patience = max(PROBE_AFTER, 10 * statistics.median(latencies)) if latencies \
             else PROBE_AFTER
         if waiting and not timed_out and now - opened >= patience and now - probed >= patience:
             probed = now
@@ -320,10 +330,15 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                             sorted(record.missing))
             for s, m in got.items():
                 result.agent_rejected[s] = dict(m.rejected)
-            result.records.append(record)
+            if plan.keep_records:
+                result.records.append(record)
+            result.closed += 1
+            result.closed_at.append(record.closed_at)
             if on_round is not None:
                 on_round(record)
-            by_round.pop(current, None)
+            for stale in [k for k in by_round if k <= current]:
+                del by_round[stale]
+            cached.difference_update([c for c in cached if c[0] <= current])
             acceptor.forget_before(current + 1)
             latencies.append(record.closed_at - opened)
             current, opened = current + 1, next_opened

@@ -23,6 +23,7 @@ the abort liveliness tokens (:attr:`ControlPlane.foreign`): somebody tried to st
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import time
@@ -97,7 +98,8 @@ class ControlPlane:
         self.epoch = 0
         #: orchestrator: control messages on its key it did not send, and abort tokens
         self.foreign: Counter[str] = Counter()
-        self._own: set[bytes] = set()
+        # its own latest messages (delivered back to it on its key); bounded: a long run
+        self._own: collections.deque[bytes] = collections.deque(maxlen=64)
         self._served: dict[str, bytes] = {}  # op -> envelope (the orchestrator's cache)
         self._waiters: list[asyncio.Future[None]] = []
         self._tasks: list[asyncio.Task[None]] = []
@@ -267,7 +269,7 @@ class ControlPlane:
     def _put(self, message: ControlMessage) -> bytes:
         data = seal(message, self._signer)
         if self.me == ORCHESTRATOR:
-            self._own.add(data)
+            self._own.append(data)
         with contextlib.suppress(zenoh.ZError):
             self._publisher.put(data)
         return data

@@ -7,8 +7,9 @@ in-process simulator takes, and then drops, delays (with jitter), duplicates, ho
 (reorders) or corrupts it before it reaches Zenoh. Every fault that touched a message is
 counted in :attr:`FaultyLink.counts` (the agent logs the totals, the harness reads them).
 
-A :class:`ReportCache` wraps the report publisher: it keeps every sealed REPORT this agent
-sent and answers queries on ``cpih/<run>/reports/<agent>`` with all of them. An orchestrator
+A :class:`ReportCache` wraps the report publisher: it keeps the sealed REPORTs this agent
+sent that may still be asked for (:meth:`ReportCache.forget_before`) and answers queries on
+``cpih/<run>/reports/<agent>`` with all of them. An orchestrator
 that lost reports (it crashed and restarted, or the router restarted) fetches them from there;
 they are signed, so the cache cannot lie about them.
 """
@@ -25,6 +26,7 @@ from typing import Any
 
 import zenoh
 
+from cpih_net.errors import ProtocolError
 from cpih_net.sim.faults import FaultSpec, link_fate
 from cpih_net.wire.keys import PREFIX
 from cpih_net.wire.messages import check_run_id, decode
@@ -94,6 +96,8 @@ class FaultyLink:
             if fate.reordered:
                 self._held = data  # goes out after the link's next message
             elif fate.delay_s > 0:
+                now = self.loop.time()  # forget the timers that fired (bounded memory)
+                self._timers = [t for t in self._timers if t.when() > now]
                 for _ in range(copies):
                     self._timers.append(self.loop.call_later(fate.delay_s, self._send, data))
             else:
@@ -114,7 +118,7 @@ class FaultyLink:
 
 
 class ReportCache:
-    """A report publisher that also serves every report it sent on a queryable.
+    """A report publisher that also serves the reports it sent on a queryable (bounded).
 
     Parameters
     ----------
@@ -135,9 +139,11 @@ class ReportCache:
         self.publisher = publisher
         self.limit = limit
         self._sent: list[bytes] = []
+        self._rounds: list[int] = []  # the round of each report kept (ascending as sent)
         self._fd = -1
         if persist is not None:
-            self._sent = _read_frames(Path(persist))[-limit:]
+            for data in _read_frames(Path(persist))[-limit:]:
+                self._keep(data)
             self._fd = os.open(persist, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
         self._key = reports_cache_key(run_id, agent)
         self._queryable: Any = session.declare_queryable(
@@ -150,13 +156,40 @@ class ReportCache:
 
     def put(self, data: bytes) -> None:
         """Publish a sealed report and keep it."""
-        self._sent.append(data)
-        if len(self._sent) > self.limit:
-            del self._sent[0]
+        self._keep(data)
         if self._fd >= 0:
             os.write(self._fd, len(data).to_bytes(4, "big") + data)
             os.fsync(self._fd)
         self.publisher.put(data)
+
+    def _keep(self, data: bytes) -> None:
+        try:
+            round_ = decode(data).message.round
+        except ProtocolError:
+            round_ = 0
+        self._sent.append(data)
+        self._rounds.append(round_)
+        if len(self._sent) > self.limit:
+            del self._sent[0], self._rounds[0]
+
+    def forget_before(self, round_: int) -> None:
+        """Drop the reports of rounds before ``round_``: nobody can ask for them any more.
+
+        The agent calls it with ``opened - 2`` (``opened``: the highest round the orchestrator
+        verifiably opened): a round below that was closed, and recorded, by an orchestrator
+        that went on to open two more rounds, so neither it nor a successor resuming from its
+        history asks for that round again (docs/protocol.md, section 10). What the cache keeps
+        is then a few rounds' reports, plus the rounds reported while no orchestrator opened
+        any (up to ``limit``).
+        """
+        k = 0
+        while k < len(self._rounds) and self._rounds[k] < round_:
+            k += 1
+        if k:
+            del self._sent[:k], self._rounds[:k]
+
+    def __len__(self) -> int:
+        return len(self._sent)
 
     def undeclare(self) -> None:
         """Undeclare the queryable and the publisher."""

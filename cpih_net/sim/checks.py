@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeGuard
@@ -329,8 +330,9 @@ class RunMonitor:
         #: the absolute slack, fixed by the normal initial states alone
         self.tolerance = safety_tolerance(x0, self.safety_tol)
         self.max_final_diameter = max_final_diameter
-        self._violations: list[float] = [0.0]
-        self._diameters: list[float] = [diameter(x0)]
+        # compact per-round figures (8 bytes a round, no Python object per round)
+        self._violations: array[float] = array("d", [0.0])
+        self._diameters: array[float] = array("d", [diameter(x0)])
         self._first: int | None = None
         self._last = x0
         self.empty_count = 0

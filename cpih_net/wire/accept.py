@@ -83,6 +83,8 @@ class Acceptor:
     #: seconds after which a spent budget is given back (so a forger without access control
     #: cannot silence an honest sender for a whole round, at a bounded cost)
     budget_window: float = 0.1
+    #: the clock of the budget windows (a fuzzer passes a virtual one, to be reproducible)
+    clock: Callable[[], float] = time.monotonic
     _seen: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
     _failed: dict[tuple[int, int], tuple[int, float]] = field(default_factory=dict,
                                                                repr=False)
@@ -133,7 +135,7 @@ class Acceptor:
             assert self.keyring is not None
             failed, since = self._failed.get(slot, (0, 0.0))
             if failed >= self.budget:
-                now = time.monotonic()
+                now = self.clock()
                 if now - since < self.budget_window:
                     raise ProtocolError("budget", f"sender {msg.sender}, round {msg.round}: "
                                                   f"{self.budget} bad signatures already")
@@ -141,7 +143,7 @@ class Acceptor:
             try:
                 self.keyring.verify(msg.sender, env.signed, env.signature)
             except ProtocolError:
-                self._failed[slot] = (failed + 1, since if failed else time.monotonic())
+                self._failed[slot] = (failed + 1, since if failed else self.clock())
                 raise
         elif env.signature:
             raise ProtocolError("signature", "signature present in an unsigned run")
