@@ -1,8 +1,8 @@
 """Process, router and orchestrator faults of a distributed run, driven by the rounds.
 
 :class:`FaultDriver` runs in ``cpih run`` (which owns every process of the run). A
-:class:`RoundWatcher` (its own Zenoh session, subscribed to the barrier tokens with history)
-tells it when a round begins: the first participant arriving at barrier ``r``. At that moment
+:class:`RoundWatcher` (its own Zenoh session, subscribed to the barrier tokens with history
+and to the orchestrator's openings) tells it when a round begins. At that moment
 the driver applies what the schedule says for ``r``:
 
 ======================  =======================================================================
@@ -88,9 +88,10 @@ def netem_support() -> NetemSupport:
 
 
 class RoundWatcher:
-    """Tracks the highest round that began, from the barrier tokens.
+    """Tracks the highest round that began, from the openings and the barrier tokens.
 
-    Round ``r >= 2`` begins when the first participant arrives at barrier ``r``; round 1 when
+    Round ``r >= 2`` begins when the orchestrator puts its ``open`` of ``r`` (or a participant
+    arrives at barrier ``r``: ``R + 1``); round 1 when
     *every* participant has arrived at barrier 1 (before that the run has not started, and a
     process fault would only stop a participant from joining).
 
@@ -108,7 +109,8 @@ class RoundWatcher:
     def __init__(self, endpoint: str, run_id: str, participants: int = 0, *,
                  config_file: str | None = None) -> None:
         from cpih_net.net.config import SessionSettings, open_session
-        from cpih_net.wire.keys import barrier_pattern
+        from cpih_net.wire.keys import barrier_pattern, control_key
+        from cpih_net.wire.messages import ORCHESTRATOR
 
         self.run_id = run_id
         self.participants = participants
@@ -120,6 +122,24 @@ class RoundWatcher:
                                                      config_file=config_file))
         self._sub: Any = self._session.liveliness().declare_subscriber(
             barrier_pattern(run_id), self._on_token, history=True)
+        # rounds 2 .. R: the orchestrator's openings (it declares no token per round)
+        self._opens: Any = self._session.declare_subscriber(
+            control_key(run_id, ORCHESTRATOR), self._on_open)
+
+    def _on_open(self, sample: Any) -> None:
+        from cpih_net.errors import ProtocolError
+        from cpih_net.wire.messages import ControlMessage, decode
+
+        try:
+            msg = decode(sample.payload.to_bytes()).message
+        except ProtocolError:
+            return
+        if (isinstance(msg, ControlMessage) and msg.op == "open" and msg.run_id == self.run_id
+                and msg.round >= 2):
+            with self.changed:
+                if msg.round > self.latest:
+                    self.latest = msg.round
+                    self.changed.notify_all()
 
     def _on_token(self, sample: Any) -> None:
         from cpih_net.errors import ProtocolError
@@ -148,6 +168,8 @@ class RoundWatcher:
         """Close the session (idempotent)."""
         with contextlib.suppress(Exception):
             self._sub.undeclare()
+        with contextlib.suppress(Exception):
+            self._opens.undeclare()
         with contextlib.suppress(Exception):
             self._session.close()
 

@@ -323,7 +323,11 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
                 orchestrator_rejected=dict(acceptor.rejected))
             if not stop.is_set():
                 control.open(current + 1)  # opens the next round (releases: after the last)
-                barrier.arrive(current + 1)  # a hint, for fault harnesses
+                # a hint token for the release only: a liveliness token on a new key every
+                # round makes every Zenoh session and the router keep each key expression
+                # (about 1.5 MB per 1,000 rounds, docs/reliability.md); harnesses follow the
+                # signed openings instead
+                barrier.arrive(current + 1, declare=current + 1 > plan.rounds)
             next_opened = time.monotonic()
             if record.missing:
                 log.warning("round %d closed without reports from %s", current,

@@ -171,7 +171,8 @@ def parse_participant(chunk: str) -> int:
     """
     if chunk == "orchestrator":
         return ORCHESTRATOR
-    if not chunk.isdigit() or len(chunk) > 5 or int(chunk) >= MAX_AGENTS or (
+    # ASCII digits only: "²".isdigit() holds, and int("²") raises ValueError
+    if not (chunk.isascii() and chunk.isdigit()) or len(chunk) > 5 or int(chunk) >= MAX_AGENTS or (
             len(chunk) > 1 and chunk[0] == "0"):
         raise ProtocolError("sender", f"bad participant {chunk!r} in key expression")
     return int(chunk)
@@ -206,6 +207,7 @@ def parse_round_key(key: str, run_id: str) -> tuple[int, int]:
     (7, -1)
     """
     round_chunk, who = _split(key, run_id, "barrier", 2)
-    if not round_chunk.isdigit() or int(round_chunk) > MAX_ROUND:
+    if (not (round_chunk.isascii() and round_chunk.isdigit()) or len(round_chunk) > 10
+            or int(round_chunk) > MAX_ROUND):
         raise ProtocolError("round", f"bad round in barrier key {key!r}")
     return int(round_chunk), parse_participant(who)
