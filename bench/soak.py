@@ -133,7 +133,11 @@ def judge(samples: list[Sample], rounds: int, warmup: float,
         slope = float(np.polyfit(r, m, 1)[0]) * 1000  # MB per 1,000 rounds
         fds = [s.fds for s in steady]
         threads = [s.threads for s in steady]
-        grows = slope > max_growth or fds[-1] > min(fds) + 2 or threads[-1] > min(threads) + 2
+        # a leak ends above anything seen in the first half (Zenoh's thread pools come and go:
+        # the router runs 8 to 10 threads, 11 while every agent disconnects at the end)
+        early = steady[:len(steady) // 2]
+        grows = (slope > max_growth or fds[-1] > max(s.fds for s in early) + 2
+                 or threads[-1] > max(s.threads for s in early) + 2)
         flat &= not grows
         rows.append([role, str(len(by_pid)), f"{m[0]:.1f}", f"{m[-1]:.1f}", f"{slope:+.3f}",
                      f"{min(fds)}–{max(fds)} (last {fds[-1]})",
@@ -183,7 +187,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-growth", type=float, default=1.0,
                         help="allowed memory growth, MB per 1,000 rounds")
     parser.add_argument("--out", default="soak-out")
+    parser.add_argument("--rejudge", metavar="CSV", default=None,
+                        help="judge the samples of an earlier soak's memory.csv; run nothing")
     args = parser.parse_args(argv)
+    if args.rejudge is not None:
+        with open(args.rejudge, newline="") as fh:
+            old = [Sample(float(r["seconds"]), int(r["rounds"]), int(r["pid"]), r["role"],
+                          float(r["rss_mb"]), int(r["fds"]), int(r["threads"]))
+                   for r in csv.DictReader(fh)]
+        rows, flat = judge(old, args.rounds, args.warmup, args.max_growth)
+        print(_table(rows, ["process", "pids", "RSS after warm-up (MB)", "RSS at end (MB)",
+                            "growth (MB / 1k rounds)", "open fds", "threads"]))
+        print("memory flat" if flat else "SOMETHING GROWS")
+        return 0 if flat else 1
     t0 = time.monotonic()
     code, samples = soak(args)
     elapsed = time.monotonic() - t0
