@@ -47,7 +47,6 @@ from typing import Any
 import msgpack
 import numpy as np
 from cryptography.exceptions import InvalidSignature
-from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from agents.behaviour import NormalBehaviour, RunSetup
 from cpih_net.sim.scenario import scenario_from_dict
@@ -83,8 +82,7 @@ __all__ = ["Campaign", "Failure", "main"]
 # -- the run's keys, made from the seed (reproducible) -------------------------------------------
 def _signers(seed: int) -> dict[int, Signer]:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED]))
-    return {p: Signer(p, Ed25519PrivateKey.from_private_bytes(rng.bytes(32)))
-            for p in PARTICIPANTS}
+    return {p: Signer(p, rng.bytes(32)) for p in PARTICIPANTS}
 
 
 def _pack(obj: Any) -> bytes:

@@ -148,7 +148,9 @@ def _router_config(inventory: Inventory, host: Host, n_agents: int, password: st
                    + ([f"tls/0.0.0.0:{inventory.link_port}"] if linked else [])},
         "connect": {"endpoints": [f"tls/{h.address}:{inventory.link_port}" for h in outgoing],
                     # keep redialling a router that is down or cut off, forever
-                    "retry": {"period_init_ms": 500, "period_max_ms": 4000,
+                    # redial a router that is down or cut off every second, forever: a link
+                    # that heals is back well within a round timeout
+                    "retry": {"period_init_ms": 250, "period_max_ms": 1000,
                               "period_increase_factor": 2}},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {

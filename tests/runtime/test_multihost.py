@@ -41,14 +41,14 @@ strategy = "equivocate"
 """
 
 
-def inventory_text(net: Mesh, scenario: Path) -> str:
+def inventory_text(net: Mesh, scenario: Path, round_timeout: float = 5) -> str:
     placement = [([0, 1], True), ([2, 3], False), ([4, 5], False)]
     hosts = "".join(
         f'\n[[hosts]]\nname = "host-{i}"\naddress = "{address}"\nagents = {agents}\n'
         f'orchestrator = {"true" if orch else "false"}\n'
         for i, (address, (agents, orch)) in enumerate(zip(net.addresses, placement, strict=True)))
     return f'scenario = "{scenario}"\nrun_id = "three-hosts"\nlease_ms = 1000\n' \
-           f'round_timeout = 5\n{hosts}'
+           f'round_timeout = {round_timeout}\n{hosts}'
 
 
 def argv_of(bundle: Path, name: str) -> list[str]:
@@ -85,11 +85,12 @@ def start_bundles(group: ProcessGroup, net: Mesh, out: Path, logs: Path) -> Chil
     return orchestrator
 
 
-def deploy(tmp_path: Path, net: Mesh, rounds: int) -> tuple[Path, Path]:
+def deploy(tmp_path: Path, net: Mesh, rounds: int,
+           round_timeout: float = 5) -> tuple[Path, Path]:
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(SCENARIO.format(rounds=rounds))
     inventory = tmp_path / "inventory.toml"
-    inventory.write_text(inventory_text(net, scenario))
+    inventory.write_text(inventory_text(net, scenario, round_timeout))
     out = tmp_path / "bundles"
     assert cpih(["deploy", str(inventory), "--out", str(out)]) == 0
     return scenario, out
@@ -172,21 +173,25 @@ def _cut_later(net: Mesh, links: list[tuple[int, int]], results: Path, at_round:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("links", "seconds"), [
-    ([(0, 1)], 0.5),          # one link, shorter than the 1 s lease: TCP holds the messages
-    ([(0, 1)], 4.0),          # one link, longer: the routers route around it through host 2
-    ([(1, 0), (1, 2)], 4.0),  # host 1 cut off from both others: its agents' reports must wait
+@pytest.mark.parametrize(("links", "seconds", "equal"), [
+    ([(0, 1)], 0.5, True),           # one link, shorter than the 1 s lease: TCP holds it all
+    ([(0, 1)], 4.0, True),           # one link, longer: the routers route through host 2
+    ([(1, 0), (1, 2)], 4.0, False),  # host 1 cut off from both others for 4 leases
 ], ids=["short-cut", "long-cut", "isolated-host"])
 def test_a_link_cut_between_hosts_mid_run(tmp_path: Path, links: list[tuple[int, int]],
-                                          seconds: float) -> None:
-    """A real cut (veths down, then up) in the middle of a run, shorter than the round timeout.
-    The run ends, judged, with every report in, the normal agents in their initial hull, and
-    the trajectories equal to the simulator's."""
+                                          seconds: float, equal: bool) -> None:
+    """A real cut (veths down, then up) in the middle of a run. The run ends, judged, with
+    every report in and the normal agents in their initial hull. A cut that leaves a path, or
+    is shorter than the lease, loses nothing: the trajectories are the simulator's. A host cut
+    off for longer than the lease is seen to leave (its liveliness is gone and the router
+    confirms it): the others carry on without its agents' messages for a round or two, safely
+    (the CPIH guard), so the trajectories may leave the simulator's."""
     logs = tmp_path / "logs"
     rounds = 40
     record: list[int] = []
     with mesh(3) as net, ProcessGroup() as group:
-        _, out = deploy(tmp_path, net, rounds=rounds)
+        # the round timeout leaves room for a cut (4 s) and the routers' redial (<= 1 s)
+        _, out = deploy(tmp_path, net, rounds=rounds, round_timeout=12)
         results = out / "host-0" / "results"
         orchestrator = start_bundles(group, net, out, logs)
         done = threading.Event()
@@ -209,9 +214,9 @@ def test_a_link_cut_between_hosts_mid_run(tmp_path: Path, links: list[tuple[int,
     # whatever the cut did to the messages, the normal agents stayed in their initial hull
     excursion = HullDistance(states[0, normal])(states[:, normal].reshape(-1, 2)).max()
     assert excursion <= 1e-9, excursion
-    # a cut shorter than the round timeout loses nothing: the rounds wait for it, and the run
-    # is the simulator's, bit for bit
-    assert np.array_equal(states, simulate(load_scenario(tmp_path / "scenario.toml")).states)
+    if equal:  # nothing was lost: the rounds waited for the cut, the run is the simulator's
+        assert np.array_equal(states,
+                              simulate(load_scenario(tmp_path / "scenario.toml")).states)
     assert summary["safety"]["held"] is True
 
 
