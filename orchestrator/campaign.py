@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -30,8 +31,14 @@ from typing import Any
 import numpy as np
 
 from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
-from cpih_net.sim.faults import DEFAULT_RANDOM_KINDS, FaultSchedule, RandomFaults
-from cpih_net.sim.scenario import Scenario, scenario_from_dict, scenario_to_dict
+from cpih_net.sim.faults import FAULT_KINDS, FaultSchedule, RandomFaults
+from cpih_net.sim.rules import RULES
+from cpih_net.sim.scenario import (
+    ADVERSARY_STRATEGIES,
+    Scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 __all__ = [
     "CPIH_RULES",
@@ -39,14 +46,25 @@ __all__ = [
     "RunOutcome",
     "draw_scenario",
     "minimise",
+    "outcome_record",
+    "read_results",
     "run_campaign",
     "run_in_process",
     "to_toml",
+    "write_reproducer",
 ]
 
 CPIH_RULES = ("cpih", "cpih_self")
-RULE_CHOICES = ("cpih", "cpih", "cpih_self", "vaidya_garg", "wmsr", "centerpoint", "mean")
-STRATEGIES = ("static", "drift", "hull_escape", "equivocate", "collude", "mimic", "random")
+#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in)
+RULE_CHOICES = (*CPIH_RULES, *RULES)
+#: every strategy of the registry, ``omniscient`` (evaluates the receiver's rule) included, and
+#: ``static_far``: a static outlier at a magnitude drawn up to 1e300
+STRATEGIES = (*ADVERSARY_STRATEGIES, "static_far")
+#: the dimensions drawn
+DIMENSIONS = (1, 2, 3)
+#: fault kinds of the in-process runs: every declared kind (the infrastructure ones leave the
+#: simulated run unchanged, which is checked too)
+IN_PROCESS_KINDS = FAULT_KINDS
 #: fault kinds of the distributed sample (all of them can be applied to real processes)
 DISTRIBUTED_KINDS = ("crash", "pause", "slow", "drop", "delay", "duplicate", "reorder",
                      "corrupt", "partition", "router_restart", "orchestrator_crash")
@@ -75,6 +93,11 @@ class RunOutcome:
     failed : bool
         The run could not be judged because something failed: the simulator raised, or a
         strategy plug-in did (``detail`` says what).
+    dim : int
+    imprecision : str
+        ``box`` or ``ball``.
+    strategy : str
+        The Byzantine strategy (``static_far`` for a static outlier at a drawn far-out point).
     """
 
     index: int
@@ -88,6 +111,9 @@ class RunOutcome:
     scenario: dict[str, Any]
     detail: str = ""
     failed: bool = False
+    dim: int = 0
+    imprecision: str = ""
+    strategy: str = ""
 
     @property
     def cpih_violation(self) -> bool:
@@ -153,13 +179,43 @@ class CampaignReport:
             "cpih_violations_within_bound": len(self.cpih_violations),
             "failed_runs": len(self.failures),
             "reproducers": list(self.reproducers),
-            "outcomes": [{"index": o.index, "transport": o.transport, "rule": o.rule,
-                          "within_bound": o.within_bound, "safe": o.safe,
-                          "verdict": o.verdict, "faults": list(o.faults),
-                          "max_violation": o.max_violation, "detail": o.detail,
-                          "failed": o.failed}
-                         for o in self.outcomes],
+            "per_dimension": _count(self.outcomes, lambda o: [str(o.dim)]),
+            "per_imprecision": _count(self.outcomes, lambda o: [o.imprecision]),
+            "per_strategy": _count(self.outcomes, lambda o: [o.strategy]),
+            "per_fault_kind": _count(self.outcomes, lambda o: sorted(set(o.faults))),
+            "outcomes": [outcome_record(o) for o in self.outcomes],
         }
+
+
+def outcome_record(o: RunOutcome) -> dict[str, Any]:
+    """One outcome as JSON (a line of ``results.jsonl``, an entry of ``campaign.json``)."""
+    return {"index": o.index, "transport": o.transport, "rule": o.rule,
+            "within_bound": o.within_bound, "safe": o.safe, "verdict": o.verdict,
+            "faults": list(o.faults), "max_violation": _finite(o.max_violation),
+            "detail": o.detail, "failed": o.failed, "dim": o.dim,
+            "imprecision": o.imprecision, "strategy": o.strategy}
+
+
+def _finite(value: float) -> float | str:
+    """JSON has no infinity: a state that overflowed is written as the string ``"inf"``."""
+    return value if math.isfinite(value) else str(value)
+
+
+def _count(outcomes: Iterable[RunOutcome], keys: Callable[[RunOutcome], list[str]]
+           ) -> dict[str, dict[str, int]]:
+    """``key -> {runs, safe, cpih_within_bound, cpih_safe_within_bound, cpih_violations}``."""
+    table: dict[str, dict[str, int]] = {}
+    for o in outcomes:
+        for key in keys(o):
+            row = table.setdefault(key, {"runs": 0, "safe": 0, "cpih_within_bound": 0,
+                                         "cpih_safe_within_bound": 0, "cpih_violations": 0})
+            row["runs"] += 1
+            row["safe"] += int(bool(o.safe))
+            if o.rule in CPIH_RULES and o.within_bound:
+                row["cpih_within_bound"] += 1
+                row["cpih_safe_within_bound"] += int(bool(o.safe))
+            row["cpih_violations"] += int(o.cpih_violation)
+    return dict(sorted(table.items()))
 
 
 # --------------------------------------------------------------------------- drawing
@@ -184,7 +240,7 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         The Byzantine strategies to draw from (built-in names or dotted paths of plug-ins).
     """
     rng = _rng(seed, index, 1 if distributed else 0)
-    dim = int(rng.choice([1, 2, 2]))  # 3-D CPIH with ball regions is too slow (see report)
+    dim = int(rng.choice(DIMENSIONS))
     agents = int(rng.integers(4, 7)) if distributed else int(rng.integers(4, 11))
     rule = str(rng.choice(RULE_CHOICES))
     topology = "complete" if distributed or rng.random() < 0.6 else str(
@@ -200,7 +256,14 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
     over = rng.random() < 0.2
     count = int(min(agents - 2, sharp + 1 if over else rng.integers(0, max(sharp, 0) + 1)))
     count = max(count, 0)
-    kinds = DISTRIBUTED_KINDS if distributed else (*DEFAULT_RANDOM_KINDS, "router_restart")
+    kinds = DISTRIBUTED_KINDS if distributed else IN_PROCESS_KINDS
+    strategy = str(rng.choice(list(strategies)))
+    adversary: dict[str, Any] = {"count": count, "strategy": strategy}
+    if strategy == "static_far":  # a far-out value, each coordinate up to 1e300 in magnitude
+        exponents = rng.uniform(0.0, 300.0, size=dim)
+        signs = rng.choice([-1.0, 1.0], size=dim)
+        adversary = {"count": count, "strategy": "static",
+                     "params": {"point": [float(v) for v in signs * 10.0 ** exponents]}}
     data: dict[str, Any] = {
         "name": f"campaign-{seed}-{'z' if distributed else 'p'}{index}",
         "seed": int(rng.integers(0, 2**31 - 1)),
@@ -212,7 +275,7 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
                         "size": float(rng.choice([0.0, rng.uniform(0.05, 0.6)])),
                         "model": str(rng.choice(["uniform", "worst_case"]))},
         "rule": {"name": rule, "alpha": float(rng.choice([0.5, 1.0, rng.uniform(0.1, 1.0)]))},
-        "adversary": {"count": count, "strategy": str(rng.choice(list(strategies)))},
+        "adversary": adversary,
         "inject": {"random": {
             "count": int(rng.integers(1, 4)) if distributed else int(rng.integers(0, 5)),
             "kinds": list(kinds), "max_span": int(rng.integers(1, 6)),
@@ -233,6 +296,15 @@ def _fault_kinds(scenario: Scenario) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- running
 
 
+def _labels(scenario: Scenario) -> dict[str, Any]:
+    """The dimensions a campaign's tables count runs by."""
+    adv = scenario.adversary
+    strategy = "static_far" if adv.strategy == "static" and "point" in adv.params \
+        else adv.strategy
+    return {"dim": scenario.dim, "imprecision": scenario.imprecision.kind,
+            "strategy": strategy if adv.count else "none"}
+
+
 def run_in_process(index: int, scenario_dict: dict[str, Any]) -> RunOutcome:
     """Simulate one campaign scenario with its faults (a worker-process entry point)."""
     from cpih_net.errors import CpihError
@@ -241,17 +313,18 @@ def run_in_process(index: int, scenario_dict: dict[str, Any]) -> RunOutcome:
 
     scenario = scenario_from_dict(scenario_dict)
     try:
-        run = simulate_faulty(scenario)
+        with np.errstate(over="ignore", invalid="ignore"):  # far-out values overflow norms
+            run = simulate_faulty(scenario)
     except Exception as exc:  # a crash of the simulator is a finding, not a campaign abort
         what = str(exc) if isinstance(exc, CpihError) else \
             f"simulator error: {describe_exception(exc)}"
         return RunOutcome(index, "in-process", scenario.rule.name, False, None, "unknown",
                           _fault_kinds(scenario), 0.0, scenario_dict, " ".join(what.split()),
-                          failed=True)
+                          failed=True, **_labels(scenario))
     res = run.result
     return RunOutcome(index, "in-process", scenario.rule.name, res.resilience.all_sharp,
                       res.safety.held, res.verdict, tuple(s.kind for s in run.faults),
-                      float(res.safety.max_violation), scenario_dict)
+                      float(res.safety.max_violation), scenario_dict, **_labels(scenario))
 
 
 def run_distributed(index: int, scenario: Scenario, workdir: Path,
@@ -270,7 +343,8 @@ def run_distributed(index: int, scenario: Scenario, workdir: Path,
     except (OSError, ValueError):
         return RunOutcome(index, "zenoh", scenario.rule.name, False, None, "unknown", kinds,
                           0.0, scenario_to_dict(scenario),
-                          f"no summary (exit {done.returncode}): {done.stderr[-300:]}")
+                          f"no summary (exit {done.returncode}): {done.stderr[-300:]}",
+                          failed=True, **_labels(scenario))
     failures = summary["runtime"].get("plugin_failures") or []
     judged = not failures and (summary["verdict"] != "unknown"
                                or not summary["runtime"]["lost_reports"])
@@ -282,7 +356,7 @@ def run_distributed(index: int, scenario: Scenario, workdir: Path,
                       bool(summary.get("resilience", {}).get("all_meet_sharp_bound")),
                       safe, str(summary["verdict"]), kinds,
                       float(summary["safety"]["max_violation"]), scenario_to_dict(scenario),
-                      detail, failed=bool(failures))
+                      detail, failed=bool(failures), **_labels(scenario))
 
 
 def minimise(scenario: Scenario, fails: Callable[[Scenario], bool]) -> Scenario:
@@ -334,16 +408,72 @@ def _run_item(item: tuple[int, dict[str, Any]]) -> RunOutcome:
 
 
 def _failed_run(index: int, scenario_dict: dict[str, Any], error: str) -> RunOutcome:
-    rule = scenario_dict.get("rule", {}).get("name", "unknown")
-    return RunOutcome(index, "in-process", str(rule), False, None, "unknown", (), 0.0,
-                      scenario_dict, f"simulator error: {error}")
+    scenario = scenario_from_dict(scenario_dict)
+    return RunOutcome(index, "in-process", scenario.rule.name, False, None, "unknown",
+                      _fault_kinds(scenario), 0.0, scenario_dict,
+                      f"simulator error: {error}", failed=True, **_labels(scenario))
+
+
+RESULTS_FORMAT = "cpih-net/campaign-results/1"
+
+
+def _outcome_from_record(rec: Mapping[str, Any], scenario: Scenario) -> RunOutcome:
+    mv = rec["max_violation"]
+    return RunOutcome(int(rec["index"]), str(rec["transport"]), str(rec["rule"]),
+                      bool(rec["within_bound"]), rec["safe"], str(rec["verdict"]),
+                      tuple(rec["faults"]), float(mv), scenario_to_dict(scenario),
+                      str(rec["detail"]), bool(rec["failed"]), int(rec["dim"]),
+                      str(rec["imprecision"]), str(rec["strategy"]))
+
+
+def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
+    """The outcomes recorded in a campaign's ``results.jsonl``, by run index.
+
+    A torn last line (the campaign was killed while writing it) is ignored: that run is redone.
+
+    Raises
+    ------
+    InvalidInputError
+        When the file belongs to another campaign (other seed or strategies) or is not a
+        results file.
+    """
+    from cpih_net.errors import InvalidInputError
+
+    done: dict[int, dict[str, Any]] = {}
+    with path.open(encoding="utf-8") as fh:
+        lines = fh.read().split("\n")
+    try:
+        first = json.loads(lines[0])
+    except ValueError:
+        raise InvalidInputError(f"{path}: not a campaign results file") from None
+    mine = {k: first.get(k) for k in ("format", "seed", "strategies")}
+    want = {k: header[k] for k in ("format", "seed", "strategies")}
+    if mine != want:
+        raise InvalidInputError(f"{path}: results of another campaign ({mine}), cannot resume "
+                                f"{want}")
+    for line in lines[1:]:
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            done[int(rec["index"])] = rec
+        except (ValueError, KeyError, TypeError):
+            continue  # a torn line: the run is redone
+    return done
 
 
 def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None = None,
                  out: Path | None = None, progress: bool = True,
                  round_timeout: float = 2.0, strategies: Sequence[str] = STRATEGIES,
-                 executor: Executor | None = None) -> CampaignReport:
+                 executor: Executor | None = None, resume: bool = False,
+                 stop_after: float | None = None,
+                 distributed_runner: Callable[[int, Scenario, Path, float], RunOutcome]
+                 | None = None) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
+
+    Every outcome is appended to ``OUT/results.jsonl`` as it arrives (one line per run, keyed
+    by its index), so an interrupted campaign loses nothing: ``resume=True`` skips the runs
+    recorded there and gives the same verdicts as an uninterrupted campaign.
 
     Parameters
     ----------
@@ -367,50 +497,113 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         Where the in-process runs execute (a :class:`~cpih_net.sim.executor.DaskExecutor` for
         a cluster); default a local pool of ``jobs`` processes. The outcomes do not depend on
         it. The runs over Zenoh and the shrinking of reproducers always run on this machine.
+    resume : bool
+        Continue the campaign recorded in ``OUT/results.jsonl``.
+    stop_after : float, optional
+        Start no new run after this many seconds; the report then covers the runs done
+        (``complete`` is false in ``campaign.json``; ``resume=True`` finishes it later).
+    distributed_runner : callable, optional
+        Runs one distributed scenario (default :func:`run_distributed`; the OS-level link
+        faults use :func:`orchestrator.netfaults.run_distributed_netns`).
     """
     from tqdm import tqdm
 
     started = time.monotonic()
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="cpih-campaign-"))
     out.mkdir(parents=True, exist_ok=True)
-    scenarios = [scenario_to_dict(draw_scenario(seed, i, strategies=strategies))
-                 for i in range(runs)]
-    outcomes: list[RunOutcome] = []
-    bar = tqdm(total=runs + distributed, disable=not progress, unit="run", desc="campaign")
-    if runs:
-        items = list(enumerate(scenarios))
-        if executor is None:
-            with LocalExecutor(jobs) as local:
-                results = local.map(_run_item, items, on_result=bar.update)
-        else:
-            results = executor.map(_run_item, items, on_result=bar.update)
-        outcomes.extend(_failed_run(i, d, r.error) if isinstance(r, RunFailure) else r
-                        for (i, d), r in zip(items, results, strict=True))
-    zdir = out / "distributed"
-    if distributed:
-        zdir.mkdir(exist_ok=True)
-    for k in range(distributed):
-        outcomes.append(run_distributed(
-            runs + k, draw_scenario(seed, k, distributed=True, strategies=strategies), zdir,
-            round_timeout))
-        bar.update(1)
-    bar.close()
-    outcomes.sort(key=lambda o: o.index)
-    reproducers = []
-    for o in outcomes:
-        if o.cpih_violation:
-            small = minimise(scenario_from_dict(o.scenario), _fails) \
-                if o.transport == "in-process" else scenario_from_dict(o.scenario)
-            path = out / f"repro-{o.index}.toml"
-            path.write_text(f"# CPIH left the hull within the resilience bound (campaign "
-                            f"seed {seed}, run {o.index}); rerun: cpih simulate {path.name}\n"
-                            + to_toml(scenario_to_dict(small)), encoding="utf-8")
-            reproducers.append(str(path))
-    report = CampaignReport(seed, tuple(outcomes), tuple(reproducers),
+    header = {"format": RESULTS_FORMAT, "seed": seed, "strategies": list(strategies)}
+    results_path = out / "results.jsonl"
+    done: dict[int, dict[str, Any]] = {}
+    if resume and results_path.exists():
+        done = read_results(results_path, header)
+        with results_path.open("rb+") as fh:  # drop a torn last line before appending
+            data = fh.read()
+            if data and not data.endswith(b"\n"):
+                fh.truncate(data.rfind(b"\n") + 1)
+    else:
+        results_path.write_text(json.dumps(header) + "\n", encoding="utf-8")
+    sink = results_path.open("a", encoding="utf-8")
+
+    def record(o: RunOutcome) -> None:
+        sink.write(json.dumps(outcome_record(o)) + "\n")
+        sink.flush()
+        os.fsync(sink.fileno())
+
+    def late() -> bool:
+        return stop_after is not None and time.monotonic() - started > stop_after
+
+    drawn = {i: draw_scenario(seed, i, strategies=strategies) for i in range(runs)}
+    outcomes: dict[int, RunOutcome] = {
+        i: _outcome_from_record(done[i], drawn[i]) for i in range(runs) if i in done}
+    bar = tqdm(total=runs + distributed, initial=len(done), disable=not progress, unit="run",
+               desc="campaign", smoothing=0.05)
+    todo = [(i, scenario_to_dict(drawn[i])) for i in range(runs) if i not in done]
+    try:
+        if todo:
+            local = LocalExecutor(jobs) if executor is None else None
+            pool = local if local is not None else executor
+            assert pool is not None
+            try:
+                for k, r in pool.map_unordered(_run_item, todo):
+                    i, d = todo[k]
+                    o = _failed_run(i, d, r.error) if isinstance(r, RunFailure) else r
+                    if i not in outcomes:
+                        outcomes[i] = o
+                        record(o)
+                        bar.update(1)
+                    if late():
+                        break
+            finally:
+                if local is not None:
+                    local.close()
+        zdir = out / "distributed"
+        if distributed:
+            zdir.mkdir(exist_ok=True)
+        runner = distributed_runner or run_distributed
+        for k in range(distributed):
+            index = runs + k
+            scenario = draw_scenario(seed, k, distributed=True, strategies=strategies)
+            if index in done:
+                outcomes[index] = _outcome_from_record(done[index], scenario)
+                continue
+            if late():
+                break
+            outcomes[index] = o = runner(index, scenario, zdir, round_timeout)
+            record(o)
+            bar.update(1)
+    finally:
+        bar.close()
+        sink.close()
+    ordered = [outcomes[i] for i in sorted(outcomes)]
+    reproducers = [write_reproducer(o, seed, out) for o in ordered
+                   if o.cpih_violation or o.failed]
+    report = CampaignReport(seed, tuple(ordered), tuple(reproducers),
                             time.monotonic() - started)
-    (out / "campaign.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n",
-                                       encoding="utf-8")
+    doc = report.as_dict()
+    doc["planned"] = {"in_process": runs, "distributed": distributed}
+    doc["complete"] = len(ordered) == runs + distributed
+    doc["resumed_runs"] = len(done)
+    (out / "campaign.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return report
+
+
+def write_reproducer(o: RunOutcome, seed: int, out: Path) -> str:
+    """``OUT/repro-<run>.toml`` for a failed run: a CPIH violation (shrunk, in-process) or a
+    run that could not be judged (as drawn); the first line says how to rerun it."""
+    scenario = scenario_from_dict(o.scenario)
+    if o.cpih_violation and o.transport == "in-process":
+        scenario = minimise(scenario, _fails)
+        what = "CPIH left the hull within the resilience bound"
+    elif o.cpih_violation:
+        what = "CPIH left the hull within the resilience bound (over Zenoh)"
+    else:
+        what = f"the run could not be judged: {o.detail[:200]}"
+    path = out / f"repro-{o.index}.toml"
+    command = "cpih run" if o.transport == "zenoh" else "cpih simulate"
+    path.write_text(f"# {' '.join(what.split())} (campaign seed {seed}, run {o.index}); "
+                    f"rerun: {command} {path.name}\n" + to_toml(scenario_to_dict(scenario)),
+                    encoding="utf-8")
+    return str(path)
 
 
 # --------------------------------------------------------------------------- TOML out

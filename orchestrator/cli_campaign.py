@@ -53,6 +53,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--round-timeout", type=float, default=2.0, metavar="SECONDS",
                         help="round deadline of the distributed runs (default 2)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the campaign recorded in OUT/results.jsonl (the runs "
+                             "done there are skipped; same verdicts as an uninterrupted run)")
+    parser.add_argument("--stop-after", type=float, default=None, metavar="SECONDS",
+                        help="start no new run after SECONDS; report the runs done "
+                             "(--resume finishes the campaign later)")
     parser.add_argument("--strategy", action="append", default=None, metavar="NAME",
                         help="a Byzantine strategy to draw from (a built-in name or a dotted "
                              "path package.module:Class; repeatable; default: the built-ins)")
@@ -72,9 +78,17 @@ def run(args: argparse.Namespace) -> int:
     if args.round_timeout <= 0:
         print("cpih campaign: error: --round-timeout: must be > 0", file=sys.stderr)
         return 2
+    if args.resume and not args.out:
+        print("cpih campaign: error: --resume needs --out DIR", file=sys.stderr)
+        return 2
+    if args.stop_after is not None and args.stop_after <= 0:
+        print("cpih campaign: error: --stop-after: must be > 0", file=sys.stderr)
+        return 2
     strategies = tuple(args.strategy or STRATEGIES)
     try:  # a plug-in that cannot even be loaded fails here, once, not in every run
         for name in strategies:
+            if name == "static_far":  # the campaign's own: a static outlier far out
+                continue
             strategy_for(scenario_from_dict({"adversary": {"count": 1, "strategy": name}}))
     except CpihError as exc:
         print(f"cpih campaign: error: --strategy: {exc}", file=sys.stderr)
@@ -85,10 +99,11 @@ def run(args: argparse.Namespace) -> int:
             report = run_campaign(args.runs, args.seed, distributed=args.distributed,
                                   out=Path(args.out) if args.out else None,
                                   progress=not args.quiet, round_timeout=args.round_timeout,
-                                  strategies=strategies, executor=executor)
+                                  strategies=strategies, executor=executor,
+                                  resume=args.resume, stop_after=args.stop_after)
     except KeyboardInterrupt:
-        print("\ncpih campaign: interrupted; the outstanding runs were cancelled",
-              file=sys.stderr)
+        print("\ncpih campaign: interrupted; the outstanding runs were cancelled (the runs "
+              "done are in OUT/results.jsonl: rerun with --resume to finish)", file=sys.stderr)
         return 2
     except (CpihError, OSError) as exc:
         print(f"cpih campaign: error: {exc}", file=sys.stderr)
@@ -104,6 +119,11 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
           f"{seconds(report.seconds)}; faults injected by kind: {count_of(doc['faults_by_kind'])}")
+    if not doc.get("complete", True):
+        print(f"cpih campaign: stopped after {seconds(report.seconds)} (--stop-after) with "
+              f"{len(report.outcomes)} of {doc['planned']['in_process']} + "
+              f"{doc['planned']['distributed']} runs done; --resume finishes it",
+              file=sys.stderr)
     for o in report.failures[:5]:
         print(f"cpih campaign: run {o.index} ({o.transport}, rule {o.rule}) could not be "
               f"judged: {o.detail}", file=sys.stderr)

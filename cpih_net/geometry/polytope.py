@@ -364,9 +364,9 @@ def _nearest_on_simplices(simplices: FloatArray, y: FloatArray) -> FloatArray:
             if np.all(np.isnan(dist)):
                 continue
             j = int(np.nanargmin(dist))
-            if dist[j] < best_dist:
+            if best is None or dist[j] < best_dist:  # ``y`` far out: every distance may be inf
                 best_dist, best = float(dist[j]), cand[j]
-    assert best is not None
+    assert best is not None  # the vertices (size 1) always give a candidate
     return best
 
 
