@@ -70,6 +70,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--external", type=int, action="append", default=[], metavar="ID",
                         help="do not start agent ID: it is run elsewhere (repeatable; needs "
                              "--connect, --run-id and --keys or --unsigned)")
+    parser.add_argument("--netns", action="store_true",
+                        help="put the router and every agent in network namespaces of their "
+                             "own (root only): link_down and link_oneway faults are then made "
+                             "by the kernel (orchestrator.netns)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--report", action="store_true",
                         help="also write OUT/report.html (verdicts, timeline, figures)")
@@ -160,6 +164,15 @@ def run(args: argparse.Namespace) -> int:
                                   and (args.unsigned or args.keys)):
             raise CpihError("--external needs --connect, --run-id and --keys or --unsigned, "
                             "so the external agents can join")
+        if args.netns:
+            from orchestrator.netns import available
+
+            if args.connect or args.external:
+                raise CpihError("--netns starts its own router and every agent: it cannot be "
+                                "combined with --connect or --external")
+            why = available()
+            if why is not None:
+                raise CpihError(f"--netns: {why}")
         if set(scenario.byzantine_ids) - set(args.external):
             from cpih_net.sim.engine import strategy_for
 
@@ -191,13 +204,19 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     started = time.monotonic()
     group = ProcessGroup(label=run_id)  # preloaded agents show the run id
+    from orchestrator.netns import ROUTER_PORT, Star, star
+
+    namespaces = star(scenario.agents) if args.netns else None
+    net: Star | None = None
     try:
+        if namespaces is not None:
+            net = namespaces.__enter__()
         common = [str(Path(args.scenario)), "--run-id", run_id,
                   "--round-timeout", str(args.round_timeout),
                   "--join-timeout", str(args.join_timeout)]
         for value in overrides:
             common += ["--set", value]
-        if kinds & {"crash", "pause", "router_restart"}:
+        if kinds & {"crash", "pause", "router_restart", "link_down", "link_oneway"}:
             common += ["--lease-ms", "1000"]  # notice a frozen or cut-off process in 1 s
         if args.unsigned:
             common.append("--unsigned")
@@ -220,6 +239,10 @@ def run(args: argparse.Namespace) -> int:
             router_config = acl / "zenoh-router-acl.json5"
         if args.connect:
             endpoint = args.connect
+        elif net is not None:
+            _, endpoint = start_router(group, host=net.router_address, port=ROUTER_PORT,
+                                       log_path=logs / "router.log", config=router_config,
+                                       prefix=net.prefix(None))
         else:
             _, endpoint = start_router(group, log_path=logs / "router.log",
                                        config=router_config)
@@ -240,12 +263,14 @@ def run(args: argparse.Namespace) -> int:
                                python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
                                               *common, *own(i), *extra,
                                               *(["--rejoin"] if rejoin else [])),
-                               log_path=logs / f"agent-{i}.log", preloaded=True)
+                               log_path=logs / f"agent-{i}.log", preloaded=True,
+                               prefix=net.prefix(i) if net is not None else ())
 
         def restart_router() -> Child:
             host, _, port = endpoint.split("/", 1)[1].rpartition(":")
             child, _ = start_router(group, host=host, port=int(port), attempts=20,
-                                    log_path=logs / "router.log", config=router_config)
+                                    log_path=logs / "router.log", config=router_config,
+                                    prefix=net.prefix(None) if net is not None else ())
             return child
 
         if "crash" in kinds:
@@ -266,7 +291,8 @@ def run(args: argparse.Namespace) -> int:
             driver = FaultDriver(faults, scenario.rounds, group, watcher, journal,
                                  restart_agent=lambda i: start_agent(i, rejoin=True),
                                  restart_router=restart_router,
-                                 restart_orchestrator=lambda: start_orchestrator(resume=True))
+                                 restart_orchestrator=lambda: start_orchestrator(resume=True),
+                                 net=net)
             driver.start()
 
         def on_deadline() -> None:
@@ -321,6 +347,8 @@ def run(args: argparse.Namespace) -> int:
                 watcher.close()
         finally:
             group.stop()  # whatever happened above: nothing outlives the run
+            if namespaces is not None:
+                namespaces.__exit__(None, None, None)  # the namespaces neither
             if journal is not None:
                 _record_link_faults(journal, logs)
                 journal.close()

@@ -16,7 +16,14 @@ the driver applies what the schedule says for ``r``:
                         after ``down_ms``
 ``netem``               ``tc ... netem`` in the agents' network namespaces when the kernel has
                         netem; otherwise skipped, and the reason recorded
+``link_down``           ``ip link set down`` on the targets' veth links at ``start``, ``up`` at
+                        ``stop`` (``cpih run --netns``, :mod:`orchestrator.netns`)
+``link_oneway``         a ``blackhole`` route for what the targets send to the router, removed
+                        at ``stop``
 ======================  =======================================================================
+
+Without namespaces the last two are skipped and the reason recorded. Every link the driver cut
+is restored when it stops, so the orchestrator can still fetch what was sent across it.
 
 Link faults and ``slow`` are applied inside the agent processes (:mod:`cpih_net.net.faults`,
 :mod:`agents.faults`). Every action is appended to ``faults.jsonl`` (fsynced) with the round it
@@ -40,11 +47,13 @@ from typing import Any
 from cpih_net.sim.faults import FaultSpec
 from orchestrator.history import JsonlWriter
 from orchestrator.launcher import Child, ProcessGroup
+from orchestrator.netns import Star
 
 __all__ = ["DRIVER_KINDS", "FaultDriver", "NetemSupport", "RoundWatcher", "netem_support"]
 
 #: The kinds the driver applies (the rest act inside the agents).
-DRIVER_KINDS = ("crash", "pause", "router_restart", "orchestrator_crash", "netem")
+DRIVER_KINDS = ("crash", "pause", "router_restart", "orchestrator_crash", "netem",
+                "link_down", "link_oneway")
 
 
 @dataclass(frozen=True)
@@ -171,13 +180,16 @@ class FaultDriver(threading.Thread):
         ``restart_router()`` starts the router again on its port; returns its Child.
     restart_orchestrator : callable
         ``restart_orchestrator()`` starts the orchestrator again with ``--resume``.
+    net : Star, optional
+        The run's network namespaces (``cpih run --netns``): link faults made by the kernel.
     """
 
     def __init__(self, faults: Sequence[FaultSpec], rounds: int, group: ProcessGroup,
                  watcher: RoundWatcher, journal: JsonlWriter, *,
                  restart_agent: Callable[[int], Child],
                  restart_router: Callable[[], Child],
-                 restart_orchestrator: Callable[[], Child]) -> None:
+                 restart_orchestrator: Callable[[], Child],
+                 net: Star | None = None) -> None:
         super().__init__(name="fault-driver", daemon=True)
         self.faults = [f for f in faults if f.kind in DRIVER_KINDS]
         self.rounds = rounds
@@ -187,6 +199,8 @@ class FaultDriver(threading.Thread):
         self.restart_agent = restart_agent
         self.restart_router = restart_router
         self.restart_orchestrator = restart_orchestrator
+        self.net = net
+        self._oneway: set[int] = set()
         self.orchestrator_restarting = threading.Event()
         self.orchestrator_ready = threading.Event()
         self.applied: list[dict[str, Any]] = []
@@ -259,10 +273,33 @@ class FaultDriver(threading.Thread):
             self._record(r, spec, "heal", (), "orchestrator restarted with --resume")
         elif spec.kind == "netem":
             support = netem_support()
+            if support.available and self.net is not None:
+                for i, ns in enumerate(self.net.agents):
+                    subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev",
+                                    f"{self.net.tag}x{i}", "root", "netem",
+                                    *spec.netem.split()], capture_output=True, timeout=10,
+                                   check=True)
+                self._record(r, spec, "inject", list(range(len(self.net.agents))),
+                             f"tc netem {spec.netem} on every agent's veth")
+                return
             reason = support.reason if not support.available else (
-                "agents of `cpih run` share the host loopback; netem would also shape the "
-                "router's other links")
+                "agents of `cpih run` share the host loopback (use --netns); netem would also "
+                "shape the router's other links")
             self._record(r, spec, "skip", (), reason)
+        elif spec.kind in ("link_down", "link_oneway"):
+            if self.net is None:
+                self._record(r, spec, "skip", (), "needs network namespaces (cpih run --netns, "
+                                                  "as root)")
+                return
+            hit = [i for i in spec.targets if 0 <= i < len(self.net.agents)]
+            for i in hit:
+                if spec.kind == "link_down":
+                    self.net.set_link(i, False)
+                else:
+                    self.net.one_way(i, True)
+                    self._oneway.add(i)
+            self._record(r, spec, "inject", hit, "ip link set down (veth, both ends)"
+                         if spec.kind == "link_down" else "blackhole route agent -> router")
 
     def _end(self, spec: FaultSpec, r: int) -> None:
         if spec.kind == "crash":
@@ -278,6 +315,32 @@ class FaultDriver(threading.Thread):
                                                            signal.SIGCONT)]
             self._paused.difference_update(hit)
             self._record(r, spec, "heal", hit, "SIGCONT")
+        elif spec.kind == "netem" and self.net is not None and netem_support().available:
+            for i, ns in enumerate(self.net.agents):
+                subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev",
+                                f"{self.net.tag}x{i}", "root"], capture_output=True,
+                               timeout=10, check=False)
+            self._record(r, spec, "heal", (), "netem removed")
+        elif spec.kind in ("link_down", "link_oneway") and self.net is not None:
+            hit = [i for i in spec.targets if 0 <= i < len(self.net.agents)]
+            self._heal_links(hit, spec.kind)
+            self._record(r, spec, "heal", hit, "ip link set up" if spec.kind == "link_down"
+                         else "route to the router restored")
+
+    def _heal_links(self, agents: Sequence[int], kind: str) -> None:
+        assert self.net is not None
+        for i in agents:
+            if kind == "link_down" and i in self.net.cut:
+                self.net.set_link(i, True)
+            elif kind == "link_oneway" and i in self._oneway:
+                self.net.one_way(i, False)
+                self._oneway.discard(i)
+
+    def heal_all(self) -> None:
+        """Restore every link this driver cut (idempotent)."""
+        if self.net is not None:
+            self._heal_links(sorted(self.net.cut), "link_down")
+            self._heal_links(sorted(self._oneway), "link_oneway")
 
     def run(self) -> None:
         """Follow the rounds; apply each fault when its start and stop rounds begin."""
@@ -301,6 +364,10 @@ class FaultDriver(threading.Thread):
         """Stop following rounds; resume paused agents (so they can be stopped)."""
         self._halt.set()
         self.join(10)
+        try:
+            self.heal_all()
+        except RuntimeError as exc:
+            self.errors.append(f"healing the links: {exc}")
         for i in sorted(self._paused):
             self._signal(self._child(f"agent-{i}"), signal.SIGCONT)
         self._paused.clear()

@@ -79,7 +79,8 @@ class FaultyLink:
     def put(self, data: bytes) -> None:
         """Publish one sealed message, through the faults active in its round."""
         round_ = decode(data).message.round
-        fate = link_fate(self.faults, self.seed, round_, self.sender, self.receiver)
+        fate = link_fate(self.faults, self.seed, round_, self.sender, self.receiver,
+                         os_level=False)
         held, self._held = self._held, None
         self.counts.update(fate.causes)
         if fate.dropped:

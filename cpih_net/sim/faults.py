@@ -39,6 +39,12 @@ link faults (``targets``: sending group, ``peers``: receiving group; empty means
 ``partition``
     ``groups``: messages between agents of different groups are dropped; agents in no group
     form one more group.
+links cut by the operating system (``targets``: the agents cut off)
+    ``link_down`` (the agent's veth link is taken down, ``ip link set down``, and up again at
+    ``stop``: nothing crosses either way, liveliness is lost), ``link_oneway`` (what the agent
+    sends is discarded by a ``blackhole`` route; what it is sent still arrives). Made in the
+    kernel by ``cpih run --netns`` (:mod:`orchestrator.netns`); without namespaces they are
+    skipped with the reason. The simulator drops the messages they cut.
 infrastructure
     ``router_restart`` (the router is killed at ``start`` and restarted after ``down_ms``),
     ``orchestrator_crash`` (SIGKILL at ``start``, restarted with ``--resume`` after
@@ -72,6 +78,7 @@ __all__ = [
     "FAULT_KINDS",
     "INFRA_KINDS",
     "LINK_KINDS",
+    "OS_LINK_KINDS",
     "PROCESS_KINDS",
     "FaultSchedule",
     "FaultSpec",
@@ -93,7 +100,9 @@ FAULT_SCHEDULE_STREAM: Final = 103
 PROCESS_KINDS: Final = ("crash", "pause", "slow")
 LINK_KINDS: Final = ("drop", "delay", "duplicate", "reorder", "corrupt", "partition")
 INFRA_KINDS: Final = ("router_restart", "orchestrator_crash", "netem")
-FAULT_KINDS: Final = PROCESS_KINDS + LINK_KINDS + INFRA_KINDS
+#: link faults the operating system makes (``cpih run --netns``); the agents never apply them
+OS_LINK_KINDS: Final = ("link_down", "link_oneway")
+FAULT_KINDS: Final = PROCESS_KINDS + LINK_KINDS + INFRA_KINDS + OS_LINK_KINDS
 LOSS_MODELS: Final = ("independent", "gilbert_elliott")
 #: What a random schedule draws from by default (every kind the simulator models).
 DEFAULT_RANDOM_KINDS: Final = ("crash", "pause", "slow", "drop", "delay", "duplicate",
@@ -183,7 +192,7 @@ class FaultSpec:
             for k, a in enumerate(getattr(self, name)):
                 if a < 0:
                     _fail(f"{name}[{k}]", f"must be an agent id >= 0, got {a}")
-        if self.kind in PROCESS_KINDS and not self.targets:
+        if self.kind in PROCESS_KINDS + OS_LINK_KINDS and not self.targets:
             _fail("targets", f"a {self.kind!r} fault needs at least one target agent")
         if self.kind == "partition" and not self.groups:
             _fail("groups", "a 'partition' fault needs at least one group")
@@ -201,6 +210,10 @@ class FaultSpec:
         """Whether a link fault applies to messages ``sender -> receiver``."""
         if self.kind == "partition":
             return _side(self.groups, sender) != _side(self.groups, receiver)
+        if self.kind == "link_down":
+            return sender in self.targets or receiver in self.targets
+        if self.kind == "link_oneway":
+            return sender in self.targets
         return ((not self.targets or sender in self.targets)
                 and (not self.peers or receiver in self.peers))
 
@@ -343,7 +356,9 @@ def resolve_schedule(schedule: FaultSchedule, *, seed: int, agents: int, rounds:
         width = int(rng.integers(1, min(rnd.max_targets, len(pool)) + 1))
         targets = tuple(sorted(int(a) for a in rng.choice(pool, size=width, replace=False)))
         kw: dict[str, object] = {"kind": kind, "start": start, "stop": stop, "p": rnd.p}
-        if kind in PROCESS_KINDS:
+        if kind in OS_LINK_KINDS:
+            kw.update(targets=targets)
+        elif kind in PROCESS_KINDS:
             kw.update(targets=targets,
                       delay_ms=float(rng.uniform(1, 50)) if kind == "slow" else 0.0)
         elif kind == "partition":
@@ -436,10 +451,12 @@ def _bad_state(seed: int, index: int, spec: FaultSpec, round_: int, sender: int,
 
 
 def link_fate(faults: Sequence[FaultSpec], seed: int, round_: int, sender: int,
-              receiver: int) -> LinkFate:
+              receiver: int, *, os_level: bool = True) -> LinkFate:
     """The fate of the round-``round_`` message ``sender -> receiver`` under ``faults``.
 
     Deterministic in its arguments: the simulator and the sending agent process agree.
+    ``os_level=False`` leaves out the faults the operating system makes
+    (:data:`OS_LINK_KINDS`): an agent process never applies those itself.
 
     Examples
     --------
@@ -447,8 +464,9 @@ def link_fate(faults: Sequence[FaultSpec], seed: int, round_: int, sender: int,
     >>> link_fate(f, 0, 3, 1, 0).dropped, link_fate(f, 0, 3, 0, 1).dropped
     (True, False)
     """
+    kinds = LINK_KINDS + OS_LINK_KINDS if os_level else LINK_KINDS
     active = [(k, s) for k, s in enumerate(faults)
-              if s.kind in LINK_KINDS and s.active(round_) and s.hits_link(sender, receiver)]
+              if s.kind in kinds and s.active(round_) and s.hits_link(sender, receiver)]
     if not active:
         return CLEAN
     rng = stream(seed, FAULT_STREAM, round_, sender + 1, receiver + 1)
@@ -460,7 +478,7 @@ def link_fate(faults: Sequence[FaultSpec], seed: int, round_: int, sender: int,
     for k, spec in active:
         u, v = float(draws[4 * k]), float(draws[4 * k + 1])
         hit = False
-        if spec.kind == "partition":
+        if spec.kind in ("partition", *OS_LINK_KINDS):
             hit = dropped = True
         elif spec.kind == "drop":
             if spec.model == "gilbert_elliott":
