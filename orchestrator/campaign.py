@@ -98,6 +98,8 @@ class RunOutcome:
         ``box`` or ``ball``.
     strategy : str
         The Byzantine strategy (``static_far`` for a static outlier at a drawn far-out point).
+    lost_reports : int
+        Reports the orchestrator of a run over Zenoh never received (should be 0).
     """
 
     index: int
@@ -114,6 +116,7 @@ class RunOutcome:
     dim: int = 0
     imprecision: str = ""
     strategy: str = ""
+    lost_reports: int = 0
 
     @property
     def cpih_violation(self) -> bool:
@@ -193,7 +196,8 @@ def outcome_record(o: RunOutcome) -> dict[str, Any]:
             "within_bound": o.within_bound, "safe": o.safe, "verdict": o.verdict,
             "faults": list(o.faults), "max_violation": _finite(o.max_violation),
             "detail": o.detail, "failed": o.failed, "dim": o.dim,
-            "imprecision": o.imprecision, "strategy": o.strategy}
+            "imprecision": o.imprecision, "strategy": o.strategy,
+            "lost_reports": o.lost_reports}
 
 
 def _finite(value: float) -> float | str:
@@ -226,8 +230,35 @@ def _rng(seed: int, index: int, stream: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seq))
 
 
+def _os_faults(seed: int, index: int, agents: int, rounds: int) -> list[dict[str, Any]]:
+    """Link faults made by the kernel for a ``--netns`` run, each healed before the end: one
+    agent isolated, sometimes a group of two cut off, a one-way cut, a router restart."""
+    rng = _rng(seed, index, 2)  # its own stream: the rest of the scenario is unchanged
+
+    def span() -> tuple[int, int]:
+        start = int(rng.integers(2, max(3, rounds - 1)))
+        return start, min(start + int(rng.integers(1, 3)), rounds)
+
+    faults: list[dict[str, Any]] = []
+    start, stop = span()
+    faults.append({"kind": "link_down", "targets": [int(rng.integers(agents))],
+                   "start": start, "stop": stop})
+    if rng.random() < 0.5:
+        start, stop = span()
+        group = sorted(int(a) for a in rng.choice(agents, size=2, replace=False))
+        faults.append({"kind": "link_down", "targets": group, "start": start, "stop": stop})
+    if rng.random() < 0.6:
+        start, stop = span()
+        faults.append({"kind": "link_oneway", "targets": [int(rng.integers(agents))],
+                       "start": start, "stop": stop})
+    if rng.random() < 0.3:
+        faults.append({"kind": "router_restart", "start": int(rng.integers(2, rounds + 1)),
+                       "down_ms": float(rng.uniform(100, 600))})
+    return faults
+
+
 def draw_scenario(seed: int, index: int, *, distributed: bool = False,
-                  strategies: Sequence[str] = STRATEGIES) -> Scenario:
+                  strategies: Sequence[str] = STRATEGIES, os_faults: bool = False) -> Scenario:
     """The ``index``-th scenario of the campaign with ``seed`` (deterministic).
 
     Parameters
@@ -238,6 +269,9 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         including process, router and orchestrator faults).
     strategies : sequence of str
         The Byzantine strategies to draw from (built-in names or dotted paths of plug-ins).
+    os_faults : bool
+        Add link faults made by the kernel (``link_down``, ``link_oneway``, a router restart;
+        for ``cpih run --netns``), drawn from a stream of their own.
     """
     rng = _rng(seed, index, 1 if distributed else 0)
     dim = int(rng.choice(DIMENSIONS))
@@ -282,6 +316,8 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
             "max_targets": int(rng.integers(1, 3)), "p": float(rng.uniform(0.1, 0.9))}},
         "output": {"plots": False},
     }
+    if os_faults:
+        data["inject"]["faults"] = _os_faults(seed, index, agents, data["rounds"])
     return scenario_from_dict(data)
 
 
@@ -328,14 +364,16 @@ def run_in_process(index: int, scenario_dict: dict[str, Any]) -> RunOutcome:
 
 
 def run_distributed(index: int, scenario: Scenario, workdir: Path,
-                    round_timeout: float = 2.0) -> RunOutcome:
-    """Run one scenario over Zenoh with ``cpih run`` (real processes) and read its verdict."""
+                    round_timeout: float = 2.0, netns: bool = False) -> RunOutcome:
+    """Run one scenario over Zenoh with ``cpih run`` (real processes) and read its verdict
+    (``netns``: with ``--netns``, the link faults made by the kernel)."""
     path = workdir / f"z{index}.toml"
     path.write_text(to_toml(scenario_to_dict(scenario)), encoding="utf-8")
     out = workdir / f"z{index}"
     done = subprocess.run(
         [sys.executable, "-m", "cpih_net.cli", "run", str(path), "--out", str(out), "--quiet",
-         "--round-timeout", str(round_timeout), "--join-timeout", "60", "--report"],
+         "--round-timeout", str(round_timeout), "--join-timeout", "60", "--report",
+         *(["--netns"] if netns else [])],
         capture_output=True, text=True, check=False, timeout=900)
     kinds = _fault_kinds(scenario)
     try:
@@ -349,14 +387,15 @@ def run_distributed(index: int, scenario: Scenario, workdir: Path,
     judged = not failures and (summary["verdict"] != "unknown"
                                or not summary["runtime"]["lost_reports"])
     safe = bool(summary["safety"]["held"]) if judged else None
-    detail = f"exit {done.returncode}, lost {len(summary['runtime']['lost_reports'])}"
+    lost = len(summary["runtime"]["lost_reports"])
+    detail = f"exit {done.returncode}, lost {lost}"
     if failures:
         detail += "; " + "; ".join(str(f.get("message", f)) for f in failures)
     return RunOutcome(index, "zenoh", scenario.rule.name,
                       bool(summary.get("resilience", {}).get("all_meet_sharp_bound")),
                       safe, str(summary["verdict"]), kinds,
                       float(summary["safety"]["max_violation"]), scenario_to_dict(scenario),
-                      detail, failed=bool(failures), **_labels(scenario))
+                      detail, failed=bool(failures), lost_reports=lost, **_labels(scenario))
 
 
 def minimise(scenario: Scenario, fails: Callable[[Scenario], bool]) -> Scenario:
@@ -423,7 +462,8 @@ def _outcome_from_record(rec: Mapping[str, Any], scenario: Scenario) -> RunOutco
                       bool(rec["within_bound"]), rec["safe"], str(rec["verdict"]),
                       tuple(rec["faults"]), float(mv), scenario_to_dict(scenario),
                       str(rec["detail"]), bool(rec["failed"]), int(rec["dim"]),
-                      str(rec["imprecision"]), str(rec["strategy"]))
+                      str(rec["imprecision"]), str(rec["strategy"]),
+                      int(rec.get("lost_reports", 0)))
 
 
 def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
@@ -446,8 +486,8 @@ def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, A
         first = json.loads(lines[0])
     except ValueError:
         raise InvalidInputError(f"{path}: not a campaign results file") from None
-    mine = {k: first.get(k) for k in ("format", "seed", "strategies")}
-    want = {k: header[k] for k in ("format", "seed", "strategies")}
+    mine = {k: first.get(k) for k in ("format", "seed", "strategies", "netns")}
+    want = {k: header.get(k) for k in ("format", "seed", "strategies", "netns")}
     if mine != want:
         raise InvalidInputError(f"{path}: results of another campaign ({mine}), cannot resume "
                                 f"{want}")
@@ -466,9 +506,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
                  out: Path | None = None, progress: bool = True,
                  round_timeout: float = 2.0, strategies: Sequence[str] = STRATEGIES,
                  executor: Executor | None = None, resume: bool = False,
-                 stop_after: float | None = None,
-                 distributed_runner: Callable[[int, Scenario, Path, float], RunOutcome]
-                 | None = None) -> CampaignReport:
+                 stop_after: float | None = None, netns: bool = False) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
 
     Every outcome is appended to ``OUT/results.jsonl`` as it arrives (one line per run, keyed
@@ -502,16 +540,18 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     stop_after : float, optional
         Start no new run after this many seconds; the report then covers the runs done
         (``complete`` is false in ``campaign.json``; ``resume=True`` finishes it later).
-    distributed_runner : callable, optional
-        Runs one distributed scenario (default :func:`run_distributed`; the OS-level link
-        faults use :func:`orchestrator.netfaults.run_distributed_netns`).
+    netns : bool
+        Run the distributed sample with ``cpih run --netns`` (root): the router and every
+        agent in network namespaces, plus link faults made by the kernel in every run
+        (``link_down``, ``link_oneway``; see :mod:`orchestrator.netns`).
     """
     from tqdm import tqdm
 
     started = time.monotonic()
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="cpih-campaign-"))
     out.mkdir(parents=True, exist_ok=True)
-    header = {"format": RESULTS_FORMAT, "seed": seed, "strategies": list(strategies)}
+    header = {"format": RESULTS_FORMAT, "seed": seed, "strategies": list(strategies),
+              "netns": netns}
     results_path = out / "results.jsonl"
     done: dict[int, dict[str, Any]] = {}
     if resume and results_path.exists():
@@ -559,16 +599,17 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         zdir = out / "distributed"
         if distributed:
             zdir.mkdir(exist_ok=True)
-        runner = distributed_runner or run_distributed
         for k in range(distributed):
             index = runs + k
-            scenario = draw_scenario(seed, k, distributed=True, strategies=strategies)
+            scenario = draw_scenario(seed, k, distributed=True, strategies=strategies,
+                                     os_faults=netns)
             if index in done:
                 outcomes[index] = _outcome_from_record(done[index], scenario)
                 continue
             if late():
                 break
-            outcomes[index] = o = runner(index, scenario, zdir, round_timeout)
+            outcomes[index] = o = run_distributed(index, scenario, zdir, round_timeout,
+                                                  netns=netns)
             record(o)
             bar.update(1)
     finally:
@@ -583,6 +624,12 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     doc["planned"] = {"in_process": runs, "distributed": distributed}
     doc["complete"] = len(ordered) == runs + distributed
     doc["resumed_runs"] = len(done)
+    doc["netns"] = netns
+    doc["lost_reports"] = sum(o.lost_reports for o in ordered)
+    if netns or any(o.faults and "netem" in o.faults for o in ordered):
+        from orchestrator.faults import netem_support
+
+        doc["netem"] = netem_support().reason
     (out / "campaign.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     return report
 

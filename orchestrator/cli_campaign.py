@@ -53,6 +53,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--round-timeout", type=float, default=2.0, metavar="SECONDS",
                         help="round deadline of the distributed runs (default 2)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--netns", action="store_true",
+                        help="run the distributed sample in network namespaces (root) with "
+                             "link faults made by the kernel in every run (link_down, "
+                             "link_oneway; see orchestrator.netns)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the campaign recorded in OUT/results.jsonl (the runs "
                              "done there are skipped; same verdicts as an uninterrupted run)")
@@ -84,6 +88,13 @@ def run(args: argparse.Namespace) -> int:
     if args.stop_after is not None and args.stop_after <= 0:
         print("cpih campaign: error: --stop-after: must be > 0", file=sys.stderr)
         return 2
+    if args.netns:
+        from orchestrator.netns import available
+
+        why = available()
+        if why is not None:
+            print(f"cpih campaign: error: --netns: {why}", file=sys.stderr)
+            return 2
     strategies = tuple(args.strategy or STRATEGIES)
     try:  # a plug-in that cannot even be loaded fails here, once, not in every run
         for name in strategies:
@@ -100,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
                                   out=Path(args.out) if args.out else None,
                                   progress=not args.quiet, round_timeout=args.round_timeout,
                                   strategies=strategies, executor=executor,
-                                  resume=args.resume, stop_after=args.stop_after)
+                                  resume=args.resume, stop_after=args.stop_after,
+                                  netns=args.netns)
     except KeyboardInterrupt:
         print("\ncpih campaign: interrupted; the outstanding runs were cancelled (the runs "
               "done are in OUT/results.jsonl: rerun with --resume to finish)", file=sys.stderr)
@@ -119,6 +131,11 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
           f"{seconds(report.seconds)}; faults injected by kind: {count_of(doc['faults_by_kind'])}")
+    if doc["distributed"]:
+        print(f"distributed runs: {doc['lost_reports']} reports lost"
+              + (", network namespaces with link faults made by the kernel"
+                 if doc.get("netns") else "")
+              + (f"; netem: {doc['netem']}" if doc.get("netem") else ""))
     if not doc.get("complete", True):
         print(f"cpih campaign: stopped after {seconds(report.seconds)} (--stop-after) with "
               f"{len(report.outcomes)} of {doc['planned']['in_process']} + "
