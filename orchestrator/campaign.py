@@ -258,7 +258,8 @@ def _os_faults(seed: int, index: int, agents: int, rounds: int) -> list[dict[str
 
 
 def draw_scenario(seed: int, index: int, *, distributed: bool = False,
-                  strategies: Sequence[str] = STRATEGIES, os_faults: bool = False) -> Scenario:
+                  strategies: Sequence[str] = STRATEGIES, os_faults: bool = False,
+                  dimensions: Sequence[int] = DIMENSIONS) -> Scenario:
     """The ``index``-th scenario of the campaign with ``seed`` (deterministic).
 
     Parameters
@@ -269,12 +270,14 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         including process, router and orchestrator faults).
     strategies : sequence of str
         The Byzantine strategies to draw from (built-in names or dotted paths of plug-ins).
+    dimensions : sequence of int
+        The dimensions to draw from (default 1, 2 and 3).
     os_faults : bool
         Add link faults made by the kernel (``link_down``, ``link_oneway``, a router restart;
         for ``cpih run --netns``), drawn from a stream of their own.
     """
     rng = _rng(seed, index, 1 if distributed else 0)
-    dim = int(rng.choice(DIMENSIONS))
+    dim = int(rng.choice(list(dimensions)))
     agents = int(rng.integers(4, 7)) if distributed else int(rng.integers(4, 11))
     rule = str(rng.choice(RULE_CHOICES))
     topology = "complete" if distributed or rng.random() < 0.6 else str(
@@ -486,8 +489,10 @@ def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, A
         first = json.loads(lines[0])
     except ValueError:
         raise InvalidInputError(f"{path}: not a campaign results file") from None
-    mine = {k: first.get(k) for k in ("format", "seed", "strategies", "netns")}
-    want = {k: header.get(k) for k in ("format", "seed", "strategies", "netns")}
+    keys = ("format", "seed", "strategies", "netns", "dimensions")
+    defaults = {"netns": False, "dimensions": list(DIMENSIONS)}  # files of older campaigns
+    mine = {k: first.get(k, defaults.get(k)) for k in keys}
+    want = {k: header.get(k) for k in keys}
     if mine != want:
         raise InvalidInputError(f"{path}: results of another campaign ({mine}), cannot resume "
                                 f"{want}")
@@ -506,7 +511,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
                  out: Path | None = None, progress: bool = True,
                  round_timeout: float = 2.0, strategies: Sequence[str] = STRATEGIES,
                  executor: Executor | None = None, resume: bool = False,
-                 stop_after: float | None = None, netns: bool = False) -> CampaignReport:
+                 stop_after: float | None = None, netns: bool = False,
+                 dimensions: Sequence[int] = DIMENSIONS) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
 
     Every outcome is appended to ``OUT/results.jsonl`` as it arrives (one line per run, keyed
@@ -540,6 +546,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     stop_after : float, optional
         Start no new run after this many seconds; the report then covers the runs done
         (``complete`` is false in ``campaign.json``; ``resume=True`` finishes it later).
+    dimensions : sequence of int
+        The dimensions the scenarios draw from.
     netns : bool
         Run the distributed sample with ``cpih run --netns`` (root): the router and every
         agent in network namespaces, plus link faults made by the kernel in every run
@@ -551,7 +559,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="cpih-campaign-"))
     out.mkdir(parents=True, exist_ok=True)
     header = {"format": RESULTS_FORMAT, "seed": seed, "strategies": list(strategies),
-              "netns": netns}
+              "netns": netns, "dimensions": list(dimensions)}
     results_path = out / "results.jsonl"
     done: dict[int, dict[str, Any]] = {}
     if resume and results_path.exists():
@@ -572,7 +580,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     def late() -> bool:
         return stop_after is not None and time.monotonic() - started > stop_after
 
-    drawn = {i: draw_scenario(seed, i, strategies=strategies) for i in range(runs)}
+    drawn = {i: draw_scenario(seed, i, strategies=strategies, dimensions=dimensions)
+             for i in range(runs)}
     outcomes: dict[int, RunOutcome] = {
         i: _outcome_from_record(done[i], drawn[i]) for i in range(runs) if i in done}
     bar = tqdm(total=runs + distributed, initial=len(done), disable=not progress, unit="run",
@@ -602,7 +611,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         for k in range(distributed):
             index = runs + k
             scenario = draw_scenario(seed, k, distributed=True, strategies=strategies,
-                                     os_faults=netns)
+                                     os_faults=netns, dimensions=dimensions)
             if index in done:
                 outcomes[index] = _outcome_from_record(done[index], scenario)
                 continue
@@ -625,6 +634,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     doc["complete"] = len(ordered) == runs + distributed
     doc["resumed_runs"] = len(done)
     doc["netns"] = netns
+    doc["dimensions"] = list(dimensions)
     doc["lost_reports"] = sum(o.lost_reports for o in ordered)
     if netns or any(o.faults and "netem" in o.faults for o in ordered):
         from orchestrator.faults import netem_support

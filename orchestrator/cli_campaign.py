@@ -57,6 +57,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="run the distributed sample in network namespaces (root) with "
                              "link faults made by the kernel in every run (link_down, "
                              "link_oneway; see orchestrator.netns)")
+    parser.add_argument("--dim", type=int, action="append", choices=(1, 2, 3), default=None,
+                        help="a dimension to draw from (repeatable; default 1, 2 and 3)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the campaign recorded in OUT/results.jsonl (the runs "
                              "done there are skipped; same verdicts as an uninterrupted run)")
@@ -112,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
                                   progress=not args.quiet, round_timeout=args.round_timeout,
                                   strategies=strategies, executor=executor,
                                   resume=args.resume, stop_after=args.stop_after,
-                                  netns=args.netns)
+                                  netns=args.netns,
+                                  dimensions=tuple(sorted(set(args.dim or (1, 2, 3)))))
     except KeyboardInterrupt:
         print("\ncpih campaign: interrupted; the outstanding runs were cancelled (the runs "
               "done are in OUT/results.jsonl: rerun with --resume to finish)", file=sys.stderr)

@@ -390,19 +390,21 @@ def _failures(doc: Mapping[str, Any], out: Path) -> list[list[str]]:
     repros = {Path(p).name: p for p in doc.get("reproducers", [])}
     rows = []
     for o in doc.get("outcomes", []):
-        if o.get("safe") is not False:
+        if o.get("safe") is not False and not o.get("failed"):
             continue
         index = int(o.get("index", 0))
         repro = repros.get(f"repro-{index}.toml")
         if repro:
-            command = f"cpih simulate {repro} --out repro-{index}"
+            tool = "cpih run" if o.get("transport") == "zenoh" else "cpih simulate"
+            command = f"{tool} {repro} --out repro-{index}"
         elif o.get("transport") == "zenoh":
             command = f"cpih run {out / 'distributed' / f'z{index}.toml'} --out z{index} --report"
         else:
             path = out / "failures" / f"run-{index}.toml"
             if not path.exists():
                 path.parent.mkdir(exist_ok=True)
-                scenario = draw_scenario(int(doc.get("seed", 0)), index)
+                scenario = draw_scenario(int(doc.get("seed", 0)), index,
+                                         dimensions=tuple(doc.get("dimensions", (1, 2, 3))))
                 path.write_text(f"# campaign seed {doc.get('seed')}, run {index}\n"
                                 + to_toml(scenario_to_dict(scenario)), encoding="utf-8")
             command = f"cpih simulate {path} --out run-{index}"
@@ -443,6 +445,57 @@ def _distributed_runs(doc: Mapping[str, Any], out: Path) -> list[str]:
             "</tbody></table>"]
 
 
+#: fault kinds made by the operating system (network namespaces), marked in the tables
+_OS_KINDS = ("link_down", "link_oneway")
+
+
+def _dimension_tables(doc: Mapping[str, Any]) -> list[str]:
+    """Per dimension, imprecision kind, Byzantine strategy and fault kind: runs, safety, and
+    CPIH within the bound (the figure that must show no violation)."""
+    header = ["runs", "safety held", "CPIH runs within the bound", "of them safe",
+              "CPIH violations within the bound"]
+    out: list[str] = []
+    for key, title, label in (("per_dimension", "Per dimension", "d"),
+                              ("per_imprecision", "Per imprecision", "imprecision"),
+                              ("per_strategy", "Per Byzantine strategy", "strategy"),
+                              ("per_fault_kind", "Per fault kind", "fault")):
+        rows_in = doc.get(key)
+        if not rows_in:
+            continue
+        rows = []
+        for name, r in rows_in.items():
+            shown = name.replace("_", " ") + (" (OS)" if name in _OS_KINDS else "")
+            rows.append([shown, number(r.get("runs")), number(r.get("safe")),
+                         number(r.get("cpih_within_bound")),
+                         number(r.get("cpih_safe_within_bound")),
+                         number(r.get("cpih_violations"))])
+        out += [f"<h2>{title}</h2>",
+                table(rows, [label, *header], key.replace("_", "-"),
+                      numeric=tuple(range(1, 6)))]
+    return out
+
+
+def _network_note(doc: Mapping[str, Any]) -> str:
+    """Where the distributed runs' link faults came from, and netem's availability."""
+    parts = []
+    if doc.get("distributed"):
+        parts.append(
+            "Runs over Zenoh: the router and every agent in network namespaces of their own; "
+            "link faults marked (OS) are made by the kernel (a veth link taken down, a "
+            "blackhole route for one direction)." if doc.get("netns") else
+            "Runs over Zenoh on the host loopback: link faults applied by the agents "
+            "(application layer).")
+        parts.append(f"Reports lost: {number(doc.get('lost_reports', 0))}.")
+    if doc.get("netem"):
+        parts.append(f"tc netem: {doc['netem']}.")
+    if doc.get("complete") is False:
+        planned = doc.get("planned", {})
+        parts.append(f"Stopped early (--stop-after): {number(doc.get('runs'))} of "
+                     f"{number(planned.get('in_process', 0) + planned.get('distributed', 0))}"
+                     " planned runs done; cpih campaign --resume finishes it.")
+    return f'<p id="network">{_e(" ".join(parts))}</p>' if parts else ""
+
+
 def render_campaign_report(out_dir: str | Path) -> str:
     """The report of the campaign in ``out_dir`` (``campaign.json``) as one HTML string."""
     out = Path(out_dir)
@@ -464,15 +517,24 @@ def render_campaign_report(out_dir: str | Path) -> str:
             f'<div class="verdict-box"><div id="verdict" class="{verdict}" '
             f'data-verdict="{verdict}">{verdict}</div><p id="verdict-sentence">{_e(sentence)}</p>'
             "</div>",
+            _network_note(doc),
+            '<p id="bound">The bound: an agent is <em>within the resilience bound</em> when '
+            "it has at most ceil(n / (d + 1)) - 1 Byzantine agents among its n neighbours "
+            "(itself included) in dimension d, the sharp bound of CPIH. CPIH must keep every "
+            "normal state inside the hull of the normal initial states in every run within "
+            "the bound, whatever the faults; outside it, and for the baseline rules, "
+            "violations are expected.</p>",
             "<h2>Per rule</h2>", table(rule_rows, rule_header, "per-rule",
                                        numeric=tuple(range(1, 7))),
+            *_dimension_tables(doc),
             "<h2>Per rule and fault kind</h2>",
             "<p>Each cell: runs that violated safety / runs with that kind of fault (a run "
             "may have several kinds).</p>",
             table(cross, cross_header, "per-fault", numeric=tuple(range(1, len(cross_header)))),
             "<h2>Every failure</h2>",
             "<p>Runs in which safety was violated (expected for the baseline rules; a CPIH run "
-            "within the bound here is a bug), with the command that reproduces each.</p>",
+            "within the bound here is a bug) or that could not be judged, with the command "
+            "that reproduces each.</p>",
             table(failures, ["run", "transport", "rule", "within the bound", "faults",
                              "largest distance outside the hull", "reproduce with"],
                   "failures", numeric=(0, 5)),

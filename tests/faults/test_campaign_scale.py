@@ -1,0 +1,163 @@
+"""Campaigns at scale: what they draw, resuming after a kill, a reproducer for every failure,
+and the report's new tables (checked in headless Chromium)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
+from cpih_net.sim.faults import FAULT_KINDS, OS_LINK_KINDS, FaultSpec, link_fate, resolve_schedule
+from cpih_net.sim.rules import RULES
+from orchestrator.campaign import draw_scenario, run_campaign
+from orchestrator.report import render_campaign_report, write_campaign_report
+from tests.browser import Tree, chromium, dump_dom
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _labels(seed: int, count: int) -> dict[str, set[Any]]:
+    seen: dict[str, set[Any]] = {k: set() for k in ("dim", "kind", "rule", "strategy",
+                                                    "fault")}
+    far = 0.0
+    for i in range(count):
+        s = draw_scenario(seed, i)
+        seen["dim"].add(s.dim)
+        seen["kind"].add(s.imprecision.kind)
+        seen["rule"].add(s.rule.name)
+        seen["strategy"].add(s.adversary.strategy)
+        if "point" in s.adversary.params:
+            far = max(far, max(abs(v) for v in s.adversary.params["point"]))
+        for f in resolve_schedule(s.inject, seed=s.seed, agents=s.agents, rounds=s.rounds):
+            seen["fault"].add(f.kind)
+    seen["far"] = {far}
+    return seen
+
+
+def test_the_campaign_draws_every_dimension_rule_strategy_and_fault_kind() -> None:
+    seen = _labels(15, 600)
+    assert seen["dim"] == {1, 2, 3}
+    assert seen["kind"] == {"box", "ball"}
+    assert seen["rule"] == set(RULES)
+    assert seen["strategy"] >= set(STRATEGY_REGISTRY)  # omniscient (evaluates the rule) too
+    assert seen["fault"] == set(FAULT_KINDS)
+    assert max(seen["far"]) > 1e200  # the static outliers reach far-out magnitudes
+
+
+def test_os_link_faults_in_the_simulator_and_never_in_the_agents() -> None:
+    down = FaultSpec(kind="link_down", targets=(1,), start=2, stop=4)
+    oneway = FaultSpec(kind="link_oneway", targets=(2,), start=2, stop=4)
+    faults = (down, oneway)
+    assert link_fate(faults, 0, 2, 1, 0).dropped and link_fate(faults, 0, 3, 0, 1).dropped
+    assert link_fate(faults, 0, 2, 2, 0).dropped  # what 2 sends is cut ...
+    assert not link_fate(faults, 0, 2, 0, 2).dropped  # ... what it is sent is not
+    assert not link_fate(faults, 0, 4, 1, 0).dropped  # healed at stop
+    assert all(link_fate(faults, 0, 2, i, j, os_level=False).clean
+               for i in range(3) for j in range(3) if i != j)  # the kernel's, not the agents'
+    with pytest.raises(ValueError, match="targets"):
+        FaultSpec(kind="link_down", start=1)
+    assert set(OS_LINK_KINDS) <= set(FAULT_KINDS)
+
+
+def _comparable(doc: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in doc.items() if k not in ("seconds", "resumed_runs", "reproducers")}
+
+
+def _campaign(out: Path, *extra: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "cpih_net.cli", "campaign", "--runs", "16",
+                             "--seed", "4", "--dim", "1", "--jobs", "1", "--quiet",
+                             "--out", str(out), *extra], cwd=ROOT, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def test_a_campaign_killed_midway_resumes_to_the_same_verdicts(tmp_path: Path) -> None:
+    whole = tmp_path / "whole"
+    assert _campaign(whole).wait(600) in (0, 1)
+    part = tmp_path / "part"
+    proc = _campaign(part)
+    results = part / "results.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if results.exists() and len(results.read_text().splitlines()) >= 5:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)  # mid-way: no chance to clean up
+    proc.wait(30)
+    with results.open("a") as fh:
+        fh.write('{"index": 9, "transp')  # a torn last line, as a kill mid-write leaves
+    done_before = len(results.read_text().splitlines()) - 2
+    assert 4 <= done_before < 16 or proc.returncode in (0, 1)
+    assert _campaign(part, "--resume").wait(600) in (0, 1)
+    a = json.loads((whole / "campaign.json").read_text())
+    b = json.loads((part / "campaign.json").read_text())
+    assert b["complete"] and b["resumed_runs"] >= 1
+    assert _comparable(a) == _comparable(b)
+    indices = [json.loads(line)["index"] for line in results.read_text().splitlines()[1:]]
+    assert sorted(indices) == list(range(16))  # each run once, the torn line dropped
+
+
+def test_resume_refuses_another_campaigns_results(tmp_path: Path) -> None:
+    run_campaign(2, 1, jobs=1, out=tmp_path, progress=False, dimensions=(1,))
+    done = subprocess.run([sys.executable, "-m", "cpih_net.cli", "campaign", "--runs", "2",
+                           "--seed", "2", "--dim", "1", "--quiet", "--out", str(tmp_path),
+                           "--resume"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "another campaign" in done.stderr
+
+
+def test_every_failed_run_gets_a_reproducer_and_the_report_shows_the_new_tables(
+        tmp_path: Path) -> None:
+    strategies = ("tests.sim.failing_strategies:Boom", "static_far", "omniscient")
+    report = run_campaign(12, 5, jobs=1, out=tmp_path, progress=False, strategies=strategies,
+                          dimensions=(1, 2))
+    failed = [o for o in report.outcomes if o.failed]
+    assert failed, "the Boom strategy raises in every run that has a Byzantine agent"
+    for o in failed:
+        repro = tmp_path / f"repro-{o.index}.toml"
+        assert repro.is_file() and "could not be judged" in repro.read_text().splitlines()[0]
+    assert not report.cpih_violations
+    doc = json.loads((tmp_path / "campaign.json").read_text())
+    assert set(doc["per_dimension"]) <= {"1", "2"} and doc["per_strategy"]
+    html = render_campaign_report(tmp_path)
+    for table_id in ("per-dimension", "per-imprecision", "per-strategy", "per-fault-kind",
+                     "per-rule", "per-fault", "failures"):
+        assert f'id="{table_id}"' in html
+    assert 'id="bound"' in html and "ceil(n / (d + 1)) - 1" in html
+    for o in failed:
+        assert f"repro-{o.index}.toml" in html  # its reproducer command is listed
+
+
+def test_campaign_report_with_os_faults_in_chromium(tmp_path: Path) -> None:
+    """The report of a campaign whose distributed runs had kernel link faults: the fault table
+    marks them (OS), the note says where they came from, and Chromium renders the tables."""
+    browser = chromium()
+    run_campaign(6, 5, jobs=1, out=tmp_path, progress=False, dimensions=(1,))
+    doc = json.loads((tmp_path / "campaign.json").read_text())
+    # the distributed part as `cpih campaign --netns` records it (a fixed, hand-made outcome)
+    doc["outcomes"].append({"index": 6, "transport": "zenoh", "rule": "cpih",
+                            "within_bound": True, "safe": True, "verdict": "pass",
+                            "faults": ["link_down", "link_oneway"], "max_violation": 0.0,
+                            "detail": "exit 0, lost 0", "failed": False, "dim": 2,
+                            "imprecision": "box", "strategy": "drift", "lost_reports": 0})
+    doc["per_fault_kind"]["link_down"] = {"runs": 1, "safe": 1, "cpih_within_bound": 1,
+                                          "cpih_safe_within_bound": 1, "cpih_violations": 0}
+    doc.update(distributed=1, netns=True, lost_reports=0,
+               netem="tc netem unavailable: Error: Specified qdisc kind is unknown.")
+    (tmp_path / "campaign.json").write_text(json.dumps(doc))
+    page = write_campaign_report(tmp_path)
+    assert browser
+    tree = Tree(dump_dom(page))
+    text = tree.text()
+    assert "link down (OS)" in text
+    assert "network namespaces" in text and "Reports lost: 0" in text
+    assert "tc netem unavailable" in text
+    for table_id in ("per-dimension", "per-strategy", "per-fault-kind"):
+        assert tree.find("table", id=table_id), table_id
