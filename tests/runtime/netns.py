@@ -14,7 +14,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import subprocess
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,8 +23,7 @@ import pytest
 __all__ = ["Mesh", "lan", "mesh", "set_link"]
 
 
-def _ip(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=False, timeout=30)
+from orchestrator.netns import ip as _ip  # one place runs ip; the run's namespaces live there
 
 
 def _must(*args: str, first: bool = False) -> None:
@@ -38,10 +36,11 @@ def _must(*args: str, first: bool = False) -> None:
 
 
 def _check_tools() -> None:
-    if shutil.which("ip") is None:
-        pytest.skip("the ip command (iproute2) is not installed")
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
+    from orchestrator.netns import available
+
+    reason = available()
+    if reason is not None:
+        pytest.skip(reason)
 
 
 @dataclass(frozen=True)
