@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,11 +225,32 @@ def summary_dict(
     return out
 
 
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float written as the string ``"inf"``, ``"-inf"`` or
+    ``"nan"`` (JSON has none; a state an attacker pushed past 1e308 overflows to inf).
+
+    Examples
+    --------
+    >>> _json_safe({"a": [1.0, float("inf")], "b": float("nan")})
+    {'a': [1.0, 'inf'], 'b': 'nan'}
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def write_summary(path: str | Path, summary: dict[str, Any] | SimulationResult) -> Path:
-    """Write ``summary.json`` (from a result or an assembled dict); returns the path."""
+    """Write ``summary.json`` (from a result or an assembled dict); returns the path.
+
+    Non-finite numbers (a state that overflowed) are written as strings (``"inf"``)."""
     data = summary.summary() if isinstance(summary, SimulationResult) else summary
     path = Path(path)
-    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False) + "\n",
+                    encoding="utf-8")
     return path
 
 

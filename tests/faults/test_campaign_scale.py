@@ -161,3 +161,20 @@ def test_campaign_report_with_os_faults_in_chromium(tmp_path: Path) -> None:
     assert "tc netem unavailable" in text
     for table_id in ("per-dimension", "per-strategy", "per-fault-kind"):
         assert tree.find("table", id=table_id), table_id
+
+
+def test_a_state_pushed_past_the_float_range_is_judged_not_a_traceback(tmp_path: Path) -> None:
+    """Found by campaign seed 16 (run 25 over Zenoh): a `mean` run against a static outlier at
+    1e300 overflowed to inf, and writing summary.json raised (the orchestrator died, the run
+    could not be judged). Now the run is judged unsafe and the distance is written as "inf"."""
+    scenario = tmp_path / "far.toml"
+    scenario.write_text('name = "far"\nseed = 1\nrounds = 4\nagents = 5\ndim = 2\n'
+                        '[rule]\nname = "mean"\n[adversary]\ncount = 1\nstrategy = "static"\n'
+                        'params = {point = [1e300, -1e300]}\n')
+    done = subprocess.run([sys.executable, "-m", "cpih_net.cli", "simulate", str(scenario),
+                           "--out", str(tmp_path / "out")], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 1, done.stderr[-1500:]
+    assert "Traceback" not in done.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["safety"]["held"] is False and summary["safety"]["max_violation"] == "inf"
