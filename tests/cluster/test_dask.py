@@ -85,7 +85,8 @@ def test_sweep_on_the_cluster_is_the_local_table(cluster: Cluster, tmp_path: Pat
 def test_campaign_on_the_cluster_has_the_local_verdicts(cluster: Cluster, tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     def campaign(out: Path, *options: str) -> tuple[dict[str, Any], list[str]]:
-        assert main(["campaign", "--runs", "12", "--seed", "3", "--quiet", "--out", str(out),
+        assert main(["campaign", "--runs", "12", "--seed", "3", "--quiet", "--dim", "1",
+                     "--strategy", "drift", "--strategy", "static_far", "--out", str(out),
                      *options]) == 0
         doc = json.loads((out / "campaign.json").read_text())
         del doc["seconds"]

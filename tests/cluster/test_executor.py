@@ -170,7 +170,7 @@ import sys
 from cpih_net.cli import main
 assert main(["sweep", {str(base)!r}, "--out", {str(tmp_path / 't.csv')!r}, "--jobs", "2",
              "--no-progress", "--seeds", "3"]) == 0
-assert main(["campaign", "--runs", "2", "--seed", "1", "--jobs", "2", "--quiet",
+assert main(["campaign", "--runs", "2", "--seed", "1", "--jobs", "2", "--quiet", "--dim", "1",
              "--out", {str(tmp_path / 'c')!r}]) == 0
 loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("dask", "distributed"))
 print("loaded:", loaded)

@@ -200,9 +200,15 @@ def test_a_damaged_summary_still_gives_a_report_or_a_clear_error(
     assert "cpih report: error:" in capsys.readouterr().err
 
 
+#: the campaign's strategies without the one that evaluates the rule (slow, and not needed here)
+FAST_STRATEGIES = ("static", "drift", "hull_escape", "equivocate", "collude", "mimic",
+                   "random", "static_far")
+
+
 def campaign_dir(tmp_path: Path) -> Path:
     out = tmp_path / "campaign"
-    run_campaign(21, 3, jobs=1, out=out, progress=False)
+    run_campaign(21, 3, jobs=1, out=out, progress=False, dimensions=(1, 2),
+                 strategies=FAST_STRATEGIES)
     return out
 
 

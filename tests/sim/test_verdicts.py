@@ -149,7 +149,7 @@ def test_sweep_on_two_workers_records_the_same_rows(base: str, tmp_path: Path) -
 
 def test_campaign_with_a_failing_plugin_exits_2(tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["campaign", "--runs", "4", "--seed", "1", "--jobs", "2", "--quiet",
+    code = main(["campaign", "--runs", "4", "--seed", "1", "--jobs", "2", "--quiet", "--dim", "1",
                  "--out", str(tmp_path), "--strategy", f"{PLUGINS}:Boom"])
     err = capsys.readouterr().err
     assert code == 2 and "Traceback" not in err
