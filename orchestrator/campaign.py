@@ -588,7 +588,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
                desc="campaign", smoothing=0.05)
     todo = [(i, scenario_to_dict(drawn[i])) for i in range(runs) if i not in done]
     try:
-        if todo:
+        if todo and not late():  # (a tiny --stop-after with --resume: just the report)
             local = LocalExecutor(jobs) if executor is None else None
             pool = local if local is not None else executor
             assert pool is not None

@@ -21,6 +21,7 @@ raised): one line each is printed, and they are ``failed`` in ``campaign.json``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -134,10 +135,13 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{doc['in_process']} in-process and {doc['distributed']} distributed runs in "
           f"{seconds(report.seconds)}; faults injected by kind: {count_of(doc['faults_by_kind'])}")
+    written = json.loads((Path(args.out) / "campaign.json").read_text(encoding="utf-8")) \
+        if args.out else {}  # what only the written report has: complete, planned, netem
+    doc.update({k: written[k] for k in ("complete", "planned", "netem") if k in written})
     if doc["distributed"]:
-        print(f"distributed runs: {doc['lost_reports']} reports lost"
+        print(f"distributed runs: {sum(o.lost_reports for o in report.outcomes)} reports lost"
               + (", network namespaces with link faults made by the kernel"
-                 if doc.get("netns") else "")
+                 if args.netns else "")
               + (f"; netem: {doc['netem']}" if doc.get("netem") else ""))
     if not doc.get("complete", True):
         print(f"cpih campaign: stopped after {seconds(report.seconds)} (--stop-after) with "
