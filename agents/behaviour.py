@@ -1,10 +1,12 @@
 """What a scenario's agents compute, in a distributed run: the simulator's own code, per process.
 
 A normal agent sends every out-neighbour the value :func:`cpih_net.sim.observe.observe` draws
-for this (round, sender, receiver), and updates with :func:`cpih_net.sim.step.agent_step`,
-exactly as :func:`cpih_net.sim.engine.simulate` does; a Byzantine agent answers each receiver
-with the scenario's strategy. Both draw from the same per-(round, sender, receiver) streams, so a
-run over Zenoh reproduces the simulator's trajectories to rounding.
+for this (round, sender, receiver), and updates with :func:`cpih_net.sim.step.guarded_steps`
+on a batch of one (the neighbours it did not hear masked out), the very step of
+:func:`cpih_net.sim.engine.simulate`; a Byzantine agent answers each receiver with the
+scenario's strategy (a value that is not finite is not sent, as the simulator drops it). Both
+draw from the same per-(round, sender, receiver) streams, so a run over Zenoh reproduces the
+simulator's trajectories bit for bit.
 
 A Byzantine process is as omniscient as the simulator's adversary: it reads every REPORT (the
 true states after the previous round) and recomputes what each receiver observes from the seed.
@@ -23,13 +25,14 @@ from numpy.typing import NDArray
 
 from agents.runtime import Update
 from cpih_net.net.bridge import AsyncSubscriber
-from cpih_net.sim.adversaries import AdversaryContext, Strategy, strategy_value
+from cpih_net.sim.adversaries import AdversaryContext, Strategy
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
-from cpih_net.sim.faults import guarded_step
+from cpih_net.sim.faultsim import delivered_value
 from cpih_net.sim.network import Network, make_network
 from cpih_net.sim.observe import observe, observe_many
 from cpih_net.sim.rules import UpdateRule, step_size
 from cpih_net.sim.scenario import Scenario
+from cpih_net.sim.step import guarded_steps
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.messages import ReportMessage
 
@@ -150,19 +153,21 @@ class NormalBehaviour:
         return {k: tuple(row) for k, row in zip(receivers, rows.tolist(), strict=True)}
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update:
-        """One :func:`agent_step` over the neighbours heard (silent ones are left out)."""
+        """The simulator's step (:func:`~cpih_net.sim.step.guarded_steps`) on a batch of one,
+        with the neighbours not heard this round masked out."""
         setup, i = self.setup, self.agent
-        hood = [j for j in setup.network.neighbours[i] if j == i or j in received]
-        values = np.array([self.state if j == i else received[j] for j in hood],
-                          dtype=np.float64)
+        hood = setup.network.neighbours[i]
+        heard = np.array([j == i or j in received for j in hood], dtype=bool)
+        values = np.array([self.state if j == i or j not in received else received[j]
+                           for j in hood], dtype=np.float64)
         # guarded: with silent neighbours CPIH keeps its full-neighbourhood level, and stays
-        # put when it heard fewer regions than that (exactly agent_step when all are heard)
-        outcome, _starved = guarded_step(
-            setup.rule, self.state, values, hood.index(i), sizes=setup.sizes[hood],
-            kind=setup.scenario.imprecision.kind, alpha=setup.alpha(round_),
-            neighbourhood=len(setup.network.neighbours[i]), dim=setup.scenario.dim)
-        self.state = np.asarray(outcome.state, dtype=np.float64)
-        return Update(tuple(self.state.tolist()), outcome.empty)
+        # put when it heard fewer regions than that (the unmasked step when all are heard)
+        states, empty, _starved = guarded_steps(
+            setup.rule, self.state[None, :], values[None], [hood.index(i)],
+            sizes=setup.sizes[list(hood)][None], kind=setup.scenario.imprecision.kind,
+            alpha=setup.alpha(round_), heard=heard[None])
+        self.state = np.asarray(states[0], dtype=np.float64)
+        return Update(tuple(self.state.tolist()), bool(empty[0]))
 
 
 class ByzantineBehaviour:
@@ -192,6 +197,7 @@ class ByzantineBehaviour:
         self._pending: dict[int, dict[int, Vector]] = {}
         self._observed: dict[int, FloatArray] = {}
         self.late_reports = 0
+        self.non_finite = 0
 
     async def prepare(self, round_: int) -> None:
         """Learn the true states at the start of ``round_`` (the reports of ``round_ - 1``)."""
@@ -247,7 +253,12 @@ class ByzantineBehaviour:
             rule=setup.rule, alpha=setup.alpha(round_))
         # a strategy that raises or returns garbage is a PluginError: the agent tells the
         # orchestrator (the run cannot be judged) and stops (agents.cli)
-        value = strategy_value(setup.strategy, ctx, setup.scenario.adversary.strategy)
+        # a value that is not finite is not sent (a receiver would drop it as malformed), as
+        # the simulator drops it (cpih_net.sim.faultsim.delivered_values)
+        value = delivered_value(setup.strategy, ctx, setup.scenario.adversary.strategy)
+        if value is None:
+            self.non_finite += 1
+            return None
         return tuple(value.tolist())
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:

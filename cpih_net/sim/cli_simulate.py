@@ -44,18 +44,12 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(("seed", args.seed))
     try:
         scenario = load_scenario(args.scenario, overrides)
-        if scenario.inject.empty:
-            result = simulate(scenario)
-        else:  # the scenario declares faults: the fault-aware simulator applies them
-            from cpih_net.sim.faultsim import simulate_faulty
+        result = simulate(scenario)  # with the scenario's faults, if it declares any
+        if result.faults and not args.quiet:
+            from cpih_net.format import count_of
 
-            faulty = simulate_faulty(scenario)
-            result = faulty.result
-            if not args.quiet:
-                from cpih_net.format import count_of
-
-                hits = count_of({k.replace("_", " "): v for k, v in faulty.counts.items()})
-                print(f"faults: {len(faulty.faults)} injected ({hits})")
+            hits = count_of({k.replace("_", " "): v for k, v in result.counts.items()})
+            print(f"faults: {len(result.faults)} injected ({hits}); history in faults.jsonl")
         written = write_outputs(
             result,
             args.out,

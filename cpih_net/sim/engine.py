@@ -48,7 +48,6 @@ from cpih_net.sim.adversaries import (
     batch_values,
     checked_values,
     make_strategy,
-    strategy_values,
 )
 from cpih_net.sim.checks import RunMonitor
 from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
@@ -57,7 +56,8 @@ from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
 from cpih_net.sim.scenario import Scenario
-from cpih_net.sim.step import agent_steps
+from cpih_net.sim.faultsim import RoundFaults, delivered_values
+from cpih_net.sim.step import guarded_steps
 
 __all__ = [
     "ObservationSource",
@@ -165,7 +165,13 @@ def simulate(
     *,
     on_round: Callable[[int, FloatArray], None] | None = None,
 ) -> SimulationResult:
-    """Run a scenario and return everything it produced.
+    """Run a scenario, with its ``[inject]`` faults, and return everything it produced.
+
+    The one round loop of the simulator: ``cpih simulate``, ``cpih sweep`` and campaigns run
+    it, and an agent process takes the same step (:func:`~cpih_net.sim.step.guarded_steps`
+    on a batch of one). Faults are data: :class:`~cpih_net.sim.faultsim.RoundFaults` says per
+    round who is down and which messages each receiver heard; a scenario without faults hears
+    everything.
 
     Parameters
     ----------
@@ -203,13 +209,13 @@ def simulate(
     hoods = [network.neighbours[i] for i in range(n)]
     plan = RoundPlan.of(hoods, normal.tolist(), bad, sizes)
     source = ObservationSource(plan, scenario, summary.anchor, sizes)
+    faults = RoundFaults.of(scenario, plan)
     snapshot: StepSnapshot | None = None
     first = int(normal[0]) if normal.size else -1
     first_pairs = plan.pairs_of(first)
     first_senders = plan.byz_senders[first_pairs]
     # normal[0] comes first in the Byzantine batch: its values are a prefix of every round's
     assert np.array_equal(first_pairs, np.arange(first_pairs.size))
-    first_lies = np.empty((rounds, first_pairs.size, d))
     byz_count = plan.byz_count
     x0.flags.writeable = False  # strategies see these arrays: nobody may change them
     states = x0.copy()
@@ -217,16 +223,34 @@ def simulate(
     started = time.perf_counter()
     for r in range(1, rounds + 1):
         alpha = step_size(scenario.rule.alpha, scenario.rule.schedule, r)
+        down = faults.begin(r)
         blocks = source.blocks(r, states)
+        heard = faults.heard(r, down)
         if byz_count:
             assert strategy is not None
-            batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
-                               sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
-                               initial=summary)
-            lies = strategy_values(strategy, batch, name)
-            plan.fill(blocks, lies)
-            first_lies[r - 1] = lies[: first_pairs.size]
-        if snapshot is None and normal.size:
+            keep = faults.live_pairs(down)
+            if keep is None or keep.size:
+                batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
+                                   sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
+                                   initial=summary, keep=keep)
+                lies, finite = delivered_values(strategy, batch, name)
+                if keep is not None:
+                    full = np.zeros((byz_count, d))
+                    full[keep] = lies
+                    lies = full
+                    if finite is not None:
+                        every = np.ones(byz_count, dtype=bool)
+                        every[keep] = finite
+                        finite = every
+                plan.fill(blocks, lies)
+                if finite is not None:  # non-finite values are dropped, as malformed messages
+                    heard = faults.drop_pairs(heard, ~finite)
+                if first not in down:
+                    own = lies[: first_pairs.size]
+                    if finite is not None:
+                        own = np.where(finite[: first_pairs.size, None], own, np.nan)
+                    sent[r - 1, first_senders] = own
+        if snapshot is None and normal.size and first not in down:
             g, b = plan.where[first]
             snapshot = StepSnapshot(round=r, agent=first, neighbours=hoods[first],
                                     values=blocks[g][b].copy(), sizes=sizes[list(hoods[first])],
@@ -234,19 +258,29 @@ def simulate(
         new = history[r]
         new[...] = states
         done = empty[r - 1]
-        for group, values in zip(plan.groups, blocks, strict=True):
-            moved, stuck = agent_steps(rule, states[group.receivers], values, group.self_index,
-                                       sizes=group.sizes, kind=imp.kind, alpha=alpha)
-            new[group.receivers] = moved
-            done[group.receivers] = stuck
+        for g, (group, values) in enumerate(zip(plan.groups, blocks, strict=True)):
+            live = faults.live_rows(g, down)
+            if live is None:
+                receivers, vals, idx = group.receivers, values, group.self_index
+                size, mask = group.sizes, None if heard is None else heard[g]
+            elif live.size:
+                receivers, vals, idx = group.receivers[live], values[live], group.self_index[live]
+                size, mask = group.sizes[live], None if heard is None else heard[g][live]
+            else:
+                continue
+            moved, stuck, starved = guarded_steps(rule, states[receivers], vals, idx,
+                                                  sizes=size, kind=imp.kind, alpha=alpha,
+                                                  heard=mask)
+            new[receivers] = moved
+            done[receivers] = stuck
+            faults.stepped(mask, starved, group.hood.shape[1])
         states = new.view()
         states.flags.writeable = False
         monitor.record(r, states[normal], int(np.count_nonzero(done)))
+        faults.end(r, down)
         if on_round is not None:
             on_round(r, states)
     elapsed = time.perf_counter() - started
-    if bad and rounds:
-        sent[:, first_senders] = first_lies
     return SimulationResult(
         scenario=scenario,
         states=history,
@@ -259,6 +293,9 @@ def simulate(
         elapsed=elapsed,
         snapshot=snapshot,
         sent=sent if bad else None,
+        faults=faults.specs,
+        events=tuple(faults.events),
+        counts=faults.totals(),
     )
 
 

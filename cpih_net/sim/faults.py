@@ -63,16 +63,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Final
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from cpih_net.errors import ScenarioError
 from cpih_net.sim.random import stream
-from cpih_net.sim.rules import CpihRule, UpdateRule
-from cpih_net.sim.step import StepOutcome, agent_step
 
 __all__ = [
     "FAULT_KINDS",
@@ -85,9 +81,7 @@ __all__ = [
     "LinkFate",
     "RandomFaults",
     "down_agents",
-    "guarded_step",
     "link_fate",
-    "required_heard",
     "resolve_schedule",
     "slow_delay",
 ]
@@ -508,62 +502,3 @@ def slow_delay(faults: Sequence[FaultSpec], round_: int, agent: int) -> float:
     """Seconds ``agent`` sleeps before sending in ``round_`` (``slow`` faults)."""
     return sum(s.delay_ms for s in faults
                if s.kind == "slow" and s.active(round_) and agent in s.targets) / 1000.0
-
-
-# --------------------------------------------------------------------------- safety guard
-
-
-def required_heard(neighbourhood: int, dim: int, level: int | None) -> int:
-    """How many regions (own included) CPIH needs before it may move.
-
-    The CPIH level is fixed by the *declared* neighbourhood: ``level`` if the scenario sets
-    one, else ``ceil(N_v / (d + 1))`` with ``N_v`` the full neighbourhood, which tolerates
-    ``level - 1`` Byzantine neighbours. When neighbours are silent the level must stay the same
-    (recomputing it from the smaller count would lower the number of faults tolerated, and a
-    Byzantine neighbour that keeps talking could then drag the agent out of the hull), and a
-    depth level above the number of regions heard is meaningless: the agent stays put.
-
-    Examples
-    --------
-    >>> required_heard(6, 2, None), required_heard(7, 2, None), required_heard(7, 2, 1)
-    (2, 3, 1)
-    """
-    return level if level is not None else math.ceil(neighbourhood / (dim + 1))
-
-
-def guarded_step(rule: UpdateRule, own_state: ArrayLike, values: ArrayLike, self_index: int, *,
-                 sizes: ArrayLike, kind: str, alpha: float, neighbourhood: int,
-                 dim: int) -> tuple[StepOutcome, bool]:
-    """:func:`~cpih_net.sim.step.agent_step` over the neighbours *heard*, safe when some are silent.
-
-    Parameters
-    ----------
-    rule : UpdateRule
-    own_state, values, self_index, sizes, kind, alpha
-        As for :func:`~cpih_net.sim.step.agent_step`, with one row per neighbour heard
-        (the agent itself included).
-    neighbourhood : int
-        The full neighbourhood size ``N_v`` (the agent included).
-    dim : int
-
-    Returns
-    -------
-    (StepOutcome, bool)
-        The outcome, and whether the agent stayed put because it heard too few neighbours
-        (*starved*; see :func:`required_heard`). With every neighbour heard this is exactly
-        ``agent_step(rule, ...)``.
-    """
-    heard = len(np.asarray(values))
-    if isinstance(rule, CpihRule) and heard < neighbourhood:
-        level = required_heard(neighbourhood, dim, rule.level)
-        if heard < level:
-            return StepOutcome(state=np.array(own_state, dtype=np.float64), target=None), True
-        rule = _fixed_level(rule.safe_point, level, rule.self_trust)
-    outcome = agent_step(rule, own_state, values, self_index, sizes=sizes, kind=kind,
-                         alpha=alpha)
-    return outcome, False
-
-
-@lru_cache(maxsize=256)
-def _fixed_level(safe_point: str, level: int, self_trust: bool) -> CpihRule:
-    return CpihRule(safe_point=safe_point, level=level, self_trust=self_trust)

@@ -20,8 +20,8 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ __all__ = [
     "StepSnapshot",
     "read_trajectories",
     "summary_dict",
+    "write_fault_events",
     "write_outputs",
     "write_plots",
     "write_summary",
@@ -87,7 +88,16 @@ class SimulationResult:
         Round 1 as seen by the first normal agent.
     sent : ndarray or None, shape (rounds, n, d)
         ``sent[r - 1, j]``: the value Byzantine agent ``j`` sent the first normal agent in round
-        ``r`` (NaN where ``j`` is normal or not its neighbour); ``None`` without adversaries.
+        ``r`` (NaN where ``j`` is normal or not its neighbour, the first normal agent was down,
+        or the value was dropped as not finite); ``None`` without adversaries.
+    faults : tuple of FaultSpec
+        The resolved ``[inject]`` schedule (explicit and drawn faults); empty without faults.
+    events : tuple of dict
+        The fault history: one entry per fault per round it was active, with what it hit
+        (written to ``faults.jsonl``).
+    counts : dict of str to int
+        Totals: messages hit per fault kind, agent-rounds down, starved agent-rounds, silent
+        links, non-finite Byzantine values dropped (``messages_non_finite``).
     """
 
     scenario: Scenario
@@ -101,6 +111,9 @@ class SimulationResult:
     elapsed: float
     snapshot: StepSnapshot | None = None
     sent: FloatArray | None = None
+    faults: tuple[Any, ...] = ()
+    events: tuple[dict[str, Any], ...] = ()
+    counts: Mapping[str, int] = field(default_factory=dict)
 
     @property
     def verdict(self) -> str:
@@ -432,6 +445,18 @@ def write_plots(result: SimulationResult, out_dir: str | Path) -> list[Path]:
     return written
 
 
+def write_fault_events(path: str | Path, result: SimulationResult) -> Path:
+    """Write the faults a simulated run applied as JSON lines: one ``{"round", "fault",
+    "kind", "down", "messages_hit"}`` per fault per round it was active, then one
+    ``{"totals": {...}}`` line with the run's counts."""
+    path = Path(path)
+    with path.open("w", encoding="utf-8") as fh:
+        for event in result.events:
+            fh.write(json.dumps(_json_safe(dict(event))) + "\n")
+        fh.write(json.dumps({"totals": dict(result.counts)}) + "\n")
+    return path
+
+
 def write_outputs(
     result: SimulationResult,
     out_dir: str | Path,
@@ -446,6 +471,8 @@ def write_outputs(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [write_summary(out / "summary.json", result)]
+    if result.faults or result.counts:
+        written.append(write_fault_events(out / "faults.jsonl", result))
     output = result.scenario.output
     if output.trajectories if trajectories is None else trajectories:
         written.append(

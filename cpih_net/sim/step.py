@@ -16,8 +16,10 @@ Examples
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -29,7 +31,16 @@ from cpih_net.geometry.depth import DENSE_PAIRS
 from cpih_net.sim.observe import region_around
 from cpih_net.sim.rules import CpihRule, UpdateRule
 
-__all__ = ["StepOutcome", "agent_step", "agent_steps", "build_regions", "receivers_per_chunk"]
+__all__ = [
+    "StepOutcome",
+    "agent_step",
+    "agent_steps",
+    "build_regions",
+    "guarded_step",
+    "guarded_steps",
+    "receivers_per_chunk",
+    "required_heard",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -257,3 +268,139 @@ def _targets_among_boxes(rule: UpdateRule, x: FloatArray, vals: FloatArray,
     assert isinstance(rule, CpihRule)
     half = _others(size, idx)[:, 0]
     return rule.targets_among_boxes(x, _others(vals, idx), np.column_stack([half, half]))
+
+
+# --------------------------------------------------------------------------- silent neighbours
+
+
+def required_heard(neighbourhood: int, dim: int, level: int | None) -> int:
+    """How many regions (own included) CPIH needs before it may move.
+
+    The CPIH level is fixed by the *declared* neighbourhood: ``level`` if the scenario sets
+    one, else ``ceil(N_v / (d + 1))`` with ``N_v`` the full neighbourhood, which tolerates
+    ``level - 1`` Byzantine neighbours. When neighbours are silent the level must stay the same
+    (recomputing it from the smaller count would lower the number of faults tolerated, and a
+    Byzantine neighbour that keeps talking could then drag the agent out of the hull), and a
+    depth level above the number of regions heard is meaningless: the agent stays put.
+
+    Examples
+    --------
+    >>> required_heard(6, 2, None), required_heard(7, 2, None), required_heard(7, 2, 1)
+    (2, 3, 1)
+    """
+    return level if level is not None else math.ceil(neighbourhood / (dim + 1))
+
+
+def guarded_steps(
+    rule: UpdateRule,
+    own_states: ArrayLike,
+    values: ArrayLike,
+    self_index: ArrayLike,
+    *,
+    sizes: ArrayLike,
+    kind: str = "box",
+    alpha: float,
+    heard: ArrayLike | None = None,
+) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
+    """:func:`agent_steps` over the neighbours each agent *heard*: the one step of every path.
+
+    The simulator (with or without faults) and the agent process (a batch of one) both call
+    this. A row whose ``heard`` mask is all true is exactly :func:`agent_steps`'s row; a row
+    with silent neighbours updates over the rows heard only, CPIH keeping the level of its full
+    neighbourhood (:func:`required_heard`) and staying put, *starved*, when it heard fewer
+    regions than that level. The silent rows of ``values`` are never read (they may be NaN).
+
+    Parameters
+    ----------
+    rule, own_states, values, self_index, sizes, kind, alpha
+        As for :func:`agent_steps` (``values`` and ``sizes`` over the full neighbourhood).
+    heard : array_like of bool, shape (B, m), optional
+        Which neighbours were heard (the own row always counts as heard); default all.
+
+    Returns
+    -------
+    states : ndarray, shape (B, d)
+    empty : ndarray of bool, shape (B,)
+        Which agents stayed because their rule found no admissible point, or starved.
+    starved : ndarray of bool, shape (B,)
+        Which agents stayed because they heard too few neighbours.
+
+    Examples
+    --------
+    >>> from cpih_net.sim.rules import make_rule
+    >>> states, empty, starved = guarded_steps(
+    ...     make_rule("mean"), np.zeros((1, 1)), np.array([[[0.0], [2.0], [np.nan]]]), [0],
+    ...     sizes=np.zeros((1, 3)), alpha=1.0, heard=[[True, True, False]])
+    >>> states, empty, starved
+    (array([[1.]]), array([False]), array([False]))
+    """
+    x = np.asarray(own_states, dtype=np.float64)
+    batch = x.shape[0]
+    vals = np.asarray(values, dtype=np.float64)
+    idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
+    size = np.asarray(sizes, dtype=np.float64)
+    if heard is None:
+        states, empty = agent_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha)
+        return states, empty, np.zeros(batch, dtype=bool)
+    mask = np.array(heard, dtype=bool)
+    if vals.ndim != 3 or mask.shape != vals.shape[:2] or idx.shape != (batch,):
+        raise DimensionMismatchError(
+            f"heard {mask.shape} does not match values {vals.shape} and self_index {idx.shape}")
+    if np.any(idx < 0) or np.any(idx >= vals.shape[1]):
+        raise InvalidInputError(f"self_index outside the {vals.shape[1]} values")
+    rows = np.arange(batch)
+    mask[rows, idx] = True
+    count = mask.sum(axis=1)
+    m = vals.shape[1]
+    full = count == m
+    out = np.array(x, dtype=np.float64, copy=True)
+    empty = np.zeros(batch, dtype=bool)
+    starved = np.zeros(batch, dtype=bool)
+    if full.all():
+        out, empty = agent_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha)
+        return out, empty, starved
+    if full.any():
+        part = np.flatnonzero(full)
+        out[part], empty[part] = agent_steps(rule, x[part], vals[part], idx[part],
+                                             sizes=size[part], kind=kind, alpha=alpha)
+    for heard_count in np.unique(count[~full]).tolist():
+        part = np.flatnonzero(~full & (count == heard_count))
+        sub_rule: UpdateRule = rule
+        if isinstance(rule, CpihRule):
+            level = required_heard(m, x.shape[1], rule.level)
+            if heard_count < level:
+                starved[part] = empty[part] = True
+                continue
+            sub_rule = _fixed_level(rule.safe_point, level, rule.self_trust)
+        keep = mask[part]
+        sub_vals = vals[part][keep].reshape(part.size, heard_count, -1)
+        sub_size = size[part][keep].reshape(part.size, heard_count)
+        sub_idx = np.cumsum(keep, axis=1)[np.arange(part.size), idx[part]] - 1
+        out[part], empty[part] = agent_steps(sub_rule, x[part], sub_vals, sub_idx,
+                                             sizes=sub_size, kind=kind, alpha=alpha)
+    return out, empty, starved
+
+
+def guarded_step(rule: UpdateRule, own_state: ArrayLike, values: ArrayLike, self_index: int, *,
+                 sizes: ArrayLike, kind: str, alpha: float, neighbourhood: int,
+                 dim: int) -> tuple[StepOutcome, bool]:
+    """:func:`agent_step` over the neighbours heard only (``values`` has one row per neighbour
+    heard, the agent itself included; ``neighbourhood`` is the full size ``N_v``), guarded as
+    in :func:`guarded_steps`. Returns the outcome and whether the agent starved; with every
+    neighbour heard this is exactly ``agent_step(rule, ...)``. The per-receiver reference of
+    the tests; the loops call :func:`guarded_steps`.
+    """
+    heard = len(np.asarray(values))
+    if isinstance(rule, CpihRule) and heard < neighbourhood:
+        level = required_heard(neighbourhood, dim, rule.level)
+        if heard < level:
+            return StepOutcome(state=np.array(own_state, dtype=np.float64), target=None), True
+        rule = _fixed_level(rule.safe_point, level, rule.self_trust)
+    outcome = agent_step(rule, own_state, values, self_index, sizes=sizes, kind=kind,
+                         alpha=alpha)
+    return outcome, False
+
+
+@lru_cache(maxsize=256)
+def _fixed_level(safe_point: str, level: int, self_trust: bool) -> CpihRule:
+    return CpihRule(safe_point=safe_point, level=level, self_trust=self_trust)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import cpih_net.sim.faultsim as faultsim
+import cpih_net.sim.engine as engine
 from cpih_net.errors import ScenarioError
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.faults import (
@@ -19,11 +20,10 @@ from cpih_net.sim.faults import (
     RandomFaults,
     down_agents,
     link_fate,
-    required_heard,
     resolve_schedule,
 )
 from cpih_net.sim.scenario import load_scenario, scenario_from_dict, scenario_to_dict
-from cpih_net.sim.step import agent_step
+from cpih_net.sim.step import agent_step, required_heard
 from orchestrator.campaign import draw_scenario, minimise, to_toml
 
 
@@ -186,10 +186,17 @@ def test_recomputing_the_level_from_the_heard_count_would_be_unsafe(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The bug the guard fixes: the default level, recomputed from 3 heard regions, is 1."""
 
-    def unguarded(rule, own, values, si, *, sizes, kind, alpha, neighbourhood, dim):  # type: ignore[no-untyped-def]
-        return agent_step(rule, own, values, si, sizes=sizes, kind=kind, alpha=alpha), False
+    def unguarded(rule, own, values, si, *, sizes, kind, alpha, heard=None):  # type: ignore[no-untyped-def]
+        out, empty = np.array(own, dtype=float), np.zeros(len(own), dtype=bool)
+        for b in range(len(own)):
+            keep = np.ones(values.shape[1], bool) if heard is None else np.array(heard[b])
+            keep[si[b]] = True
+            step = agent_step(rule, own[b], values[b][keep], int(np.cumsum(keep)[si[b]] - 1),
+                              sizes=sizes[b][keep], kind=kind, alpha=alpha)
+            out[b], empty[b] = step.state, step.empty
+        return out, empty, np.zeros(len(own), dtype=bool)
 
-    monkeypatch.setattr(faultsim, "guarded_step", unguarded)
+    monkeypatch.setattr(engine, "guarded_steps", unguarded)
     run = faultsim.simulate_faulty(scenario_from_dict(STARVED))
     assert not run.result.safety.held
 

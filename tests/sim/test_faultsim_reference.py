@@ -10,7 +10,8 @@ import pytest
 
 from cpih_net.sim.adversaries import AdversaryContext, InitialSummary
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
-from cpih_net.sim.faults import down_agents, guarded_step, link_fate, resolve_schedule
+from cpih_net.sim.faults import down_agents, link_fate, resolve_schedule
+from cpih_net.sim.step import guarded_step
 from cpih_net.sim.faultsim import simulate_faulty
 from cpih_net.sim.network import make_network
 from cpih_net.sim.observe import observe
