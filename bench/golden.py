@@ -8,7 +8,9 @@ Cases: every ``examples/paper/*.toml`` (``simulate``), ``examples/faults/every-f
 ``examples/sweeps/paper-base.toml`` and the two small sweeps on seeds 0..1 (their records),
 and a few drawn campaign scenarios (in-process, with random faults). Each case is stored as
 ``NAME.npz`` (states, empty, sent, snapshot values) and ``NAME.json`` (summary, records,
-events); ``--check`` prints one line per case and exits 1 on any difference.
+events); ``--check`` prints one line per case and exits 1 on any difference (an array a run keeps now
+and did not before is noted, not a difference; a saved summary's scenario is read again with
+the code at hand, so only a change of the scenario itself, not of how it is written, counts).
 """
 
 from __future__ import annotations
@@ -106,6 +108,17 @@ def digest(arrays: dict[str, np.ndarray], data: dict[str, Any]) -> str:
     return h.hexdigest()
 
 
+def _normalise(data: dict[str, Any]) -> None:
+    """Read a saved summary's ``scenario`` again with the code at hand, so that a change of
+    how a scenario is written out (not of the scenario) is no difference."""
+    from cpih_net.sim.scenario import scenario_from_dict, scenario_to_dict
+
+    summary = data.get("summary")
+    if isinstance(summary, dict) and "scenario" in summary:
+        summary["scenario"] = json.loads(_canon(
+            scenario_to_dict(scenario_from_dict(summary["scenario"]))))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     group = parser.add_mutually_exclusive_group(required=True)
@@ -133,13 +146,17 @@ def main(argv: list[str] | None = None) -> int:
         with np.load(ref_path) as ref:
             ref_arrays = {k: ref[k] for k in ref.files}
         ref_data = json.loads((args.check / f"{name}.json").read_text(encoding="utf-8"))
-        diffs = []
+        diffs: list[str] = []
+        notes: list[str] = []
+        _normalise(ref_data)
         for key in sorted(set(ref_arrays) | set(arrays)):
             if key in args.ignore:
                 continue
             a, b = ref_arrays.get(key), arrays.get(key)
-            if a is None or b is None:
-                diffs.append(f"{key}: {'new' if a is None else 'missing'}")
+            if a is None and b is not None:
+                notes.append(f"adds {key}")
+            elif a is None or b is None:
+                diffs.append(f"{key}: missing")
             elif a.shape != b.shape or a.dtype != b.dtype or a.tobytes() != b.tobytes():
                 diffs.append(f"{key}: differs")
         mine = json.loads(_canon(data))
@@ -148,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             if _canon(ref_data.get(key)) != _canon(mine.get(key)):
                 diffs.append(f"{key}: differs")
-        print(f"{name:40s} {'identical' if not diffs else '; '.join(diffs)}")
+        verdict = "identical" if not diffs else "; ".join(diffs)
+        print(f"{name:40s} {verdict}{' (' + ', '.join(notes) + ')' if notes else ''}")
         bad += bool(diffs)
     print(f"{len(computed) - bad} of {len(computed)} cases identical")
     return 1 if bad else 0

@@ -44,7 +44,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from cpih_net.sim.faults import FaultSpec
+from cpih_net.sim.faults import FAULTS, FaultSpec
 from orchestrator.history import JsonlWriter
 from orchestrator.launcher import Child, ProcessGroup
 from orchestrator.netns import Star
@@ -52,8 +52,7 @@ from orchestrator.netns import Star
 __all__ = ["DRIVER_KINDS", "FaultDriver", "NetemSupport", "RoundWatcher", "netem_support"]
 
 #: The kinds the driver applies (the rest act inside the agents).
-DRIVER_KINDS = ("crash", "pause", "router_restart", "orchestrator_crash", "netem",
-                "link_down", "link_oneway")
+DRIVER_KINDS = tuple(kind for kind, cls in FAULTS.items() if cls.driven)
 
 
 @dataclass(frozen=True)
@@ -213,7 +212,7 @@ class FaultDriver(threading.Thread):
                  restart_orchestrator: Callable[[], Child],
                  net: Star | None = None) -> None:
         super().__init__(name="fault-driver", daemon=True)
-        self.faults = [f for f in faults if f.kind in DRIVER_KINDS]
+        self.faults = [f for f in faults if f.driven]
         self.rounds = rounds
         self.group = group
         self.watcher = watcher
@@ -254,100 +253,12 @@ class FaultDriver(threading.Thread):
             return True
         return False
 
-    # -- actions ----------------------------------------------------------------------------
+    # -- actions: each kind says what to do (FaultSpec.begin / end), in these primitives --
     def _begin(self, spec: FaultSpec, r: int) -> None:
-        if spec.kind == "crash":
-            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
-                                                           signal.SIGKILL)]
-            for i in hit:
-                child = self._child(f"agent-{i}")
-                if child is not None:
-                    with contextlib.suppress(subprocess.TimeoutExpired):
-                        child.process.wait(5)
-            self._record(r, spec, "inject", hit, "SIGKILL")
-        elif spec.kind == "pause":
-            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
-                                                           signal.SIGSTOP)]
-            self._paused.update(hit)
-            self._record(r, spec, "inject", hit, "SIGSTOP")
-        elif spec.kind == "router_restart":
-            router = self._child("router")
-            self._signal(router, signal.SIGKILL)
-            if router is not None:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    router.process.wait(5)
-            self._record(r, spec, "inject", (), "router SIGKILL")
-            time.sleep(spec.down_ms / 1000)
-            self.restart_router()
-            self._record(r, spec, "heal", (), "router restarted on the same endpoint")
-        elif spec.kind == "orchestrator_crash":
-            self.orchestrator_ready.clear()
-            self.orchestrator_restarting.set()
-            orch = self._child("orchestrator")
-            self._signal(orch, signal.SIGKILL)
-            if orch is not None:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    orch.process.wait(5)
-            self._record(r, spec, "inject", (), "orchestrator SIGKILL")
-            time.sleep(spec.down_ms / 1000)
-            self.restart_orchestrator()
-            self.orchestrator_ready.set()
-            self._record(r, spec, "heal", (), "orchestrator restarted with --resume")
-        elif spec.kind == "netem":
-            support = netem_support()
-            if support.available and self.net is not None:
-                for i, ns in enumerate(self.net.agents):
-                    subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev",
-                                    f"{self.net.tag}x{i}", "root", "netem",
-                                    *spec.netem.split()], capture_output=True, timeout=10,
-                                   check=True)
-                self._record(r, spec, "inject", list(range(len(self.net.agents))),
-                             f"tc netem {spec.netem} on every agent's veth")
-                return
-            reason = support.reason if not support.available else (
-                "agents of `cpih run` share the host loopback (use --netns); netem would also "
-                "shape the router's other links")
-            self._record(r, spec, "skip", (), reason)
-        elif spec.kind in ("link_down", "link_oneway"):
-            if self.net is None:
-                self._record(r, spec, "skip", (), "needs network namespaces (cpih run --netns, "
-                                                  "as root)")
-                return
-            hit = [i for i in spec.targets if 0 <= i < len(self.net.agents)]
-            for i in hit:
-                if spec.kind == "link_down":
-                    self.net.set_link(i, False)
-                else:
-                    self.net.one_way(i, True)
-                    self._oneway.add(i)
-            self._record(r, spec, "inject", hit, "ip link set down (veth, both ends)"
-                         if spec.kind == "link_down" else "blackhole route agent -> router")
+        spec.begin(_Control(self, spec, r))
 
     def _end(self, spec: FaultSpec, r: int) -> None:
-        if spec.kind == "crash":
-            restarted = []
-            for i in spec.targets:
-                child = self._child(f"agent-{i}")
-                if child is not None and child.process.poll() is not None:
-                    self.restart_agent(i)
-                    restarted.append(i)
-            self._record(r, spec, "heal", restarted, "restarted with --rejoin")
-        elif spec.kind == "pause":
-            hit = [i for i in spec.targets if self._signal(self._child(f"agent-{i}"),
-                                                           signal.SIGCONT)]
-            self._paused.difference_update(hit)
-            self._record(r, spec, "heal", hit, "SIGCONT")
-        elif spec.kind == "netem" and self.net is not None and netem_support().available:
-            for i, ns in enumerate(self.net.agents):
-                subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "del", "dev",
-                                f"{self.net.tag}x{i}", "root"], capture_output=True,
-                               timeout=10, check=False)
-            self._record(r, spec, "heal", (), "netem removed")
-        elif spec.kind in ("link_down", "link_oneway") and self.net is not None:
-            hit = [i for i in spec.targets if 0 <= i < len(self.net.agents)]
-            self._heal_links(hit, spec.kind)
-            self._record(r, spec, "heal", hit, "ip link set up" if spec.kind == "link_down"
-                         else "route to the router restored")
+        spec.end(_Control(self, spec, r))
 
     def _heal_links(self, agents: Sequence[int], kind: str) -> None:
         assert self.net is not None
@@ -393,3 +304,100 @@ class FaultDriver(threading.Thread):
         for i in sorted(self._paused):
             self._signal(self._child(f"agent-{i}"), signal.SIGCONT)
         self._paused.clear()
+
+
+class _Control:
+    """The :class:`~cpih_net.sim.faults.ProcessControl` of one fault in one round: the
+    driver's primitives, journaling under that fault."""
+
+    def __init__(self, driver: FaultDriver, spec: FaultSpec, round_: int) -> None:
+        self.driver, self.spec, self.round = driver, spec, round_
+
+    def record(self, action: str, targets: Sequence[int] = (), detail: str = "") -> None:
+        self.driver._record(self.round, self.spec, action, targets, detail)
+
+    def signal(self, agents: Sequence[int], name: str) -> list[int]:
+        d = self.driver
+        sig = signal.Signals[name]
+        hit = [i for i in agents if d._signal(d._child(f"agent-{i}"), sig)]
+        if sig == signal.SIGKILL:
+            for i in hit:
+                child = d._child(f"agent-{i}")
+                if child is not None:
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        child.process.wait(5)
+        elif sig == signal.SIGSTOP:
+            d._paused.update(hit)
+        elif sig == signal.SIGCONT:
+            d._paused.difference_update(hit)
+        return hit
+
+    def restart_agents(self, agents: Sequence[int]) -> list[int]:
+        d = self.driver
+        restarted = []
+        for i in agents:
+            child = d._child(f"agent-{i}")
+            if child is not None and child.process.poll() is not None:
+                d.restart_agent(i)
+                restarted.append(i)
+        return restarted
+
+    def restart_router(self, down_s: float) -> None:
+        d = self.driver
+        router = d._child("router")
+        d._signal(router, signal.SIGKILL)
+        if router is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                router.process.wait(5)
+        self.record("inject", (), "router SIGKILL")
+        time.sleep(down_s)
+        d.restart_router()
+        self.record("heal", (), "router restarted on the same endpoint")
+
+    def restart_orchestrator(self, down_s: float) -> None:
+        d = self.driver
+        d.orchestrator_ready.clear()
+        d.orchestrator_restarting.set()
+        orch = d._child("orchestrator")
+        d._signal(orch, signal.SIGKILL)
+        if orch is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                orch.process.wait(5)
+        self.record("inject", (), "orchestrator SIGKILL")
+        time.sleep(down_s)
+        d.restart_orchestrator()
+        d.orchestrator_ready.set()
+        self.record("heal", (), "orchestrator restarted with --resume")
+
+    def links(self, agents: Sequence[int], how: str, on: bool) -> list[int] | None:
+        d = self.driver
+        if d.net is None:
+            return None
+        hit = [i for i in agents if 0 <= i < len(d.net.agents)]
+        kind = "link_down" if how == "down" else "link_oneway"
+        if not on:
+            d._heal_links(hit, kind)
+            return hit
+        for i in hit:
+            if how == "down":
+                d.net.set_link(i, False)
+            else:
+                d.net.one_way(i, True)
+                d._oneway.add(i)
+        return hit
+
+    def netem(self, args: str | None) -> tuple[list[int], str]:
+        d = self.driver
+        support = netem_support()
+        if not support.available or d.net is None:
+            reason = support.reason if not support.available else (
+                "agents of `cpih run` share the host loopback (use --netns); netem would also "
+                "shape the router's other links")
+            return [], reason
+        for i, ns in enumerate(d.net.agents):
+            command = (["qdisc", "replace", "dev", f"{d.net.tag}x{i}", "root", "netem",
+                        *args.split()] if args is not None else
+                       ["qdisc", "del", "dev", f"{d.net.tag}x{i}", "root"])
+            subprocess.run(["ip", "netns", "exec", ns, "tc", *command], capture_output=True,
+                           timeout=10, check=args is not None)
+        return list(range(len(d.net.agents))), ""

@@ -25,6 +25,17 @@ history)::
 
 A fault is active in rounds ``start <= r < stop`` (``stop = 0``: until the end of the run).
 
+Every kind is one frozen dataclass below (a subclass of :class:`FaultSpec`): its fields are its
+parameters, its docstring says what it means, :meth:`FaultSpec.draw` how a random schedule
+draws it, and its hooks what it does: :meth:`FaultSpec.on_message` to one message of a link it
+hits (the simulator and the agent's publisher both ask :func:`link_fate`),
+:attr:`FaultSpec.takes_down` to a process (the simulator), :meth:`FaultSpec.begin` /
+:meth:`FaultSpec.end` through a :class:`ProcessControl` (the orchestrator's driver). The
+registry :data:`FAULTS` is built from the classes; every list of kind names derives from it,
+so a new kind is one class here. A table with fields a kind does not have is refused, except
+the fields of the former flat record (files written by earlier versions list all of them for
+every kind): those are ignored.
+
 Kinds
 -----
 process faults (``targets``: the agents)
@@ -51,6 +62,9 @@ infrastructure
     ``down_ms``), ``netem`` (``tc qdisc ... netem <netem>`` inside each agent's network
     namespace where the kernel has netem; skipped with the reason elsewhere).
 
+Nothing here imports the geometry (loading a scenario does not import scipy); the step that
+copes with silent neighbours is :func:`cpih_net.sim.step.guarded_steps`.
+
 Every random decision is drawn from
 ``stream(seed, FAULT_STREAM, round, sender + 1, receiver + 1)`` (and the burst chain from
 ``FAULT_BURST_STREAM``), so the simulator and every agent process of a distributed run decide
@@ -58,12 +72,13 @@ the same fate for the same message. A random schedule is drawn from
 ``SeedSequence(seed, spawn_key=(FAULT_SCHEDULE_STREAM,)).spawn(count)``: one child per fault.
 """
 
+
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
-from typing import Final
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Final, Protocol
 
 import numpy as np
 
@@ -71,17 +86,36 @@ from cpih_net.errors import ScenarioError
 from cpih_net.sim.random import stream
 
 __all__ = [
+    "DEFAULT_RANDOM_KINDS",
+    "FAULTS",
     "FAULT_KINDS",
     "INFRA_KINDS",
     "LINK_KINDS",
     "OS_LINK_KINDS",
     "PROCESS_KINDS",
+    "Corrupt",
+    "Crash",
+    "Delay",
+    "Drop",
+    "Duplicate",
     "FaultSchedule",
     "FaultSpec",
+    "LinkDown",
     "LinkFate",
+    "LinkOneway",
+    "MessageDraws",
+    "Netem",
+    "OrchestratorCrash",
+    "Partition",
+    "Pause",
+    "ProcessControl",
     "RandomFaults",
+    "Reorder",
+    "RouterRestart",
+    "Slow",
     "down_agents",
     "link_fate",
+    "make_fault",
     "resolve_schedule",
     "slow_delay",
 ]
@@ -91,16 +125,13 @@ FAULT_STREAM: Final = 101
 FAULT_BURST_STREAM: Final = 102
 FAULT_SCHEDULE_STREAM: Final = 103
 
-PROCESS_KINDS: Final = ("crash", "pause", "slow")
-LINK_KINDS: Final = ("drop", "delay", "duplicate", "reorder", "corrupt", "partition")
-INFRA_KINDS: Final = ("router_restart", "orchestrator_crash", "netem")
-#: link faults the operating system makes (``cpih run --netns``); the agents never apply them
-OS_LINK_KINDS: Final = ("link_down", "link_oneway")
-FAULT_KINDS: Final = PROCESS_KINDS + LINK_KINDS + INFRA_KINDS + OS_LINK_KINDS
 LOSS_MODELS: Final = ("independent", "gilbert_elliott")
-#: What a random schedule draws from by default (every kind the simulator models).
-DEFAULT_RANDOM_KINDS: Final = ("crash", "pause", "slow", "drop", "delay", "duplicate",
-                               "reorder", "corrupt", "partition")
+
+#: the fields of the flat record every kind shared before kinds were classes: accepted in a
+#: table of any kind (files written then list them all) and ignored where the kind has none
+LEGACY_FIELDS: Final = frozenset({
+    "targets", "peers", "groups", "p", "model", "p_bad", "r_good", "loss_bad", "loss_good",
+    "delay_ms", "jitter_ms", "bytes", "down_ms", "netem"})
 
 
 def _fail(name: str, message: str) -> None:
@@ -112,83 +143,475 @@ def _probability(name: str, value: float) -> None:
         _fail(name, f"must be a probability in [0, 1], got {value!r}")
 
 
+def _non_negative(name: str, value: float) -> None:
+    if value < 0 or not math.isfinite(value):
+        _fail(name, f"must be a finite number >= 0, got {value!r}")
+
+
+def _agents(name: str, agents: Sequence[int]) -> None:
+    for k, a in enumerate(agents):
+        if a < 0:
+            _fail(f"{name}[{k}]", f"must be an agent id >= 0, got {a}")
+
+
+# --------------------------------------------------------------------------- what a fault does
+
+
+class ProcessControl(Protocol):
+    """What the orchestrator's fault driver can do to the processes and links of a run (the
+    primitives a kind's :meth:`FaultSpec.begin` and :meth:`FaultSpec.end` are written in)."""
+
+    def signal(self, agents: Sequence[int], name: str) -> list[int]:
+        """Send signal ``name`` (``"SIGKILL"``, ``"SIGSTOP"``, ``"SIGCONT"``) to the agents'
+        process groups; the agents it reached (SIGKILL waits for them to end)."""
+        ...
+
+    def restart_agents(self, agents: Sequence[int]) -> list[int]:
+        """Start the agents that are not running again with ``--rejoin``; those started."""
+        ...
+
+    def restart_router(self, down_s: float) -> None:
+        """Kill the router, wait ``down_s`` seconds, start it again on the same endpoint."""
+        ...
+
+    def restart_orchestrator(self, down_s: float) -> None:
+        """Kill the orchestrator, wait ``down_s``, start it again with ``--resume``."""
+        ...
+
+    def links(self, agents: Sequence[int], how: str, on: bool) -> list[int] | None:
+        """Cut (``on``) or restore the agents' links, ``how`` = ``"down"`` (the veth link,
+        both ways) or ``"oneway"`` (what they send); ``None`` without network namespaces."""
+        ...
+
+    def netem(self, args: str | None) -> tuple[list[int], str]:
+        """Shape every agent's link with ``tc netem args`` (``None``: remove it); the agents
+        shaped and, when none was, the reason."""
+        ...
+
+    def record(self, action: str, targets: Sequence[int] = (), detail: str = "") -> None:
+        """Journal an action (``"inject"``, ``"heal"``, ``"skip"``) of the fault at hand."""
+        ...
+
+
+@dataclass
+class MessageDraws:
+    """One message's random numbers and what the faults decided so far (:func:`link_fate`).
+
+    ``draws[4 * k : 4 * k + 4]`` belong to the ``k``-th fault of the schedule.
+    """
+
+    seed: int
+    round: int
+    sender: int
+    receiver: int
+    draws: np.ndarray
+    dropped: bool = False
+    delay_s: float = 0.0
+    duplicated: bool = False
+    reordered: bool = False
+    corrupt: list[int] = field(default_factory=list)
+
+
 @dataclass(frozen=True)
 class FaultSpec:
-    """One fault: what, whom, when, how.
+    """One fault: what, when (every kind's common part; the kinds are its subclasses).
 
     Attributes
     ----------
     kind : str
-        One of :data:`FAULT_KINDS`.
-    targets : tuple of int
-        Process faults: the agents hit. Link faults: the sending group (empty: every agent).
-    peers : tuple of int
-        Link faults: the receiving group (empty: every agent).
-    groups : tuple of tuple of int
-        ``partition``: the sides.
+        The kind's name (set by the class).
     start, stop : int
         Active in rounds ``start <= r < stop``; ``stop = 0`` means until the end.
-    p : float
-        Per-message probability (drop, duplicate, reorder, corrupt).
-    model : {"independent", "gilbert_elliott"}
-        ``drop``: independent losses with probability ``p``, or the two-state burst chain.
-    p_bad, r_good, loss_bad, loss_good : float
-        Gilbert-Elliott: P(good -> bad), P(bad -> good) per round, and the loss probability in
-        the bad and good states.
-    delay_ms, jitter_ms : float
-        ``delay`` (per message) and ``slow`` (per round) in milliseconds.
-    bytes : int
-        ``corrupt``: how many bytes are flipped.
-    down_ms : float
-        ``router_restart``, ``orchestrator_crash``: downtime before the restart.
-    netem : str
-        ``netem``: the netem arguments, e.g. ``"delay 20ms loss 5%"``.
     """
 
-    kind: str = "drop"
-    targets: tuple[int, ...] = ()
-    peers: tuple[int, ...] = ()
-    groups: tuple[tuple[int, ...], ...] = ()
+    kind: str = field(init=False, default="")
     start: int = 1
     stop: int = 0
+
+    #: the name in scenario files
+    KIND: ClassVar[str] = ""
+    #: ``"process"``, ``"link"`` (applied by the sending agent), ``"os_link"`` (by the kernel,
+    #: ``cpih run --netns``) or ``"infra"`` (router, orchestrator, qdisc)
+    scope: ClassVar[str] = ""
+    #: whether the orchestrator's driver applies it (:meth:`begin`, :meth:`end`)
+    driven: ClassVar[bool] = False
+    #: drawn by a random schedule unless it names its kinds
+    drawn_by_default: ClassVar[bool] = False
+    #: an agent hit is down in the rounds it is active: it neither sends nor updates
+    takes_down: ClassVar[bool] = False
+    #: the fault is an event of its start round even after it ends (for histories)
+    momentary: ClassVar[bool] = False
+    #: every message of the start round is lost (the simulator's view of a router restart)
+    loses_round: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.KIND:
+            FAULTS[cls.KIND] = cls
+
+    def __post_init__(self) -> None:
+        if not type(self).KIND:
+            raise TypeError("FaultSpec is the base of the fault kinds: use make_fault(kind, ...)")
+        object.__setattr__(self, "kind", type(self).KIND)
+        if self.start < 1:
+            _fail("start", f"must be a round >= 1, got {self.start}")
+        if self.stop != 0 and self.stop <= self.start:
+            _fail("stop", f"must be 0 (never) or a round after start ({self.start}), "
+                          f"got {self.stop}")
+        self.validate()
+
+    # -- per kind ---------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Check the kind's own fields (raise :class:`~cpih_net.errors.ScenarioError`)."""
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        """The parameters of a randomly drawn fault of this kind (after its span and
+        ``targets`` were drawn; ``p`` is the schedule's probability)."""
+        del rng, targets, agents, p
+        return {}
+
+    def hits_link(self, sender: int, receiver: int) -> bool:
+        """Whether the fault applies to messages ``sender -> receiver`` (link kinds)."""
+        del sender, receiver
+        return False
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        """Apply the fault to one message it hits (``index``: its place in the schedule);
+        whether it touched it."""
+        del index, m
+        return False
+
+    def begin(self, ctl: ProcessControl) -> None:
+        """What the driver does when round :attr:`start` begins."""
+
+    def end(self, ctl: ProcessControl) -> None:
+        """What the driver does when round :attr:`stop` begins."""
+
+    def detail(self) -> str:
+        """The parameters, for :meth:`describe` (``""``: none worth saying)."""
+        return ""
+
+    # -- common -----------------------------------------------------------------------------
+    def active(self, round_: int) -> bool:
+        """Whether the fault is in force in ``round_``."""
+        return self.start <= round_ and (self.stop == 0 or round_ < self.stop)
+
+    def describe(self) -> str:
+        """A one-line human description (for histories and reports)."""
+        span = f"rounds {self.start}..{self.stop - 1}" if self.stop else f"from round {self.start}"
+        return f"{self.kind}{self._who()} {span}{self.detail()}"
+
+    def _who(self) -> str:
+        return ""
+
+    @classmethod
+    def select_kind(cls, data: Mapping[str, Any],
+                    prefix: str) -> tuple[type[FaultSpec], dict[str, Any]]:
+        """The class a scenario table names (its ``kind``) and the table's fields for it
+        (the scenario loader's hook; legacy fields the kind has not are left out)."""
+        kind = data.get("kind", "drop")
+        where = f"{prefix}.kind" if prefix else "kind"
+        if kind not in FAULTS:
+            _fail(where, f"must be one of {', '.join(map(repr, FAULTS))}, got {kind!r}")
+        sub = FAULTS[kind]
+        own = {f.name for f in fields(sub)}
+        return sub, {k: v for k, v in data.items()
+                     if k != "kind" and (k in own or k not in LEGACY_FIELDS)}
+
+
+#: every fault kind, by name (built from the classes below, in their order)
+FAULTS: dict[str, type[FaultSpec]] = {}
+
+
+def make_fault(kind: str, **params: Any) -> FaultSpec:
+    """A fault of ``kind`` with ``params`` (the kind's fields).
+
+    Examples
+    --------
+    >>> make_fault("drop", p=0.5, targets=(1,)).describe()
+    'drop [1] -> all from round 1 p=0.5'
+    """
+    if kind not in FAULTS:
+        _fail("kind", f"must be one of {', '.join(map(repr, FAULTS))}, got {kind!r}")
+    cls = FAULTS[kind]
+    own = {f.name for f in fields(cls) if f.init}
+    for name in params:
+        if name not in own:
+            _fail(name, f"not a parameter of a {kind!r} fault (it has {', '.join(sorted(own))})")
+    return cls(**params)
+
+
+@dataclass(frozen=True)
+class _Targeted(FaultSpec):
+    """A fault of some agents (``targets``, at least one)."""
+
+    targets: tuple[int, ...] = ()
+
+    def validate(self) -> None:
+        _agents("targets", self.targets)
+        if not self.targets:
+            _fail("targets", f"a {self.kind!r} fault needs at least one target agent")
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {"targets": targets}
+
+    def _who(self) -> str:
+        return f" {list(self.targets)}"
+
+
+@dataclass(frozen=True)
+class _Link(FaultSpec):
+    """A fault of the links from ``targets`` to ``peers`` (empty: every agent), applied by
+    the sending agent to each message (:func:`link_fate`)."""
+
+    targets: tuple[int, ...] = ()
+    peers: tuple[int, ...] = ()
+
+    scope: ClassVar[str] = "link"
+    drawn_by_default: ClassVar[bool] = True
+
+    def validate(self) -> None:
+        _agents("targets", self.targets)
+        _agents("peers", self.peers)
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {"targets": targets, "p": p} if "p" in {f.name for f in fields(cls)} \
+            else {"targets": targets}
+
+    def hits_link(self, sender: int, receiver: int) -> bool:
+        return ((not self.targets or sender in self.targets)
+                and (not self.peers or receiver in self.peers))
+
+    def _who(self) -> str:
+        if not (self.targets or self.peers):
+            return ""
+        return f" {list(self.targets) or 'all'} -> {list(self.peers) or 'all'}"
+
+
+# --------------------------------------------------------------------------- process kinds
+
+
+@dataclass(frozen=True)
+class Crash(_Targeted):
+    """``crash``: SIGKILL the targets when round ``start`` begins, restart them (``--rejoin``,
+    from their checkpoints) when round ``stop`` begins (``stop = 0``: never). Down meanwhile."""
+
+    KIND: ClassVar[str] = "crash"
+    scope: ClassVar[str] = "process"
+    driven: ClassVar[bool] = True
+    drawn_by_default: ClassVar[bool] = True
+    takes_down: ClassVar[bool] = True
+
+    def begin(self, ctl: ProcessControl) -> None:
+        ctl.record("inject", ctl.signal(self.targets, "SIGKILL"), "SIGKILL")
+
+    def end(self, ctl: ProcessControl) -> None:
+        ctl.record("heal", ctl.restart_agents(self.targets), "restarted with --rejoin")
+
+
+@dataclass(frozen=True)
+class Pause(_Targeted):
+    """``pause``: SIGSTOP the targets at ``start``, SIGCONT at ``stop``. Down meanwhile."""
+
+    KIND: ClassVar[str] = "pause"
+    scope: ClassVar[str] = "process"
+    driven: ClassVar[bool] = True
+    drawn_by_default: ClassVar[bool] = True
+    takes_down: ClassVar[bool] = True
+
+    def begin(self, ctl: ProcessControl) -> None:
+        ctl.record("inject", ctl.signal(self.targets, "SIGSTOP"), "SIGSTOP")
+
+    def end(self, ctl: ProcessControl) -> None:
+        ctl.record("heal", ctl.signal(self.targets, "SIGCONT"), "SIGCONT")
+
+
+@dataclass(frozen=True)
+class Slow(_Targeted):
+    """``slow``: each active round the targets sleep ``delay_ms`` before sending
+    (:func:`slow_delay`, applied in the agent); under the round deadline nothing changes."""
+
+    delay_ms: float = 0.0
+
+    KIND: ClassVar[str] = "slow"
+    scope: ClassVar[str] = "process"
+    drawn_by_default: ClassVar[bool] = True
+
+    def validate(self) -> None:
+        super().validate()
+        _non_negative("delay_ms", self.delay_ms)
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {"targets": targets, "delay_ms": float(rng.uniform(1, 50))}
+
+    def detail(self) -> str:
+        return f" {self.delay_ms} ms per round"
+
+
+# --------------------------------------------------------------------------- link kinds
+
+
+@dataclass(frozen=True)
+class Drop(_Link):
+    """``drop``: each message is lost with probability ``p`` (``model = "independent"``), or
+    as a Gilbert-Elliott burst chain per link: P(good -> bad) ``p_bad`` and P(bad -> good)
+    ``r_good`` per round, loss probability ``loss_bad`` / ``loss_good`` in each state."""
+
     p: float = 1.0
     model: str = "independent"
     p_bad: float = 0.2
     r_good: float = 0.5
     loss_bad: float = 1.0
     loss_good: float = 0.0
-    delay_ms: float = 0.0
-    jitter_ms: float = 0.0
-    bytes: int = 1
-    down_ms: float = 500.0
-    netem: str = "delay 20ms loss 5%"
 
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            _fail("kind", f"must be one of {', '.join(map(repr, FAULT_KINDS))}, got {self.kind!r}")
-        if self.start < 1:
-            _fail("start", f"must be a round >= 1, got {self.start}")
-        if self.stop != 0 and self.stop <= self.start:
-            _fail("stop", f"must be 0 (never) or a round after start ({self.start}), "
-                          f"got {self.stop}")
+    KIND: ClassVar[str] = "drop"
+
+    def validate(self) -> None:
+        super().validate()
         for name in ("p", "p_bad", "r_good", "loss_bad", "loss_good"):
             _probability(name, getattr(self, name))
         if self.model not in LOSS_MODELS:
             _fail("model", f"must be one of {', '.join(map(repr, LOSS_MODELS))}, "
                            f"got {self.model!r}")
-        for name in ("delay_ms", "jitter_ms", "down_ms"):
-            value = getattr(self, name)
-            if value < 0 or not math.isfinite(value):
-                _fail(name, f"must be a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        rng.uniform(0, 20, size=2)  # the delay and jitter every link kind once drew
+        return {"targets": targets, "p": p,
+                "model": "gilbert_elliott" if rng.random() < 0.5 else "independent"}
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        if self.model == "gilbert_elliott":
+            bad = _bad_state(m.seed, index, self, m.round, m.sender, m.receiver)
+            loss = self.loss_bad if bad else self.loss_good
+        else:
+            loss = self.p
+        if float(m.draws[4 * index]) < loss:
+            m.dropped = True
+            return True
+        return False
+
+    def detail(self) -> str:
+        if self.model == "independent":
+            return f" p={self.p}"
+        return (f" gilbert_elliott(p_bad={self.p_bad}, r_good={self.r_good}, "
+                f"loss_bad={self.loss_bad})")
+
+
+@dataclass(frozen=True)
+class Delay(_Link):
+    """``delay``: each message is sent ``delay_ms`` plus uniform jitter in ``[0, jitter_ms]``
+    late (under the round deadline it is still heard)."""
+
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+
+    KIND: ClassVar[str] = "delay"
+
+    def validate(self) -> None:
+        super().validate()
+        _non_negative("delay_ms", self.delay_ms)
+        _non_negative("jitter_ms", self.jitter_ms)
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {"targets": targets, "delay_ms": float(rng.uniform(0, 20)),
+                "jitter_ms": float(rng.uniform(0, 20))}
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        m.delay_s += (self.delay_ms + float(m.draws[4 * index + 1]) * self.jitter_ms) / 1000.0
+        return m.delay_s > 0
+
+    def detail(self) -> str:
+        return f" {self.delay_ms}+U(0,{self.jitter_ms}) ms"
+
+
+@dataclass(frozen=True)
+class Duplicate(_Link):
+    """``duplicate``: each message is delivered twice with probability ``p``."""
+
+    p: float = 1.0
+
+    KIND: ClassVar[str] = "duplicate"
+
+    def validate(self) -> None:
+        super().validate()
+        _probability("p", self.p)
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        if float(m.draws[4 * index]) < self.p:
+            m.duplicated = True
+            return True
+        return False
+
+    def detail(self) -> str:
+        return f" p={self.p}"
+
+
+@dataclass(frozen=True)
+class Reorder(Duplicate):
+    """``reorder``: with probability ``p`` a message is held back and sent after the link's
+    next message (it arrives a round late and is rejected as a replay: not heard)."""
+
+    KIND: ClassVar[str] = "reorder"
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        if float(m.draws[4 * index]) < self.p:
+            m.reordered = True
+            return True
+        return False
+
+
+@dataclass(frozen=True)
+class Corrupt(_Link):
+    """``corrupt``: with probability ``p`` a message has ``bytes`` bytes flipped (the receiver
+    rejects it: not heard)."""
+
+    p: float = 1.0
+    bytes: int = 1
+
+    KIND: ClassVar[str] = "corrupt"
+
+    def validate(self) -> None:
+        super().validate()
+        _probability("p", self.p)
         if self.bytes < 1:
             _fail("bytes", f"must be >= 1, got {self.bytes}")
-        for name in ("targets", "peers"):
-            for k, a in enumerate(getattr(self, name)):
-                if a < 0:
-                    _fail(f"{name}[{k}]", f"must be an agent id >= 0, got {a}")
-        if self.kind in PROCESS_KINDS + OS_LINK_KINDS and not self.targets:
-            _fail("targets", f"a {self.kind!r} fault needs at least one target agent")
-        if self.kind == "partition" and not self.groups:
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        if float(m.draws[4 * index]) < self.p:
+            m.corrupt.extend(int(x) for x in np.floor(m.draws[4 * index + 2] * 1e9
+                                                      + np.arange(self.bytes) * 7919))
+            return True
+        return False
+
+    def detail(self) -> str:
+        return f" p={self.p}, {self.bytes} bytes"
+
+
+@dataclass(frozen=True)
+class Partition(FaultSpec):
+    """``partition``: messages between agents of different ``groups`` are dropped; agents in
+    no group form one more group."""
+
+    groups: tuple[tuple[int, ...], ...] = ()
+
+    KIND: ClassVar[str] = "partition"
+    scope: ClassVar[str] = "link"
+    drawn_by_default: ClassVar[bool] = True
+
+    def validate(self) -> None:
+        if not self.groups:
             _fail("groups", "a 'partition' fault needs at least one group")
         seen: set[int] = set()
         for g, group in enumerate(self.groups):
@@ -196,44 +619,22 @@ class FaultSpec:
                 _fail(f"groups[{g}]", "an agent may be in only one group")
             seen |= set(group)
 
-    def active(self, round_: int) -> bool:
-        """Whether the fault is in force in ``round_``."""
-        return self.start <= round_ and (self.stop == 0 or round_ < self.stop)
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        side = tuple(sorted(int(a) for a in rng.choice(agents, size=max(1, agents // 3),
+                                                       replace=False)))
+        return {"groups": (side,)}
 
     def hits_link(self, sender: int, receiver: int) -> bool:
-        """Whether a link fault applies to messages ``sender -> receiver``."""
-        if self.kind == "partition":
-            return _side(self.groups, sender) != _side(self.groups, receiver)
-        if self.kind == "link_down":
-            return sender in self.targets or receiver in self.targets
-        if self.kind == "link_oneway":
-            return sender in self.targets
-        return ((not self.targets or sender in self.targets)
-                and (not self.peers or receiver in self.peers))
+        return _side(self.groups, sender) != _side(self.groups, receiver)
 
-    def describe(self) -> str:
-        """A one-line human description (for histories and reports)."""
-        span = f"rounds {self.start}..{self.stop - 1}" if self.stop else f"from round {self.start}"
-        who = ""
-        if self.kind == "partition":
-            who = " groups " + " | ".join(",".join(map(str, g)) for g in self.groups)
-        elif self.targets or self.peers:
-            who = f" {list(self.targets) or 'all'}"
-            if self.kind in LINK_KINDS:
-                who += f" -> {list(self.peers) or 'all'}"
-        extra = {
-            "drop": f" p={self.p}" if self.model == "independent" else
-                    f" gilbert_elliott(p_bad={self.p_bad}, r_good={self.r_good}, "
-                    f"loss_bad={self.loss_bad})",
-            "delay": f" {self.delay_ms}+U(0,{self.jitter_ms}) ms",
-            "slow": f" {self.delay_ms} ms per round",
-            "duplicate": f" p={self.p}", "reorder": f" p={self.p}",
-            "corrupt": f" p={self.p}, {self.bytes} bytes",
-            "router_restart": f" down {self.down_ms} ms",
-            "orchestrator_crash": f" down {self.down_ms} ms",
-            "netem": f" '{self.netem}'",
-        }.get(self.kind, "")
-        return f"{self.kind}{who} {span}{extra}"
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        m.dropped = True
+        return True
+
+    def _who(self) -> str:
+        return " groups " + " | ".join(",".join(map(str, g)) for g in self.groups)
 
 
 def _side(groups: Sequence[Sequence[int]], agent: int) -> int:
@@ -241,6 +642,150 @@ def _side(groups: Sequence[Sequence[int]], agent: int) -> int:
         if agent in group:
             return k
     return len(groups)
+
+
+# --------------------------------------------------------------------------- kernel link kinds
+
+
+@dataclass(frozen=True)
+class LinkDown(_Targeted):
+    """``link_down``: the targets' veth links go down at ``start`` (``ip link set down``) and
+    up at ``stop``: nothing crosses either way, liveliness is lost. Made by the kernel
+    (``cpih run --netns``); skipped with the reason elsewhere. The simulator drops what it
+    cuts."""
+
+    KIND: ClassVar[str] = "link_down"
+    scope: ClassVar[str] = "os_link"
+    driven: ClassVar[bool] = True
+    how: ClassVar[str] = "down"
+
+    def hits_link(self, sender: int, receiver: int) -> bool:
+        return sender in self.targets or receiver in self.targets
+
+    def on_message(self, index: int, m: MessageDraws) -> bool:
+        m.dropped = True
+        return True
+
+    def begin(self, ctl: ProcessControl) -> None:
+        hit = ctl.links(self.targets, self.how, True)
+        if hit is None:
+            ctl.record("skip", (), "needs network namespaces (cpih run --netns, as root)")
+        else:
+            ctl.record("inject", hit, "ip link set down (veth, both ends)" if self.how == "down"
+                       else "blackhole route agent -> router")
+
+    def end(self, ctl: ProcessControl) -> None:
+        hit = ctl.links(self.targets, self.how, False)
+        if hit is not None:
+            ctl.record("heal", hit, "ip link set up" if self.how == "down"
+                       else "route to the router restored")
+
+
+@dataclass(frozen=True)
+class LinkOneway(LinkDown):
+    """``link_oneway``: what the targets send is discarded by a ``blackhole`` route (what they
+    are sent still arrives), from ``start`` to ``stop``. Made by the kernel, as
+    :class:`LinkDown`."""
+
+    KIND: ClassVar[str] = "link_oneway"
+    how: ClassVar[str] = "oneway"
+
+    def hits_link(self, sender: int, receiver: int) -> bool:
+        return sender in self.targets
+
+
+# --------------------------------------------------------------------------- infrastructure
+
+
+@dataclass(frozen=True)
+class RouterRestart(FaultSpec):
+    """``router_restart``: the router is killed when round ``start`` begins and restarted
+    after ``down_ms`` (every message of that round is lost)."""
+
+    down_ms: float = 500.0
+
+    KIND: ClassVar[str] = "router_restart"
+    scope: ClassVar[str] = "infra"
+    driven: ClassVar[bool] = True
+    momentary: ClassVar[bool] = True
+    loses_round: ClassVar[bool] = True
+
+    def validate(self) -> None:
+        _non_negative("down_ms", self.down_ms)
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {"down_ms": float(rng.uniform(100, 800))}
+
+    def begin(self, ctl: ProcessControl) -> None:
+        ctl.restart_router(self.down_ms / 1000)
+
+    def detail(self) -> str:
+        return f" down {self.down_ms} ms"
+
+
+@dataclass(frozen=True)
+class OrchestratorCrash(RouterRestart):
+    """``orchestrator_crash``: SIGKILL the orchestrator at ``start``, restart it with
+    ``--resume`` after ``down_ms`` (it refetches lost reports from the agents' caches)."""
+
+    KIND: ClassVar[str] = "orchestrator_crash"
+    loses_round: ClassVar[bool] = False  # the agents' messages still flow
+
+    def begin(self, ctl: ProcessControl) -> None:
+        ctl.restart_orchestrator(self.down_ms / 1000)
+
+
+@dataclass(frozen=True)
+class Netem(FaultSpec):
+    """``netem``: ``tc qdisc ... netem <netem>`` on every agent's link, from ``start`` to
+    ``stop``, where the kernel has netem and the agents have their own namespaces
+    (``cpih run --netns``); elsewhere not applied, and the reason recorded and reported."""
+
+    netem: str = "delay 20ms loss 5%"
+
+    KIND: ClassVar[str] = "netem"
+    scope: ClassVar[str] = "infra"
+    driven: ClassVar[bool] = True
+
+    def validate(self) -> None:
+        if not self.netem.split():
+            _fail("netem", "must give netem arguments, e.g. 'delay 20ms loss 5%'")
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, *, targets: tuple[int, ...], agents: int,
+             p: float) -> dict[str, Any]:
+        return {}
+
+    def begin(self, ctl: ProcessControl) -> None:
+        hit, reason = ctl.netem(self.netem)
+        if hit:
+            ctl.record("inject", hit, f"tc netem {self.netem} on every agent's veth")
+        else:
+            ctl.record("skip", (), reason)
+
+    def end(self, ctl: ProcessControl) -> None:
+        hit, _reason = ctl.netem(None)
+        if hit:
+            ctl.record("heal", (), "netem removed")
+
+    def detail(self) -> str:
+        return f" '{self.netem}'"
+
+
+def _kinds(scope: str) -> tuple[str, ...]:
+    return tuple(k for k, c in FAULTS.items() if c.scope == scope)
+
+
+PROCESS_KINDS: Final = _kinds("process")
+LINK_KINDS: Final = _kinds("link")
+INFRA_KINDS: Final = _kinds("infra")
+#: link faults the operating system makes (``cpih run --netns``); the agents never apply them
+OS_LINK_KINDS: Final = _kinds("os_link")
+FAULT_KINDS: Final = PROCESS_KINDS + LINK_KINDS + INFRA_KINDS + OS_LINK_KINDS
+#: What a random schedule draws from by default (every kind the simulator models).
+DEFAULT_RANDOM_KINDS: Final = tuple(k for k, c in FAULTS.items() if c.drawn_by_default)
 
 
 @dataclass(frozen=True)
@@ -271,8 +816,8 @@ class RandomFaults:
         if self.count < 0:
             _fail("count", f"must be >= 0, got {self.count}")
         for k, kind in enumerate(self.kinds):
-            if kind not in FAULT_KINDS:
-                _fail(f"kinds[{k}]", f"must be one of {', '.join(map(repr, FAULT_KINDS))}, "
+            if kind not in FAULTS:
+                _fail(f"kinds[{k}]", f"must be one of {', '.join(map(repr, FAULTS))}, "
                                      f"got {kind!r}")
         if self.count and not self.kinds:
             _fail("kinds", "must not be empty when count > 0")
@@ -305,11 +850,11 @@ class FaultSchedule:
         """Check the agent ids against the scenario's size (called by ``Scenario``)."""
         for k, spec in enumerate(self.faults):
             for name in ("targets", "peers"):
-                for a in getattr(spec, name):
+                for a in getattr(spec, name, ()):
                     if a >= agents:
                         _fail(f"inject.faults[{k}].{name}",
                               f"agent {a} is not in [0, {agents})")
-            for g, group in enumerate(spec.groups):
+            for g, group in enumerate(getattr(spec, "groups", ())):
                 for a in group:
                     if not 0 <= a < agents:
                         _fail(f"inject.faults[{k}].groups[{g}]",
@@ -319,6 +864,9 @@ class FaultSchedule:
 def resolve_schedule(schedule: FaultSchedule, *, seed: int, agents: int, rounds: int,
                      protect: Iterable[int] = ()) -> tuple[FaultSpec, ...]:
     """The concrete faults of a run: the explicit ones, then the random ones drawn from ``seed``.
+
+    Each random fault draws its kind, start, span and targets, then its kind's parameters
+    (:meth:`FaultSpec.draw`), from a generator of its own.
 
     Parameters
     ----------
@@ -349,25 +897,8 @@ def resolve_schedule(schedule: FaultSchedule, *, seed: int, agents: int, rounds:
         stop = start + span if start + span <= rounds else 0
         width = int(rng.integers(1, min(rnd.max_targets, len(pool)) + 1))
         targets = tuple(sorted(int(a) for a in rng.choice(pool, size=width, replace=False)))
-        kw: dict[str, object] = {"kind": kind, "start": start, "stop": stop, "p": rnd.p}
-        if kind in OS_LINK_KINDS:
-            kw.update(targets=targets)
-        elif kind in PROCESS_KINDS:
-            kw.update(targets=targets,
-                      delay_ms=float(rng.uniform(1, 50)) if kind == "slow" else 0.0)
-        elif kind == "partition":
-            side = tuple(sorted(int(a) for a in rng.choice(agents, size=max(1, agents // 3),
-                                                           replace=False)))
-            kw.update(groups=(side,))
-        elif kind in LINK_KINDS:
-            kw.update(targets=targets, delay_ms=float(rng.uniform(0, 20)),
-                      jitter_ms=float(rng.uniform(0, 20)),
-                      model=("gilbert_elliott" if kind == "drop" and rng.random() < 0.5
-                             else "independent"))
-        else:
-            kw.update(down_ms=float(rng.uniform(100, 800)))
-        spec = FaultSpec(**kw)  # type: ignore[arg-type]
-        out.append(spec)
+        params = FAULTS[kind].draw(rng, targets=targets, agents=agents, p=rnd.p)
+        out.append(make_fault(kind, start=start, stop=stop, **params))
     return tuple(out)
 
 
@@ -375,12 +906,18 @@ def resolve_schedule(schedule: FaultSchedule, *, seed: int, agents: int, rounds:
 
 
 def down_agents(faults: Sequence[FaultSpec], round_: int) -> frozenset[int]:
-    """Agents crashed or paused during ``round_`` (they neither send nor update)."""
+    """Agents down during ``round_`` (crashed or paused: they neither send nor update)."""
     down: set[int] = set()
     for spec in faults:
-        if spec.kind in ("crash", "pause") and spec.active(round_):
-            down.update(spec.targets)
+        if spec.takes_down and spec.active(round_):
+            down.update(getattr(spec, "targets", ()))
     return frozenset(down)
+
+
+def slow_delay(faults: Sequence[FaultSpec], round_: int, agent: int) -> float:
+    """Seconds ``agent`` sleeps before sending in ``round_`` (``slow`` faults)."""
+    return sum(s.delay_ms for s in faults
+               if isinstance(s, Slow) and s.active(round_) and agent in s.targets) / 1000.0
 
 
 # --------------------------------------------------------------------------- link faults
@@ -430,7 +967,7 @@ CLEAN: Final = LinkFate()
 _CHAINS: dict[tuple[int, int, FaultSpec, int, int], list[bool]] = {}
 
 
-def _bad_state(seed: int, index: int, spec: FaultSpec, round_: int, sender: int,
+def _bad_state(seed: int, index: int, spec: Drop, round_: int, sender: int,
                receiver: int) -> bool:
     """Gilbert-Elliott chain state of one link in ``round_`` (good before ``spec.start``)."""
     if len(_CHAINS) > 100_000:
@@ -454,51 +991,17 @@ def link_fate(faults: Sequence[FaultSpec], seed: int, round_: int, sender: int,
 
     Examples
     --------
-    >>> f = (FaultSpec(kind="drop", p=1.0, targets=(1,)),)
+    >>> f = (make_fault("drop", p=1.0, targets=(1,)),)
     >>> link_fate(f, 0, 3, 1, 0).dropped, link_fate(f, 0, 3, 0, 1).dropped
     (True, False)
     """
-    kinds = LINK_KINDS + OS_LINK_KINDS if os_level else LINK_KINDS
+    scopes = ("link", "os_link") if os_level else ("link",)
     active = [(k, s) for k, s in enumerate(faults)
-              if s.kind in kinds and s.active(round_) and s.hits_link(sender, receiver)]
+              if s.scope in scopes and s.active(round_) and s.hits_link(sender, receiver)]
     if not active:
         return CLEAN
     rng = stream(seed, FAULT_STREAM, round_, sender + 1, receiver + 1)
-    draws = rng.random(len(faults) * 4)
-    dropped = duplicated = reordered = False
-    delay = 0.0
-    corrupt: list[int] = []
-    causes: list[str] = []
-    for k, spec in active:
-        u, v = float(draws[4 * k]), float(draws[4 * k + 1])
-        hit = False
-        if spec.kind in ("partition", *OS_LINK_KINDS):
-            hit = dropped = True
-        elif spec.kind == "drop":
-            if spec.model == "gilbert_elliott":
-                bad = _bad_state(seed, k, spec, round_, sender, receiver)
-                loss = spec.loss_bad if bad else spec.loss_good
-            else:
-                loss = spec.p
-            if u < loss:
-                hit = dropped = True
-        elif spec.kind == "delay":
-            delay += (spec.delay_ms + v * spec.jitter_ms) / 1000.0
-            hit = delay > 0
-        elif spec.kind == "duplicate" and u < spec.p:
-            hit = duplicated = True
-        elif spec.kind == "reorder" and u < spec.p:
-            hit = reordered = True
-        elif spec.kind == "corrupt" and u < spec.p:
-            hit = True
-            corrupt.extend(int(x) for x in
-                           np.floor(draws[4 * k + 2] * 1e9 + np.arange(spec.bytes) * 7919))
-        if hit:
-            causes.append(spec.kind)
-    return LinkFate(dropped, delay, duplicated, reordered, tuple(corrupt), tuple(causes))
-
-
-def slow_delay(faults: Sequence[FaultSpec], round_: int, agent: int) -> float:
-    """Seconds ``agent`` sleeps before sending in ``round_`` (``slow`` faults)."""
-    return sum(s.delay_ms for s in faults
-               if s.kind == "slow" and s.active(round_) and agent in s.targets) / 1000.0
+    m = MessageDraws(seed, round_, sender, receiver, rng.random(len(faults) * 4))
+    causes = [spec.kind for k, spec in active if spec.on_message(k, m)]
+    return LinkFate(m.dropped, m.delay_s, m.duplicated, m.reordered, tuple(m.corrupt),
+                    tuple(causes))

@@ -41,7 +41,12 @@ from cpih_net.sim.adversaries import (
     batch_values,
     checked_values,
 )
-from cpih_net.sim.faults import FaultSpec, down_agents, link_fate, resolve_schedule
+from cpih_net.sim.faults import (
+    FaultSpec,
+    down_agents,
+    link_fate,
+    resolve_schedule,
+)
 
 if TYPE_CHECKING:
     from cpih_net.sim.engine import RoundPlan
@@ -82,7 +87,9 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     from cpih_net.sim.engine import simulate
 
     result = simulate(scenario)
-    return FaultyResult(result, result.faults, result.events, dict(result.counts))
+    counts = {"agent_rounds_down": 0, "starved_agent_rounds": 0, "silent_links": 0,
+              **result.counts}
+    return FaultyResult(result, result.faults, result.events, counts)
 
 
 def delivered_values(strategy: Strategy, batch: AdversaryBatch,
@@ -169,7 +176,8 @@ class RoundFaults:
         self.seed = seed
         self.plan = plan
         self.active = bool(self.specs)
-        self.outage = {s.start for s in self.specs if s.kind == "router_restart"}
+        # a router restart loses every message of its round
+        self.outage = {s.start for s in self.specs if s.loses_round}
         self.events: list[dict[str, Any]] = []
         self.counts: Counter[str] = Counter()
         self._hit: Counter[str] = Counter()
@@ -256,11 +264,10 @@ class RoundFaults:
         if not self.active:
             return
         for spec in self.specs:
-            if spec.active(round_) or (spec.kind in ("router_restart", "orchestrator_crash")
-                                       and spec.start == round_):
+            if spec.active(round_) or (spec.momentary and spec.start == round_):
                 self.events.append({
                     "round": round_, "fault": spec.describe(), "kind": spec.kind,
-                    "down": sorted(down) if spec.kind in ("crash", "pause") else [],
+                    "down": sorted(down) if spec.takes_down else [],
                     "messages_hit": int(self._hit.get(spec.kind, 0))})
         for kind, value in self._hit.items():
             self.counts[f"messages_{kind}"] += value

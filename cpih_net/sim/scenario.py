@@ -534,6 +534,9 @@ def _convert(value: Any, tp: Any, name: str) -> Any:
 
 
 def _build(cls: type[Any], data: Mapping[str, Any], prefix: str) -> Any:
+    select = getattr(cls, "select_kind", None)
+    if select is not None:  # a family of classes (the fault kinds): the table picks one
+        cls, data = select(data, prefix)
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     dotted = (lambda k: f"{prefix}.{k}") if prefix else (lambda k: k)

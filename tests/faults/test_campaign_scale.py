@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
-from cpih_net.sim.faults import FAULT_KINDS, OS_LINK_KINDS, FaultSpec, link_fate, resolve_schedule
+from cpih_net.sim.faults import FAULT_KINDS, OS_LINK_KINDS, link_fate, make_fault, resolve_schedule
 from cpih_net.sim.rules import RULES
 from orchestrator.campaign import draw_scenario, run_campaign
 from orchestrator.report import render_campaign_report, write_campaign_report
@@ -53,8 +53,8 @@ def test_the_campaign_draws_every_dimension_rule_strategy_and_fault_kind() -> No
 
 
 def test_os_link_faults_in_the_simulator_and_never_in_the_agents() -> None:
-    down = FaultSpec(kind="link_down", targets=(1,), start=2, stop=4)
-    oneway = FaultSpec(kind="link_oneway", targets=(2,), start=2, stop=4)
+    down = make_fault("link_down", targets=(1,), start=2, stop=4)
+    oneway = make_fault("link_oneway", targets=(2,), start=2, stop=4)
     faults = (down, oneway)
     assert link_fate(faults, 0, 2, 1, 0).dropped and link_fate(faults, 0, 3, 0, 1).dropped
     assert link_fate(faults, 0, 2, 2, 0).dropped  # what 2 sends is cut ...
@@ -63,7 +63,7 @@ def test_os_link_faults_in_the_simulator_and_never_in_the_agents() -> None:
     assert all(link_fate(faults, 0, 2, i, j, os_level=False).clean
                for i in range(3) for j in range(3) if i != j)  # the kernel's, not the agents'
     with pytest.raises(ValueError, match="targets"):
-        FaultSpec(kind="link_down", start=1)
+        make_fault("link_down", start=1)
     assert set(OS_LINK_KINDS) <= set(FAULT_KINDS)
 
 

@@ -16,7 +16,7 @@ from cpih_net.errors import ScenarioError
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.faults import (
     FaultSchedule,
-    FaultSpec,
+    make_fault,
     RandomFaults,
     down_agents,
     link_fate,
@@ -37,7 +37,8 @@ from orchestrator.campaign import draw_scenario, minimise, to_toml
     ({"kind": "delay", "delay_ms": -1.0}, "inject.faults[0].delay_ms: must be a finite"),
     ({"kind": "partition"}, "inject.faults[0].groups: a 'partition' fault needs"),
     ({"kind": "partition", "groups": [[0, 1], [1, 2]]}, "inject.faults[0].groups[1]: an agent"),
-    ({"kind": "drop", "dealy_ms": 5}, "inject.faults[0].dealy_ms: unknown field (did you mean 'delay_ms'?)"),
+    ({"kind": "delay", "dealy_ms": 5}, "inject.faults[0].dealy_ms: unknown field (did you mean 'delay_ms'?)"),
+    ({"kind": "drop", "los_bad": 0.5}, "inject.faults[0].los_bad: unknown field (did you mean 'loss_bad'?)"),
 ])
 def test_invalid_faults_name_the_field(fault: dict[str, object], message: str) -> None:
     with pytest.raises(ScenarioError) as info:
@@ -88,7 +89,7 @@ def test_random_schedule_spawns_one_stream_per_fault() -> None:
 
 
 def test_link_fates_are_deterministic_and_respect_groups() -> None:
-    faults = (FaultSpec(kind="drop", p=0.5, targets=(0, 1), peers=(2,)),)
+    faults = (make_fault("drop", p=0.5, targets=(0, 1), peers=(2,)),)
     fates = [link_fate(faults, 9, r, 0, 2).dropped for r in range(1, 200)]
     assert fates == [link_fate(faults, 9, r, 0, 2).dropped for r in range(1, 200)]
     assert 60 < sum(fates) < 140
@@ -97,7 +98,7 @@ def test_link_fates_are_deterministic_and_respect_groups() -> None:
 
 
 def test_partition_drops_exactly_the_crossing_links() -> None:
-    faults = (FaultSpec(kind="partition", groups=((0, 1),), start=2, stop=4),)
+    faults = (make_fault("partition", groups=((0, 1),), start=2, stop=4),)
     assert link_fate(faults, 0, 2, 0, 3).dropped and link_fate(faults, 0, 3, 4, 1).dropped
     assert not link_fate(faults, 0, 2, 0, 1).dropped
     assert not link_fate(faults, 0, 2, 3, 4).dropped  # the rest form one side
@@ -116,10 +117,10 @@ def _burst_lengths(flags: list[bool]) -> list[int]:
 
 
 def test_gilbert_elliott_losses_come_in_bursts() -> None:
-    ge = (FaultSpec(kind="drop", model="gilbert_elliott", p_bad=0.1, r_good=0.2),)
+    ge = (make_fault("drop", model="gilbert_elliott", p_bad=0.1, r_good=0.2),)
     lost = [link_fate(ge, 1, r, 0, 1).dropped for r in range(1, 2001)]
     rate = sum(lost) / len(lost)
-    iid = (FaultSpec(kind="drop", p=rate),)
+    iid = (make_fault("drop", p=rate),)
     lost_iid = [link_fate(iid, 1, r, 0, 1).dropped for r in range(1, 2001)]
     # stationary loss of the chain is p_bad / (p_bad + r_good) = 1/3
     assert 0.25 < rate < 0.42
@@ -128,10 +129,10 @@ def test_gilbert_elliott_losses_come_in_bursts() -> None:
 
 def test_each_fault_kind_changes_the_fate() -> None:
     one = {
-        "delay": FaultSpec(kind="delay", delay_ms=30, jitter_ms=10),
-        "duplicate": FaultSpec(kind="duplicate", p=1.0),
-        "reorder": FaultSpec(kind="reorder", p=1.0),
-        "corrupt": FaultSpec(kind="corrupt", p=1.0, bytes=3),
+        "delay": make_fault("delay", delay_ms=30, jitter_ms=10),
+        "duplicate": make_fault("duplicate", p=1.0),
+        "reorder": make_fault("reorder", p=1.0),
+        "corrupt": make_fault("corrupt", p=1.0, bytes=3),
     }
     fate = {k: link_fate((v,), 0, 1, 0, 1) for k, v in one.items()}
     assert 0.030 <= fate["delay"].delay_s <= 0.040 and fate["delay"].delivered_in_round
@@ -141,8 +142,8 @@ def test_each_fault_kind_changes_the_fate() -> None:
 
 
 def test_down_agents_covers_crash_and_pause_spans() -> None:
-    faults = (FaultSpec(kind="crash", targets=(1,), start=2, stop=4),
-              FaultSpec(kind="pause", targets=(3,), start=3))
+    faults = (make_fault("crash", targets=(1,), start=2, stop=4),
+              make_fault("pause", targets=(3,), start=3))
     assert down_agents(faults, 1) == frozenset()
     assert down_agents(faults, 3) == {1, 3}
     assert down_agents(faults, 9) == {3}
