@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     watcher: RoundWatcher | None = None
     budget = args.deadline if args.deadline is not None else (
         args.join_timeout + (scenario.rounds + 4) * (2 * args.round_timeout + 2)
-        + sum(f.down_ms / 1000 + 5 for f in faults))
+        + sum(getattr(f, "down_ms", 0.0) / 1000 + 5 for f in faults))
     timed_out = threading.Event()
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     started = time.monotonic()
@@ -282,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
             for spec in faults:
                 if spec.kind not in DRIVER_KINDS:  # applied inside the agents, from the seed
                     journal.append({"type": "fault", "round": spec.start, "kind": spec.kind,
-                                    "action": "armed", "targets": list(spec.targets),
+                                    "action": "armed", "targets": list(getattr(spec, "targets", ())),
                                     "detail": spec.describe(), "t": round(time.time(), 3)})
         if kinds & set(DRIVER_KINDS):
             assert journal is not None

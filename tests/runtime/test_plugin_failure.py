@@ -45,7 +45,8 @@ def _logs(out: Path) -> str:
 
 @pytest.mark.parametrize(("strategy", "expected"), [
     ("tests.sim.failing_strategies:Boom", "raised in round 2: RuntimeError: the plug-in exploded"),
-    ("tests.sim.failing_strategies:NonFinite", "expected 2 finite numbers"),
+    # (a value that is not finite is a message the receivers drop, not a failed plug-in:
+    # tests/faults/test_one_loop.py)
 ])
 def test_a_failing_plugin_in_a_byzantine_process_cannot_be_judged(
         tmp_path: Path, strategy: str, expected: str) -> None:

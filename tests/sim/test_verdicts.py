@@ -76,7 +76,6 @@ def _one_line_error(err: str, command: str) -> str:
 FAILING = [
     (f"{PLUGINS}:Boom", "raised in round 2: RuntimeError: the plug-in exploded"),
     (f"{PLUGINS}:BoomOnBuild", "building it failed: KeyError"),
-    (f"{PLUGINS}:NonFinite", "returned array([nan, nan]) in round 1, expected 2 finite"),
     (f"{PLUGINS}:WrongShape", "returned array([0., 0., 0.]) in round 1, expected 2 finite"),
     (f"{PLUGINS}:NotNumbers", "returned 'far away' in round 1, expected 2 finite"),
     (f"{PLUGINS}:BatchTooShort", "returned 4 values in round 1 for 5 receivers"),
@@ -106,7 +105,7 @@ def test_plugin_with_a_syntax_error(base: str, tmp_path: Path, broken_module: st
     assert "importing 'broken_plugin' failed: SyntaxError" in line and "line 3" in line
 
 
-@pytest.mark.parametrize("strategy", [f"{PLUGINS}:NonFinite", f"{PLUGINS}:WrongShape"])
+@pytest.mark.parametrize("strategy", [f"{PLUGINS}:NotNumbers", f"{PLUGINS}:WrongShape"])
 def test_both_simulators_refuse_garbage_the_same_way(strategy: str) -> None:
     s = scenario_from_dict({"rounds": 3, "adversary": {"count": 1, "strategy": strategy,
                                                        "params": {}}})
@@ -117,11 +116,13 @@ def test_both_simulators_refuse_garbage_the_same_way(strategy: str) -> None:
     assert str(plain.value) == str(faulty.value)
 
 
-def test_inf_later_in_the_run_is_refused_in_that_round() -> None:
+def test_a_non_finite_value_is_a_dropped_message_not_a_failed_plugin() -> None:
+    """NaN or infinity is what a hostile sender may put in a message: the receiver drops it
+    and counts it (tests/faults/test_one_loop.py has the details), on both entry points."""
     s = scenario_from_dict({"rounds": 5, "adversary": {
         "count": 1, "strategy": f"{PLUGINS}:NonFinite", "params": {"kind": "inf", "at": 3}}})
-    with pytest.raises(PluginError, match=r"returned array\(\[inf, inf\]\) in round 3"):
-        simulate(s)
+    assert simulate(s).counts["messages_non_finite"] == simulate_faulty(s).counts[
+        "messages_non_finite"] == 3 * 5
 
 
 def test_sweep_records_a_failed_plugin_as_an_error_row_and_exits_2(

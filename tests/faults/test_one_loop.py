@@ -1,0 +1,154 @@
+"""The one round loop: faults, silent neighbours and non-finite Byzantine values are data of
+the same step on every path, so ``cpih run`` equals ``cpih simulate`` on a faulty scenario too;
+and the fault package loads without the geometry."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cpih_net.sim.engine import simulate
+from cpih_net.sim.results import read_trajectories
+from cpih_net.sim.scenario import load_scenario, scenario_from_dict
+from tests.runtime.test_run import cpih_run, write_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+PLUGINS = "tests.sim.failing_strategies"
+
+#: link faults the agents apply from the seed, and a Byzantine agent that turns to sending
+#: infinity in round 3 (dropped as malformed on both paths)
+FAULTY = f"""
+name = "faulty-equivalence"
+seed = 21
+rounds = 5
+agents = 5
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.4
+[rule]
+name = "cpih"
+[adversary]
+count = 1
+strategy = "{PLUGINS}:NonFinite"
+params = {{ kind = "inf", at = 3 }}
+[checks]
+max_final_diameter = 100.0
+[[inject.faults]]
+kind = "partition"
+groups = [[0, 1]]
+start = 2
+stop = 3
+[[inject.faults]]
+kind = "drop"
+targets = [0]
+p = 0.5
+start = 2
+stop = 5
+[[inject.faults]]
+kind = "corrupt"
+p = 0.3
+bytes = 2
+start = 3
+stop = 5
+[[inject.faults]]
+kind = "duplicate"
+p = 0.5
+start = 2
+[[inject.faults]]
+kind = "delay"
+delay_ms = 5
+jitter_ms = 10
+start = 4
+"""
+
+
+def test_loading_a_scenario_imports_neither_scipy_nor_the_step() -> None:
+    code = (
+        "import sys\n"
+        "from cpih_net.sim.scenario import load_scenario\n"
+        f"s = load_scenario({str(ROOT / 'examples/faults/every-fault.toml')!r})\n"
+        "assert len(s.inject.faults) == 12\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'\n"
+        "             or m in ('cpih_net.sim.step', 'cpih_net.sim.rules'))\n"
+        "print(','.join(bad))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=False, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == ""
+
+
+def test_a_non_finite_byzantine_value_is_dropped_and_counted() -> None:
+    base = {"rounds": 5, "agents": 6, "adversary": {
+        "count": 1, "strategy": f"{PLUGINS}:NonFinite", "params": {"kind": "inf", "at": 3}}}
+    run = simulate(scenario_from_dict(base))
+    receivers = 5  # the complete graph: every normal agent hears the Byzantine one
+    assert run.counts["messages_non_finite"] == 3 * receivers  # rounds 3, 4, 5
+    assert run.counts["silent_links"] == 3 * receivers
+    assert run.safety.held
+    # until round 2 the strategy sends the receiver's own state: as a run that never turns
+    honest = simulate(scenario_from_dict({**base, "adversary": {
+        "count": 1, "strategy": f"{PLUGINS}:NonFinite", "params": {"at": 99}}}))
+    assert np.array_equal(run.states[:3], honest.states[:3])
+    assert not np.array_equal(run.states[3:], honest.states[3:])
+    # what the first normal agent was sent: NaN where the value was dropped
+    byz = run.byzantine[0]
+    assert run.sent is not None
+    assert np.isfinite(run.sent[:2, byz]).all() and np.isnan(run.sent[2:, byz]).all()
+
+
+def test_nan_is_dropped_like_inf() -> None:
+    s = scenario_from_dict({"rounds": 3, "adversary": {
+        "count": 1, "strategy": f"{PLUGINS}:NonFinite", "params": {"kind": "nan"}}})
+    assert simulate(s).counts["messages_non_finite"] == 3 * 5
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_the_agent_step_is_the_batched_step(batched: bool) -> None:
+    """An agent's update (a batch of one) is the simulator's row, silent neighbours too."""
+    from agents.behaviour import NormalBehaviour, RunSetup
+
+    scenario = load_scenario(ROOT / "examples/faults/every-fault.toml")
+    run = simulate(scenario)
+    setup = RunSetup(scenario)
+    # replay round 1 of agent 0 from the simulator's snapshot, with one neighbour silent
+    snap = run.snapshot
+    assert snap is not None and snap.round == 1
+    agent = NormalBehaviour(setup, snap.agent)
+    hood = snap.neighbours
+    silent = {hood[-1]} if batched else set()
+    received = {j: tuple(v) for j, v in zip(hood, snap.values.tolist(), strict=True)
+                if j != snap.agent and j not in silent}
+    update = agent.update(1, received)
+    from cpih_net.sim.step import guarded_steps
+
+    heard = np.array([[j not in silent for j in hood]])
+    states, empty, _ = guarded_steps(
+        setup.rule, snap.true_states[[snap.agent]], snap.values[None], [hood.index(snap.agent)],
+        sizes=snap.sizes[None], kind=snap.kind, alpha=setup.alpha(1), heard=heard)
+    assert np.array_equal(np.array(update.state), states[0]) and update.empty == empty[0]
+
+
+def test_cpih_run_equals_simulate_on_a_faulty_scenario(tmp_path: Path) -> None:
+    """Real processes over Zenoh: link faults applied by the sending agents from the seed and
+    a Byzantine agent whose values turn infinite; the trajectories are the simulator's, bit
+    for bit."""
+    scenario = write_scenario(tmp_path / "faulty.toml", FAULTY)
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, "oneloop-faulty", "--round-timeout", "4", "--quiet")
+    assert done.returncode in (0, 2), done.stderr
+    expected = simulate(load_scenario(scenario))
+    assert expected.counts["messages_non_finite"] > 0
+    assert expected.counts["messages_drop"] + expected.counts["messages_partition"] > 0
+    states, byzantine = read_trajectories(out / "trajectories.csv")
+    assert byzantine == expected.byzantine
+    assert np.array_equal(states, expected.states)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verdict"] == expected.verdict
+    assert summary["runtime"]["plugin_failures"] == []
+    assert summary["safety"]["held"] == expected.safety.held
