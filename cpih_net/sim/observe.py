@@ -149,11 +149,9 @@ def observe(
     numpy.ndarray, shape (d,)
         ``true_state`` itself when ``size`` is 0 or the receiver is the sender.
     """
-    x = np.array(true_state, dtype=np.float64)
-    if size == 0 or sender == receiver:
-        return x
-    rng = stream(seed, StreamKind.OBSERVE, round, sender, receiver)
-    return sample_in_region(model, rng, x, kind=kind, size=size, anchor=anchor, sigma=sigma)
+    x = np.array(true_state, dtype=np.float64).reshape(1, -1)
+    return observe_many(model, seed, round, [sender], [receiver], x, kind=kind, sizes=[size],
+                        anchor=anchor, sigma=sigma)[0]
 
 
 def observe_many(
@@ -169,12 +167,13 @@ def observe_many(
     anchor: ArrayLike | None = None,
     sigma: float = 0.5,
 ) -> FloatArray:
-    """:func:`observe` for many (sender, receiver) pairs of one round, exactly.
+    """What each receiver sees of its sender, for many (sender, receiver) pairs of one round.
 
-    Row ``k`` equals ``observe(model, seed, round, senders[k], receivers[k], true_states[k],
-    kind=kind, size=sizes[k], ...)`` bit for bit. The paper's model (``uniform`` in a ``box``)
-    is drawn for all pairs in one vectorised pass (:func:`~cpih_net.sim.random.random_batch`);
-    the others go pair by pair.
+    Row ``k`` is what ``receivers[k]`` sees of ``senders[k]``'s ``true_states[k]``, drawn from
+    ``stream(seed, OBSERVE, round, senders[k], receivers[k])`` (:func:`observe` is this on one
+    pair). The paper's model (``uniform`` in a ``box``) is drawn for all pairs in one
+    vectorised pass (:func:`~cpih_net.sim.random.random_batch`, bit for bit the per-pair
+    streams); the others go pair by pair through :func:`sample_in_region`.
 
     Parameters
     ----------
@@ -202,10 +201,11 @@ def observe_many(
         exact = (size == 0) | (s == r)
         out[exact] = x[exact]
         return np.asarray(out)
-    out = np.empty_like(x)
-    for k in range(s.size):
-        out[k] = observe(model, seed, round, int(s[k]), int(r[k]), x[k], kind=kind,
-                         size=float(size[k]), anchor=anchor, sigma=sigma)
+    out = x.copy()
+    for k in np.flatnonzero((size != 0) & (s != r)).tolist():
+        rng = stream(seed, StreamKind.OBSERVE, round, int(s[k]), int(r[k]))
+        out[k] = sample_in_region(model, rng, x[k], kind=kind, size=float(size[k]),
+                                  anchor=anchor, sigma=sigma)
     return out
 
 

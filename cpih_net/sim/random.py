@@ -281,16 +281,7 @@ def random_batch(
     >>> bool(np.array_equal(batch[1], stream(5, StreamKind.OBSERVE, 2, 3, 1).random(2)))
     True
     """
-    s, r = _pairs(senders, receivers)
-    small = (0 <= seed < 2**64 and 0 <= int(kind) < 2**32 and 0 <= round < 2**32
-             and _one_word(s) and _one_word(r))
-    if not small:  # entropy longer than one word per key element: the general path
-        return np.array([stream(seed, kind, round, int(a), int(b)).random(count)
-                         for a, b in zip(s, r, strict=True)]).reshape(s.size, count)
-    # entropy: the seed in two 32-bit words padded to the pool size, then the spawn key
-    prefix = (seed & _M32, seed >> 32, 0, 0, int(kind), round)
-    with np.errstate(over="ignore"):
-        return _doubles(_seed_states(prefix, [s.astype(np.uint32), r.astype(np.uint32)]), count)
+    return random_rounds(seed, kind, [round], senders, receivers, count)[0]
 
 
 def random_rounds(
@@ -301,7 +292,8 @@ def random_rounds(
     receivers: ArrayLike,
     count: int,
 ) -> NDArray[np.float64]:
-    """:func:`random_batch` for many rounds at once: the same pairs in every round.
+    """``stream(seed, kind, t, s, r).random(count)`` for every round ``t`` and pair, in one
+    pass (:func:`random_batch` is this for one round).
 
     SeedSequence mixes the words of its spawn key in order, so a round that varies per row
     hashes exactly as a round shared by the batch: every row is still bit for bit its stream.
@@ -332,8 +324,9 @@ def random_rounds(
     t = np.asarray(rounds, dtype=np.int64).reshape(-1)
     small = (0 <= seed < 2**64 and 0 <= int(kind) < 2**32
              and _one_word(t) and _one_word(s) and _one_word(r))
-    if not small:
-        return np.stack([random_batch(seed, kind, int(rnd), s, r, count)
+    if not small:  # entropy longer than one word per key element: the general path
+        return np.array([[stream(seed, kind, int(rnd), int(a), int(b)).random(count)
+                          for a, b in zip(s, r, strict=True)]
                          for rnd in t]).reshape(t.size, s.size, count)
     prefix = (seed & _M32, seed >> 32, 0, 0, int(kind))
     columns = [t.astype(np.uint32)[:, None], s.astype(np.uint32), r.astype(np.uint32)]

@@ -113,26 +113,9 @@ def agent_step(
     vals = np.array(values, dtype=np.float64)
     if vals.ndim != 2 or vals.shape[1] != x.size:
         raise DimensionMismatchError(f"values have shape {vals.shape}, own state {x.shape}")
-    if not 0 <= self_index < len(vals):
-        raise InvalidInputError(f"self_index {self_index} outside the {len(vals)} values")
-    if not np.all(np.isfinite(vals)):
-        raise InvalidInputError("received values must be finite")
-    vals[self_index] = x
-    size = np.asarray(sizes, dtype=np.float64).reshape(1, -1)
-    idx = np.array([self_index], dtype=np.intp)
-    if _among_boxes(rule, vals[None, :, :], idx, size, kind):
-        target = _targets_among_boxes(rule, x[None, :], vals[None, :, :], idx, size)[0]
-        if target is None:
-            return StepOutcome(state=x, target=None)
-        return StepOutcome(state=x + alpha * (target - x), target=target)
-    regions: Sequence[Region] | None = None
-    if rule.uses_regions:
-        regions = build_regions(vals, self_index, sizes, kind)
-    target = rule.target(x, vals, self_index, regions)
-    if target is None:
-        return StepOutcome(state=x, target=None)
-    target = np.asarray(target, dtype=np.float64)
-    return StepOutcome(state=x + alpha * (target - x), target=target)
+    states, targets = _steps(rule, x[None, :], vals[None], [self_index],
+                             np.asarray(sizes, dtype=np.float64).reshape(1, -1), kind, alpha)
+    return StepOutcome(state=states[0], target=targets[0])
 
 
 def agent_steps(
@@ -177,6 +160,14 @@ def agent_steps(
     >>> states[0], empty
     (array([0.33333333, 0.33333333]), array([False, False]))
     """
+    states, targets = _steps(rule, own_states, values, self_index, sizes, kind, alpha)
+    return states, np.array([t is None for t in targets], dtype=bool)
+
+
+def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_index: ArrayLike,
+           sizes: ArrayLike, kind: str, alpha: float) -> tuple[FloatArray, list[FloatArray | None]]:
+    """The new states and the rule's targets (``None``: empty) of a batch: the one body of
+    :func:`agent_step` and :func:`agent_steps`."""
     x = np.array(own_states, dtype=np.float64)
     vals = np.array(values, dtype=np.float64)
     idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
@@ -192,26 +183,25 @@ def agent_steps(
     if not np.all(np.isfinite(vals)):
         raise InvalidInputError("received values must be finite")
     vals[np.arange(batch), idx] = x
-    if not _among_boxes(rule, vals, idx, size, kind):
-        out = np.empty_like(x)
-        empty = np.zeros(batch, dtype=bool)
-        for b in range(batch):
-            outcome = agent_step(rule, x[b], vals[b], int(idx[b]), sizes=size[b], kind=kind,
-                                 alpha=alpha)
-            out[b] = outcome.state
-            empty[b] = outcome.empty
-        return out, empty
     targets: list[FloatArray | None] = []
-    chunk = receivers_per_chunk(vals.shape[1] - 1)
-    for start in range(0, batch, chunk):
-        part = slice(start, start + chunk)
-        targets.extend(_targets_among_boxes(rule, x[part], vals[part], idx[part], size[part]))
-    empty = np.array([t is None for t in targets], dtype=bool)
+    if _among_boxes(rule, vals, idx, size, kind):  # the fast exact route, in chunks
+        chunk = receivers_per_chunk(vals.shape[1] - 1)
+        for start in range(0, batch, chunk):
+            part = slice(start, start + chunk)
+            targets.extend(_targets_among_boxes(rule, x[part], vals[part], idx[part],
+                                                size[part]))
+    else:
+        for b in range(batch):
+            regions: Sequence[Region] | None = None
+            if rule.uses_regions:
+                regions = build_regions(vals[b], int(idx[b]), size[b], kind)
+            target = rule.target(x[b], vals[b], int(idx[b]), regions)
+            targets.append(None if target is None else np.asarray(target, dtype=np.float64))
     out = x.copy()
     for b, target in enumerate(targets):
         if target is not None:
             out[b] = x[b] + alpha * (target - x[b])
-    return out, empty
+    return out, targets
 
 
 #: How many cells (one candidate direction of one receiver against one of its regions) the
