@@ -19,6 +19,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +33,7 @@ from cpih_net.sim.network import Network, make_network
 from cpih_net.sim.observe import observe, observe_many
 from cpih_net.sim.rules import UpdateRule, step_size
 from cpih_net.sim.scenario import Scenario
-from cpih_net.sim.step import guarded_steps
+from cpih_net.sim.step import guarded_steps, initial_memory
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.messages import ReportMessage
 
@@ -132,6 +133,9 @@ class NormalBehaviour:
         self.setup = setup
         self.agent = agent
         self.state: FloatArray = setup.x0[agent].copy()
+        #: the rule's memory of this agent (``None`` for a stateless rule), checkpointed with
+        #: the state (agents.recovery)
+        self.memory: Any = initial_memory(setup.rule, agent, setup.x0[agent])
 
     async def prepare(self, round_: int) -> None:
         return None
@@ -162,12 +166,14 @@ class NormalBehaviour:
                            for j in hood], dtype=np.float64)
         # guarded: with silent neighbours CPIH keeps its full-neighbourhood level, and stays
         # put when it heard fewer regions than that (the unmasked step when all are heard)
-        states, empty, _starved = guarded_steps(
+        steps = guarded_steps(
             setup.rule, self.state[None, :], values[None], [hood.index(i)],
             sizes=setup.sizes[list(hood)][None], kind=setup.scenario.imprecision.kind,
-            alpha=setup.alpha(round_), heard=heard[None])
-        self.state = np.asarray(states[0], dtype=np.float64)
-        return Update(tuple(self.state.tolist()), bool(empty[0]))
+            alpha=setup.alpha(round_), heard=heard[None], memory=[self.memory])
+        self.state = np.asarray(steps.states[0], dtype=np.float64)
+        if steps.memory is not None:
+            self.memory = steps.memory[0]
+        return Update(tuple(self.state.tolist()), bool(steps.empty[0]))
 
 
 class ByzantineBehaviour:

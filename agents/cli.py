@@ -73,8 +73,10 @@ async def _main(args: argparse.Namespace) -> int:
     signer = Signer.load(args.keys, me) if signed else None
     keyring = KeyRing.load(args.keys) if signed else None
     byzantine = me in setup.byzantine
-    from agents.faults import Checkpoint, FaultAwareBehaviour, read_checkpoint
-    from cpih_net.net.faults import FaultyLink, ReportCache
+    from agents.faults import FaultAwareBehaviour
+    from agents.recovery import Checkpoint, read_checkpoint
+    from cpih_net.net.faults import FaultyLink
+    from cpih_net.net.recovery import ReportCache
     from cpih_net.sim.faults import LINK_KINDS, resolve_schedule
 
     faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
@@ -124,8 +126,10 @@ async def _main(args: argparse.Namespace) -> int:
                     setup, me, feed, spy, args.round_timeout)
             else:
                 behaviour = NormalBehaviour(setup, me)
-                if resume is not None and len(resume[1]) == scenario.dim:
-                    behaviour.state = np.array(resume[1], dtype=np.float64)
+                if resume is not None and len(resume.state) == scenario.dim:
+                    behaviour.state = np.array(resume.state, dtype=np.float64)
+                    if resume.memory is not None:  # the rule's memory, as checkpointed
+                        behaviour.memory = resume.memory
             checkpoint = Checkpoint(args.checkpoint) if args.checkpoint else None
             wrapped = FaultAwareBehaviour(behaviour, me, faults, checkpoint)
             links: list[FaultyLink] = []

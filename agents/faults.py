@@ -1,9 +1,8 @@
 """An agent process under fault injection: slowness, checkpoints, and rejoining after a restart.
 
 * :class:`FaultAwareBehaviour` wraps a behaviour: it sleeps before sending in rounds where the
-  scenario makes this agent ``slow``, and after every update it writes a checkpoint (the round
-  and the state, written to a temporary file, fsynced and renamed: a crash leaves either the
-  old or the new checkpoint, never half of one).
+  scenario makes this agent ``slow``, and after every update it writes a checkpoint
+  (:class:`agents.recovery.Checkpoint`: the round, the state and the rule's memory).
 * A restarted agent asks the orchestrator's control cache for its latest signed ``open``
   (:func:`cpih_net.net.control.latest_open`), so it knows the round the others are in and
   rejoins at the next one (``AgentPlan.first_round``), reporting the rounds it missed with the
@@ -13,55 +12,15 @@
 from __future__ import annotations
 
 import asyncio
-import json
-import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
-import numpy as np
-
+from agents.recovery import Checkpoint
 from agents.runtime import Behaviour, Update
 from cpih_net.sim.faults import FaultSpec, slow_delay
 
-__all__ = ["Checkpoint", "FaultAwareBehaviour", "read_checkpoint"]
+__all__ = ["FaultAwareBehaviour"]
 
 Vector = tuple[float, ...]
-
-
-class Checkpoint:
-    """Where an agent persists ``(round, state)`` after each round.
-
-    Parameters
-    ----------
-    path : path-like
-    """
-
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        self.path = Path(path)
-
-    def write(self, round_: int, state: Sequence[float]) -> None:
-        """Atomically replace the checkpoint with ``(round_, state)``."""
-        tmp = self.path.with_suffix(self.path.suffix + ".tmp")
-        data = json.dumps({"round": round_, "state": [float(x) for x in state]})
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
-
-
-def read_checkpoint(path: str | os.PathLike[str]) -> tuple[int, tuple[float, ...]] | None:
-    """``(round, state)`` from a checkpoint file, or ``None`` if there is none (or it is bad)."""
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-        round_ = int(doc["round"])
-        state = tuple(float(x) for x in doc["state"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    if round_ < 0 or not state or not all(np.isfinite(state)):
-        return None
-    return round_, state
 
 
 class FaultAwareBehaviour:
@@ -112,5 +71,5 @@ class FaultAwareBehaviour:
         """The inner update, then the checkpoint of the new state (before it is reported)."""
         update = self.inner.update(round_, received)
         if update is not None and self.checkpoint is not None:
-            self.checkpoint.write(round_, update.state)
+            self.checkpoint.write(round_, update.state, getattr(self.inner, "memory", None))
         return update

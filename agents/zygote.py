@@ -41,9 +41,9 @@ PRELOAD: tuple[str, ...] = (
     "cryptography.hazmat.primitives.asymmetric.ed25519", "asyncio", "logging", "runpy",
     "cpih_net", "cpih_net.cli", "cpih_net.sim.engine", "cpih_net.sim.faults",
     "cpih_net.sim.scenario", "cpih_net.net.config", "cpih_net.net.options",
-    "cpih_net.net.barrier", "cpih_net.net.bridge", "cpih_net.net.faults",
+    "cpih_net.net.barrier", "cpih_net.net.bridge", "cpih_net.net.faults", "cpih_net.net.recovery",
     "cpih_net.wire.accept", "cpih_net.wire.evidence", "cpih_net.wire.signing",
-    "agents.cli", "agents.runtime", "agents.behaviour", "agents.faults",
+    "agents.cli", "agents.runtime", "agents.behaviour", "agents.faults", "agents.recovery",
 )
 
 

@@ -81,7 +81,7 @@ def cases(quick: bool = False) -> dict[str, tuple[dict[str, np.ndarray], dict[st
         base = scenario_to_dict(load_scenario(ROOT / f"examples/sweeps/{stem}.toml"))
         rows = [run_point(base, p) for p in expand_grid(grid, seeds)]
         out[f"sweep-{stem}-{name}"] = ({}, {"records": rows})
-    from orchestrator.campaign import draw_scenario, run_in_process, outcome_record
+    from orchestrator.campaign import draw_scenario, outcome_record, run_in_process
 
     for index in range(4 if quick else 12):
         scenario = draw_scenario(7, index, dimensions=(1, 2),

@@ -27,7 +27,7 @@ from cpih_net.errors import ProtocolError
 from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.control import ControlPlane, absent
-from cpih_net.net.faults import fetch_reports
+from cpih_net.net.recovery import fetch_reports
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.evidence import Evidence, evidence_pattern
 from cpih_net.wire.keys import report_key, report_pattern, round_barrier_pattern
@@ -162,7 +162,7 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
     closes when each reporter still awaited has either *departed* (its alive token vanished
     while others are still visible: it crashed or froze; it keeps its last state) or *moved
     on* (a report of a later round arrived, so this one was lost); reports still missing then
-    are fetched from the agents' report caches (:class:`cpih_net.net.faults.ReportCache`)
+    are fetched from the agents' report caches (:class:`cpih_net.net.recovery.ReportCache`)
     before the round is closed with them missing. Every wait is bounded by
     ``plan.round_timeout``.
 

@@ -50,14 +50,14 @@ from cpih_net.sim.adversaries import (
     make_strategy,
 )
 from cpih_net.sim.checks import RunMonitor
+from cpih_net.sim.faultsim import RoundFaults, delivered_values
 from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
 from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
 from cpih_net.sim.scenario import Scenario
-from cpih_net.sim.faultsim import RoundFaults, delivered_values
-from cpih_net.sim.step import guarded_steps
+from cpih_net.sim.step import guarded_steps, has_memory, initial_memory
 
 __all__ = [
     "ObservationSource",
@@ -217,6 +217,9 @@ def simulate(
     # normal[0] comes first in the Byzantine batch: its values are a prefix of every round's
     assert np.array_equal(first_pairs, np.arange(first_pairs.size))
     byz_count = plan.byz_count
+    # a rule with per-agent memory (has_memory): one value per agent, carried across rounds
+    # (an agent down keeps its memory, as a restarted process reads it from its checkpoint)
+    memory = [initial_memory(rule, i, x0[i]) for i in range(n)] if has_memory(rule) else None
     x0.flags.writeable = False  # strategies see these arrays: nobody may change them
     states = x0.copy()
     states.flags.writeable = False
@@ -268,12 +271,15 @@ def simulate(
                 size, mask = group.sizes[live], None if heard is None else heard[g][live]
             else:
                 continue
-            moved, stuck, starved = guarded_steps(rule, states[receivers], vals, idx,
-                                                  sizes=size, kind=imp.kind, alpha=alpha,
-                                                  heard=mask)
-            new[receivers] = moved
-            done[receivers] = stuck
-            faults.stepped(mask, starved, group.hood.shape[1])
+            rows = None if memory is None else [memory[i] for i in receivers.tolist()]
+            steps = guarded_steps(rule, states[receivers], vals, idx, sizes=size,
+                                  kind=imp.kind, alpha=alpha, heard=mask, memory=rows)
+            new[receivers] = steps.states
+            done[receivers] = steps.empty
+            if memory is not None and steps.memory is not None:
+                for i, m in zip(receivers.tolist(), steps.memory, strict=True):
+                    memory[i] = m
+            faults.stepped(mask, steps.starved, group.hood.shape[1])
         states = new.view()
         states.flags.writeable = False
         monitor.record(r, states[normal], int(np.count_nonzero(done)))

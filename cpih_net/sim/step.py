@@ -20,6 +20,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -33,11 +34,14 @@ from cpih_net.sim.rules import CpihRule, UpdateRule
 
 __all__ = [
     "StepOutcome",
+    "Steps",
     "agent_step",
     "agent_steps",
     "build_regions",
     "guarded_step",
     "guarded_steps",
+    "has_memory",
+    "initial_memory",
     "receivers_per_chunk",
     "required_heard",
 ]
@@ -113,8 +117,9 @@ def agent_step(
     vals = np.array(values, dtype=np.float64)
     if vals.ndim != 2 or vals.shape[1] != x.size:
         raise DimensionMismatchError(f"values have shape {vals.shape}, own state {x.shape}")
-    states, targets = _steps(rule, x[None, :], vals[None], [self_index],
-                             np.asarray(sizes, dtype=np.float64).reshape(1, -1), kind, alpha)
+    states, targets, _memory = _steps(rule, x[None, :], vals[None], [self_index],
+                                      np.asarray(sizes, dtype=np.float64).reshape(1, -1), kind,
+                                      alpha)
     return StepOutcome(state=states[0], target=targets[0])
 
 
@@ -160,14 +165,15 @@ def agent_steps(
     >>> states[0], empty
     (array([0.33333333, 0.33333333]), array([False, False]))
     """
-    states, targets = _steps(rule, own_states, values, self_index, sizes, kind, alpha)
+    states, targets, _memory = _steps(rule, own_states, values, self_index, sizes, kind, alpha)
     return states, np.array([t is None for t in targets], dtype=bool)
 
 
 def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_index: ArrayLike,
-           sizes: ArrayLike, kind: str, alpha: float) -> tuple[FloatArray, list[FloatArray | None]]:
-    """The new states and the rule's targets (``None``: empty) of a batch: the one body of
-    :func:`agent_step` and :func:`agent_steps`."""
+           sizes: ArrayLike, kind: str, alpha: float, memory: Sequence[Any] | None = None
+           ) -> tuple[FloatArray, list[FloatArray | None], list[Any] | None]:
+    """The new states, the rule's targets (``None``: empty) and the new memories of a batch:
+    the one body of :func:`agent_step`, :func:`agent_steps` and :func:`guarded_steps`."""
     x = np.array(own_states, dtype=np.float64)
     vals = np.array(values, dtype=np.float64)
     idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
@@ -184,7 +190,13 @@ def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_inde
         raise InvalidInputError("received values must be finite")
     vals[np.arange(batch), idx] = x
     targets: list[FloatArray | None] = []
-    if _among_boxes(rule, vals, idx, size, kind):  # the fast exact route, in chunks
+    remembers = has_memory(rule)
+    new_memory: list[Any] | None = None
+    if remembers:
+        new_memory = list(memory) if memory is not None else [None] * batch
+        if len(new_memory) != batch:
+            raise DimensionMismatchError(f"{len(new_memory)} memories for {batch} agents")
+    if not remembers and _among_boxes(rule, vals, idx, size, kind):  # fast exact, in chunks
         chunk = receivers_per_chunk(vals.shape[1] - 1)
         for start in range(0, batch, chunk):
             part = slice(start, start + chunk)
@@ -195,13 +207,63 @@ def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_inde
             regions: Sequence[Region] | None = None
             if rule.uses_regions:
                 regions = build_regions(vals[b], int(idx[b]), size[b], kind)
-            target = rule.target(x[b], vals[b], int(idx[b]), regions)
+            if new_memory is not None:
+                target, new_memory[b] = rule.target_with_memory(  # type: ignore[attr-defined]
+                    x[b], vals[b], int(idx[b]), regions, new_memory[b])
+            else:
+                target = rule.target(x[b], vals[b], int(idx[b]), regions)
             targets.append(None if target is None else np.asarray(target, dtype=np.float64))
     out = x.copy()
     for b, target in enumerate(targets):
         if target is not None:
             out[b] = x[b] + alpha * (target - x[b])
-    return out, targets
+    return out, targets, new_memory
+
+
+# --------------------------------------------------------------------------- per-agent memory
+
+
+def has_memory(rule: UpdateRule) -> bool:
+    """Whether ``rule`` keeps a memory per agent across rounds.
+
+    Such a rule has two methods besides the stateless ones:
+
+    ``initial_memory(agent, state)``
+        The memory of ``agent`` before round 1 (its round-0 ``state`` given): any JSON value
+        (numbers, strings, lists, tables), since an agent process checkpoints it.
+    ``target_with_memory(own_state, values, self_index, regions, memory)``
+        As ``target``, with the agent's memory after the previous round; returns
+        ``(target, memory)``, the memory after this round.
+
+    A stateless rule has neither and costs nothing: its memory is ``None`` throughout.
+
+    Examples
+    --------
+    >>> from cpih_net.sim.rules import make_rule
+    >>> has_memory(make_rule("cpih"))
+    False
+    """
+    return callable(getattr(rule, "target_with_memory", None))
+
+
+def initial_memory(rule: UpdateRule, agent: int, state: ArrayLike) -> Any:
+    """``rule.initial_memory(agent, state)`` for a rule with memory, else ``None``."""
+    if not has_memory(rule):
+        return None
+    return rule.initial_memory(agent, np.asarray(state, dtype=np.float64))  # type: ignore[attr-defined]
+
+
+class Steps(NamedTuple):
+    """A batch's round (:func:`guarded_steps`)."""
+
+    #: the new states, shape (B, d)
+    states: FloatArray
+    #: which agents stayed because the rule found no admissible point, or starved
+    empty: NDArray[np.bool_]
+    #: which agents stayed because they heard too few neighbours
+    starved: NDArray[np.bool_]
+    #: each agent's memory after the round (``None``: the rule keeps none)
+    memory: list[Any] | None
 
 
 #: How many cells (one candidate direction of one receiver against one of its regions) the
@@ -291,7 +353,8 @@ def guarded_steps(
     kind: str = "box",
     alpha: float,
     heard: ArrayLike | None = None,
-) -> tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_]]:
+    memory: Sequence[Any] | None = None,
+) -> Steps:
     """:func:`agent_steps` over the neighbours each agent *heard*: the one step of every path.
 
     The simulator (with or without faults) and the agent process (a batch of one) both call
@@ -306,19 +369,20 @@ def guarded_steps(
         As for :func:`agent_steps` (``values`` and ``sizes`` over the full neighbourhood).
     heard : array_like of bool, shape (B, m), optional
         Which neighbours were heard (the own row always counts as heard); default all.
+    memory : sequence, optional
+        Each agent's memory after the previous round, for a rule that keeps one
+        (:func:`has_memory`; start from :func:`initial_memory`). A starved agent keeps its
+        memory.
 
     Returns
     -------
-    states : ndarray, shape (B, d)
-    empty : ndarray of bool, shape (B,)
-        Which agents stayed because their rule found no admissible point, or starved.
-    starved : ndarray of bool, shape (B,)
-        Which agents stayed because they heard too few neighbours.
+    Steps
+        ``(states, empty, starved, memory)``.
 
     Examples
     --------
     >>> from cpih_net.sim.rules import make_rule
-    >>> states, empty, starved = guarded_steps(
+    >>> states, empty, starved, memory = guarded_steps(
     ...     make_rule("mean"), np.zeros((1, 1)), np.array([[[0.0], [2.0], [np.nan]]]), [0],
     ...     sizes=np.zeros((1, 3)), alpha=1.0, heard=[[True, True, False]])
     >>> states, empty, starved
@@ -330,8 +394,9 @@ def guarded_steps(
     idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
     size = np.asarray(sizes, dtype=np.float64)
     if heard is None:
-        states, empty = agent_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha)
-        return states, empty, np.zeros(batch, dtype=bool)
+        states, targets, mem = _steps(rule, x, vals, idx, size, kind, alpha, memory)
+        return Steps(states, np.array([t is None for t in targets], dtype=bool),
+                     np.zeros(batch, dtype=bool), mem)
     mask = np.array(heard, dtype=bool)
     if vals.ndim != 3 or mask.shape != vals.shape[:2] or idx.shape != (batch,):
         raise DimensionMismatchError(
@@ -343,16 +408,28 @@ def guarded_steps(
     count = mask.sum(axis=1)
     m = vals.shape[1]
     full = count == m
+    if full.all():
+        return guarded_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha,
+                             memory=memory)
     out = np.array(x, dtype=np.float64, copy=True)
     empty = np.zeros(batch, dtype=bool)
     starved = np.zeros(batch, dtype=bool)
-    if full.all():
-        out, empty = agent_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha)
-        return out, empty, starved
+    mem = None if memory is None else list(memory)
+
+    def step(part: NDArray[np.intp], sub_rule: UpdateRule, sub_vals: FloatArray,
+             sub_idx: NDArray[np.intp], sub_size: FloatArray) -> None:
+        rows = None if mem is None else [mem[b] for b in part.tolist()]
+        states, targets, moved = _steps(sub_rule, x[part], sub_vals, sub_idx, sub_size, kind,
+                                        alpha, rows)
+        out[part] = states
+        empty[part] = [t is None for t in targets]
+        if mem is not None and moved is not None:
+            for b, m in zip(part.tolist(), moved, strict=True):
+                mem[b] = m
+
     if full.any():
         part = np.flatnonzero(full)
-        out[part], empty[part] = agent_steps(rule, x[part], vals[part], idx[part],
-                                             sizes=size[part], kind=kind, alpha=alpha)
+        step(part, rule, vals[part], idx[part], size[part])
     for heard_count in np.unique(count[~full]).tolist():
         part = np.flatnonzero(~full & (count == heard_count))
         sub_rule: UpdateRule = rule
@@ -366,9 +443,8 @@ def guarded_steps(
         sub_vals = vals[part][keep].reshape(part.size, heard_count, -1)
         sub_size = size[part][keep].reshape(part.size, heard_count)
         sub_idx = np.cumsum(keep, axis=1)[np.arange(part.size), idx[part]] - 1
-        out[part], empty[part] = agent_steps(sub_rule, x[part], sub_vals, sub_idx,
-                                             sizes=sub_size, kind=kind, alpha=alpha)
-    return out, empty, starved
+        step(part, sub_rule, sub_vals, sub_idx, sub_size)
+    return Steps(out, empty, starved, mem)
 
 
 def guarded_step(rule: UpdateRule, own_state: ArrayLike, values: ArrayLike, self_index: int, *,

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from cpih_net.net.faults import ReportCache
+from cpih_net.net.recovery import ReportCache
 from cpih_net.wire.messages import ORCHESTRATOR, ReportMessage, decode
 from cpih_net.wire.signing import Signer, seal
 

@@ -128,7 +128,7 @@ def test_the_agent_step_is_the_batched_step(batched: bool) -> None:
     from cpih_net.sim.step import guarded_steps
 
     heard = np.array([[j not in silent for j in hood]])
-    states, empty, _ = guarded_steps(
+    states, empty, _, _ = guarded_steps(
         setup.rule, snap.true_states[[snap.agent]], snap.values[None], [hood.index(snap.agent)],
         sizes=snap.sizes[None], kind=snap.kind, alpha=setup.alpha(1), heard=heard)
     assert np.array_equal(np.array(update.state), states[0]) and update.empty == empty[0]

@@ -10,20 +10,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cpih_net.sim.faultsim as faultsim
 import cpih_net.sim.engine as engine
+import cpih_net.sim.faultsim as faultsim
 from cpih_net.errors import ScenarioError
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.faults import (
     FaultSchedule,
-    make_fault,
     RandomFaults,
     down_agents,
     link_fate,
+    make_fault,
     resolve_schedule,
 )
 from cpih_net.sim.scenario import load_scenario, scenario_from_dict, scenario_to_dict
-from cpih_net.sim.step import agent_step, required_heard
+from cpih_net.sim.step import Steps, agent_step, required_heard
 from orchestrator.campaign import draw_scenario, minimise, to_toml
 
 
@@ -187,7 +187,7 @@ def test_recomputing_the_level_from_the_heard_count_would_be_unsafe(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The bug the guard fixes: the default level, recomputed from 3 heard regions, is 1."""
 
-    def unguarded(rule, own, values, si, *, sizes, kind, alpha, heard=None):  # type: ignore[no-untyped-def]
+    def unguarded(rule, own, values, si, *, sizes, kind, alpha, heard=None, memory=None):  # type: ignore[no-untyped-def]
         out, empty = np.array(own, dtype=float), np.zeros(len(own), dtype=bool)
         for b in range(len(own)):
             keep = np.ones(values.shape[1], bool) if heard is None else np.array(heard[b])
@@ -195,7 +195,7 @@ def test_recomputing_the_level_from_the_heard_count_would_be_unsafe(
             step = agent_step(rule, own[b], values[b][keep], int(np.cumsum(keep)[si[b]] - 1),
                               sizes=sizes[b][keep], kind=kind, alpha=alpha)
             out[b], empty[b] = step.state, step.empty
-        return out, empty, np.zeros(len(own), dtype=bool)
+        return Steps(out, empty, np.zeros(len(own), dtype=bool), None)
 
     monkeypatch.setattr(engine, "guarded_steps", unguarded)
     run = faultsim.simulate_faulty(scenario_from_dict(STARVED))

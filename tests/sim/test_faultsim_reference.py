@@ -11,12 +11,12 @@ import pytest
 from cpih_net.sim.adversaries import AdversaryContext, InitialSummary
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
 from cpih_net.sim.faults import down_agents, link_fate, resolve_schedule
-from cpih_net.sim.step import guarded_step
 from cpih_net.sim.faultsim import simulate_faulty
 from cpih_net.sim.network import make_network
 from cpih_net.sim.observe import observe
 from cpih_net.sim.rules import step_size
 from cpih_net.sim.scenario import Scenario, scenario_from_dict
+from cpih_net.sim.step import guarded_step
 
 
 def _reference(s: Scenario) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
