@@ -95,7 +95,7 @@ REPEAT = 1
 
 def _timed_run(scenario: Scenario) -> tuple[float, float]:
     """One run: seconds of the round loop and of them, seconds inside ``agent_steps``."""
-    inner = engine.agent_steps
+    inner = engine.guarded_steps  # the one step of the round loop
     spent = 0.0
 
     def timed(*args: Any, **kwargs: Any) -> Any:
@@ -106,11 +106,11 @@ def _timed_run(scenario: Scenario) -> tuple[float, float]:
         finally:
             spent += time.perf_counter() - start
 
-    engine.agent_steps = timed  # type: ignore[assignment]
+    engine.guarded_steps = timed  # type: ignore[assignment]
     try:
         elapsed = simulate(scenario).elapsed
     finally:
-        engine.agent_steps = inner
+        engine.guarded_steps = inner
     return elapsed, spent
 
 

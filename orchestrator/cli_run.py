@@ -32,7 +32,7 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 from cpih_net.errors import CpihError
 
@@ -197,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
     journal = JsonlWriter(out / "faults.jsonl") if faults else None
     driver: FaultDriver | None = None
     watcher: RoundWatcher | None = None
+    skipped: list[dict[str, Any]] = []
     budget = args.deadline if args.deadline is not None else (
         args.join_timeout + (scenario.rounds + 4) * (2 * args.round_timeout + 2)
         + sum(getattr(f, "down_ms", 0.0) / 1000 + 5 for f in faults))
@@ -343,6 +344,7 @@ def run(args: argparse.Namespace) -> int:
                 driver.stop()
                 for error in driver.errors:
                     print(f"cpih run: the fault driver failed: {error}", file=sys.stderr)
+                skipped = [a for a in driver.applied if a.get("action") == "skip"]
             if watcher is not None:
                 watcher.close()
         finally:
@@ -380,6 +382,16 @@ def run(args: argparse.Namespace) -> int:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         summary = {"rule": scenario.rule.name, "seed": scenario.seed, "rounds": scenario.rounds}
+    if skipped:  # faults the machine could not make (netem without the kernel module, ...)
+        for entry in skipped:
+            print(f"note: {entry['kind']} fault of round {entry['round']} was NOT applied: "
+                  f"{entry['detail']}", file=sys.stderr)
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            summary.setdefault("runtime", {})["faults_not_applied"] = [
+                {"kind": e["kind"], "round": e["round"], "reason": e["detail"]} for e in skipped]
+            from cpih_net.sim.results import write_summary
+
+            write_summary(out / "summary.json", summary)
     with contextlib.suppress(AttributeError, KeyError, TypeError):
         warning = summary["resilience"]["warning"]
         if warning:  # e.g. a rule.level below what the bound needs

@@ -243,6 +243,8 @@ class FaultSpec:
     momentary: ClassVar[bool] = False
     #: every message of the start round is lost (the simulator's view of a router restart)
     loses_round: ClassVar[bool] = False
+    #: what the in-process simulator can say of it (``False``: it shapes real links only)
+    simulated: ClassVar[bool] = True
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -748,6 +750,7 @@ class Netem(FaultSpec):
     KIND: ClassVar[str] = "netem"
     scope: ClassVar[str] = "infra"
     driven: ClassVar[bool] = True
+    simulated: ClassVar[bool] = False
 
     def validate(self) -> None:
         if not self.netem.split():

@@ -187,6 +187,9 @@ start = 2
     support = netem_support()
     assert action == "skip"
     skip = next(f for f in read_history(out).faults if f["kind"] == "netem")
+    # the summary says it plainly: netem was not applied, and why
+    assert summary["runtime"]["faults_not_applied"] == [
+        {"kind": "netem", "round": 2, "reason": skip["detail"]}]
     if not support.available:
         assert skip["detail"] == support.reason  # the machine's reason, recorded
 
