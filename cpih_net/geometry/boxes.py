@@ -59,7 +59,8 @@ from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope
 from cpih_net.geometry.regions import as_finite_points, as_finite_vector
 
-__all__ = ["BoxFrames", "cpih_region_of_boxes", "cpih_regions_of_boxes", "frames_of_boxes"]
+__all__ = ["BoxFrames", "cpih_region_of_boxes", "cpih_regions_of_boxes", "frames_of_boxes",
+           "point_among_boxes"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -69,6 +70,35 @@ FAN = 256
 
 _QUADRANTS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 _AXES = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+
+
+def point_among_boxes(half_widths: ArrayLike, point: ArrayLike) -> bool:
+    """Whether every agent of a batch has the boxes route's regions: its own a point, every
+    other one a box, all of one shape with positive half-widths. The one dispatcher of that
+    route (the geometry's :func:`~cpih_net.geometry.cpih_region` and the simulator's step).
+
+    Parameters
+    ----------
+    half_widths : array_like, shape (B, m) or (B, m, d)
+        Each region's half-widths (a scalar per region for square boxes); row ``point[b]`` of
+        agent ``b`` (its own region) is not read.
+    point : array_like of int, shape (B,)
+
+    Examples
+    --------
+    >>> point_among_boxes([[0.0, 0.5, 0.5]], [0]), point_among_boxes([[0.0, 0.5, 0.4]], [0])
+    (True, False)
+    """
+    half = np.asarray(half_widths, dtype=np.float64)
+    at = np.asarray(point, dtype=np.intp).reshape(-1)
+    if half.ndim < 2 or half.shape[0] == 0 or half.shape[1] < 2 or at.shape != half.shape[:1]:
+        return False
+    rows = np.arange(half.shape[0])
+    # every agent's own entry replaced by a neighbour's: then all entries must be one
+    # positive shape per row
+    peers = half.copy()
+    peers[rows, at] = half[rows, (at + 1) % half.shape[1]]
+    return bool((peers > 0).all() and (peers == peers[:, :1]).all())
 
 
 def cpih_region_of_boxes(own: ArrayLike, centres: ArrayLike, half_widths: ArrayLike | float, *,

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
-from cpih_net.geometry.boxes import regions_of_boxes
+from cpih_net.geometry.boxes import point_among_boxes, regions_of_boxes
 from cpih_net.geometry.depth import (
     DENSE_PAIRS,
     RegionBatch,
@@ -396,15 +396,10 @@ def _box_directions(batch: RegionBatch, t: int, own: int | None, tol: float, sca
 def _point_among_boxes(regions: list[Region]) -> int | None:
     """The index of the one Point when every other region is a box of one size (> 0)."""
     points = [i for i, r in enumerate(regions) if isinstance(r, Point)]
-    if len(points) != 1 or len(regions) < 2:
+    if len(points) != 1 or not all(isinstance(r, Box | Point) for r in regions):
         return None
-    boxes = [r for r in regions if isinstance(r, Box)]
-    if len(boxes) != len(regions) - 1:
-        return None
-    half = boxes[0].half_widths
-    if not np.all(half > 0) or any(not np.array_equal(b.half_widths, half) for b in boxes):
-        return None
-    return points[0]
+    half = [r.half_widths if isinstance(r, Box) else np.zeros_like(r.center) for r in regions]
+    return points[0] if point_among_boxes(np.array(half)[None], [points[0]]) else None
 
 
 def _boxes_region(regions: list[Region], point: int, t: int, self_trust: bool) -> ConvexPolytope:

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
-from cpih_net.geometry.boxes import FAN
+from cpih_net.geometry.boxes import FAN, point_among_boxes
 from cpih_net.geometry.depth import DENSE_PAIRS
 from cpih_net.sim.observe import region_around
 from cpih_net.sim.rules import CpihRule, UpdateRule
@@ -297,15 +297,9 @@ def _among_boxes(rule: UpdateRule, vals: FloatArray, idx: NDArray[np.intp], size
                  kind: str) -> bool:
     """Whether every agent of the batch is CPIH in the plane with neighbours' boxes of one
     positive size (its own region a point): the fast exact route."""
-    if (not isinstance(rule, CpihRule) or kind != "box" or vals.shape[0] == 0
-            or vals.shape[2] != 2 or vals.shape[1] < 2):
+    if not isinstance(rule, CpihRule) or kind != "box" or vals.shape[2] != 2:
         return False
-    # every agent's own entry replaced by a neighbour's: then all entries must be one positive
-    # number per row
-    rows = np.arange(size.shape[0])
-    peers = size.copy()
-    peers[rows, idx] = size[rows, (idx + 1) % size.shape[1]]
-    return bool((peers > 0).all() and (peers == peers[:, :1]).all())
+    return point_among_boxes(size, idx)
 
 
 def _others(rows: FloatArray, idx: NDArray[np.intp]) -> FloatArray:
