@@ -1,20 +1,25 @@
 """The round loop of the in-process simulator.
 
-One round ``r = 1, 2, ...`` for every normal agent ``i`` (all agents move simultaneously, from
-the states at the start of the round):
+The one round loop of every run in-process (``cpih simulate``, ``cpih sweep``, campaigns),
+with or without the scenario's faults. One round ``r = 1, 2, ...`` for every normal agent
+``i`` that is up (all agents move simultaneously, from the states at the start of the round):
 
 1. every neighbour ``j`` yields the value ``i`` sees: a normal ``j`` through
-   :func:`~cpih_net.sim.observe.observe` keyed ``(r, j, i)``, a Byzantine ``j`` through its
-   strategy, which may answer each receiver differently;
-2. :func:`~cpih_net.sim.step.agent_step` builds the regions and applies the rule.
+   :func:`~cpih_net.sim.observe.observe_many` keyed ``(r, j, i)``, a Byzantine ``j`` through
+   its strategy, which may answer each receiver differently;
+2. the faults (:class:`~cpih_net.sim.faultsim.RoundFaults`) say which of those values ``i``
+   heard: a per-round mask (a non-finite Byzantine value is not heard either);
+3. :func:`~cpih_net.sim.step.guarded_steps` builds the regions of what was heard and applies
+   the rule (carrying its per-agent memory, if it keeps one).
 
 The loop computes exactly that in batches: a :class:`RoundPlan` (built once per run) groups
 the normal receivers by neighbourhood size, an :class:`ObservationSource` assembles each
 group's values as one ``(B, m, d)`` array (the paper's noise drawn ahead for blocks of rounds),
 every Byzantine value of the round comes from one :func:`~cpih_net.sim.adversaries.batch_values`
 call over one shared snapshot, and each group moves in one
-:func:`~cpih_net.sim.step.agent_steps` call. ``tests/sim/test_engine_reference.py`` keeps the
-receiver-by-receiver loop and checks that the results are bit-identical.
+:func:`~cpih_net.sim.step.guarded_steps` call; an agent process calls the same function on a
+batch of one. ``tests/sim/test_engine_reference.py`` and ``test_faultsim_reference.py`` keep
+the receiver-by-receiver loops and check that the results are bit-identical.
 
 Byzantine agents keep their initial states as their "true" states (they are reported with role
 ``byzantine`` in the trajectories). After every round a :class:`~cpih_net.sim.checks.RunMonitor`
@@ -307,7 +312,7 @@ def simulate(
 
 @dataclass(frozen=True, eq=False)
 class ReceiverGroup:
-    """Normal receivers whose neighbourhoods have one size: one ``agent_steps`` call a round.
+    """Normal receivers whose neighbourhoods have one size: one ``guarded_steps`` call a round.
 
     Attributes
     ----------

@@ -1,9 +1,12 @@
-"""One agent, one round: the function the simulator and the agent process both call.
+"""The step: a batch of agents, one round, the function the simulator and the agent process
+both call.
 
-Given the values a normal agent received this round (one per neighbour, its own state exact),
-:func:`agent_step` builds the regions, asks the update rule for a target and moves towards it.
-The simulator's engine and the distributed agent call exactly this function with exactly these
-inputs, so their trajectories agree to rounding.
+Given the values each normal agent received this round (one per neighbour, its own state
+exact), :func:`guarded_steps` builds the regions of the neighbours it heard, asks the update
+rule for a target (passing the rule's per-agent memory, if it keeps one: :func:`has_memory`)
+and moves towards it. The simulator's round loop calls it once per neighbourhood size, an
+agent process on a batch of one, so their trajectories are the same bits. :func:`agent_steps`
+and :func:`agent_step` (one agent) are the same body without silent neighbours.
 
 Examples
 --------
