@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
-from cpih_net.sim.faults import FAULT_KINDS, FaultSchedule, RandomFaults
+from cpih_net.sim.faults import FAULT_KINDS, FAULTS, FaultSchedule, RandomFaults
 from cpih_net.sim.rules import RULES
 from cpih_net.sim.scenario import (
     ADVERSARY_STRATEGIES,
@@ -65,9 +65,10 @@ DIMENSIONS = (1, 2, 3)
 #: fault kinds of the in-process runs: every declared kind (the infrastructure ones leave the
 #: simulated run unchanged, which is checked too)
 IN_PROCESS_KINDS = FAULT_KINDS
-#: fault kinds of the distributed sample (all of them can be applied to real processes)
-DISTRIBUTED_KINDS = ("crash", "pause", "slow", "drop", "delay", "duplicate", "reorder",
-                     "corrupt", "partition", "router_restart", "orchestrator_crash")
+#: fault kinds of the distributed sample: all that real processes can be given without network
+#: namespaces (the kernel-made link kinds and netem need `--netns`)
+DISTRIBUTED_KINDS = tuple(kind for kind, cls in FAULTS.items()
+                          if cls.scope != "os_link" and cls.simulated)
 
 
 @dataclass(frozen=True)
