@@ -102,6 +102,7 @@ __all__ = [
     "FaultSpec",
     "LinkDown",
     "LinkFate",
+    "LinkFault",
     "LinkOneway",
     "MessageDraws",
     "Netem",
@@ -113,6 +114,7 @@ __all__ = [
     "Reorder",
     "RouterRestart",
     "Slow",
+    "TargetedFault",
     "down_agents",
     "link_fate",
     "make_fault",
@@ -346,7 +348,7 @@ def make_fault(kind: str, **params: Any) -> FaultSpec:
 
 
 @dataclass(frozen=True)
-class _Targeted(FaultSpec):
+class TargetedFault(FaultSpec):
     """A fault of some agents (``targets``, at least one)."""
 
     targets: tuple[int, ...] = ()
@@ -366,7 +368,7 @@ class _Targeted(FaultSpec):
 
 
 @dataclass(frozen=True)
-class _Link(FaultSpec):
+class LinkFault(FaultSpec):
     """A fault of the links from ``targets`` to ``peers`` (empty: every agent), applied by
     the sending agent to each message (:func:`link_fate`)."""
 
@@ -400,7 +402,7 @@ class _Link(FaultSpec):
 
 
 @dataclass(frozen=True)
-class Crash(_Targeted):
+class Crash(TargetedFault):
     """``crash``: SIGKILL the targets when round ``start`` begins, restart them (``--rejoin``,
     from their checkpoints) when round ``stop`` begins (``stop = 0``: never). Down meanwhile."""
 
@@ -418,7 +420,7 @@ class Crash(_Targeted):
 
 
 @dataclass(frozen=True)
-class Pause(_Targeted):
+class Pause(TargetedFault):
     """``pause``: SIGSTOP the targets at ``start``, SIGCONT at ``stop``. Down meanwhile."""
 
     KIND: ClassVar[str] = "pause"
@@ -435,7 +437,7 @@ class Pause(_Targeted):
 
 
 @dataclass(frozen=True)
-class Slow(_Targeted):
+class Slow(TargetedFault):
     """``slow``: each active round the targets sleep ``delay_ms`` before sending
     (:func:`slow_delay`, applied in the agent); under the round deadline nothing changes."""
 
@@ -462,7 +464,7 @@ class Slow(_Targeted):
 
 
 @dataclass(frozen=True)
-class Drop(_Link):
+class Drop(LinkFault):
     """``drop``: each message is lost with probability ``p`` (``model = "independent"``), or
     as a Gilbert-Elliott burst chain per link: P(good -> bad) ``p_bad`` and P(bad -> good)
     ``r_good`` per round, loss probability ``loss_bad`` / ``loss_good`` in each state."""
@@ -510,7 +512,7 @@ class Drop(_Link):
 
 
 @dataclass(frozen=True)
-class Delay(_Link):
+class Delay(LinkFault):
     """``delay``: each message is sent ``delay_ms`` plus uniform jitter in ``[0, jitter_ms]``
     late (under the round deadline it is still heard)."""
 
@@ -539,7 +541,7 @@ class Delay(_Link):
 
 
 @dataclass(frozen=True)
-class Duplicate(_Link):
+class Duplicate(LinkFault):
     """``duplicate``: each message is delivered twice with probability ``p``."""
 
     p: float = 1.0
@@ -575,7 +577,7 @@ class Reorder(Duplicate):
 
 
 @dataclass(frozen=True)
-class Corrupt(_Link):
+class Corrupt(LinkFault):
     """``corrupt``: with probability ``p`` a message has ``bytes`` bytes flipped (the receiver
     rejects it: not heard)."""
 
@@ -650,7 +652,7 @@ def _side(groups: Sequence[Sequence[int]], agent: int) -> int:
 
 
 @dataclass(frozen=True)
-class LinkDown(_Targeted):
+class LinkDown(TargetedFault):
     """``link_down``: the targets' veth links go down at ``start`` (``ip link set down``) and
     up at ``stop``: nothing crosses either way, liveliness is lost. Made by the kernel
     (``cpih run --netns``); skipped with the reason elsewhere. The simulator drops what it
