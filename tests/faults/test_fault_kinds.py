@@ -47,7 +47,7 @@ def test_every_list_of_kinds_derives_from_the_registry() -> None:
     assert set(DRIVER_KINDS) == {k for k, c in FAULTS.items() if c.driven}
     assert set(faults.DEFAULT_RANDOM_KINDS) <= set(FAULTS)
     for kind, cls in FAULTS.items():
-        assert cls.KIND == kind and cls.__doc__ and f"``{kind}``" in cls.__doc__
+        assert kind == cls.KIND and cls.__doc__ and f"``{kind}``" in cls.__doc__
 
 
 @pytest.mark.parametrize("kind", sorted(EXAMPLES))
