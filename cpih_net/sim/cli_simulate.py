@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
             from cpih_net.format import count_of
 
             hits = count_of({k.replace("_", " "): v for k, v in result.counts.items()})
-            print(f"faults: {len(result.faults)} injected ({hits}); history in faults.jsonl")
+            print(f"faults: {len(result.faults)} injected ({hits}); "
+                  f"history in fault-events.jsonl")
             for kind in sorted({f.kind for f in result.faults if not f.simulated}):
                 print(f"note: {kind} faults are NOT applied in-process (they shape real links: "
                       f"cpih run --netns where the kernel has them)", file=sys.stderr)

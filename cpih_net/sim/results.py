@@ -94,7 +94,8 @@ class SimulationResult:
         The resolved ``[inject]`` schedule (explicit and drawn faults); empty without faults.
     events : tuple of dict
         The fault history: one entry per fault per round it was active, with what it hit
-        (written to ``faults.jsonl``).
+        (written to ``fault-events.jsonl``; ``faults.jsonl`` is the journal of a ``cpih run``
+        fault driver, another format).
     counts : dict of str to int
         Totals: messages hit per fault kind, agent-rounds down, starved agent-rounds, silent
         links, non-finite Byzantine values dropped (``messages_non_finite``).
@@ -472,7 +473,7 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     written = [write_summary(out / "summary.json", result)]
     if result.faults or result.counts:
-        written.append(write_fault_events(out / "faults.jsonl", result))
+        written.append(write_fault_events(out / "fault-events.jsonl", result))
     output = result.scenario.output
     if output.trajectories if trajectories is None else trajectories:
         written.append(

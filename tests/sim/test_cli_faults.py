@@ -27,7 +27,8 @@ def test_simulate_command_injects_the_declared_faults(tmp_path: Path,
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["safety"]["held"] is True
     # the history of what was applied is saved beside the summary, as `cpih run` does
-    lines = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
+    events = (tmp_path / "fault-events.jsonl").read_text().splitlines()
+    lines = [json.loads(line) for line in events]
     run = simulate(load_scenario(EVERY_FAULT))
     assert lines[:-1] == [json.loads(json.dumps(e)) for e in run.events]
     assert lines[-1] == {"totals": dict(run.counts)}
