@@ -15,6 +15,7 @@ import pytest
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.results import read_trajectories
 from cpih_net.sim.scenario import load_scenario, scenario_from_dict
+from cpih_net.wire.keys import new_run_id
 from tests.runtime.test_run import cpih_run, write_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -140,7 +141,8 @@ def test_cpih_run_equals_simulate_on_a_faulty_scenario(tmp_path: Path) -> None:
     for bit."""
     scenario = write_scenario(tmp_path / "faulty.toml", FAULTY)
     out = tmp_path / "out"
-    done = cpih_run(scenario, out, "oneloop-faulty", "--round-timeout", "4", "--quiet")
+    done = cpih_run(scenario, out, new_run_id("oneloop-faulty"), "--round-timeout", "4",
+                    "--quiet")
     assert done.returncode in (0, 2), done.stderr
     expected = simulate(load_scenario(scenario))
     assert expected.counts["messages_non_finite"] > 0
