@@ -20,7 +20,7 @@ import msgpack
 import pytest
 import zenoh
 
-from cpih_net.wire.keys import abort_key, alive_key, barrier_key, state_key
+from cpih_net.wire.keys import abort_key, alive_key, barrier_key, new_run_id, state_key
 from cpih_net.wire.messages import ORCHESTRATOR
 from tests.runtime.test_run import assert_same_as_simulator, cpih_run, write_scenario
 
@@ -69,7 +69,7 @@ def _run(tmp_path: Path, router: str, run_id: str, *extra: str) -> dict[str, obj
 
 def test_fake_barrier_token_of_a_huge_round_changes_nothing(
         tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
-    run_id = "attack-barrier"
+    run_id = new_run_id("attack-barrier")
     live = rogue.liveliness()
     tokens = [live.declare_token(barrier_key(run_id, r, ORCHESTRATOR))
               for r in (3, 1000, 2**31 - 1)]
@@ -82,7 +82,7 @@ def test_fake_barrier_token_of_a_huge_round_changes_nothing(
 
 def test_fake_abort_token_stops_nobody(tmp_path: Path, router: str,
                                        rogue: zenoh.Session) -> None:
-    run_id = "attack-abort"
+    run_id = new_run_id("attack-abort")
     token = rogue.liveliness().declare_token(abort_key(run_id))
     try:
         runtime = _run(tmp_path, router, run_id)
@@ -94,7 +94,7 @@ def test_fake_abort_token_stops_nobody(tmp_path: Path, router: str,
 
 def test_fake_alive_tokens_before_the_join_do_not_open_round_one(
         tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
-    run_id = "attack-alive"
+    run_id = new_run_id("attack-alive")
     live = rogue.liveliness()
     tokens = [live.declare_token(alive_key(run_id, i)) for i in range(5)]
     try:
@@ -157,7 +157,7 @@ class Flood:
 
 def test_flood_on_one_agents_inbox_slows_no_round_past_the_timeout(
         tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
-    run_id = "attack-flood"
+    run_id = new_run_id("attack-flood")
     with Flood(rogue, run_id, victim=0) as flood:
         time.sleep(1.0)  # the flood is on before the run starts, and lasts the whole run
         runtime = _run(tmp_path, router, run_id)
@@ -178,7 +178,7 @@ def test_a_stolen_key_cannot_frame_an_honest_agent(tmp_path: Path, router: str,
     from cpih_net.wire.messages import StateMessage, encode_signed
     from cpih_net.wire.signing import Signer, bundle_dir, write_bundles
 
-    run_id = "attack-frame"
+    run_id = new_run_id("attack-frame")
     keys = tmp_path / "keys"
     write_bundles(keys, [*range(5), ORCHESTRATOR])
     stolen = Signer.load(bundle_dir(keys, 4), 4)
@@ -235,7 +235,7 @@ def test_default_run_keeps_keys_private_and_strangers_out(tmp_path: Path) -> Non
     from orchestrator.launcher import python_command
     from tests.runtime.test_run import processes_mentioning
 
-    run_id = "attack-default"
+    run_id = new_run_id("attack-default")
     scenario = write_scenario(tmp_path / "s.toml", SCENARIO.replace("rounds = 6", "rounds = 200"))
     byzantine = load_scenario(scenario).byzantine_ids[0]
     out = tmp_path / "out"
@@ -309,7 +309,7 @@ def test_alive_tokens_that_come_and_go_make_nobody_departed(
         tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
     """Copies of every agent's alive token, declared and undeclared over and over during the
     run: a vanished token is only a hint, and the router still sees the real one."""
-    run_id = "attack-depart"
+    run_id = new_run_id("attack-depart")
     stop = threading.Event()
 
     def flicker() -> None:

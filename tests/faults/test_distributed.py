@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from cpih_net.wire.keys import new_run_id
 from orchestrator.faults import netem_support
 from orchestrator.history import read_history
 from orchestrator.launcher import python_command
@@ -36,7 +37,7 @@ def run_faulty(tmp_path: Path, name: str, faults: str, *, rounds: int = 8, seed:
     scenario = tmp_path / f"{name}.toml"
     scenario.write_text(BASE.format(seed=seed, rounds=rounds, strategy=strategy) + faults)
     out = tmp_path / name
-    run_id = f"faults-{name}-{tmp_path.name[-8:]}".replace("_", "-")
+    run_id = new_run_id(f"faults-{name}")
     done = subprocess.run(
         python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(out), "--quiet",
                        "--round-timeout", "2", "--run-id", run_id, "--report"),
@@ -213,7 +214,7 @@ kind = "drop"
 p = 1.0
 """)
     out = tmp_path / "stuck"
-    run_id = f"faults-stuck-{tmp_path.name[-8:]}".replace("_", "-")
+    run_id = new_run_id("faults-stuck")
     done = subprocess.run(
         python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(out), "--quiet",
                        "--round-timeout", "1", "--deadline", "6", "--run-id", run_id),

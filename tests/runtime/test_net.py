@@ -19,6 +19,7 @@ from cpih_net.errors import InvalidInputError
 from cpih_net.net.barrier import RoundBarrier
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.config import SessionSettings, build_config, open_session
+from cpih_net.wire.keys import new_run_id
 from cpih_net.wire.messages import ORCHESTRATOR
 from cpih_net.wire.signing import Signer, generate_keys
 from orchestrator.launcher import ProcessGroup, free_port, python_command, start_router
@@ -199,7 +200,7 @@ def test_zygote_children_are_real_processes_stopped_with_the_group(tmp_path: Pat
     """Forked children: exit codes, the label in their command line, and nothing left behind."""
     from tests.runtime.test_run import processes_mentioning
 
-    label = f"zygote-test-{tmp_path.name[-8:]}"
+    label = new_run_id("zygote-test")
     group = ProcessGroup(grace=3.0, label=label)
     try:
         bad = group.start("bad", python_command("-m", "cpih_net.net.router"), preloaded=True,

@@ -16,6 +16,7 @@ import pytest
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.results import read_trajectories
 from cpih_net.sim.scenario import load_scenario
+from cpih_net.wire.keys import new_run_id
 from orchestrator.launcher import ProcessGroup, python_command
 from tests.runtime.conftest import HERE
 
@@ -231,7 +232,7 @@ max_final_diameter = 100.0
 
 def test_ctrl_c_stops_every_process(tmp_path: Path) -> None:
     scenario = write_scenario(tmp_path / "long.toml", SMALL.replace("rounds = 4", "rounds = 100000"))
-    run_id = "runtest-ctrlc"
+    run_id = new_run_id("runtest-ctrlc")
     proc = subprocess.Popen(
         python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(tmp_path / "o"),
                        "--run-id", run_id), stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
