@@ -49,6 +49,7 @@ from cpih_net.geometry.depth import (
     tuple_normals,
 )
 from cpih_net.geometry.frame import FAR, robust_frames
+from cpih_net.geometry.klevel import planar_region
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope, _affine_frame
 from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region, common_dimension
 
@@ -305,6 +306,11 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
     if flat is not None:
         return _solve_in_subspace(approx, flat, d, t, own, tol)
 
+    if d == 2 and batch.n > DENSE_PAIRS and not batch.polytopes:
+        # points, boxes, balls of one radius: output-sensitive refinement (klevel.py)
+        planar = planar_region(batch.centers, batch.half, batch.radii, shape, t, own, tol, clip)
+        if planar is not None:
+            return planar
     if shape is not None:
         centres = batch.centers
         if d == 2 and centres.shape[0] > DENSE_PAIRS:

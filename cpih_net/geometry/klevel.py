@@ -1,0 +1,441 @@
+"""The planar depth region of points and boxes by vertex refinement, output-sensitive.
+
+For boxes ``c_i + [-h_i, h_i]`` (``h_i = 0``: a point) in the plane, the safe region is
+``S = {p : u.p <= g(u) for every direction u}`` (``docs/geometry.md``), ``g(u)`` the t-th
+largest lowest value ``m_i(u) = u.c_i - |u|.h_i`` (with self-trust
+``max(m_own(u), t-th largest of the others)``). In the closed quadrant of directions with
+signs ``s`` every box has the single lowest corner ``L_i = c_i - s*h_i``, so there ``g`` is the
+t-th level of the points ``L_i``: linear while the holder of the t-th place stays the same,
+bending only where another corner crosses the holder's line, and at the axes.
+
+Instead of listing every bend (the k-level has ``O(n t^(1/3))`` of them, the pair sweep costs
+``O(n^2 log n)`` time and memory), :func:`depth_ring` refines a polygon that always contains
+``S``:
+
+1. start from the box of the four axis constraints cut by a small fan of fixed directions
+   (every direction gives a valid constraint, so the polygon contains ``S``);
+2. test every new vertex ``v`` with the *depth oracle* (:func:`violations`): per quadrant,
+   corner ``i`` covers the arc of directions ``u`` with ``u.(L_i - v) >= -tau``; ``v`` is in
+   ``S`` (within ``tau``) iff every direction is covered ``t`` times (the own box counting
+   ``t``). One sort of ``2 n`` arc ends per vertex and quadrant: ``O(n log n)``;
+3. for a vertex that fails, at a direction ``u`` of least cover, the holder ``j`` of the
+   t-th place at ``u`` and the first corner to cross its line turning either way give the two
+   bends ``b1, b2`` around ``u`` (or the quadrant's axes): ``g`` is linear on the cone between
+   them, so ``u = a b1 + b b2`` (``a, b >= 0``) and ``v`` violates ``b1`` or ``b2`` by at least
+   its violation at ``u`` over ``a + b``. Both are added (and ``u`` itself when the cone is
+   wider than ``2 pi / 3``), the polygon is clipped by them, and the new vertices are tested.
+
+Every constraint added is valid, so the polygon always contains ``S``; it stops when every
+vertex passes the oracle, and then, being the convex hull of points of ``S`` (within
+``tau``), it *is* ``S`` within the tolerance: exact in the sense of the numerical model,
+flat and empty regions included. Only bends of ``g`` are added (finitely many), so the loop
+ends; an iteration cap hands pathological inputs back to the caller's general route.
+Memory is ``O(n V)`` for ``V`` vertices tested at once: no ``n x n`` array.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cpih_net.geometry.boxes import clip_rings
+from cpih_net.geometry.polytope import ConvexPolytope
+
+__all__ = ["depth_ring", "eroded_ring", "planar_region", "violations"]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+HALF_PI = 0.5 * math.pi
+
+#: Quadrant signs in counter-clockwise order; quadrant ``q`` spans angles
+#: ``[q pi / 2, (q + 1) pi / 2]``.
+QUADRANTS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+
+#: The oracle's tolerance in clipping tolerances: a vertex the clip keeps within ``tol`` of a
+#: line must pass.
+ORACLE_SLACK = 4.0
+
+#: Fixed directions of the first cut.
+FAN = 32
+
+#: Refinement rounds before giving up (the caller then takes its general route).
+MAX_ROUNDS = 200
+
+#: Vertices tested against ``n`` corners at once (memory ``~8 n`` values, cache-sized).
+_VERTEX_BLOCK = 8
+
+
+def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
+    """``m_i(u) = u.c_i - |u|.h_i`` for directions ``(K,)`` and boxes ``(n, 2)``: ``(K, n)``."""
+    out = ux[:, None] * c[None, :, 0]
+    out += uy[:, None] * c[None, :, 1]
+    out -= np.abs(ux)[:, None] * h[None, :, 0] + np.abs(uy)[:, None] * h[None, :, 1]
+    return out
+
+
+def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray, t: int,
+          own: int | None) -> FloatArray:
+    """``g(u)`` for every direction ``(K,)``."""
+    m = lowest_values(ux, uy, c, h)
+    n = c.shape[0]
+    if own is None:
+        return np.asarray(np.partition(m, n - t, axis=1)[:, n - t])
+    mine = m[:, own].copy()
+    if t > n - 1:
+        return mine
+    m[:, own] = -np.inf
+    return np.asarray(np.maximum(mine, np.partition(m, n - t, axis=1)[:, n - t]))
+
+
+def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: int | None,
+               tau: float) -> tuple[BoolArray, FloatArray]:
+    """The depth oracle: which points ``v (V, 2)`` fail, and where.
+
+    With boxes (``h (n, 2)``) one sweep per quadrant, with points (``h`` None) one over the
+    whole circle. Returns ``failed (V, W)`` and ``angle (V, W)`` (``W`` = 4 quadrants or
+    1): whether some direction ``u`` there has ``u.v > g(u) + tau`` (up to the rounding of
+    the angles), and the pseudo-angle (:func:`_pseudo_angle`, in ``[q, q + 1]`` for quadrant
+    ``q``) of a direction of least cover (meaningful where ``failed``).
+    """
+    nv = v.shape[0]
+    windows: list[int | None] = [None] if h is None else [0, 1, 2, 3]
+    failed = np.zeros((nv, len(windows)), dtype=bool)
+    angle = np.zeros((nv, len(windows)))
+    for start in range(0, nv, _VERTEX_BLOCK):
+        block = v[start:start + _VERTEX_BLOCK]
+        rows = slice(start, start + block.shape[0])
+        for k, q in enumerate(windows):
+            corners = c if q is None or h is None else c - QUADRANTS[q] * h
+            failed[rows, k], angle[rows, k] = _sweep(block, corners, q, own, t, tau)
+    return failed, angle
+
+
+def _pseudo_angle(x: FloatArray, y: FloatArray) -> FloatArray:
+    """A cheap angle in ``[0, 4)``, increasing with the true angle: ``q + f`` in quadrant
+    ``q`` (``f`` = the second coordinate's share of the L1 length, after turning by ``-q``
+    quarter turns). Quadrant borders are exact integers."""
+    ax, ay = np.abs(x), np.abs(y)
+    length = ax + ay
+    safe = np.where(length > 0, length, 1.0)
+    upper = y >= 0
+    right = x >= 0
+    first = np.where(upper, np.where(right, 0.0, 1.0), np.where(right, 3.0, 2.0))
+    share = np.where(upper == right, ay, ax) / safe
+    return first + share
+
+
+def _from_pseudo_angle(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A unit vector at pseudo-angle ``p`` (the inverse of :func:`_pseudo_angle`)."""
+    q = np.floor(p)
+    f = p - q
+    a, b = 1.0 - f, f  # in quadrant 0: (a, b); turned by q quarter turns
+    q = np.mod(q, 4.0)
+    x = np.select([q == 0, q == 1, q == 2], [a, -b, -a], b)
+    y = np.select([q == 0, q == 1, q == 2], [b, a, -b], -a)
+    length = np.hypot(x, y)
+    return x / length, y / length
+
+
+_ONE_BITS = np.array([1.0]).view(np.int64)[0]
+
+
+def _encode(coord: FloatArray, tag: int) -> NDArray[np.int64]:
+    """Sort keys that order by ``coord`` (in ``[-1, 10]``), then by ``tag`` (0 to 3)."""
+    bits = (coord + 2.0).view(np.int64) - _ONE_BITS
+    return np.asarray(bits * 4 + tag)
+
+
+def _decode(key: NDArray[np.int64]) -> FloatArray:
+    return np.asarray(((key >> 2) + _ONE_BITS).view(np.float64) - 2.0)
+
+
+def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t: int,
+           tau: float) -> tuple[BoolArray, FloatArray]:
+    """:func:`violations` in quadrant ``q`` (``corners``: the lowest corners there), or over
+    the whole circle (``q`` None).
+
+    Corner ``i`` leaves uncovered the open arc of directions ``u`` with
+    ``u.(L_i - v) < -tau``, from ``cos(d) perp(w) - sin(d) w`` to ``-cos(d) perp(w) -
+    sin(d) w`` counter-clockwise (``w = L_i - v``, ``sin(d) = tau / |w|``; no arc when
+    ``|w| <= tau``). ``v`` fails where the uncovered weight (the own box ``t``, the others
+    ``1``) exceeds the total less ``t``. In pseudo-angles relative to the window's start the
+    arcs' ends are sorted as integer keys (closings before openings at equal angles: the arcs
+    are open); the count starts at the weight of the arcs that wrap past the start.
+    Candidates: the window's start and every opening inside the window.
+    """
+    wx = corners[None, :, 0] - v[:, None, 0]
+    wy = corners[None, :, 1] - v[:, None, 1]
+    r = np.sqrt(wx * wx + wy * wy)
+    far = r > tau
+    sin = tau / np.where(far, r, np.inf)
+    cos = np.sqrt(1.0 - sin * sin)
+    cwy, cwx, swx, swy = cos * wy, cos * wx, sin * wx, sin * wy
+    opening = _pseudo_angle(-cwy - swx, cwx - swy)
+    closing = _pseudo_angle(cwy - swx, -cwx - swy)
+    if q:
+        opening -= q
+        opening += np.where(opening < 0, 4.0, 0.0)
+        closing -= q
+        closing += np.where(closing < 0, 4.0, 0.0)
+    n = corners.shape[0]
+    weight = np.ones(n, dtype=np.int64)
+    if own is not None:
+        weight[own] = t
+    wrapped = far & (closing < opening)
+    initial = (wrapped * weight[None, :]).sum(axis=1)
+    opening = np.where(far, opening, 5.0)  # no arc: both ends after everything, no step
+    closing = np.where(far, closing, 5.0)
+    open_key, close_key = _encode(opening, 2), _encode(closing, 1)
+    if own is not None:
+        open_key[:, own] += 1  # tag 3: the own box opens after the others
+        close_key[:, own] -= 1  # tag 0: and closes before them
+    keys = np.sort(np.concatenate([close_key, open_key], axis=1), axis=1)
+    tags = keys & 3
+    steps = np.array([-t, -1, 1, t], dtype=np.int64)[tags]
+    running = np.cumsum(steps, axis=1)
+    running += initial[:, None]
+    coords = _decode(keys)
+    width = 4.0 if q is None else 1.0
+    candidate = (tags >= 2) & (coords < width)
+    scores = np.where(candidate, running, -1)
+    best = scores.argmax(axis=1)
+    rows = np.arange(v.shape[0])
+    peak = scores[rows, best]
+    at_start = initial >= peak
+    peak = np.maximum(peak, initial)
+    limit = n - 1 if own is not None else n - t
+    failed = peak > limit
+    here = np.where(at_start, 0.0, np.clip(coords[rows, best], 0.0, width))
+    # the next event after the candidate (the first event above 0 for the start)
+    first_above = np.argmax(coords > 0.0, axis=1)
+    nxt = np.where(at_start, first_above, best + 1)
+    has_next = nxt < keys.shape[1]
+    after = np.clip(coords[rows, np.minimum(nxt, keys.shape[1] - 1)], 0.0, width)
+    after = np.where(has_next & (after > here), after, width)
+    return failed, (0 if q is None else q) + 0.5 * (here + after)
+
+
+def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: FloatArray | None,
+           t: int, own: int | None) -> tuple[FloatArray, FloatArray]:
+    """The bends of ``g`` on either side of each direction ``theta`` (radians, in
+    ``quadrant``; ``None``: points, no quadrants): unit directions, counter-clockwise ones
+    then clockwise ones, then ``theta`` itself where the cone between them is wider than
+    ``2 pi / 3``.
+
+    The holder ``j`` of the t-th place at ``theta`` keeps it until another corner crosses
+    its line, at the turn where the direction is normal to ``L_k - L_j``; the first such
+    turn either way (or the quadrant's border, an axis) is the bend.
+    """
+    count = theta.shape[0]
+    rows = np.arange(count)
+    if quadrant is None or h is None:
+        lx, ly = np.broadcast_to(c[None, :, 0], (count, c.shape[0])), \
+            np.broadcast_to(c[None, :, 1], (count, c.shape[0]))
+    else:
+        s = QUADRANTS[quadrant]  # (F, 2)
+        lx = c[None, :, 0] - s[:, 0, None] * h[None, :, 0]
+        ly = c[None, :, 1] - s[:, 1, None] * h[None, :, 1]
+    ux, uy = np.cos(theta), np.sin(theta)
+    values = ux[:, None] * lx + uy[:, None] * ly
+    n = c.shape[0]
+    if own is None:
+        holder = np.argpartition(-values, t - 1, axis=1)[:, t - 1]
+    elif t > n - 1:
+        holder = np.full(count, own)
+    else:
+        others = values.copy()
+        others[:, own] = -np.inf
+        top = np.argpartition(-others, t - 1, axis=1)[:, t - 1]
+        holder = np.where(values[:, own] >= others[rows, top], own, top)
+    dx = lx - lx[rows, holder][:, None]
+    dy = ly - ly[rows, holder][:, None]
+    # In the frame of u, d = L_k - L_j is (a, b) (along u, along u turned a quarter); the
+    # direction turned by phi is normal to d when tan(phi) = -a / b: the first such turn
+    # counter-clockwise has the smallest b / a, clockwise the largest (a = 0: a tie now).
+    a = dx * ux[:, None] + dy * uy[:, None]
+    b = dy * ux[:, None] - dx * uy[:, None]
+    apart = (dx != 0) | (dy != 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = b / a
+    tie = apart & (a == 0)
+    ratio_ccw = np.where(tie, -np.inf, np.where(apart, ratio, np.inf))
+    ratio_cw = np.where(tie, np.inf, np.where(apart, ratio, -np.inf))
+    k1, k2 = ratio_ccw.argmin(axis=1), ratio_cw.argmax(axis=1)
+    none1 = ~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf)
+    none2 = ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)
+
+    def turn(k: IntArray) -> FloatArray:
+        """The counter-clockwise turn to the normal of ``d_k``: the angle of ``(-b, a)``
+        taken in the upper half-plane."""
+        ak, bk = a[rows, k], b[rows, k]
+        return np.where(ak == 0, 0.0, np.arctan2(np.abs(ak), -bk * np.sign(ak)))
+
+    phi1 = np.where(none1, np.inf, turn(k1))
+    phi2 = np.where(none2, np.inf, np.where(a[rows, k2] == 0, 0.0, math.pi - turn(k2)))
+    if quadrant is None:
+        border_ccw = border_cw = np.full(count, math.pi)
+    else:
+        low = quadrant * HALF_PI
+        border_ccw, border_cw = low + HALF_PI - theta, theta - low
+    out = []
+    for phi, k, border, sign in ((phi1, k1, border_ccw, 1.0), (phi2, k2, border_cw, -1.0)):
+        axis = phi >= border
+        target = theta + sign * np.minimum(phi, border)
+        ex, ey = dx[rows, k], dy[rows, k]
+        length = np.hypot(ex, ey)
+        safe = np.where(length > 0, length, 1.0)
+        nx, ny = -ey / safe, ex / safe  # the pair's normal, turned towards the target angle
+        flip = nx * np.cos(target) + ny * np.sin(target) < 0
+        nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
+        if quadrant is None:
+            axis_x, axis_y = ux, uy  # no crossing at all: every point on the holder
+        else:
+            edge = np.where(sign > 0, quadrant + 1, quadrant) % 4
+            axis_x = np.array([1.0, 0.0, -1.0, 0.0])[edge]
+            axis_y = np.array([0.0, 1.0, 0.0, -1.0])[edge]
+        out.append(np.column_stack([np.where(axis, axis_x, nx), np.where(axis, axis_y, ny)]))
+    wide = np.minimum(phi1, border_ccw) + np.minimum(phi2, border_cw) > 2.0 * math.pi / 3.0
+    out.append(np.column_stack([ux[wide], uy[wide]]))
+    both = np.vstack(out)
+    return both[:, 0].copy(), both[:, 1].copy()
+
+
+def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol: float,
+               clip: tuple[FloatArray, FloatArray] | None = None) -> FloatArray | None:
+    """The safe region of boxes ``c (n, 2)``, ``h (n, 2) >= 0`` (``None``: points) at level
+    ``t`` as a counter-clockwise ring (zero rows: empty), in a frame where ``tol`` is the
+    absolute tolerance; intersected with the box ``clip = (lo, hi)`` when given. ``None``
+    when the refinement did not settle (the caller takes another route).
+
+    Examples
+    --------
+    The Tukey region of depth 3 of a square's corners and its centre is the centre alone:
+
+    >>> pts = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 1.0]])
+    >>> depth_ring(pts, None, 3, None, 1e-9)
+    array([[1., 1.]])
+    """
+    zero = np.zeros_like(c) if h is None else h
+    axes = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    fan = (np.arange(FAN) + 0.5) * (2.0 * math.pi / FAN)
+    ux = np.concatenate([axes[:, 0], np.cos(fan)])
+    uy = np.concatenate([axes[:, 1], np.sin(fan)])
+    g = level(ux, uy, c, zero, t, own)
+    hi_x, hi_y, lo_x, lo_y = g[0], g[1], -g[2], -g[3]
+    if clip is not None:
+        lo_x, lo_y = max(lo_x, float(clip[0][0])), max(lo_y, float(clip[0][1]))
+        hi_x, hi_y = min(hi_x, float(clip[1][0])), min(hi_y, float(clip[1][1]))
+    if lo_x > hi_x + 4 * tol or lo_y > hi_y + 4 * tol:
+        return np.zeros((0, 2))
+    hi_x, hi_y = max(hi_x, lo_x), max(hi_y, lo_y)
+    ring = np.array([[lo_x, lo_y], [hi_x, lo_y], [hi_x, hi_y], [lo_x, hi_y]])
+    tols = np.array([tol])
+    # the fan's own constraints and the bends on either side of each fan direction
+    quadrant0: IntArray | None = None if h is None else np.floor(fan / HALF_PI).astype(np.intp)
+    fx, fy = _bends(fan, quadrant0, c, h, t, own)
+    fg = level(fx, fy, c, zero, t, own)
+    ring = _clip(ring, np.concatenate([ux[4:], fx]), np.concatenate([uy[4:], fy]),
+                 np.concatenate([g[4:], fg]), tols)
+    passed = np.zeros((0, 2))
+    tau = ORACLE_SLACK * tol
+    for _ in range(MAX_ROUNDS):
+        if ring.shape[0] == 0:
+            return ring
+        new = ~(ring[:, None, :] == passed[None, :, :]).all(axis=2).any(axis=1)
+        if not new.any():
+            return ring
+        fresh = ring[new]
+        failed, angle = violations(fresh, c, h, t, own, tau)
+        bad = failed.any(axis=1)
+        passed = np.vstack([passed, fresh[~bad]])
+        if not bad.any():
+            return ring
+        which, window = np.nonzero(failed)
+        px, py = _from_pseudo_angle(angle[which, window])
+        theta = np.mod(np.arctan2(py, px), 2.0 * math.pi)
+        quadrant: IntArray | None = None
+        if h is not None:
+            quadrant = window
+            theta = np.clip(theta, window * HALF_PI, (window + 1) * HALF_PI)
+        bx, by = _bends(theta, quadrant, c, h, t, own)
+        gb = level(bx, by, c, zero, t, own)
+        clipped = _clip(ring, bx, by, gb, tols)
+        # A failed vertex that its own bends leave in place satisfies them within tol, so
+        # its violation is at most (a + b) tol <= 2 tol < tau there: a failure in the
+        # rounding of the angles, or elsewhere. It passes only if a looser oracle passes it.
+        stuck = fresh[bad]
+        stuck = stuck[(stuck[:, None, :] == clipped[None, :, :]).all(axis=2).any(axis=1)]
+        if stuck.shape[0]:
+            again, _ = violations(stuck, c, h, t, own, 4 * tau)
+            if again.any():
+                return None
+            passed = np.vstack([passed, stuck])
+        ring = clipped
+    return None
+
+
+def eroded_ring(ring: FloatArray, half: FloatArray, radius: float, tol: float) -> FloatArray:
+    """``P - B`` (``{p : p + B in P}``) for the convex polygon ``ring`` and the box of
+    half-widths ``half`` (or the disc of ``radius``) centred at 0: every edge ``a.p <= b``
+    of ``P`` moves to ``a.p <= b - |a|.half - radius``, exactly (``P - B`` is the
+    intersection of the edges' halfplanes eroded one by one). A flat ``P`` (a segment, a
+    point) eroded by a region with positive width is empty.
+
+    >>> square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    >>> eroded_ring(square, np.array([0.5, 0.25]), 0.0, 1e-9)
+    array([[0.5 , 0.25],
+           [1.5 , 0.25],
+           [1.5 , 1.75],
+           [0.5 , 1.75]])
+    """
+    if ring.shape[0] == 0:
+        return ring
+    if not (np.any(half > 0) or radius > 0):
+        return ring
+    lo, hi = ring.min(axis=0) + half + radius, ring.max(axis=0) - half - radius
+    if np.any(lo > hi + 4 * tol) or ring.shape[0] < 3:
+        return np.zeros((0, 2))
+    hi = np.maximum(hi, lo)
+    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    edges = np.roll(ring, -1, axis=0) - ring
+    length = np.hypot(edges[:, 0], edges[:, 1])
+    keep = length > 0
+    ax, ay = edges[keep, 1] / length[keep], -edges[keep, 0] / length[keep]  # outward
+    b = ax * ring[keep, 0] + ay * ring[keep, 1]
+    b -= np.abs(ax) * half[0] + np.abs(ay) * half[1] + radius
+    return _clip(box, ax, ay, b, np.array([tol]))
+
+
+def _clip(ring: FloatArray, ux: FloatArray, uy: FloatArray, g: FloatArray,
+          tol: FloatArray) -> FloatArray:
+    return clip_rings(ring[None], np.array([ring.shape[0]]), ux[None], uy[None], g[None], tol)[0]
+
+
+def planar_region(centres: FloatArray, half: FloatArray, radii: FloatArray, shape: str | None,
+                  t: int, own: int | None, tol: float,
+                  clip: tuple[FloatArray, FloatArray] | None = None) -> ConvexPolytope | None:
+    """The safe region of points, boxes, or balls of one radius in the plane, by
+    refinement; ``None`` for inputs this route does not take (balls of several radii,
+    polytopes are the caller's to exclude) or when the refinement did not settle.
+
+    Translates of one shape (``shape`` ``"point"``, ``"box"``, ``"ball"``) go through the
+    centres' region, eroded by the shape; points and boxes of any sizes quadrant by quadrant.
+    """
+    if shape is not None and clip is None:
+        ring = depth_ring(centres, None, t, own, tol)
+        if ring is not None:
+            radius = float(radii[0]) if shape == "ball" else 0.0
+            ring = eroded_ring(ring, half[0] if shape == "box" else np.zeros(2), radius, tol)
+    elif np.any(radii > 0):
+        return None
+    else:
+        ring = depth_ring(centres, half, t, own, tol, clip)
+    if ring is None:
+        return None
+    if ring.shape[0] == 0:
+        return ConvexPolytope.empty(2, tol)
+    return ConvexPolytope.polygon(ring, tol)
