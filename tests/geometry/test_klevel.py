@@ -1,0 +1,192 @@
+"""The planar refinement route (:mod:`cpih_net.geometry.klevel`) against the existing route and
+the exact rational oracle, adversarial inputs included.
+
+``cpih_region`` takes the refinement route for more than 24 points, boxes or balls of one
+radius in the plane. Every case here is computed twice: by ``cpih_region`` (the new route) and
+with the new route switched off (the pair-sweep and cone routes it replaced); the two regions
+must agree to rounding of the instance's scale, emptiness included, and for points every
+vertex of the new region is checked in exact rational arithmetic
+(:func:`tests.geometry.exact.excess`). The inputs are what an adversary would send: grids
+(ties, collinear triples, coincident centres), far outliers, negative and huge offsets, tiny
+spreads.
+"""
+
+from __future__ import annotations
+
+import tracemalloc
+from unittest import mock
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, cpih_region, hulls
+from cpih_net.geometry.klevel import depth_ring, eroded_ring, violations
+from tests.geometry import exact
+from tests.geometry.conftest import examples
+
+LAYOUTS = ("uniform", "grid", "clustered", "collinear", "far", "negative", "huge", "tiny")
+KINDS = ("point", "box", "unequal", "mixed", "ball")
+
+
+def old_route(regions: list[Region], level: int | None, self_index: int | None
+              ) -> ConvexPolytope:
+    """The same call with the refinement route switched off."""
+    with mock.patch.object(hulls, "planar_region", lambda *args, **kwargs: None):
+        return cpih_region(regions, level=level, self_index=self_index)
+
+
+def make_regions(seed: int, n: int, kind: str, layout: str) -> tuple[list[Region], float]:
+    """``n`` regions of ``kind`` placed by ``layout``; also the instance's scale."""
+    rng = np.random.default_rng(seed)
+    spread, offset = 10.0, 0.0
+    if layout == "grid":
+        centres = rng.integers(0, 4, (n, 2)).astype(float) * 2.5
+    elif layout == "clustered":
+        centres = rng.uniform(0, 10, (3, 2))[rng.integers(0, 3, n)]
+        centres[: n // 2] += rng.uniform(-1, 1, (n // 2, 2))
+    elif layout == "collinear":
+        centres = rng.uniform(0, 10, (n, 2))
+        line = rng.choice(n, size=n // 2, replace=False)
+        s = rng.uniform(0, 10, line.size)
+        centres[line] = np.column_stack([s, 0.5 * s + 1.0])  # exactly on y = x / 2 + 1
+    else:
+        centres = rng.uniform(0, 10, (n, 2))
+    if layout == "far":
+        far = rng.choice(n, size=max(1, n // 4 - 1), replace=False)
+        direction = rng.standard_normal((far.size, 2))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        centres[far] = 5.0 + float(rng.choice([1e4, 1e9, 1e100])) * direction
+    elif layout == "negative":
+        offset = -1e3
+    elif layout == "huge":
+        offset = 1e9
+    elif layout == "tiny":
+        spread = 1e-6
+        centres *= 1e-7
+    centres = centres + offset
+    size = 0.03 * spread
+    regions: list[Region] = []
+    for k, c in enumerate(centres):
+        if kind == "point" or (kind == "mixed" and k % 3 == 0):
+            regions.append(Point(c))
+        elif kind == "box":
+            regions.append(Box(c, size * 10))
+        elif kind == "ball":
+            regions.append(Ball(c, size * 10))
+        else:
+            regions.append(Box(c, rng.uniform(0.01, 0.6, 2) * spread * 0.5))
+    return regions, spread
+
+
+def assert_same_region(new: ConvexPolytope, old: ConvexPolytope, scale: float, what: str
+                       ) -> None:
+    tol = 1e-7 * scale
+    if new.is_empty or old.is_empty:
+        other = old if new.is_empty else new
+        if not other.is_empty:
+            extent = np.ptp(other.vertices, axis=0).max()
+            assert extent <= 1e-6 * scale, (
+                f"{what}: one route empty, the other {extent:.3g} across: {other.vertices}")
+        return
+    gap = new.hausdorff_distance(old)
+    assert gap <= tol, f"{what}: routes differ by {gap:.3g} (tolerance {tol:.3g})"
+
+
+def assert_exact_for_points(new: ConvexPolytope, regions: list[Region], level: int,
+                            self_index: int | None, scale: float) -> None:
+    """Every vertex of the new region satisfies every constraint, in rational arithmetic."""
+    if new.is_empty:
+        return
+    sets = [np.asarray(r.center)[None, :] for r in regions]
+    for v in new.vertices:
+        worst = exact.excess(v, sets, level, self_index)
+        assert worst <= 1e-8 * scale, f"vertex {v} is {worst:.3g} outside the exact region"
+
+
+def check(seed: int, n: int, kind: str, layout: str, level_kind: str, trust: bool) -> None:
+    regions, spread = make_regions(seed, n, kind, layout)
+    rng = np.random.default_rng(seed + 1)
+    level = {"default": -(-n // 3), "one": 1, "random": int(rng.integers(1, n // 2 + 1))}[level_kind]
+    self_index = int(rng.integers(0, n)) if trust else None
+    what = f"seed={seed} n={n} kind={kind} layout={layout} level={level} self={self_index}"
+    new = cpih_region(regions, level=level, self_index=self_index)
+    old = old_route(regions, level, self_index)
+    # the regions' own scale: at level 1 the far values are part of the hull
+    scale = max([spread] + [float(np.ptp(r.vertices, axis=0).max()) for r in (new, old)
+                            if not r.is_empty])
+    assert_same_region(new, old, scale, what)
+    if kind == "point" and layout not in ("far", "huge") and n <= 32:
+        assert_exact_for_points(new, regions, level, self_index, scale)
+
+
+@settings(max_examples=examples(40), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(25, 40), kind=st.sampled_from(KINDS),
+       layout=st.sampled_from(LAYOUTS),
+       level_kind=st.sampled_from(["default", "default", "one", "random"]),
+       trust=st.booleans())
+def test_refinement_matches_the_old_route(seed: int, n: int, kind: str, layout: str,
+                                          level_kind: str, trust: bool) -> None:
+    check(seed, n, kind, layout, level_kind, trust)
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(300), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(25, 90), kind=st.sampled_from(KINDS),
+       layout=st.sampled_from(LAYOUTS),
+       level_kind=st.sampled_from(["default", "one", "random"]), trust=st.booleans())
+def test_refinement_matches_the_old_route_many(seed: int, n: int, kind: str, layout: str,
+                                               level_kind: str, trust: bool) -> None:
+    check(seed, n, kind, layout, level_kind, trust)
+
+
+@pytest.mark.parametrize("kind", ["point", "box", "unequal"])
+@pytest.mark.parametrize("layout", ["grid", "collinear", "far"])
+def test_fixed_adversarial_cases(kind: str, layout: str) -> None:
+    for seed in range(3):
+        check(seed, 30, kind, layout, "default", seed == 1)
+
+
+def test_coincident_centres_and_a_single_point_region() -> None:
+    """Every centre on one of two spots: the region is a segment or a point, never lost."""
+    centres = np.array([[1.0, 2.0]] * 20 + [[3.0, -1.0]] * 10)
+    regions = [Point(c) for c in centres]
+    for level in (1, 5, 10, 11, 20):
+        assert_same_region(cpih_region(regions, level=level), old_route(regions, level, None),
+                           1.0, f"level {level}")
+    assert cpih_region(regions, level=11).vertices.tolist() == [[1.0, 2.0]]
+
+
+def test_the_oracle_flags_outside_points_and_passes_inside_ones() -> None:
+    """Depth 2 of the square's corners and centre is the centre: a point a hair outside
+    fails in some window, the centre passes in every one."""
+    pts = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 1.0]])
+    failed, _ = violations(np.array([[1.0, 1.0], [1.0 + 1e-6, 1.0]]), pts, None, 3, None, 4e-9)
+    assert not failed[0].any() and failed[1].any()
+    boxes, _ = violations(np.array([[1.0, 1.0], [1.0, 1.0 + 1e-6]]), pts, np.zeros_like(pts), 3,
+                          None, 4e-9)
+    assert not boxes[0].any() and boxes[1].any()
+
+
+def test_erosion_of_a_flat_region_is_empty() -> None:
+    segment = np.array([[0.0, 0.0], [1.0, 0.0]])
+    assert eroded_ring(segment, np.array([0.1, 0.1]), 0.0, 1e-9).shape == (0, 2)
+    assert eroded_ring(segment, np.zeros(2), 0.0, 1e-9).shape == (2, 2)  # points: no erosion
+
+
+def test_memory_is_linear_in_the_number_of_regions() -> None:
+    """No n x n array: 4,000 points would need 128 MB for one; the route stays far below."""
+    rng = np.random.default_rng(5)
+    n = 4000
+    centres = rng.uniform(-5, 5, (n, 2))
+    tracemalloc.start()
+    try:
+        ring = depth_ring(centres, None, -(-n // 3), None, 1e-9)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert ring is not None and ring.shape[0] >= 3
+    assert peak < 16 * 2**20, f"peak {peak / 2**20:.1f} MiB"
