@@ -314,6 +314,8 @@ def _local_rings(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust
     settled = np.zeros(batch, bool)
     if m > DENSE_PAIRS:
         return _rings_of_many_boxes(x, c, h, t, self_trust, tol, drop), settled
+    if m > FEW_PAIRS and drop is None:
+        return _rings_of_some_boxes(x, c, h, t, self_trust, tol, snap)
     ax, ay = _axes_of(batch)
     if not m:
         return _clip_from_axes(ax, ay, level_of_boxes(ax, ay, x, c, h, t, self_trust, drop),
@@ -354,6 +356,110 @@ def _local_rings(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust
                        strict=True):
         rings[b] = ring
     return rings, settled
+
+
+#: Up to this many neighbours every pair's normals are candidates (the paper's setting has 5);
+#: above it, up to ``DENSE_PAIRS``, only the pairs that can sit at the level
+#: (:func:`_level_pair_normals`).
+FEW_PAIRS = 8
+
+#: The pair filter's band, in tolerances: wider than the tie filter's ``1e3`` (so it keeps every
+#: pair the tie filter would, rounding included).
+_PAIR_BAND = 2e3
+
+
+def _rings_of_some_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                         tol: FloatArray, snap: bool) -> tuple[list[FloatArray], BoolArray]:
+    """A dozen to two dozen neighbours: the axes, the point's lines through the corners in
+    their own quadrants, and the pair normals that can be bends (at the level), all at once.
+
+    The same directions as the dense route minus pairs that are provably not at the level
+    there: the tie filter would drop them (a direction whose generating pair is not at the
+    level is not a bend), so the region is the same; ``O(M^3)`` comparisons per agent instead
+    of ``O(M^3)`` with an order statistic per direction.
+    """
+    batch = x.shape[0]
+    settled = np.zeros(batch, bool)
+    ax, ay = _axes_of(batch)
+    corner_x, corner_y = _point_corner_directions(x, c, h)
+    pair_x, pair_y, first = _level_pair_normals(x, c, h, t, self_trust, tol)
+    ux = np.concatenate([ax, corner_x, pair_x], axis=1)
+    uy = np.concatenate([ay, corner_y, pair_y], axis=1)
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    if snap:
+        settled = _settled_at_own(ux, uy, g, x, tol) & ~empty
+    for b in np.nonzero(settled)[0]:
+        rings[b] = x[b:b + 1].copy()
+    rest = np.nonzero(~empty & ~settled)[0]
+    if rest.size == 0:
+        return rings, settled
+    rows = np.arange(batch)[:, None]
+    lead = c[rows, first]
+    ties = np.concatenate([
+        np.full((batch, 4), np.nan),
+        corner_x * x[:, 0, None] + corner_y * x[:, 1, None],
+        pair_x * lead[:, :, 0] + pair_y * lead[:, :, 1]
+        - (np.abs(pair_x) * h[:, 0, None] + np.abs(pair_y) * h[:, 1, None])], axis=1)
+    for b, ring in zip(rest, _clip_from_axes(ux[rest], uy[rest], g[rest], tol[rest], ties[rest]),
+                       strict=True):
+        rings[b] = ring
+    return rings, settled
+
+
+def _level_pair_normals(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                        tol: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+    """Unit normals of the lines through two centres that the tie filter could keep, per
+    agent: ``(ux, uy, first)``, each ``(B, P)``, ``first`` the pair's first centre (the
+    pivot); rows padded by repeating the axis ``(1, 0)`` with pivot 0 (a duplicate constraint).
+
+    For the normal ``u`` of ``c_j - c_i`` (made as the dense route makes it) the boxes' values
+    ``u.c_k - |u|.h`` lie above the pair's by ``u.c_k - u.c_i``, the point's by
+    ``u.(x - c_i) + |u|.h``. A pair is kept when at most ``t - 1`` values lie more than the
+    band ``_PAIR_BAND tol`` above its value and at least ``t`` lie no more than the band below
+    (with self-trust: the boxes' own level, or the point within the band): a superset of the
+    pairs whose value is within ``1e3 tol`` of the level, all that the tie filter keeps, so
+    the region is the dense route's. ``O(M^3)`` comparisons, but no order statistic.
+    """
+    m = c.shape[1]
+    band = (_PAIR_BAND * tol)[:, None, None]
+    i, j = _pairs_of(m)
+    ex, ey = c[:, j, 0] - c[:, i, 0], c[:, j, 1] - c[:, i, 1]
+    length = np.hypot(ex, ey)
+    zero = length == 0
+    length[zero] = 1.0
+    nx, ny = -ey / length, ex / length
+    nx[zero], ny[zero] = 1.0, 0.0
+    # u.c_k for every pair's first normal u and every centre, against the pivot's u.c_i
+    # (a matrix product: its rounding, far below the band, may differ from the level's)
+    proj = np.matmul(np.stack([nx, ny], axis=2), c.transpose(0, 2, 1))
+    pivot_value = nx * c[:, i, 0] + ny * c[:, i, 1]
+    sure_up = np.count_nonzero(proj > (pivot_value + band[:, :, 0])[:, :, None], axis=2)
+    may_up = np.count_nonzero(proj >= (pivot_value - band[:, :, 0])[:, :, None], axis=2)
+    sure_down, may_down = m - may_up, m - sure_up  # the same for the opposite normal
+    shift = np.abs(nx) * h[:, 0, None] + np.abs(ny) * h[:, 1, None]
+    lead = c[:, i]
+    along = nx * (x[:, 0, None] - lead[:, :, 0]) + ny * (x[:, 1, None] - lead[:, :, 1])
+    wide = band[:, :, 0]
+    up, down = along + shift, shift - along  # the point above the pair, either normal
+    if self_trust:
+        keep = np.concatenate([(sure_up <= t - 1) & (may_up >= t) | (np.abs(up) <= wide),
+                               (sure_down <= t - 1) & (may_down >= t) | (np.abs(down) <= wide)],
+                              axis=1)
+    else:
+        keep = np.concatenate([(sure_up + (up > wide) <= t - 1) & (may_up + (up >= -wide) >= t),
+                               (sure_down + (down > wide) <= t - 1)
+                               & (may_down + (down >= -wide) >= t)], axis=1)
+    nx = np.concatenate([nx, -nx], axis=1)
+    ny = np.concatenate([ny, -ny], axis=1)
+    pivot = np.concatenate([i, i])
+    width = max(int(keep.sum(axis=1).max()), 1)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    picked = np.take_along_axis(keep, order, axis=1)
+    ux = np.where(picked, np.take_along_axis(nx, order, axis=1), 1.0)
+    uy = np.where(picked, np.take_along_axis(ny, order, axis=1), 0.0)
+    return ux, uy, np.where(picked, pivot[order], 0)
 
 
 #: With ``snap``, how many tolerances a region may reach beyond the own state it contains

@@ -360,7 +360,8 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
         quadrant: IntArray | None = None
         if h is not None:
             quadrant = window
-            theta = np.clip(theta, window * HALF_PI, (window + 1) * HALF_PI)
+            theta = np.asarray(np.clip(theta, window * HALF_PI, (window + 1) * HALF_PI),
+                               dtype=np.float64)
         bx, by = _bends(theta, quadrant, c, h, t, own)
         gb = level(bx, by, c, zero, t, own)
         clipped = _clip(ring, bx, by, gb, tols)

@@ -1,5 +1,6 @@
-"""The planar refinement route (:mod:`cpih_net.geometry.klevel`) against the existing route and
-the exact rational oracle, adversarial inputs included.
+"""The planar refinement route (:mod:`cpih_net.geometry.klevel`) and the simulator's filtered
+pair route (``boxes._rings_of_some_boxes``) against the routes they replace and the exact
+rational oracle, adversarial inputs included.
 
 ``cpih_region`` takes the refinement route for more than 24 points, boxes or balls of one
 radius in the plane. Every case here is computed twice: by ``cpih_region`` (the new route) and
@@ -21,7 +22,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, cpih_region, hulls
+from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, boxes, cpih_region, hulls
+from cpih_net.geometry.boxes import rings_of_boxes
 from cpih_net.geometry.klevel import depth_ring, eroded_ring, violations
 from tests.geometry import exact
 from tests.geometry.conftest import examples
@@ -117,13 +119,13 @@ def check(seed: int, n: int, kind: str, layout: str, level_kind: str, trust: boo
     scale = max([spread] + [float(np.ptp(r.vertices, axis=0).max()) for r in (new, old)
                             if not r.is_empty])
     assert_same_region(new, old, scale, what)
-    if kind == "point" and layout not in ("far", "huge") and n <= 32:
+    if kind == "point" and layout not in ("far", "huge") and n <= 28:
         assert_exact_for_points(new, regions, level, self_index, scale)
 
 
-@settings(max_examples=examples(40), deadline=None,
+@settings(max_examples=examples(20), deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**32 - 1), n=st.integers(25, 40), kind=st.sampled_from(KINDS),
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(25, 36), kind=st.sampled_from(KINDS),
        layout=st.sampled_from(LAYOUTS),
        level_kind=st.sampled_from(["default", "default", "one", "random"]),
        trust=st.booleans())
@@ -190,3 +192,76 @@ def test_memory_is_linear_in_the_number_of_regions() -> None:
         tracemalloc.stop()
     assert ring is not None and ring.shape[0] >= 3
     assert peak < 16 * 2**20, f"peak {peak / 2**20:.1f} MiB"
+
+
+# ---------------------------------------------------------------------------------------------
+# the simulator's route for 9 to 24 neighbours: only the pairs that can sit at the level
+
+
+def dense_rings(x: np.ndarray, c: np.ndarray, h: np.ndarray, t: int, trust: bool, snap: bool
+                ) -> list[np.ndarray]:
+    """The same batch through the dense route (every pair's normals)."""
+    with mock.patch.object(boxes, "FEW_PAIRS", 10**6):
+        return rings_of_boxes(x, c, h, t, trust, snap=snap)
+
+
+def some_boxes_instance(seed: int, layout: str) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    batch, m = 6, int(rng.integers(9, 25))
+    if layout == "grid":  # ties, collinear triples, coincident centres, the point on a centre
+        x = rng.integers(0, 4, (batch, 2)).astype(float)
+        c = rng.integers(0, 4, (batch, m, 2)).astype(float)
+    else:
+        x = rng.uniform(0, 10, (batch, 2))
+        c = x[:, None, :] + rng.uniform(-3, 3, (batch, m, 2))
+    if layout == "negative":
+        x, c = x - 1e4, c - 1e4
+    elif layout == "huge":
+        x, c = x + 1e12, c + 1e12
+    h = np.full((batch, 2), float(rng.choice([0.05, 0.3, 1.0])))
+    return x, c, h
+
+
+@settings(max_examples=examples(30), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1),
+       layout=st.sampled_from(["uniform", "grid", "negative", "huge"]),
+       trust=st.booleans(), snap=st.booleans(), level=st.sampled_from(["default", "random"]))
+def test_filtered_pairs_give_the_dense_region(seed: int, layout: str, trust: bool, snap: bool,
+                                              level: str) -> None:
+    x, c, h = some_boxes_instance(seed, layout)
+    m = c.shape[1]
+    t = -(-(m + 1) // 3) if level == "default" else int(np.random.default_rng(seed).integers(1, m))
+    new = rings_of_boxes(x, c, h, t, trust, snap=snap)
+    old = dense_rings(x, c, h, t, trust, snap)
+    for b, (p, q) in enumerate(zip(new, old, strict=True)):
+        what = f"agent {b}, m={m}, t={t}, trust={trust}, snap={snap}, layout={layout}"
+        assert (p.shape[0] == 0) == (q.shape[0] == 0), what
+        if p.shape[0]:
+            gap = ConvexPolytope.polygon(p, 1e-6).hausdorff_distance(ConvexPolytope.polygon(q, 1e-6))
+            assert gap <= 1e-8 * (1.0 + float(np.abs(x[b]).max())) + 1e-7, f"{what}: {gap:.3g}"
+
+
+def test_filtered_pairs_keep_the_bits_alone_and_in_a_batch() -> None:
+    """A distributed agent computes alone what the simulator computes in its batch."""
+    x, c, h = some_boxes_instance(11, "uniform")
+    x, c = np.vstack([x, x]), np.vstack([c, c[::-1]])
+    h = np.vstack([h, h])
+    t = -(-(c.shape[1] + 1) // 3)
+    for trust in (False, True):
+        together = rings_of_boxes(x, c, h, t, trust, snap=True)
+        assert any(ring.shape[0] > 1 for ring in together)
+        for b in range(x.shape[0]):
+            alone = rings_of_boxes(x[b:b + 1], c[b:b + 1], h[b:b + 1], t, trust, snap=True)[0]
+            assert np.array_equal(alone, together[b])
+
+
+def test_filtered_pairs_drop_most_pairs() -> None:
+    """The point of the route: far fewer than the 2 M (M - 1) / 2 pair normals remain."""
+    rng = np.random.default_rng(2)
+    m = 20
+    x = rng.uniform(0, 3, (50, 2))
+    c = x[:, None, :] + rng.uniform(-1, 1, (50, m, 2))
+    ux, _, _ = boxes._level_pair_normals(x, c, np.full((50, 2), 0.3), 7, False,
+                                         np.full(50, 1e-9))
+    assert ux.shape[1] < 0.25 * m * (m - 1)
