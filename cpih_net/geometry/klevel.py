@@ -321,7 +321,7 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
     """
     zero = np.zeros_like(c) if h is None else h
     axes = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
-    fan = (np.arange(FAN) + 0.5) * (2.0 * math.pi / FAN)
+    fan = np.asarray((np.arange(FAN) + 0.5) * (2.0 * math.pi / FAN), dtype=np.float64)
     ux = np.concatenate([axes[:, 0], np.cos(fan)])
     uy = np.concatenate([axes[:, 1], np.sin(fan)])
     g = level(ux, uy, c, zero, t, own)
