@@ -5,6 +5,7 @@ Run from the repository root::
     python bench/geometry.py            # the full table (about 1.5 minutes)
     python bench/geometry.py --quick    # a reduced set in a few seconds
     python bench/geometry.py --outliers # only the honest-vs-far-outlier table
+    python bench/geometry.py --scale    # only the scale table (N = 1,000 to 10,000, 2D)
 
 For every case (dimension, equal or unequal boxes, N) the script builds one seeded
 random instance (centres uniform in [0, 10]^d; half-width 0.3 on every axis for equal
@@ -51,6 +52,17 @@ value drawn like a normal state), then on the same instance with the Byzantine v
 time and the peak memory (``tracemalloc``, Python allocations during one step) of each, and
 the ratios outlier/honest of the same run: the cost of a step must not depend on what the
 adversary sends.
+
+Scale (issue 13)
+----------------
+``--scale`` times ``cpih_region`` in 2D on points, equal boxes (half-width 0.3) and unequal
+boxes (half-widths uniform in [0.05, 0.5]), centres uniform in a 10-unit square, N = 1,000,
+3,000 and 10,000, with its peak memory (``tracemalloc``: every numpy allocation during one
+call); and, in the same run, the route it replaced (the refinement route switched off:
+``cpih_net.geometry.hulls.planar_region`` patched out) up to ``--old-up-to`` regions (its cost
+grows like N^2.3, so 10,000 takes minutes), with the ratio old/new and the Hausdorff distance
+between the two regions. Targets: points and equal boxes N = 1,000 under 50 ms and N = 10,000
+under 1 s; unequal boxes N = 1,000 under 0.1 s.
 
 Only numpy, scipy and the standard library (and ``cpih_net`` for "ours").
 """
@@ -584,6 +596,82 @@ def outlier_table(seed: int, budget: float, rules: tuple[str, ...] = ("cpih", "c
                    "time ratio", "honest peak", "outlier peak", "memory ratio"], out)
 
 
+# ---------------------------------------------------------------------------------------------
+# scale (issue 13): N = 1,000 to 10,000 in the plane, ours against the route it replaced
+
+SCALE_SIZES = (1000, 3000, 10000)
+SCALE_KINDS = ("points", "equal", "unequal")
+SCALE_TARGETS = {("points", 1000): 0.05, ("equal", 1000): 0.05, ("points", 10000): 1.0,
+                 ("equal", 10000): 1.0, ("unequal", 1000): 0.1}
+
+
+def scale_regions(kind: str, n: int, seed: int) -> list[Any]:
+    rng = np.random.default_rng(seed * 7919 + n + {"points": 0, "equal": 1, "unequal": 2}[kind])
+    centres = rng.uniform(0.0, 10.0, (n, 2))
+    if kind == "points":
+        return [Point(c) for c in centres]
+    if kind == "equal":
+        return [Box(c, 0.3) for c in centres]
+    return [Box(c, h) for c, h in zip(centres, rng.uniform(0.05, 0.5, (n, 2)), strict=True)]
+
+
+def old_route(regions: list[Any]) -> ConvexPolytope:
+    """``cpih_region`` with the refinement route switched off (the route it replaced)."""
+    from unittest import mock
+
+    from cpih_net.geometry import hulls
+
+    with mock.patch.object(hulls, "planar_region", lambda *args, **kwargs: None):
+        return cpih_region(regions)
+
+
+def scale_table(seed: int, budget: float, old_up_to: int,
+                sizes: tuple[int, ...] = SCALE_SIZES) -> tuple[str, bool]:
+    out, met_all = [], True
+    for kind in SCALE_KINDS:
+        for n in sizes:
+            regions = scale_regions(kind, n, seed)
+            t_new, cpu_new, new = median_times(partial(cpih_region, regions), budget, 1)
+            m_new = peak_memory(partial(cpih_region, regions))
+            old_cells = ["-", "-", "-", "-"]
+            if n <= old_up_to:
+                t_old, _, old = median_times(partial(old_route, regions), budget, 1)
+                m_old = peak_memory(partial(old_route, regions))
+                haus = ("both empty" if new.is_empty and old.is_empty else
+                        f"{new.hausdorff_distance(old):.1e}" if not (new.is_empty or old.is_empty)
+                        else "EMPTY MISMATCH")
+                old_cells = [_fmt_time(t_old), _fmt_bytes(m_old), _fmt_ratio(t_old / t_new), haus]
+            target = SCALE_TARGETS.get((kind, n))
+            goal = "-"
+            if target is not None:
+                met = t_new < target
+                met_all &= met
+                goal = f"< {_fmt_time(target)} {'met' if met else 'MISSED'}"
+            verts = 0 if new.is_empty else new.vertices.shape[0]
+            out.append([kind, f"{n:,}", str(verts), _fmt_time(t_new), _fmt_time(cpu_new),
+                        _fmt_bytes(m_new), *old_cells, goal])
+            print(f"#   scale {kind} N={n}: ours {_fmt_time(t_new)}", file=sys.stderr, flush=True)
+    header = ["regions", "N", "vertices", "ours", "ours cpu", "ours peak", "old route",
+              "old peak", "ratio old/ours", "hausdorff", "target"]
+    return _table(header, out), met_all
+
+
+def scale_main(args: argparse.Namespace) -> int:
+    """``--scale``: the scale table alone."""
+    budget = 0.05 if args.quick else 0.3
+    sizes = (1000, 3000) if args.quick else SCALE_SIZES
+    print(f"# cpih_region at scale, 2D ({time.strftime('%Y-%m-%d %H:%M')}, python "
+          f"{platform.python_version()}, numpy {np.__version__}, seed {args.seed})")
+    print(f"# {source_state()}; {os.cpu_count()} CPUs, load average "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()), flush=True)
+    print("# times: wall-clock medians (one run at least); peak: tracemalloc during one call; "
+          "old route = the refinement route switched off, same run\n")
+    table, met = scale_table(args.seed, budget, args.old_up_to, sizes)
+    print(table)
+    print("\n# load average after: " + " ".join(f"{x:.1f}" for x in os.getloadavg()))
+    return 1 if args.strict and not met else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a reduced set in a few seconds")
@@ -592,9 +680,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="exit 1 when a timing target is missed")
     parser.add_argument("--outliers", action="store_true",
                         help="only the honest-vs-outlier table (time and peak memory per step)")
+    parser.add_argument("--scale", action="store_true",
+                        help="only the scale table (2D, N = 1,000 to 10,000, peak memory)")
+    parser.add_argument("--old-up-to", type=int, default=1000,
+                        help="with --scale: time the replaced route up to this N (default 1000)")
     args = parser.parse_args(argv)
     if args.outliers:
         return outliers_main(args)
+    if args.scale:
+        return scale_main(args)
 
     cases = QUICK_CASES if args.quick else FULL_CASES
     limit = 2_000 if args.quick else 50_000

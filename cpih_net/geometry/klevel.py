@@ -65,8 +65,8 @@ FAN = 32
 #: Refinement rounds before giving up (the caller then takes its general route).
 MAX_ROUNDS = 200
 
-#: Vertices tested against ``n`` corners at once (memory ``~8 n`` values, cache-sized).
-_VERTEX_BLOCK = 8
+#: Vertices (or directions) against ``n`` corners at once: memory ``O(16 n)`` values.
+_VERTEX_BLOCK = 16
 
 
 def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
@@ -79,7 +79,10 @@ def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray) 
 
 def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray, t: int,
           own: int | None) -> FloatArray:
-    """``g(u)`` for every direction ``(K,)``."""
+    """``g(u)`` for every direction ``(K,)``, ``_VERTEX_BLOCK`` directions at a time."""
+    if ux.shape[0] > _VERTEX_BLOCK:
+        return np.concatenate([level(ux[k:k + _VERTEX_BLOCK], uy[k:k + _VERTEX_BLOCK], c, h, t,
+                                     own) for k in range(0, ux.shape[0], _VERTEX_BLOCK)])
     m = lowest_values(ux, uy, c, h)
     n = c.shape[0]
     if own is None:
@@ -115,27 +118,20 @@ def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: 
 
 
 def _pseudo_angle(x: FloatArray, y: FloatArray) -> FloatArray:
-    """A cheap angle in ``[0, 4)``, increasing with the true angle: ``q + f`` in quadrant
-    ``q`` (``f`` = the second coordinate's share of the L1 length, after turning by ``-q``
-    quarter turns). Quadrant borders are exact integers."""
-    ax, ay = np.abs(x), np.abs(y)
-    length = ax + ay
-    safe = np.where(length > 0, length, 1.0)
-    upper = y >= 0
-    right = x >= 0
-    first = np.where(upper, np.where(right, 0.0, 1.0), np.where(right, 3.0, 2.0))
-    share = np.where(upper == right, ay, ax) / safe
-    return first + share
+    """A cheap angle in ``[0, 4)``, increasing with the true angle: ``1 - x / (|x| + |y|)``
+    in the upper half-plane, ``3 + x / (|x| + |y|)`` in the lower one. The axes are at the
+    exact integers 0 to 3 (quadrant ``q`` spans ``[q, q + 1]``)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = x / (np.abs(x) + np.abs(y))
+    return np.asarray(np.where(y >= 0, 1.0 - r, 3.0 + r))
 
 
 def _from_pseudo_angle(p: FloatArray) -> tuple[FloatArray, FloatArray]:
     """A unit vector at pseudo-angle ``p`` (the inverse of :func:`_pseudo_angle`)."""
-    q = np.floor(p)
-    f = p - q
-    a, b = 1.0 - f, f  # in quadrant 0: (a, b); turned by q quarter turns
-    q = np.mod(q, 4.0)
-    x = np.select([q == 0, q == 1, q == 2], [a, -b, -a], b)
-    y = np.select([q == 0, q == 1, q == 2], [b, a, -b], -a)
+    p = np.mod(p, 4.0)
+    upper = p <= 2.0
+    x = np.where(upper, 1.0 - p, p - 3.0)
+    y = np.where(upper, 1.0 - np.abs(x), np.abs(x) - 1.0)
     length = np.hypot(x, y)
     return x / length, y / length
 
@@ -230,6 +226,11 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     its line, at the turn where the direction is normal to ``L_k - L_j``; the first such
     turn either way (or the quadrant's border, an axis) is the bend.
     """
+    if theta.shape[0] > _VERTEX_BLOCK:  # bounded memory: blocks of directions
+        parts = [_bends(theta[k:k + _VERTEX_BLOCK],
+                        None if quadrant is None else quadrant[k:k + _VERTEX_BLOCK], c, h, t, own)
+                 for k in range(0, theta.shape[0], _VERTEX_BLOCK)]
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     count = theta.shape[0]
     rows = np.arange(count)
     if quadrant is None or h is None:
