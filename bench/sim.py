@@ -34,7 +34,9 @@ reports the round loop's time per round and its peak resident memory (``ru_maxrs
 * k-nearest graphs, k = 20, 2D, box 0.3, CPIH, 5 % equivocating Byzantine agents, centres
   uniform in a square of side ``10 sqrt(N / 1000)`` (the density of the geometry bench):
   1,000 agents (target under 50 ms per round) and 10,000 agents (target under 1 s per round),
-  each against the ``mean`` rule on the same scenario (``ratio``).
+  each against the ``mean`` rule on the same scenario (``ratio``) and against CPIH through the
+  dense pair route it replaced (``dense``: every pair's normals, ``boxes.FEW_PAIRS`` raised),
+  same run.
 
 ``--repeat K`` runs every measurement K times and reports the median (the machine may be
 shared: the load average is printed before and after).
@@ -171,6 +173,11 @@ def _scale_child(case: str, n: int, rounds: int, rule: str) -> None:
     """In a fresh process: run one scale case and print its figures as JSON."""
     import resource
 
+    if rule == "cpih-dense":  # the route the filtered pairs replaced (every pair's normals)
+        import cpih_net.geometry.boxes as boxes
+
+        boxes.FEW_PAIRS = 10**6
+        rule = "cpih"
     scenario = SCALE_CASES[case](n, rounds)
     if rule != scenario.rule.name:
         scenario = with_overrides(scenario, [("rule.name", rule)])
@@ -199,12 +206,13 @@ def scale_table() -> bool:
     ]
     print("\nScale (each row a fresh process; peak = peak resident memory of that process)\n")
     print("| case | N | rounds | ms/round | setup s | peak MiB | mean ms/round | ratio | "
-          "target |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
+          "dense ms/round | dense/ours | target |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     met_all = True
     for case, n, rounds, target_ms, target_gib in rows:
         ours = _scale_row(case, n, rounds, "cpih")
         base = _scale_row(case, n, rounds, "mean")
+        dense = _scale_row(case, n, rounds, "cpih-dense") if case == "knn" else None
         goals = []
         if target_ms is not None:
             met = ours["ms_per_round"] <= target_ms
@@ -217,6 +225,8 @@ def scale_table() -> bool:
         print(f"| {case} | {n} | {rounds} | {ours['ms_per_round']:.1f} | "
               f"{ours['setup_s']:.2f} | {ours['peak_bytes'] / (1 << 20):.0f} | "
               f"{base['ms_per_round']:.1f} | {ours['ms_per_round'] / base['ms_per_round']:.1f}x"
+              f" | {'-' if dense is None else format(dense['ms_per_round'], '.1f')} | "
+              f"{'-' if dense is None else format(dense['ms_per_round'] / ours['ms_per_round'], '.2f') + 'x'}"
               f" | {'; '.join(goals)} |", flush=True)
     return met_all
 
