@@ -28,9 +28,11 @@ when that intersection is already empty the safe region is empty, exactly, and t
 skipped. Empty safe regions are common: plain CPIH has one in most steps once the agents have
 gathered.
 
-For a few neighbours (up to 24) every pair's normals and every line through the point and a
+For a few neighbours (up to 8) every pair's normals and every line through the point and a
 box corner are candidates; a candidate whose generating pair does not sit at the level there is
-not a bend and is dropped before clipping. Two opposite candidates whose constraints leave no
+not a bend and is dropped before clipping. From 9 to 24 neighbours only the pairs that can sit
+at the level are evaluated (a count against a band twice the tie filter's: the same region),
+with the point's lines kept in their own quadrants. Two opposite candidates whose constraints leave no
 room between them certify an empty region at once, with no clipping. For the update rule (and
 only there, ``snap=True``), a region that contains the own state and whose constraints tight
 there surround it (no angular gap of ``pi - 0.01``) lies within ``SNAP`` tolerances of it and

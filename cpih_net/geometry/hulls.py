@@ -15,6 +15,8 @@ Routes, chosen per instance:
 * **equal shapes** (all points, all boxes of one size, all balls of one radius): the
   region is the Tukey region of the centres eroded by the shape, so the directions
   come from the centres alone; exact, balls included.
+* **more than 24 points, boxes or balls of one radius, 2D**: a containing polygon refined
+  vertex by vertex with a depth oracle (:mod:`cpih_net.geometry.klevel`), output-sensitive.
 * **general, 2D**: the circle of directions is cut into cones in which every region
   has one lowest vertex; inside each cone a per-point angular sweep finds the bends.
 * **general, d >= 3**: normals of hyperplanes through ``d`` region vertices.
