@@ -62,11 +62,14 @@ placements = st.lists(st.sampled_from(PLACEMENTS), min_size=1, max_size=3).map(t
 
 
 @st.composite
-def instances(draw: st.DrawFn, dims: tuple[int, ...] = (1, 2, 3)) -> Instance:
-    """One receiver's round at the sharp bound, hostile values included."""
+def instances(draw: st.DrawFn, dims: tuple[int, ...] = (1, 2, 3),
+              sizes: tuple[int, int] | None = None) -> Instance:
+    """One receiver's round at the sharp bound, hostile values included (``sizes``: the
+    neighbourhood sizes drawn from, by default small ones)."""
     d = draw(st.sampled_from(dims))
     # neighbourhoods with at least one Byzantine neighbour at the sharp bound
-    n = draw(st.integers(d + 2, {1: 8, 2: 9, 3: 7}[d]))
+    low, high = sizes if sizes is not None else (d + 2, {1: 8, 2: 9, 3: 7}[d])
+    n = draw(st.integers(low, high))
     return draw_instance(
         draw(seeds), d=d, n=n,
         kind=draw(st.sampled_from(["box", "ball"])),
@@ -138,6 +141,16 @@ def test_next_state_stays_in_the_honest_hull_3d_many(inst: Instance, rule: str,
     check_step(inst, rule, point_rule)
 
 
+@settings(max_examples=examples(30), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(2,), sizes=(10, 25)), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES))
+def test_next_state_stays_in_the_honest_hull_big_neighbourhoods(inst: Instance, rule: str,
+                                                                point_rule: str) -> None:
+    """9 to 24 neighbours in the plane: the simulator's filtered pair route (equal boxes)."""
+    check_step(inst, rule, point_rule)
+
+
 # ---------------------------------------------------------------------------------------------
 # the geometry level: cpih_region and safe_point against true points in the honest regions
 
@@ -205,6 +218,16 @@ def check_region(inst: Instance, rule: str, point_rule: str, seed: int) -> None:
        point_rule=st.sampled_from(SAFE_POINT_RULES), seed=seeds)
 def test_safe_region_inside_the_hull_of_true_points(inst: Instance, rule: str, point_rule: str,
                                                     seed: int) -> None:
+    check_region(inst, rule, point_rule, seed)
+
+
+@settings(max_examples=examples(15), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(2,), sizes=(25, 34)), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES), seed=seeds)
+def test_safe_region_inside_the_hull_of_true_points_big(inst: Instance, rule: str,
+                                                        point_rule: str, seed: int) -> None:
+    """More than 24 regions in the plane: the refinement route (points, unequal boxes)."""
     check_region(inst, rule, point_rule, seed)
 
 
