@@ -22,7 +22,7 @@ linearly, marked ``~``. CPIH's per-round cost changes along a run (the safe regi
 is empty and costs less: the paper's first 100 rounds cost about 1.3 times the average), so the
 full run is the real answer. The per-round table against N always measures a prefix.
 
-``steps`` is the part of a round spent in :func:`cpih_net.sim.step.agent_steps` (the update
+``steps`` is the part of a round spent in :func:`cpih_net.sim.step.guarded_steps` (the update
 rule: geometry for CPIH); ``loop`` is the rest (observations, adversaries, checks), so the two
 halves of the simulator can be judged apart.
 
@@ -96,7 +96,7 @@ REPEAT = 1
 
 
 def _timed_run(scenario: Scenario) -> tuple[float, float]:
-    """One run: seconds of the round loop and of them, seconds inside ``agent_steps``."""
+    """One run: seconds of the round loop and of them, seconds inside ``guarded_steps``."""
     inner = engine.guarded_steps  # the one step of the round loop
     spent = 0.0
 
@@ -118,7 +118,7 @@ def _timed_run(scenario: Scenario) -> tuple[float, float]:
 
 def _per_round(scenario: Scenario, rounds: int) -> tuple[float, float]:
     """Median over ``REPEAT`` runs of the round loop's milliseconds per round, and the
-    milliseconds per round spent in ``agent_steps`` in that run."""
+    milliseconds per round spent in ``guarded_steps`` in that run."""
     short = with_overrides(scenario, [("rounds", rounds)])
     runs = sorted(_timed_run(short) for _ in range(REPEAT))
     elapsed, steps = runs[(len(runs) - 1) // 2]
