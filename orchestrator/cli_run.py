@@ -194,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
     faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
                               rounds=scenario.rounds)
     kinds = {f.kind for f in faults}
+    restarts = any(f.restarts_agents for f in faults)  # restarted agents rejoin from checkpoints
     journal = JsonlWriter(out / "faults.jsonl") if faults else None
     driver: FaultDriver | None = None
     watcher: RoundWatcher | None = None
@@ -217,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
                   "--join-timeout", str(args.join_timeout)]
         for value in overrides:
             common += ["--set", value]
-        if kinds & {"crash", "pause", "router_restart", "link_down", "link_oneway"}:
+        if any(f.short_lease for f in faults):
             common += ["--lease-ms", "1000"]  # notice a frozen or cut-off process in 1 s
         if args.unsigned:
             common.append("--unsigned")
@@ -259,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
 
         def start_agent(i: int, rejoin: bool = False) -> Child:
             extra = ["--checkpoint", str(out / "checkpoints" / f"agent-{i}.json")] \
-                if "crash" in kinds else []
+                if restarts else []
             return group.start(f"agent-{i}",
                                python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
                                               *common, *own(i), *extra,
@@ -274,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
                                     prefix=net.prefix(None) if net is not None else ())
             return child
 
-        if "crash" in kinds:
+        if restarts:
             (out / "checkpoints").mkdir(exist_ok=True)
         orchestrator = start_orchestrator()
         for i in sorted(set(range(scenario.agents)) - set(args.external)):

@@ -247,6 +247,10 @@ class FaultSpec:
     loses_round: ClassVar[bool] = False
     #: what the in-process simulator can say of it (``False``: it shapes real links only)
     simulated: ClassVar[bool] = True
+    #: it freezes or cuts off a process: ``cpih run`` shortens the liveliness lease to notice
+    short_lease: ClassVar[bool] = False
+    #: the driver restarts agents it killed (they need a checkpoint to rejoin from)
+    restarts_agents: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -411,6 +415,8 @@ class Crash(TargetedFault):
     driven: ClassVar[bool] = True
     drawn_by_default: ClassVar[bool] = True
     takes_down: ClassVar[bool] = True
+    short_lease: ClassVar[bool] = True
+    restarts_agents: ClassVar[bool] = True
 
     def begin(self, ctl: ProcessControl) -> None:
         ctl.record("inject", ctl.signal(self.targets, "SIGKILL"), "SIGKILL")
@@ -428,6 +434,7 @@ class Pause(TargetedFault):
     driven: ClassVar[bool] = True
     drawn_by_default: ClassVar[bool] = True
     takes_down: ClassVar[bool] = True
+    short_lease: ClassVar[bool] = True
 
     def begin(self, ctl: ProcessControl) -> None:
         ctl.record("inject", ctl.signal(self.targets, "SIGSTOP"), "SIGSTOP")
@@ -661,6 +668,7 @@ class LinkDown(TargetedFault):
     KIND: ClassVar[str] = "link_down"
     scope: ClassVar[str] = "os_link"
     driven: ClassVar[bool] = True
+    short_lease: ClassVar[bool] = True
     how: ClassVar[str] = "down"
 
     def hits_link(self, sender: int, receiver: int) -> bool:
@@ -711,6 +719,7 @@ class RouterRestart(FaultSpec):
     KIND: ClassVar[str] = "router_restart"
     scope: ClassVar[str] = "infra"
     driven: ClassVar[bool] = True
+    short_lease: ClassVar[bool] = True
     momentary: ClassVar[bool] = True
     loses_round: ClassVar[bool] = True
 
@@ -736,6 +745,7 @@ class OrchestratorCrash(RouterRestart):
 
     KIND: ClassVar[str] = "orchestrator_crash"
     loses_round: ClassVar[bool] = False  # the agents' messages still flow
+    short_lease: ClassVar[bool] = False
 
     def begin(self, ctl: ProcessControl) -> None:
         ctl.restart_orchestrator(self.down_ms / 1000)
