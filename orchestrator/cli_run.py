@@ -32,7 +32,7 @@ import threading
 import time
 from pathlib import Path
 from types import FrameType
-from typing import IO, TYPE_CHECKING
+from typing import IO, TYPE_CHECKING, Any
 
 from cpih_net.errors import CpihError
 
@@ -194,12 +194,14 @@ def run(args: argparse.Namespace) -> int:
     faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
                               rounds=scenario.rounds)
     kinds = {f.kind for f in faults}
+    restarts = any(f.restarts_agents for f in faults)  # restarted agents rejoin from checkpoints
     journal = JsonlWriter(out / "faults.jsonl") if faults else None
     driver: FaultDriver | None = None
     watcher: RoundWatcher | None = None
+    skipped: list[dict[str, Any]] = []
     budget = args.deadline if args.deadline is not None else (
         args.join_timeout + (scenario.rounds + 4) * (2 * args.round_timeout + 2)
-        + sum(f.down_ms / 1000 + 5 for f in faults))
+        + sum(getattr(f, "down_ms", 0.0) / 1000 + 5 for f in faults))
     timed_out = threading.Event()
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     started = time.monotonic()
@@ -216,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
                   "--join-timeout", str(args.join_timeout)]
         for value in overrides:
             common += ["--set", value]
-        if kinds & {"crash", "pause", "router_restart", "link_down", "link_oneway"}:
+        if any(f.short_lease for f in faults):
             common += ["--lease-ms", "1000"]  # notice a frozen or cut-off process in 1 s
         if args.unsigned:
             common.append("--unsigned")
@@ -258,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
 
         def start_agent(i: int, rejoin: bool = False) -> Child:
             extra = ["--checkpoint", str(out / "checkpoints" / f"agent-{i}.json")] \
-                if "crash" in kinds else []
+                if restarts else []
             return group.start(f"agent-{i}",
                                python_command("-m", "cpih_net.cli", "agent", "--id", str(i),
                                               *common, *own(i), *extra,
@@ -273,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
                                     prefix=net.prefix(None) if net is not None else ())
             return child
 
-        if "crash" in kinds:
+        if restarts:
             (out / "checkpoints").mkdir(exist_ok=True)
         orchestrator = start_orchestrator()
         for i in sorted(set(range(scenario.agents)) - set(args.external)):
@@ -282,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
             for spec in faults:
                 if spec.kind not in DRIVER_KINDS:  # applied inside the agents, from the seed
                     journal.append({"type": "fault", "round": spec.start, "kind": spec.kind,
-                                    "action": "armed", "targets": list(spec.targets),
+                                    "action": "armed", "targets": list(getattr(spec, "targets", ())),
                                     "detail": spec.describe(), "t": round(time.time(), 3)})
         if kinds & set(DRIVER_KINDS):
             assert journal is not None
@@ -343,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
                 driver.stop()
                 for error in driver.errors:
                     print(f"cpih run: the fault driver failed: {error}", file=sys.stderr)
+                skipped = [a for a in driver.applied if a.get("action") == "skip"]
             if watcher is not None:
                 watcher.close()
         finally:
@@ -380,6 +383,16 @@ def run(args: argparse.Namespace) -> int:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         summary = {"rule": scenario.rule.name, "seed": scenario.seed, "rounds": scenario.rounds}
+    if skipped:  # faults the machine could not make (netem without the kernel module, ...)
+        for entry in skipped:
+            print(f"note: {entry['kind']} fault of round {entry['round']} was NOT applied: "
+                  f"{entry['detail']}", file=sys.stderr)
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            summary.setdefault("runtime", {})["faults_not_applied"] = [
+                {"kind": e["kind"], "round": e["round"], "reason": e["detail"]} for e in skipped]
+            from cpih_net.sim.results import write_summary
+
+            write_summary(out / "summary.json", summary)
     with contextlib.suppress(AttributeError, KeyError, TypeError):
         warning = summary["resilience"]["warning"]
         if warning:  # e.g. a rule.level below what the bound needs
