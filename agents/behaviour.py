@@ -8,6 +8,14 @@ run over Zenoh reproduces the simulator's trajectories to rounding.
 
 A Byzantine process is as omniscient as the simulator's adversary: it reads every REPORT (the
 true states after the previous round) and recomputes what each receiver observes from the seed.
+
+Under the distance-dependent model (``imprecision.per_distance > 0``) the error bound of a link
+depends on both true states, so the observation is made where a range sensor would make it, at
+the receiver: a normal sender sends its exact state, and the receiver's process draws the
+observation from the same per-(round, sender, receiver) stream with the size
+``a_j + b |x_j - x_i|`` before its rule sees anything (:meth:`NormalBehaviour.update`); a
+Byzantine sender's value is taken as sent, as in the simulator. The rule only ever sees the
+observed values and builds the distance model's regions from them and its own state.
 """
 
 from __future__ import annotations
@@ -22,8 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.runtime import Update
+from cpih_net.errors import InvalidInputError
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.sim.adversaries import AdversaryContext, Strategy, strategy_value
+from cpih_net.sim.distance import pair_sizes
 from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_for
 from cpih_net.sim.faults import guarded_step
 from cpih_net.sim.network import Network, make_network
@@ -93,6 +103,10 @@ class RunSetup:
     def alpha(self, round_: int) -> float:
         return step_size(self.scenario.rule.alpha, self.scenario.rule.schedule, round_)
 
+    @property
+    def per_distance(self) -> float:
+        return self.scenario.imprecision.per_distance
+
     def observe_all(self, round_: int, sender: int, receivers: Sequence[int],
                     state: FloatArray) -> FloatArray:
         """:meth:`observe` for several receivers: row ``k`` is what ``receivers[k]`` sees.
@@ -110,12 +124,20 @@ class RunSetup:
                             np.repeat(x[None, :], m, axis=0), kind=imp.kind, sizes=[size] * m,
                             anchor=self.anchor, sigma=imp.sigma)
 
-    def observe(self, round_: int, sender: int, receiver: int, state: FloatArray) -> FloatArray:
-        """What ``receiver`` sees of normal ``sender``'s true ``state`` (the engine's call)."""
+    def observe(self, round_: int, sender: int, receiver: int, state: FloatArray,
+                receiver_state: FloatArray | None = None) -> FloatArray:
+        """What ``receiver`` sees of normal ``sender``'s true ``state`` (the engine's call);
+        the distance-dependent model needs the receiver's true state too."""
         imp = self.scenario.imprecision
+        size = float(self.sizes[sender])
+        if imp.per_distance:
+            if receiver_state is None:
+                raise InvalidInputError("the distance-dependent model needs the receiver's state")
+            size = float(pair_sizes(imp.kind, [size], imp.per_distance,
+                                    np.asarray(state, dtype=np.float64)[None, :],
+                                    np.asarray(receiver_state, dtype=np.float64)[None, :])[0])
         return observe(imp.model, self.scenario.seed, round_, sender, receiver, state,
-                       kind=imp.kind, size=float(self.sizes[sender]), anchor=self.anchor,
-                       sigma=imp.sigma)
+                       kind=imp.kind, size=size, anchor=self.anchor, sigma=imp.sigma)
 
 
 class NormalBehaviour:
@@ -134,6 +156,8 @@ class NormalBehaviour:
         return None
 
     def outgoing(self, round_: int, receiver: int) -> Vector:
+        if self.setup.per_distance:  # the receiver observes (see the module notes)
+            return tuple(self.state.tolist())
         return tuple(self.setup.observe(round_, self.agent, receiver, self.state).tolist())
 
     def outgoing_many(self, round_: int, receivers: Sequence[int]) -> dict[int, Vector]:
@@ -144,7 +168,7 @@ class NormalBehaviour:
         then costs a few per receiver, against about 70 per receiver one by one (measured on
         the 2-core test machine).
         """
-        if len(receivers) < MANY_FROM:
+        if len(receivers) < MANY_FROM or self.setup.per_distance:
             return {k: self.outgoing(round_, k) for k in receivers}
         rows = self.setup.observe_all(round_, self.agent, receivers, self.state)
         return {k: tuple(row) for k, row in zip(receivers, rows.tolist(), strict=True)}
@@ -155,12 +179,17 @@ class NormalBehaviour:
         hood = [j for j in setup.network.neighbours[i] if j == i or j in received]
         values = np.array([self.state if j == i else received[j] for j in hood],
                           dtype=np.float64)
+        if setup.per_distance:  # observe the normal senders' exact states from here
+            for k, j in enumerate(hood):
+                if j != i and j not in setup.byzantine:
+                    values[k] = setup.observe(round_, j, i, values[k], self.state)
         # guarded: with silent neighbours CPIH keeps its full-neighbourhood level, and stays
         # put when it heard fewer regions than that (exactly agent_step when all are heard)
         outcome, _starved = guarded_step(
             setup.rule, self.state, values, hood.index(i), sizes=setup.sizes[hood],
             kind=setup.scenario.imprecision.kind, alpha=setup.alpha(round_),
-            neighbourhood=len(setup.network.neighbours[i]), dim=setup.scenario.dim)
+            neighbourhood=len(setup.network.neighbours[i]), dim=setup.scenario.dim,
+            per_distance=setup.per_distance)
         self.state = np.asarray(outcome.state, dtype=np.float64)
         return Update(tuple(self.state.tolist()), outcome.empty)
 
@@ -231,7 +260,8 @@ class ByzantineBehaviour:
                 elif j in setup.byzantine:
                     rows[k] = np.nan
                 else:
-                    rows[k] = setup.observe(round_, j, receiver, self.states[j])
+                    rows[k] = setup.observe(round_, j, receiver, self.states[j],
+                                            self.states[receiver])
             self._observed[receiver] = rows
         return self._observed[receiver]
 
@@ -244,7 +274,7 @@ class ByzantineBehaviour:
             states=self.states, initial_states=setup.x0, byzantine=setup.byzantine,
             neighbours=setup.network.neighbours[receiver], sizes=setup.sizes,
             kind=setup.scenario.imprecision.kind, observed=self._observed_by(round_, receiver),
-            rule=setup.rule, alpha=setup.alpha(round_))
+            rule=setup.rule, alpha=setup.alpha(round_), per_distance=setup.per_distance)
         # a strategy that raises or returns garbage is a PluginError: the agent tells the
         # orchestrator (the run cannot be judged) and stops (agents.cli)
         value = strategy_value(setup.strategy, ctx, setup.scenario.adversary.strategy)

@@ -191,6 +191,8 @@ class AdversaryContext(_RunFacts):
         The receiver's update rule; ``alpha`` its step size this round.
     initial : InitialSummary, optional
         :meth:`InitialSummary.of` the initial states (computed on demand when not given).
+    per_distance : float
+        The growth ``b`` of the distance-dependent imprecision model (0: constant sizes).
     """
 
     round: int
@@ -207,6 +209,7 @@ class AdversaryContext(_RunFacts):
     rule: UpdateRule | None = None
     alpha: float = 0.5
     initial: InitialSummary | None = None
+    per_distance: float = 0.0
 
     def rng(self) -> np.random.Generator:
         """This (round, sender, receiver)'s random stream."""
@@ -237,7 +240,7 @@ class AdversaryBatch(_RunFacts):
 
     Attributes
     ----------
-    round, seed, states, initial_states, byzantine, sizes, kind, rule, alpha, initial
+    round, seed, states, initial_states, byzantine, sizes, kind, rule, alpha, initial, per_distance
         As for :class:`AdversaryContext` (shared by every pair).
     senders, receivers : ndarray of int, shape (K,)
         The pairs, in the order the values are wanted.
@@ -263,6 +266,7 @@ class AdversaryBatch(_RunFacts):
     rule: UpdateRule | None = None
     alpha: float = 0.5
     initial: InitialSummary | None = None
+    per_distance: float = 0.0
 
     @classmethod
     def of_contexts(cls, contexts: Sequence[AdversaryContext]) -> AdversaryBatch:
@@ -283,7 +287,8 @@ class AdversaryBatch(_RunFacts):
             receivers=np.array([c.receiver for c in contexts], dtype=np.intp),
             neighbours=[c.neighbours for c in contexts], sizes=first.sizes, kind=first.kind,
             observed=None if observed is None else observed.__getitem__,  # type: ignore[arg-type]
-            rule=first.rule, alpha=first.alpha, initial=first.initial)
+            rule=first.rule, alpha=first.alpha, initial=first.initial,
+            per_distance=first.per_distance)
 
     def __len__(self) -> int:
         return int(self.senders.size)
@@ -307,7 +312,7 @@ class AdversaryBatch(_RunFacts):
             states=self.states, initial_states=self.initial_states, byzantine=self.byzantine,
             neighbours=self.neighbours[k], sizes=self.sizes, kind=self.kind,
             observed=self._observed_for(receiver), rule=self.rule, alpha=self.alpha,
-            initial=self.summary)
+            initial=self.summary, per_distance=self.per_distance)
 
     def contexts(self) -> list[AdversaryContext]:
         """Every pair's context, in order."""
@@ -764,7 +769,8 @@ class Omniscient:
             values = ctx.observed.copy()
             values[byz_rows] = candidate
             nxt = agent_step(rule, x, values, own_row, sizes=ctx.sizes[list(hood)],
-                             kind=ctx.kind, alpha=ctx.alpha).state
+                             kind=ctx.kind, alpha=ctx.alpha,
+                             per_distance=ctx.per_distance).state
             score = (round(distance.one(nxt), 12), float(np.linalg.norm(nxt - ctx.anchor)))
             if score > best:
                 best, chosen = score, candidate
@@ -925,7 +931,7 @@ class Evaluating:
             values = observed.copy()
             values[byz_rows] = cands[plan]
             nexts[p] = agent_step(ctx.rule, x, values, own_row, sizes=sizes, kind=ctx.kind,
-                                  alpha=ctx.alpha).state
+                                  alpha=ctx.alpha, per_distance=ctx.per_distance).state
             self.evaluations += 1
         outside = _outside_hull(nexts, truth)
         finite = np.all(np.isfinite(nexts), axis=1)

@@ -51,6 +51,7 @@ from cpih_net.sim.adversaries import (
     strategy_values,
 )
 from cpih_net.sim.checks import RunMonitor
+from cpih_net.sim.distance import pair_sizes
 from cpih_net.sim.network import Network, ResilienceReport, check_resilience, make_network
 from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
@@ -201,7 +202,7 @@ def simulate(
     empty = np.zeros((rounds, n), dtype=bool)
     sent = np.full((rounds, n, d), np.nan)  # Byzantine values seen by normal[0]
     hoods = [network.neighbours[i] for i in range(n)]
-    plan = RoundPlan.of(hoods, normal.tolist(), bad, sizes)
+    plan = RoundPlan.of(hoods, normal.tolist(), bad, sizes, every_link=imp.per_distance > 0)
     source = ObservationSource(plan, scenario, summary.anchor, sizes)
     snapshot: StepSnapshot | None = None
     first = int(normal[0]) if normal.size else -1
@@ -222,7 +223,7 @@ def simulate(
             assert strategy is not None
             batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
                                sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
-                               initial=summary)
+                               initial=summary, per_distance=imp.per_distance)
             lies = strategy_values(strategy, batch, name)
             plan.fill(blocks, lies)
             first_lies[r - 1] = lies[: first_pairs.size]
@@ -236,7 +237,8 @@ def simulate(
         done = empty[r - 1]
         for group, values in zip(plan.groups, blocks, strict=True):
             moved, stuck = agent_steps(rule, states[group.receivers], values, group.self_index,
-                                       sizes=group.sizes, kind=imp.kind, alpha=alpha)
+                                       sizes=group.sizes, kind=imp.kind, alpha=alpha,
+                                       per_distance=imp.per_distance)
             new[group.receivers] = moved
             done[group.receivers] = stuck
         states = new.view()
@@ -319,8 +321,10 @@ class RoundPlan:
 
     @classmethod
     def of(cls, hoods: Sequence[tuple[int, ...]], normal: Sequence[int], bad: frozenset[int],
-           sizes: FloatArray) -> RoundPlan:
-        """The plan for receivers ``normal`` with neighbourhoods ``hoods`` (indexed by id)."""
+           sizes: FloatArray, *, every_link: bool = False) -> RoundPlan:
+        """The plan for receivers ``normal`` with neighbourhoods ``hoods`` (indexed by id);
+        with ``every_link``, every normal sender is observed, whatever its size (the
+        distance-dependent model)."""
         by_size: dict[int, list[int]] = {}
         for i in normal:
             by_size.setdefault(len(hoods[i]), []).append(i)
@@ -350,7 +354,7 @@ class RoundPlan:
                     if j in bad:
                         byz.append(b * m + k)
                         byz_pairs.append(byz_at[(i, j)])
-                    elif j != i and sizes[j] != 0:
+                    elif j != i and (every_link or sizes[j] != 0):
                         noisy.append(b * m + k)
                         senders.append(j)
                         receivers.append(i)
@@ -410,7 +414,7 @@ class RoundPlan:
     def batch(self, blocks: list[FloatArray], *, round_: int, seed: int, states: FloatArray,
               x0: FloatArray, bad: frozenset[int], sizes: FloatArray, kind: str,
               rule: UpdateRule, alpha: float, initial: InitialSummary,
-              keep: NDArray[np.intp] | None = None) -> AdversaryBatch:
+              keep: NDArray[np.intp] | None = None, per_distance: float = 0.0) -> AdversaryBatch:
         """The round's Byzantine batch (only the pairs ``keep``, when given), whose
         strategies observe ``blocks`` as assembled (Byzantine rows NaN)."""
         senders, receivers, hoods = self.byz_senders, self.byz_receivers, self.byz_hoods
@@ -420,7 +424,8 @@ class RoundPlan:
         return AdversaryBatch(
             round=round_, seed=seed, states=states, initial_states=x0, byzantine=bad,
             senders=senders, receivers=receivers, neighbours=hoods, sizes=sizes, kind=kind,
-            observed=self.observed(blocks), rule=rule, alpha=alpha, initial=initial)
+            observed=self.observed(blocks), rule=rule, alpha=alpha, initial=initial,
+            per_distance=per_distance)
 
     def fill(self, blocks: list[FloatArray], lies: FloatArray) -> None:
         """Write the Byzantine values ``lies`` (one per pair of the batch) into ``blocks``."""
@@ -454,7 +459,8 @@ class ObservationSource:
         self.last = scenario.rounds
         self.anchor = anchor
         self.pair_sizes = sizes[plan.senders]
-        self.blocked = self.model == "uniform" and self.kind == "box"
+        self.per_distance = imp.per_distance
+        self.blocked = self.model == "uniform" and self.kind == "box" and not self.per_distance
         rows = max(plan.senders.size, sum(g.hood.size for g in plan.groups), 1)
         self.block = max(1, min(256, self.PAIRS_PER_BLOCK // rows))
         self._first = 0
@@ -485,8 +491,12 @@ class ObservationSource:
                 t = 0
             return [states[g.hood] + dense[t]
                     for g, dense in zip(plan.groups, self._dense, strict=True)]
+        sizes = self.pair_sizes
+        if self.per_distance:  # the true error bound of each link this round
+            sizes = pair_sizes(self.kind, sizes, self.per_distance, states[plan.senders],
+                               states[plan.receivers])
         seen = observe_many(self.model, self.seed, round_, plan.senders, plan.receivers,
-                            states[plan.senders], kind=self.kind, sizes=self.pair_sizes,
+                            states[plan.senders], kind=self.kind, sizes=sizes,
                             anchor=self.anchor, sigma=self.sigma)
         return plan.assemble(states, seen)
 

@@ -533,13 +533,13 @@ def required_heard(neighbourhood: int, dim: int, level: int | None) -> int:
 
 def guarded_step(rule: UpdateRule, own_state: ArrayLike, values: ArrayLike, self_index: int, *,
                  sizes: ArrayLike, kind: str, alpha: float, neighbourhood: int,
-                 dim: int) -> tuple[StepOutcome, bool]:
+                 dim: int, per_distance: float = 0.0) -> tuple[StepOutcome, bool]:
     """:func:`~cpih_net.sim.step.agent_step` over the neighbours *heard*, safe when some are silent.
 
     Parameters
     ----------
     rule : UpdateRule
-    own_state, values, self_index, sizes, kind, alpha
+    own_state, values, self_index, sizes, kind, alpha, per_distance
         As for :func:`~cpih_net.sim.step.agent_step`, with one row per neighbour heard
         (the agent itself included).
     neighbourhood : int
@@ -560,7 +560,7 @@ def guarded_step(rule: UpdateRule, own_state: ArrayLike, values: ArrayLike, self
             return StepOutcome(state=np.array(own_state, dtype=np.float64), target=None), True
         rule = _fixed_level(rule.safe_point, level, rule.self_trust)
     outcome = agent_step(rule, own_state, values, self_index, sizes=sizes, kind=kind,
-                         alpha=alpha)
+                         alpha=alpha, per_distance=per_distance)
     return outcome, False
 
 

@@ -96,7 +96,7 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     history[0] = x0
     empty = np.zeros((scenario.rounds, n), dtype=bool)
     hoods = [network.neighbours[i] for i in range(n)]
-    plan = RoundPlan.of(hoods, normal, bad, sizes)
+    plan = RoundPlan.of(hoods, normal, bad, sizes, every_link=imp.per_distance > 0)
     source = ObservationSource(plan, scenario, summary.anchor, sizes)
     states = x0.copy()
     counts: Counter[str] = Counter()
@@ -118,7 +118,8 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
             if keep.size:
                 batch = plan.batch(blocks, round_=r, seed=seed, states=states, x0=x0, bad=bad,
                                    sizes=sizes, kind=imp.kind, rule=rule, alpha=alpha,
-                                   initial=summary, keep=keep)
+                                   initial=summary, keep=keep,
+                                   per_distance=imp.per_distance)
                 # a strategy that raises or returns garbage fails the run (PluginError), as in
                 # simulate() and in a Byzantine agent process: it did not run as configured
                 lies = strategy_values(strategy, batch, scenario.adversary.strategy)
@@ -146,7 +147,8 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
             sub = [hood[k] for k in keep_rows]
             outcome, starved = guarded_step(
                 rule, states[i], values[keep_rows], sub.index(i), sizes=sizes[sub],
-                kind=imp.kind, alpha=alpha, neighbourhood=len(hood), dim=d)
+                kind=imp.kind, alpha=alpha, neighbourhood=len(hood), dim=d,
+                per_distance=imp.per_distance)
             counts["starved_agent_rounds"] += int(starved)
             counts["silent_links"] += len(hood) - len(sub)
             new[i] = outcome.state

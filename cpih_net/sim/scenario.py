@@ -250,6 +250,12 @@ class ImprecisionConfig:
         states (pulling the observer outward), or a Gaussian truncated to the region.
     sigma : float
         Standard deviation of the Gaussian model, as a fraction of the size.
+    per_distance : float
+        Growth ``b`` of the imprecision with distance, in ``[0, 1)``: receiver ``i`` sees
+        sender ``j`` within ``a + b |x_j - x_i|`` (``a`` the sender's size; the max norm for
+        boxes, the Euclidean norm for balls) and builds the region of
+        :func:`~cpih_net.geometry.distance.distance_region` (``docs/imprecision.md``).
+        0 (the default) is the constant model.
     """
 
     kind: str = "box"
@@ -257,6 +263,7 @@ class ImprecisionConfig:
     sizes: tuple[float, ...] = ()
     model: str = "uniform"
     sigma: float = 0.5
+    per_distance: float = 0.0
 
     def __post_init__(self) -> None:
         _choice("kind", self.kind, IMPRECISION_KINDS)
@@ -265,6 +272,10 @@ class ImprecisionConfig:
             _positive(f"sizes[{i}]", s, strict=False)
         _choice("model", self.model, OBSERVATION_MODELS)
         _positive("sigma", self.sigma)
+        if not (math.isfinite(self.per_distance) and 0.0 <= self.per_distance < 1.0):
+            _fail("per_distance", "the growth per unit of distance must be in [0, 1) (a "
+                  "region around a far observation would otherwise be unbounded), got "
+                  f"{self.per_distance!r}")
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
 from cpih_net.geometry.boxes import FAN
 from cpih_net.geometry.depth import DENSE_PAIRS
+from cpih_net.geometry.distance import distance_region
 from cpih_net.sim.observe import region_around
 from cpih_net.sim.rules import CpihRule, UpdateRule
 
@@ -56,10 +57,18 @@ class StepOutcome:
 
 
 def build_regions(
-    values: FloatArray, self_index: int, sizes: ArrayLike, kind: str = "box"
+    values: FloatArray, self_index: int, sizes: ArrayLike, kind: str = "box",
+    per_distance: float = 0.0,
 ) -> list[Region]:
-    """One region per received value: a Point for the agent itself, else a box or ball."""
+    """One region per received value: a Point for the agent itself, else a box or ball
+    (with ``per_distance > 0``, the region of the distance-dependent model around the value,
+    :func:`~cpih_net.geometry.distance.distance_region`)."""
     size = np.asarray(sizes, dtype=np.float64)
+    if per_distance > 0:
+        own = values[self_index]
+        return [Point(v) if k == self_index
+                else distance_region(kind, own, v, float(size[k]), per_distance)
+                for k, v in enumerate(values)]
     return [
         Point(v) if k == self_index else region_around(kind, v, float(size[k]))
         for k, v in enumerate(values)
@@ -75,6 +84,7 @@ def agent_step(
     sizes: ArrayLike,
     kind: str = "box",
     alpha: float,
+    per_distance: float = 0.0,
 ) -> StepOutcome:
     """Apply ``rule`` for one agent and one round.
 
@@ -93,6 +103,9 @@ def agent_step(
     kind : {"box", "ball"}
     alpha : float
         This round's step size.
+    per_distance : float
+        The growth ``b`` of the distance-dependent model (0: constant sizes); ``sizes`` are
+        then its constant parts ``a``.
 
     Returns
     -------
@@ -109,14 +122,14 @@ def agent_step(
     vals[self_index] = x
     size = np.asarray(sizes, dtype=np.float64).reshape(1, -1)
     idx = np.array([self_index], dtype=np.intp)
-    if _among_boxes(rule, vals[None, :, :], idx, size, kind):
+    if not per_distance and _among_boxes(rule, vals[None, :, :], idx, size, kind):
         target = _targets_among_boxes(rule, x[None, :], vals[None, :, :], idx, size)[0]
         if target is None:
             return StepOutcome(state=x, target=None)
         return StepOutcome(state=x + alpha * (target - x), target=target)
     regions: Sequence[Region] | None = None
     if rule.uses_regions:
-        regions = build_regions(vals, self_index, sizes, kind)
+        regions = build_regions(vals, self_index, sizes, kind, per_distance)
     target = rule.target(x, vals, self_index, regions)
     if target is None:
         return StepOutcome(state=x, target=None)
@@ -133,6 +146,7 @@ def agent_steps(
     sizes: ArrayLike,
     kind: str = "box",
     alpha: float,
+    per_distance: float = 0.0,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """:func:`agent_step` for a batch of agents with neighbourhoods of one size.
 
@@ -150,6 +164,8 @@ def agent_steps(
     sizes : array_like, shape (B, m)
     kind : {"box", "ball"}
     alpha : float
+    per_distance : float
+        As for :func:`agent_step`.
 
     Returns
     -------
@@ -181,12 +197,12 @@ def agent_steps(
     if not np.all(np.isfinite(vals)):
         raise InvalidInputError("received values must be finite")
     vals[np.arange(batch), idx] = x
-    if not _among_boxes(rule, vals, idx, size, kind):
+    if per_distance or not _among_boxes(rule, vals, idx, size, kind):
         out = np.empty_like(x)
         empty = np.zeros(batch, dtype=bool)
         for b in range(batch):
             outcome = agent_step(rule, x[b], vals[b], int(idx[b]), sizes=size[b], kind=kind,
-                                 alpha=alpha)
+                                 alpha=alpha, per_distance=per_distance)
             out[b] = outcome.state
             empty[b] = outcome.empty
         return out, empty
