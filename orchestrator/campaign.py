@@ -321,6 +321,11 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
     }
     if os_faults:
         data["inject"]["faults"] = _os_faults(seed, index, agents, data["rounds"])
+    # drawn last, so that every earlier draw of a seed is what it was before the model existed:
+    # a third of the runs have imprecision growing with distance (docs/imprecision.md)
+    if rng.random() < 1 / 3:
+        data["imprecision"]["per_distance"] = float(rng.choice([0.05, 0.1, 0.3,
+                                                                rng.uniform(0.0, 0.9)]))
     return scenario_from_dict(data)
 
 
@@ -340,7 +345,9 @@ def _labels(scenario: Scenario) -> dict[str, Any]:
     adv = scenario.adversary
     strategy = "static_far" if adv.strategy == "static" and "point" in adv.params \
         else adv.strategy
-    return {"dim": scenario.dim, "imprecision": scenario.imprecision.kind,
+    imp = scenario.imprecision
+    return {"dim": scenario.dim,
+            "imprecision": f"{imp.kind}+distance" if imp.per_distance else imp.kind,
             "strategy": strategy if adv.count else "none"}
 
 
