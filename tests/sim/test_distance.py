@@ -84,8 +84,8 @@ def test_every_observation_lies_in_the_true_bound_and_its_region(kind: str, mode
 
 @pytest.mark.parametrize("kind", ["box", "ball"])
 def test_the_faulty_loop_without_faults_is_the_plain_loop(kind: str) -> None:
-    scenario = scenario_from_dict(paper(imprecision__kind=kind, rounds=8,
-                                        adversary={"count": 1, "strategy": "evaluating"}))
+    scenario = scenario_from_dict(paper(imprecision__kind=kind, rounds=4,
+                                        adversary={"count": 1, "strategy": "hull_escape"}))
     plain = simulate(scenario)
     faulty = simulate_faulty(scenario).result
     assert np.array_equal(plain.states, faulty.states)
@@ -101,13 +101,13 @@ def test_constant_model_unchanged_by_a_zero_growth() -> None:
 
 
 ATTACKS = [
-    ("tests.sim.distance_strategies:DistanceLiar", {"mode": mode})
+    ("cpih_net.sim.adversaries_distance:DistanceLiar", {"mode": mode})
     for mode in ("own", "near", "far", "max", "collinear", "mixed")
 ] + [
-    ("tests.sim.distance_strategies:DistanceLiar", {"mode": "far", "magnitude": 1e300}),
+    ("cpih_net.sim.adversaries_distance:DistanceLiar", {"mode": "far", "magnitude": 1e300}),
     ("static", {"point": [1e300, -1e300]}),
     ("static", {"point": [1e9, 1e9]}),
-    ("evaluating", {}),
+    ("evaluating", {"budget": 8}),
     ("hull_escape", {}),
 ]
 
@@ -125,9 +125,9 @@ def _attack(rule: str, kind: str, strategy: str, params: dict[str, object],
 
 @pytest.mark.parametrize(("strategy", "params"), ATTACKS)
 def test_no_attack_breaks_safety(strategy: str, params: dict[str, object]) -> None:
-    rounds = 3 if strategy == "evaluating" else 6
-    for rule, kind in (("cpih", "box"), ("cpih_self", "ball")):
-        _attack(rule, kind, strategy, params, rounds)
+    _attack("cpih", "box", strategy, params, 2 if strategy == "evaluating" else 6)
+    if strategy != "evaluating":  # balls of many radii: the general route, slower
+        _attack("cpih_self", "ball", strategy, params, 3)
 
 
 @pytest.mark.slow

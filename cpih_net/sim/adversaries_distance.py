@@ -1,4 +1,5 @@
-"""Attackers of the distance-dependent imprecision model (loaded by dotted path in the tests).
+"""An attacker of the distance-dependent imprecision model (a plug-in: ``strategy =
+"cpih_net.sim.adversaries_distance:DistanceLiar"``, ``params = { mode = "mixed" }``).
 
 Under ``per_distance = b`` the region a receiver builds around a value shrinks as the value
 approaches the receiver's own state and grows without bound as it moves away; a Byzantine agent
@@ -24,15 +25,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from cpih_net.errors import InvalidInputError
 from cpih_net.sim.adversaries import AdversaryContext
 
+__all__ = ["MODES", "DistanceLiar"]
+
+#: The modes :class:`DistanceLiar` draws from when ``mode = "mixed"``.
 MODES = ("own", "near", "far", "max", "collinear")
 
 
 class DistanceLiar:
+    """Values whose distance-model regions are tiny, huge, beyond the numerical limit or
+    degenerate (see the module notes); per receiver, from the omniscient true states."""
+
     def __init__(self, mode: str = "mixed", magnitude: float = 1e9) -> None:
         if mode not in (*MODES, "mixed"):
-            raise ValueError(f"unknown mode {mode!r}")
+            raise InvalidInputError(f"unknown mode {mode!r} (expected one of {MODES} or "
+                                    "'mixed')")
         self.mode = mode
         self.magnitude = float(magnitude)
 
