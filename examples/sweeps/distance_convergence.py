@@ -16,9 +16,9 @@ diameter history (``.npz``) for the figure (``--plot``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import itertools
-import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -78,10 +78,8 @@ def run_one(job: tuple[str, str, float, str, int, int]) -> dict[str, Any]:
         if r >= 200 and history[-201] - d <= 1e-6 * history[-201]:
             raise _Stop
 
-    try:
+    with contextlib.suppress(_Stop):
         simulate(scenario, on_round=on_round)
-    except _Stop:
-        pass
     safety = monitor.safety()
     done = len(history) - 1
     final = history[-1] / d0
@@ -108,9 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--plot", type=Path, help="draw the figure from this CSV's .npz")
     parser.add_argument("--figure", type=Path, default=Path("distance-diameter.png"))
+    parser.add_argument("--table", type=Path, nargs="+", help="print the markdown table of "
+                        "these CSVs (rule x b rows, one column per attack)")
     args = parser.parse_args(argv)
     if args.plot:
         return plot(args.plot, args.figure)
+    if args.table:
+        return table(args.table)
     jobs = [(r, k, float(b), a, int(s), args.rounds) for r, k, b, a, s in itertools.product(
         args.rules.split(","), args.kinds.split(","), args.b.split(","),
         args.attacks.split(","), args.seeds.split(","))]
@@ -132,6 +134,37 @@ def main(argv: list[str] | None = None) -> int:
     np.savez_compressed(args.out.with_suffix(".npz"), **{
         f"{r['rule']}|{r['kind']}|{r['b']}|{r['attack']}|{r['seed']}": np.array(r["history"])
         for r in rows})
+    return 0
+
+
+def table(paths: list[Path]) -> int:
+    """Cells: rounds to 1e-6 of the initial diameter, or ``stall x`` (the final diameter over
+    the initial one when it stopped moving); ``!`` marks a safety violation."""
+    rows: list[dict[str, str]] = []
+    for path in paths:
+        with path.open() as fh:
+            rows.extend(csv.DictReader(fh))
+    attacks = list(dict.fromkeys(r["attack"] for r in rows))
+    keys = list(dict.fromkeys((r["rule"], r["kind"], r["b"]) for r in rows))
+    print("| rule | kind | b | " + " | ".join(attacks) + " |")
+    print("|---" * (3 + len(attacks)) + "|")
+    for rule, kind, b in keys:
+        cells = []
+        for attack in attacks:
+            runs = [r for r in rows if (r["rule"], r["kind"], r["b"], r["attack"]) ==
+                    (rule, kind, b, attack)]
+            parts = []
+            for r in runs:
+                mark = "!" if r["violations"] != "0" else ""
+                if r["rounds_to_1e-6"]:
+                    parts.append(f"{mark}{r['rounds_to_1e-6']}")
+                else:
+                    parts.append(f"{mark}stall {float(r['final_over_initial']):.2g}")
+            cells.append(", ".join(parts) or "")
+        print(f"| {rule} | {kind} | {b} | " + " | ".join(cells) + " |")
+    runs = len(rows)
+    bad = sum(r["violations"] != "0" for r in rows)
+    print(f"\n{runs} runs, {bad} with a safety violation")
     return 0
 
 
