@@ -5,6 +5,7 @@ Everything here is a pure function over numpy arrays (numpy and scipy only).
 
 from cpih_net.geometry.boxes import cpih_region_of_boxes, cpih_regions_of_boxes
 from cpih_net.geometry.depth import region_depth
+from cpih_net.geometry.distance import distance_region
 from cpih_net.geometry.hulls import cpih_region, invariant_hull
 from cpih_net.geometry.polytope import ConvexPolytope, default_tolerance
 from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region
@@ -33,6 +34,7 @@ __all__ = [
     "cpih_regions_of_boxes",
     "deepest_point",
     "default_tolerance",
+    "distance_region",
     "invariant_hull",
     "region_depth",
     "safe_point",
