@@ -139,15 +139,17 @@ def test_no_attack_breaks_safety_every_rule_and_kind(rule: str, kind: str, strat
     _attack(rule, kind, strategy, params, 20)
 
 
-@pytest.mark.slow
 def test_cpih_converges_geometrically_for_a_small_growth() -> None:
-    """a = 0, b = 0.01 on the paper's setting: below 1e-6 of the initial diameter within 400
-    rounds, no violation (docs/results.md has the rates and where it stalls)."""
-    scenario = scenario_from_dict(paper(rounds=400, imprecision__per_distance=0.01))
+    """a = 0, b = 0.01 on the paper's setting: below 1e-6 of the initial diameter within 25
+    rounds and 1e-11 within 50 (no tolerance floor as the cluster shrinks: the numerics are
+    relative to the honest spread), no violation (docs/results.md has the rates and where it
+    stalls)."""
+    scenario = scenario_from_dict(paper(rounds=50, imprecision__per_distance=0.01))
     result = simulate(scenario)
-    history = np.asarray(result.agreement.diameter_history)
+    history = np.asarray(result.agreement.diameter_history) / result.agreement.initial_diameter
     assert result.safety.held
-    assert history[-1] < 1e-6 * history[0]
+    assert history[25] < 1e-6
+    assert history[-1] < 1e-11
 
 
 def test_sweep_over_the_growth(tmp_path: Path) -> None:
