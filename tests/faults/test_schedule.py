@@ -186,8 +186,10 @@ def test_recomputing_the_level_from_the_heard_count_would_be_unsafe(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The bug the guard fixes: the default level, recomputed from 3 heard regions, is 1."""
 
-    def unguarded(rule, own, values, si, *, sizes, kind, alpha, neighbourhood, dim):  # type: ignore[no-untyped-def]
-        return agent_step(rule, own, values, si, sizes=sizes, kind=kind, alpha=alpha), False
+    def unguarded(rule, own, values, si, *, sizes, kind, alpha, neighbourhood, dim,  # type: ignore[no-untyped-def]
+                  per_distance=0.0):
+        return agent_step(rule, own, values, si, sizes=sizes, kind=kind, alpha=alpha,
+                          per_distance=per_distance), False
 
     monkeypatch.setattr(faultsim, "guarded_step", unguarded)
     run = faultsim.simulate_faulty(scenario_from_dict(STARVED))
