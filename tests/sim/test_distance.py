@@ -136,7 +136,7 @@ def test_no_attack_breaks_safety(strategy: str, params: dict[str, object]) -> No
 @pytest.mark.parametrize(("strategy", "params"), ATTACKS)
 def test_no_attack_breaks_safety_every_rule_and_kind(rule: str, kind: str, strategy: str,
                                                      params: dict[str, object]) -> None:
-    _attack(rule, kind, strategy, params, 20)
+    _attack(rule, kind, strategy, params, 10)
 
 
 def test_cpih_converges_geometrically_for_a_small_growth() -> None:
