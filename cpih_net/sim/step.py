@@ -32,6 +32,7 @@ from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
 from cpih_net.geometry.boxes import FAN, point_among_boxes
 from cpih_net.geometry.depth import DENSE_PAIRS
+from cpih_net.geometry.distance import distance_region
 from cpih_net.sim.observe import region_around
 from cpih_net.sim.rules import CpihRule, UpdateRule
 
@@ -74,10 +75,18 @@ class StepOutcome:
 
 
 def build_regions(
-    values: FloatArray, self_index: int, sizes: ArrayLike, kind: str = "box"
+    values: FloatArray, self_index: int, sizes: ArrayLike, kind: str = "box",
+    per_distance: float = 0.0,
 ) -> list[Region]:
-    """One region per received value: a Point for the agent itself, else a box or ball."""
+    """One region per received value: a Point for the agent itself, else a box or ball
+    (with ``per_distance > 0``, the region of the distance-dependent model around the value,
+    :func:`~cpih_net.geometry.distance.distance_region`)."""
     size = np.asarray(sizes, dtype=np.float64)
+    if per_distance > 0:
+        own = values[self_index]
+        return [Point(v) if k == self_index
+                else distance_region(kind, own, v, float(size[k]), per_distance)
+                for k, v in enumerate(values)]
     return [
         Point(v) if k == self_index else region_around(kind, v, float(size[k]))
         for k, v in enumerate(values)
@@ -93,6 +102,7 @@ def agent_step(
     sizes: ArrayLike,
     kind: str = "box",
     alpha: float,
+    per_distance: float = 0.0,
 ) -> StepOutcome:
     """Apply ``rule`` for one agent and one round.
 
@@ -111,6 +121,9 @@ def agent_step(
     kind : {"box", "ball"}
     alpha : float
         This round's step size.
+    per_distance : float
+        The growth ``b`` of the distance-dependent model (0: constant sizes); ``sizes`` are
+        then its constant parts ``a``.
 
     Returns
     -------
@@ -122,7 +135,7 @@ def agent_step(
         raise DimensionMismatchError(f"values have shape {vals.shape}, own state {x.shape}")
     states, targets, _memory = _steps(rule, x[None, :], vals[None], [self_index],
                                       np.asarray(sizes, dtype=np.float64).reshape(1, -1), kind,
-                                      alpha)
+                                      alpha, per_distance=per_distance)
     return StepOutcome(state=states[0], target=targets[0])
 
 
@@ -135,6 +148,7 @@ def agent_steps(
     sizes: ArrayLike,
     kind: str = "box",
     alpha: float,
+    per_distance: float = 0.0,
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """:func:`agent_step` for a batch of agents with neighbourhoods of one size.
 
@@ -152,6 +166,8 @@ def agent_steps(
     sizes : array_like, shape (B, m)
     kind : {"box", "ball"}
     alpha : float
+    per_distance : float
+        As for :func:`agent_step`.
 
     Returns
     -------
@@ -168,12 +184,14 @@ def agent_steps(
     >>> states[0], empty
     (array([0.33333333, 0.33333333]), array([False, False]))
     """
-    states, targets, _memory = _steps(rule, own_states, values, self_index, sizes, kind, alpha)
+    states, targets, _memory = _steps(rule, own_states, values, self_index, sizes, kind, alpha,
+                                      per_distance=per_distance)
     return states, np.array([t is None for t in targets], dtype=bool)
 
 
 def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_index: ArrayLike,
-           sizes: ArrayLike, kind: str, alpha: float, memory: Sequence[Any] | None = None
+           sizes: ArrayLike, kind: str, alpha: float, memory: Sequence[Any] | None = None,
+           *, per_distance: float = 0.0
            ) -> tuple[FloatArray, list[FloatArray | None], list[Any] | None]:
     """The new states, the rule's targets (``None``: empty) and the new memories of a batch:
     the one body of :func:`agent_step`, :func:`agent_steps` and :func:`guarded_steps`."""
@@ -199,7 +217,8 @@ def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_inde
         new_memory = list(memory) if memory is not None else [None] * batch
         if len(new_memory) != batch:
             raise DimensionMismatchError(f"{len(new_memory)} memories for {batch} agents")
-    if not remembers and _among_boxes(rule, vals, idx, size, kind):  # fast exact, in chunks
+    if not remembers and not per_distance and _among_boxes(rule, vals, idx, size, kind):
+        # fast exact, in chunks
         chunk = receivers_per_chunk(vals.shape[1] - 1)
         for start in range(0, batch, chunk):
             part = slice(start, start + chunk)
@@ -209,7 +228,7 @@ def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_inde
         for b in range(batch):
             regions: Sequence[Region] | None = None
             if rule.uses_regions:
-                regions = build_regions(vals[b], int(idx[b]), size[b], kind)
+                regions = build_regions(vals[b], int(idx[b]), size[b], kind, per_distance)
             if new_memory is not None:
                 target, new_memory[b] = rule.target_with_memory(  # type: ignore[attr-defined]
                     x[b], vals[b], int(idx[b]), regions, new_memory[b])
@@ -351,6 +370,7 @@ def guarded_steps(
     alpha: float,
     heard: ArrayLike | None = None,
     memory: Sequence[Any] | None = None,
+    per_distance: float = 0.0,
 ) -> Steps:
     """:func:`agent_steps` over the neighbours each agent *heard*: the one step of every path.
 
@@ -370,6 +390,9 @@ def guarded_steps(
         Each agent's memory after the previous round, for a rule that keeps one
         (:func:`has_memory`; start from :func:`initial_memory`). A starved agent keeps its
         memory.
+    per_distance : float
+        The growth ``b`` of the distance-dependent model (0: constant sizes), as for
+        :func:`agent_step`.
 
     Returns
     -------
@@ -391,7 +414,8 @@ def guarded_steps(
     idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
     size = np.asarray(sizes, dtype=np.float64)
     if heard is None:
-        states, targets, mem = _steps(rule, x, vals, idx, size, kind, alpha, memory)
+        states, targets, mem = _steps(rule, x, vals, idx, size, kind, alpha, memory,
+                                      per_distance=per_distance)
         return Steps(states, np.array([t is None for t in targets], dtype=bool),
                      np.zeros(batch, dtype=bool), mem)
     mask = np.array(heard, dtype=bool)
@@ -407,7 +431,7 @@ def guarded_steps(
     full = count == m
     if full.all():
         return guarded_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha,
-                             memory=memory)
+                             memory=memory, per_distance=per_distance)
     out = np.array(x, dtype=np.float64, copy=True)
     empty = np.zeros(batch, dtype=bool)
     starved = np.zeros(batch, dtype=bool)
@@ -417,7 +441,7 @@ def guarded_steps(
              sub_idx: NDArray[np.intp], sub_size: FloatArray) -> None:
         rows = None if mem is None else [mem[b] for b in part.tolist()]
         states, targets, moved = _steps(sub_rule, x[part], sub_vals, sub_idx, sub_size, kind,
-                                        alpha, rows)
+                                        alpha, rows, per_distance=per_distance)
         out[part] = states
         empty[part] = [t is None for t in targets]
         if mem is not None and moved is not None:
