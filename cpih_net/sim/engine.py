@@ -56,6 +56,7 @@ from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
+from cpih_net.sim.rules_memory import MemoryRule, memory_steps
 from cpih_net.sim.scenario import Scenario
 from cpih_net.sim.step import agent_steps
 
@@ -138,6 +139,9 @@ def rule_for(scenario: Scenario) -> UpdateRule:
         params = {"f": scenario.faults, "safe_point": r.safe_point}
     elif r.name == "wmsr":
         params = {"f": scenario.faults}
+    elif r.name in ("cpih_memory", "cpih_estimate"):
+        return MemoryRule(f=scenario.faults, level=r.level, memory=r.name == "cpih_memory",
+                          max_vertices=r.max_vertices, gain=r.gain)
     return make_rule(r.name, **params)
 
 
@@ -145,7 +149,8 @@ def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
     """The resilience report of a scenario on its network, at the depth level in force (a
     ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
     :func:`~cpih_net.sim.network.check_resilience`)."""
-    level = scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self") else None
+    level = (scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self", "cpih_memory",
+                                                           "cpih_estimate") else None)
     return check_resilience(network, scenario.byzantine_ids, scenario.dim,
                             declared=scenario.adversary.count, level=level)
 
@@ -214,6 +219,9 @@ def simulate(
     x0.flags.writeable = False  # strategies see these arrays: nobody may change them
     states = x0.copy()
     states.flags.writeable = False
+    # a rule with memory (rules_memory): one memory per normal agent, carried across rounds
+    memories: dict[int, FloatArray | None] = {int(i): None for i in normal}
+    stateful = isinstance(rule, MemoryRule)
     started = time.perf_counter()
     for r in range(1, rounds + 1):
         alpha = step_size(scenario.rule.alpha, scenario.rule.schedule, r)
@@ -235,8 +243,17 @@ def simulate(
         new[...] = states
         done = empty[r - 1]
         for group, values in zip(plan.groups, blocks, strict=True):
-            moved, stuck = agent_steps(rule, states[group.receivers], values, group.self_index,
-                                       sizes=group.sizes, kind=imp.kind, alpha=alpha)
+            if stateful:
+                assert isinstance(rule, MemoryRule)
+                ids = group.receivers.tolist()
+                moved, stuck, kept = memory_steps(
+                    rule, [memories[i] for i in ids], states[group.receivers], values,
+                    group.self_index, sizes=group.sizes, kind=imp.kind, alpha=alpha)
+                memories.update(zip(ids, kept, strict=True))
+            else:
+                moved, stuck = agent_steps(rule, states[group.receivers], values,
+                                           group.self_index, sizes=group.sizes, kind=imp.kind,
+                                           alpha=alpha)
             new[group.receivers] = moved
             done[group.receivers] = stuck
         states = new.view()

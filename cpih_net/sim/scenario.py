@@ -94,7 +94,8 @@ TOPOLOGIES = ("complete", "ring", "erdos_renyi", "geometric", "knn", "edges")
 INITIAL_DISTRIBUTIONS = ("uniform", "gaussian", "explicit", "file")
 IMPRECISION_KINDS = ("box", "ball")
 OBSERVATION_MODELS = ("uniform", "worst_case", "gaussian")
-UPDATE_RULES = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean")
+UPDATE_RULES = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean", "cpih_memory",
+                "cpih_estimate")
 SAFE_POINT_RULES = ("chebyshev", "nearest", "centroid")
 SCHEDULES = ("constant", "inverse", "inverse_sqrt")
 #: Built-in strategy names; any other value must be a dotted path ``package.module:Class``.
@@ -286,6 +287,11 @@ class RuleConfig:
         adversaries).
     level : int, optional
         Override of CPIH's depth level (default ``ceil(N / (d + 1))``).
+    max_vertices : int
+        ``cpih_memory`` keeps at most this many vertices of its remembered hull (>= 4).
+    gain : float
+        ``cpih_memory`` / ``cpih_estimate``: the fraction in ``(0, 1]`` of the way to its
+        chosen point that the target goes (a damped target averages the imprecision out).
     """
 
     name: str = "cpih"
@@ -294,9 +300,15 @@ class RuleConfig:
     safe_point: str = "chebyshev"
     f: int | None = None
     level: int | None = None
+    max_vertices: int = 32
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
         _choice("name", self.name, UPDATE_RULES)
+        if isinstance(self.max_vertices, bool) or self.max_vertices < 4:
+            _fail("max_vertices", f"must be an integer >= 4, got {self.max_vertices!r}")
+        if not 0.0 < self.gain <= 1.0:
+            _fail("gain", f"must be in (0, 1], got {self.gain!r}")
         if not 0.0 < self.alpha <= 1.0:
             _fail("alpha", f"must be in (0, 1], got {self.alpha!r}")
         _choice("schedule", self.schedule, SCHEDULES)

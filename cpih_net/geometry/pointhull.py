@@ -1,0 +1,182 @@
+"""The convex hull of a small point set kept as its vertices: merge, project, bound.
+
+The memory rules of :mod:`cpih_net.sim.rules_memory` keep, per agent, a convex set ``K`` known
+to lie inside the normal agents' initial hull, as the vertices of ``K`` only. Three operations
+are needed, and each is exact in the sense that matters for safety: every point returned is a
+convex combination of the input points (up to the rounding of one such combination), and a
+bounded vertex set is always a *subset* of the vertices (so its hull can only shrink).
+
+* :func:`hull_vertices`: the vertices of ``conv(points)`` (a subset of ``points``);
+* :func:`nearest_in_hull`: the point of ``conv(vertices)`` nearest to a point;
+* :func:`bounded_vertices`: at most ``k`` of the vertices, chosen to lose little of the hull.
+
+The plane has its own exact routes (Andrew's monotone chain; edges for the projection); other
+dimensions go through :class:`~cpih_net.geometry.ConvexPolytope`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import DimensionMismatchError, InvalidInputError
+from cpih_net.geometry.polytope import ConvexPolytope
+
+__all__ = ["bounded_vertices", "hull_vertices", "nearest_in_hull"]
+
+FloatArray = NDArray[np.float64]
+
+
+def _points(points: ArrayLike) -> FloatArray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] == 0:
+        raise DimensionMismatchError(f"expected a non-empty (n, d) point set, got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise InvalidInputError("points must be finite")
+    return pts
+
+
+def _cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
+def _chain_2d(pts: FloatArray) -> FloatArray:
+    """Andrew's monotone chain: the hull's vertices counter-clockwise, collinear points
+    dropped (a subset of ``pts``)."""
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    p = pts[order]
+    keep = np.ones(len(p), dtype=bool)
+    keep[1:] = np.any(p[1:] != p[:-1], axis=1)
+    p = p[keep]
+    if len(p) <= 2:
+        return p.copy()
+    lower: list[FloatArray] = []
+    for q in p:
+        while len(lower) >= 2 and _cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    upper: list[FloatArray] = []
+    for q in p[::-1]:
+        while len(upper) >= 2 and _cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def hull_vertices(points: ArrayLike) -> FloatArray:
+    """The vertices of the convex hull of ``points``, a subset of its rows.
+
+    In 1D the two extremes, in 2D counter-clockwise (collinear and repeated points dropped),
+    in higher dimensions those of :meth:`ConvexPolytope.from_vertices` (any affine dimension).
+
+    Examples
+    --------
+    >>> hull_vertices([[0, 0], [2, 0], [1, 1], [2, 2], [0, 2], [1, 0]])
+    array([[0., 0.],
+           [2., 0.],
+           [2., 2.],
+           [0., 2.]])
+    >>> hull_vertices([[3.0], [1.0], [2.0]])
+    array([[1.],
+           [3.]])
+    """
+    pts = _points(points)
+    d = pts.shape[1]
+    if d == 1:
+        lo, hi = pts.min(), pts.max()
+        return np.array([[lo]]) if lo == hi else np.array([[lo], [hi]])
+    if d == 2:
+        return _chain_2d(pts)
+    return np.array(ConvexPolytope.from_vertices(pts).vertices)
+
+
+def _nearest_2d(v: FloatArray, x: FloatArray) -> FloatArray:
+    k = len(v)
+    if k == 1:
+        return v[0].copy()
+    if k == 2:
+        return _on_segments(v[:1], v[1:] - v[:1], x)
+    edge = np.roll(v, -1, axis=0) - v
+    rel = x - v
+    cross = edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]
+    if np.all(cross >= 0):  # counter-clockwise: inside or on the boundary
+        return x.copy()
+    return _on_segments(v, edge, x)
+
+
+def _on_segments(start: FloatArray, edge: FloatArray, x: FloatArray) -> FloatArray:
+    """The nearest point to ``x`` on the segments ``start + t edge``, ``0 <= t <= 1``: a convex
+    combination of a segment's two ends."""
+    norms = np.einsum("ek,ek->e", edge, edge)
+    rel = x - start
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(norms > 0, np.einsum("ek,ek->e", rel, edge) / norms, 0.0)
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
+    foot = start + t[:, None] * edge
+    gap = foot - x
+    best = int(np.argmin(np.einsum("ek,ek->e", gap, gap)))
+    # (1 - t) a + t b: a convex combination of the two ends, whatever the rounding of t
+    a, b = start[best], start[best] + edge[best]
+    s = float(t[best])
+    return np.asarray((1.0 - s) * a + s * b)
+
+
+def nearest_in_hull(vertices: ArrayLike, x: ArrayLike) -> FloatArray:
+    """The point of ``conv(vertices)`` nearest to ``x`` (Euclidean).
+
+    ``vertices`` as returned by :func:`hull_vertices` (counter-clockwise in 2D). The result is
+    ``x`` itself when it is inside, else a convex combination of at most ``d`` vertices.
+
+    Examples
+    --------
+    >>> square = hull_vertices([[0, 0], [1, 0], [1, 1], [0, 1]])
+    >>> nearest_in_hull(square, [3.0, 0.5]), nearest_in_hull(square, [0.25, 0.5])
+    (array([1. , 0.5]), array([0.25, 0.5 ]))
+    >>> nearest_in_hull([[1.0], [3.0]], [5.0])
+    array([3.])
+    """
+    v = _points(vertices)
+    p = np.asarray(x, dtype=np.float64).reshape(-1)
+    if p.shape[0] != v.shape[1]:
+        raise DimensionMismatchError(f"point dimension {p.shape[0]} != {v.shape[1]}")
+    if not np.all(np.isfinite(p)):
+        raise InvalidInputError("the point must be finite")
+    if v.shape[1] == 1:
+        return np.array([min(max(p[0], float(v.min())), float(v.max()))])
+    if v.shape[1] == 2:
+        return _nearest_2d(v, p)
+    return np.asarray(ConvexPolytope.from_vertices(v).nearest(p))
+
+
+def bounded_vertices(vertices: ArrayLike, limit: int) -> FloatArray:
+    """At most ``limit`` of ``vertices`` (a subset, so their hull is inside the original).
+
+    In 2D (counter-clockwise vertices) the vertex whose triangle with its two neighbours has
+    the smallest area is dropped until ``limit`` remain (the hull loses the least area each
+    time); in other dimensions the vertices nearest to the vertices' centroid go first.
+
+    Examples
+    --------
+    >>> octagon = hull_vertices([[2, 0], [3, 1], [3, 2], [2, 3], [1, 3], [0, 2], [0, 1], [1, 0]])
+    >>> len(bounded_vertices(octagon, 4))
+    4
+    >>> bounded_vertices(octagon, 16) is octagon
+    True
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if limit < max(2, v.shape[1] + 1 if v.ndim == 2 else 2):
+        raise InvalidInputError(f"limit must be at least d + 1 and 2, got {limit}")
+    if len(v) <= limit:
+        return vertices if isinstance(vertices, np.ndarray) else v
+    if v.shape[1] == 2:
+        keep = list(range(len(v)))
+        while len(keep) > limit:
+            pts = v[keep]
+            prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+            area = np.abs((pts[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1])
+                          - (pts[:, 1] - prev[:, 1]) * (nxt[:, 0] - prev[:, 0]))
+            del keep[int(np.argmin(area))]
+        return v[keep]
+    centre = v.mean(axis=0)
+    far = np.argsort(-np.einsum("ik,ik->i", v - centre, v - centre), kind="stable")[:limit]
+    return v[np.sort(far)]

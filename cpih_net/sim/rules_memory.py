@@ -1,0 +1,308 @@
+"""Agreement under imprecision: CPIH safe regions remembered, and a robust estimate to aim at.
+
+CPIH certifies, in each round, a region that lies inside the hull of the normal neighbours'
+*true* states. Every such region therefore lies inside the normal agents' initial hull (by
+induction over the rounds), and so does the convex hull of all of them together with the
+agent's own states. The rules here keep that hull, ``K``, per agent (its vertices only, at
+most ``max_vertices`` of them) and move towards the point of ``K`` nearest to a robust
+estimate of where the group is:
+
+    m_i     = coordinate-wise trimmed mean of the values received (own state included),
+              ``f`` trimmed on each side of every coordinate;
+    target  = the point of K_i nearest to m_i;
+    x_i    <- x_i + alpha (target - x_i).
+
+Safety needs nothing of ``m_i``: the target is in ``K_i``, and ``K_i`` is built only from the
+agent's own exact states and its own certifications, which no Byzantine value can move outside
+the hull (it can only keep the certified regions small). The proof and the lower bound on what
+any safe rule can reach are in ``docs/agreement.md``.
+
+========================  ==================================================================
+name                      target
+========================  ==================================================================
+``cpih_memory``           nearest point to ``m_i`` of the remembered hull ``K_i``
+``cpih_estimate``         the same without memory: ``K_i = conv(x_i, this round's region)``
+========================  ==================================================================
+
+Both use the self-trust region of ``cpih_self`` (never empty: it holds the own state).
+
+The memory is a plain array, the vertices of ``K_i`` (shape ``(k, d)``), passed in and
+returned by :meth:`MemoryRule.advance`; :meth:`MemoryRule.target` is the stateless step of the
+:class:`~cpih_net.sim.rules.UpdateRule` protocol (``K_i`` from the own state and this round's
+region only, i.e. ``cpih_estimate``).
+
+Examples
+--------
+>>> rule = MemoryRule(f=1)
+>>> own = np.array([0.0, 0.0])
+>>> values = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0], [2.0, 2.0], [90.0, 90.0]])
+>>> memory = rule.initial_memory(own)
+>>> target, memory = rule.advance(memory, own, values, 0, sizes=np.full(6, 0.25))
+>>> bool(np.all(target >= 0) and np.all(target <= 4)), memory.shape[1]
+(True, 2)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cpih_net.errors import DimensionMismatchError, InvalidInputError
+from cpih_net.geometry import ConvexPolytope, Region, cpih_region, cpih_regions_of_boxes
+from cpih_net.geometry.pointhull import bounded_vertices, hull_vertices, nearest_in_hull
+
+__all__ = ["MEMORY_RULES", "MemoryRule", "memory_steps", "trimmed_mean"]
+
+FloatArray = NDArray[np.float64]
+
+#: the memory rules' names
+MEMORY_RULES = ("cpih_memory", "cpih_estimate")
+
+
+def trimmed_mean(values: ArrayLike, f: int) -> FloatArray:
+    """Coordinate-wise trimmed mean: in each coordinate the ``f`` smallest and ``f`` largest
+    values are dropped and the rest averaged.
+
+    With at most ``f`` of the values hostile, each coordinate of the result lies between the
+    smallest and the largest honest value of that coordinate. When the mean of the kept values
+    overflows (hostile values near the float limit) their median is returned instead.
+
+    Examples
+    --------
+    >>> trimmed_mean([[0.0, 1.0], [1.0, 2.0], [2.0, 3.0], [1e300, -1e300]], 1)
+    array([1.5, 1.5])
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim != 2:
+        raise DimensionMismatchError(f"values must have shape (m, d), got {v.shape}")
+    m = v.shape[0]
+    if f < 0 or m <= 2 * f:
+        raise InvalidInputError(f"trimming {f} on each side needs more than {2 * f} values, "
+                                f"got {m}")
+    kept = np.sort(v, axis=0)[f:m - f]
+    with np.errstate(over="ignore", invalid="ignore"):
+        mean = kept.mean(axis=0)
+    if not np.all(np.isfinite(mean)):
+        mean = np.where(np.isfinite(mean), mean, np.median(kept, axis=0))
+    return np.asarray(mean)
+
+
+class MemoryRule:
+    """Move towards the point of the remembered safe hull nearest to a robust estimate.
+
+    Parameters
+    ----------
+    f : int
+        Values trimmed on each side of each coordinate by the estimate (the scenario's fault
+        count).
+    level : int, optional
+        CPIH depth level of the certified regions (default ``ceil(N / (d + 1))``).
+    memory : bool
+        Keep the regions of earlier rounds (``cpih_memory``); without, only this round's
+        region and the own state (``cpih_estimate``).
+    max_vertices : int
+        At most this many vertices of ``K`` are kept (the memory per agent is bounded);
+        dropping vertices can only shrink ``K``, never unsafe.
+
+    Attributes
+    ----------
+    uses_regions : bool
+        Always true (the certified region is CPIH's).
+    stateful : bool
+        Whether the rule carries memory from round to round (:meth:`advance`).
+    """
+
+    uses_regions = True
+
+    def __init__(self, f: int = 1, level: int | None = None, memory: bool = True,
+                 max_vertices: int = 32, gain: float = 1.0) -> None:
+        if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or f < 0:
+            raise InvalidInputError(f"f must be an integer >= 0, got {f!r}")
+        if level is not None and (isinstance(level, bool) or int(level) < 1):
+            raise InvalidInputError(f"level must be an integer >= 1, got {level!r}")
+        if isinstance(max_vertices, bool) or int(max_vertices) < 4:
+            raise InvalidInputError(f"max_vertices must be at least 4, got {max_vertices!r}")
+        if not 0.0 < float(gain) <= 1.0:
+            raise InvalidInputError(f"gain must be in (0, 1], got {gain!r}")
+        self.gain = float(gain)
+        self.f = int(f)
+        self.level = level
+        self.memory = bool(memory)
+        self.max_vertices = int(max_vertices)
+        self.stateful = self.memory
+        self.name = "cpih_memory" if self.memory else "cpih_estimate"
+
+    def __repr__(self) -> str:
+        return (f"MemoryRule(f={self.f!r}, level={self.level!r}, memory={self.memory!r}, "
+                f"max_vertices={self.max_vertices!r})")
+
+    # -- the pieces ------------------------------------------------------------------------
+
+    def initial_memory(self, own_state: ArrayLike) -> FloatArray:
+        """The memory before round 1: ``K = {x_i(0)}``."""
+        x = np.asarray(own_state, dtype=np.float64).reshape(1, -1)
+        if not np.all(np.isfinite(x)):
+            raise InvalidInputError("the own state must be finite")
+        return x.copy()
+
+    def estimate(self, values: FloatArray, self_index: int) -> FloatArray:
+        """The robust estimate ``m_i`` (the own state when there are too few values)."""
+        if values.shape[0] <= 2 * self.f:
+            return np.array(values[self_index], dtype=np.float64)
+        return trimmed_mean(values, self.f)
+
+    def certified(self, own_state: FloatArray, values: FloatArray, self_index: int,
+                  regions: Sequence[Region]) -> ConvexPolytope:
+        """This round's certified region: CPIH's with self-trust."""
+        return cpih_region(list(regions), level=self.level, self_index=self_index)
+
+    def remember(self, memory: FloatArray | None, own_state: FloatArray,
+                 region_vertices: FloatArray) -> FloatArray:
+        """``K`` grown by the own state and a certified region: its bounded vertices."""
+        parts = [own_state.reshape(1, -1), region_vertices.reshape(-1, own_state.size)]
+        if memory is not None and self.memory:
+            parts.insert(0, np.asarray(memory, dtype=np.float64).reshape(-1, own_state.size))
+        return bounded_vertices(hull_vertices(np.vstack(parts)), self.max_vertices)
+
+    def choose(self, hull: FloatArray, own_state: FloatArray, estimate: FloatArray
+               ) -> FloatArray:
+        """The target: ``x + gain (p - x)`` for ``p`` the point of ``conv(hull)`` nearest to
+        ``estimate`` (in ``conv(hull)`` too, as the own state ``x`` is)."""
+        p = nearest_in_hull(hull, estimate)
+        if self.gain == 1.0:
+            return p
+        return np.asarray((1.0 - self.gain) * own_state + self.gain * p)
+
+    # -- one agent, one round ------------------------------------------------------------
+
+    def advance(self, memory: FloatArray | None, own_state: ArrayLike, values: ArrayLike,
+                self_index: int, regions: Sequence[Region] | None = None, *,
+                sizes: ArrayLike | None = None, kind: str = "box"
+                ) -> tuple[FloatArray, FloatArray]:
+        """One round: the target and the new memory.
+
+        Parameters
+        ----------
+        memory : ndarray, shape (k, d), or None
+            The vertices of ``K`` so far (``None``: nothing remembered yet).
+        own_state, values, self_index, regions
+            As for :meth:`~cpih_net.sim.rules.UpdateRule.target`; ``regions`` may be left out
+            when ``sizes`` (one per row of ``values``) and ``kind`` are given.
+        """
+        x = np.asarray(own_state, dtype=np.float64).reshape(-1)
+        vals = np.array(values, dtype=np.float64)
+        if vals.ndim != 2 or vals.shape[1] != x.size:
+            raise DimensionMismatchError(f"values have shape {vals.shape}, own state {x.shape}")
+        if not np.all(np.isfinite(vals)) or not np.all(np.isfinite(x)):
+            raise InvalidInputError("received values must be finite")
+        vals[self_index] = x
+        if regions is None:
+            if sizes is None:
+                raise InvalidInputError("the memory rule needs regions or sizes")
+            from cpih_net.sim.step import build_regions
+
+            regions = build_regions(vals, self_index, sizes, kind)
+        region = self.certified(x, vals, self_index, regions)
+        hull = self.remember(memory, x, region.vertices)
+        return self.choose(hull, x, self.estimate(vals, self_index)), hull
+
+    def target(self, own_state: FloatArray, values: FloatArray, self_index: int,
+               regions: Sequence[Region] | None = None) -> FloatArray | None:
+        """The stateless step (no memory of earlier rounds): ``cpih_estimate``'s target."""
+        if regions is None:
+            raise InvalidInputError("the memory rule needs one region per neighbour")
+        x = np.asarray(own_state, dtype=np.float64)
+        return self.advance(None, x, values, self_index, regions)[0]
+
+    def advance_among_boxes(self, memories: Sequence[FloatArray | None], own_states: FloatArray,
+                            values: FloatArray, self_index: NDArray[np.intp],
+                            half_widths: FloatArray) -> tuple[list[FloatArray], list[FloatArray]]:
+        """:meth:`advance` for planar agents whose neighbours are boxes of one size each.
+
+        ``own_states (B, 2)``; ``values (B, m, 2)`` with each own row already the own state;
+        ``half_widths (B, 2)`` positive. The certified regions come from
+        :func:`~cpih_net.geometry.cpih_regions_of_boxes` (the same regions as the general
+        route, computed together).
+        """
+        batch, m = values.shape[0], values.shape[1]
+        keep = np.arange(m)[None, :] != self_index[:, None]
+        centres = values[keep].reshape(batch, m - 1, 2)
+        regions = cpih_regions_of_boxes(own_states, centres, half_widths, level=self.level,
+                                        self_trust=True)
+        targets, hulls = [], []
+        for b in range(batch):
+            hull = self.remember(memories[b], own_states[b], regions[b].vertices)
+            targets.append(self.choose(hull, own_states[b],
+                                       self.estimate(values[b], int(self_index[b]))))
+            hulls.append(hull)
+        return targets, hulls
+
+
+def _among_boxes(values: FloatArray, idx: NDArray[np.intp], size: FloatArray, kind: str) -> bool:
+    """Planar agents whose other neighbours are boxes of one positive size per agent."""
+    if kind != "box" or values.shape[0] == 0 or values.shape[2] != 2 or values.shape[1] < 2:
+        return False
+    rows = np.arange(size.shape[0])
+    peers = size.copy()
+    peers[rows, idx] = size[rows, (idx + 1) % size.shape[1]]
+    return bool((peers > 0).all() and (peers == peers[:, :1]).all())
+
+
+def memory_steps(rule: MemoryRule, memories: Sequence[FloatArray | None], own_states: ArrayLike,
+                 values: ArrayLike, self_index: ArrayLike, *, sizes: ArrayLike,
+                 kind: str = "box", alpha: float
+                 ) -> tuple[FloatArray, NDArray[np.bool_], list[FloatArray]]:
+    """One round of a memory rule for a batch of agents with neighbourhoods of one size.
+
+    The counterpart of :func:`~cpih_net.sim.step.agent_steps` for a rule with memory: the
+    same inputs plus each agent's memory, and the new memories out.
+
+    Returns
+    -------
+    states : ndarray, shape (B, d)
+    empty : ndarray of bool, shape (B,)
+        Always false (the self-trust region holds the own state).
+    memories : list of ndarray
+        Each agent's new memory (vertices of ``K``).
+
+    Examples
+    --------
+    >>> rule = MemoryRule(f=1)
+    >>> x = np.array([[0.0], [1.0], [2.0]])
+    >>> vals = np.broadcast_to(x.reshape(1, 3, 1), (3, 3, 1)).copy()
+    >>> states, empty, mem = memory_steps(rule, [None] * 3, x, vals, [0, 1, 2],
+    ...                                   sizes=np.zeros((3, 3)), alpha=0.5)
+    >>> states.ravel(), [m.ravel().tolist() for m in mem]
+    (array([0.5, 1. , 1.5]), [[0.0, 1.0], [1.0], [1.0, 2.0]])
+    """
+    x = np.array(own_states, dtype=np.float64)
+    vals = np.array(values, dtype=np.float64)
+    idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
+    size = np.asarray(sizes, dtype=np.float64)
+    batch = x.shape[0]
+    if vals.ndim != 3 or vals.shape[0] != batch or vals.shape[2] != x.shape[1]:
+        raise DimensionMismatchError(f"values have shape {vals.shape}, own states {x.shape}")
+    if idx.shape != (batch,) or size.shape != vals.shape[:2] or len(memories) != batch:
+        raise DimensionMismatchError(
+            f"self_index {idx.shape}, sizes {size.shape} and {len(memories)} memories do not "
+            f"match values {vals.shape}")
+    if np.any(idx < 0) or np.any(idx >= vals.shape[1]):
+        raise InvalidInputError(f"self_index outside the {vals.shape[1]} values")
+    if not np.all(np.isfinite(vals)):
+        raise InvalidInputError("received values must be finite")
+    vals[np.arange(batch), idx] = x
+    if _among_boxes(vals, idx, size, kind):
+        rows = np.arange(batch)
+        half = size[rows, (idx + 1) % size.shape[1]]
+        targets, hulls = rule.advance_among_boxes(memories, x, vals, idx,
+                                                  np.column_stack([half, half]))
+    else:
+        targets, hulls = [], []
+        for b in range(batch):
+            t, h = rule.advance(memories[b], x[b], vals[b], int(idx[b]), sizes=size[b], kind=kind)
+            targets.append(t)
+            hulls.append(h)
+    out = x + alpha * (np.array(targets).reshape(x.shape) - x)
+    return out, np.zeros(batch, dtype=bool), hulls
