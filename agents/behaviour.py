@@ -29,6 +29,7 @@ from cpih_net.sim.faults import guarded_step
 from cpih_net.sim.network import Network, make_network
 from cpih_net.sim.observe import observe, observe_many
 from cpih_net.sim.rules import UpdateRule, step_size
+from cpih_net.sim.rules_memory import AgentMemory, MemoryRule, guarded_memory_step
 from cpih_net.sim.scenario import Scenario
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.messages import ReportMessage
@@ -129,6 +130,9 @@ class NormalBehaviour:
         self.setup = setup
         self.agent = agent
         self.state: FloatArray = setup.x0[agent].copy()
+        #: a memory rule's memory (the vertices of its remembered hull; lost on a restart,
+        #: which is safe: the hull only starts again from the own state)
+        self.memory: AgentMemory | None = None
 
     async def prepare(self, round_: int) -> None:
         return None
@@ -155,6 +159,14 @@ class NormalBehaviour:
         hood = [j for j in setup.network.neighbours[i] if j == i or j in received]
         values = np.array([self.state if j == i else received[j] for j in hood],
                           dtype=np.float64)
+        if isinstance(setup.rule, MemoryRule):
+            state, _starved, self.memory = guarded_memory_step(
+                setup.rule, self.memory, self.state, values, hood.index(i),
+                sizes=setup.sizes[hood], kind=setup.scenario.imprecision.kind,
+                alpha=setup.alpha(round_), neighbourhood=len(setup.network.neighbours[i]),
+                dim=setup.scenario.dim, senders=hood)
+            self.state = np.asarray(state, dtype=np.float64)
+            return Update(tuple(self.state.tolist()), False)
         # guarded: with silent neighbours CPIH keeps its full-neighbourhood level, and stays
         # put when it heard fewer regions than that (exactly agent_step when all are heard)
         outcome, _starved = guarded_step(

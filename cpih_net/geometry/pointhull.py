@@ -16,13 +16,16 @@ dimensions go through :class:`~cpih_net.geometry.ConvexPolytope`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry.polytope import ConvexPolytope
 
-__all__ = ["bounded_vertices", "hull_vertices", "nearest_in_hull"]
+__all__ = ["ANGLE_MARGIN", "bounded_vertices", "hull_vertices", "nearest_in_hull", "witnessed",
+           "witnessed_arrays"]
 
 FloatArray = NDArray[np.float64]
 
@@ -180,3 +183,108 @@ def bounded_vertices(vertices: ArrayLike, limit: int) -> FloatArray:
     centre = v.mean(axis=0)
     far = np.argsort(-np.einsum("ik,ik->i", v - centre, v - centre), kind="stable")[:limit]
     return v[np.sort(far)]
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    """Angles into ``(-pi, pi]``."""
+    return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+
+
+#: angular margin of :func:`witnessed`: every arc in which a box counts is shrunk by this much
+#: and the arc of directions that must be witnessed is widened by it, far more than the
+#: rounding of the angles (about 1e-16 rad in the own state's frame)
+ANGLE_MARGIN = 1e-9
+
+
+def witnessed(p: ArrayLike, hull: ArrayLike, witnesses: Sequence[ArrayLike],
+              half_widths: ArrayLike, level: int) -> bool:
+    """Whether every closed halfplane through ``p`` holds a point of ``conv(hull)`` or a whole
+    box of ``level`` distinct witnesses (planar).
+
+    Witness ``j`` holds a halfplane when one of its boxes ``B(v, h_j)``, ``v`` a row of
+    ``witnesses[j]``, lies in it. With at most ``level - 1`` witnesses lying and every box of
+    an honest one containing a point of a convex set ``H`` (as does ``conv(hull)``), a point
+    that passes is in ``H``: a halfplane separating it from ``H`` would hold no such point.
+    The test is conservative: arcs of directions are computed with angles in the frame of
+    ``hull[0]``, each box is widened by 1e-12 of the frame's scale and each arc in which a box
+    counts shrunk by :data:`ANGLE_MARGIN`; it can only answer ``False`` more often.
+
+    Examples
+    --------
+    >>> square = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+    >>> far = [np.array([[10.0, 10.0]]), np.array([[10.0, -10.0]]), np.array([[12.0, 0.0]])]
+    >>> witnessed([3.0, 0.0], square, far, [0.5, 0.5, 0.5], 2)
+    True
+    >>> witnessed([11.0, 0.0], square, far, [0.5, 0.5, 0.5], 2)
+    False
+    """
+    pts = [np.asarray(c, dtype=np.float64).reshape(-1, 2) for c in witnesses]
+    sizes = np.asarray(half_widths, dtype=np.float64).reshape(-1)
+    if sizes.shape[0] != len(pts):
+        raise DimensionMismatchError(f"{len(pts)} witnesses but {sizes.shape[0]} half-widths")
+    centres = np.vstack(pts) if pts else np.zeros((0, 2))
+    widths = np.repeat(sizes, [len(c) for c in pts])
+    owner = np.repeat(np.arange(len(pts)), [len(c) for c in pts])
+    return witnessed_arrays(p, hull, centres, widths, owner, level)
+
+
+def witnessed_arrays(p: ArrayLike, hull: ArrayLike, centres: FloatArray, widths: FloatArray,
+                     owner: NDArray[np.intp], level: int) -> bool:
+    """:func:`witnessed` with the witnesses' boxes flattened: centres ``(n, 2)``, half-widths
+    ``(n,)`` and the witness each belongs to ``(n,)`` (for repeated tests with one set)."""
+    k = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
+    origin = k[0].copy()
+    q = np.asarray(p, dtype=np.float64).reshape(2) - origin
+    k = k - origin
+    if len(k) > 2:
+        near = nearest_in_hull(k, q)
+    elif len(k) == 2:
+        near = _on_segments(k[:1], (k[-1] - k[0])[None, :], q)
+    else:
+        near = k[0]
+    gap = near - q
+    if not np.any(gap):  # p is in conv(hull)
+        return True
+    # the directions u whose halfplane {x : u.x <= u.p} misses conv(hull): u.(k - p) > 0 for
+    # every vertex k; relative to the direction from p to the hull they are within pi / 2
+    ref = float(np.arctan2(gap[1], gap[0]))
+    rel = _wrap(np.arctan2(k[:, 1] - q[1], k[:, 0] - q[0]) - ref)
+    lo = float(rel.max()) - np.pi / 2 - ANGLE_MARGIN
+    hi = float(rel.min()) + np.pi / 2 + ANGLE_MARGIN
+    if lo >= hi:
+        return True
+    length = hi - lo
+    start = ref + lo
+    if not len(centres) or np.unique(owner).size < level:
+        return False
+    scale = float(np.max(np.abs(k))) + float(np.max(np.abs(q))) + float(widths.max())
+    slack = 1e-12 * max(scale, 1e-300) + 4.0 * float(np.spacing(np.max(np.abs(origin))))
+    c = centres - origin
+    w = widths + slack
+    outside = np.max(np.abs(q - c), axis=1) > w
+    c, w, who = c[outside], w[outside], owner[outside]
+    # the box lies in the halfplane iff u.(p - corner) >= 0 for its four corners
+    signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+    to_p = q - (c[:, None, :] + w[:, None, None] * signs[None])
+    centre_dir = np.arctan2(q[1] - c[:, 1], q[0] - c[:, 0])
+    rel_c = _wrap(np.arctan2(to_p[..., 1], to_p[..., 0]) - centre_dir[:, None])
+    a = rel_c.max(axis=1) - np.pi / 2 + ANGLE_MARGIN
+    b = rel_c.min(axis=1) + np.pi / 2 - ANGLE_MARGIN
+    ok = a < b
+    if np.unique(who[ok]).size < level:
+        return False
+    s = np.mod(centre_dir[ok] + a[ok] - start, 2.0 * np.pi)
+    width = (b - a)[ok]
+    who = who[ok]
+    ends = np.concatenate([s, s + width, s - 2.0 * np.pi, s + width - 2.0 * np.pi, [0.0, length]])
+    ends = np.unique(ends[(ends >= 0.0) & (ends <= length)])
+    probes = np.concatenate([ends, 0.5 * (ends[1:] + ends[:-1])])
+    tau = probes[:, None]
+    inside = (((tau >= s) & (tau <= s + width))
+              | ((tau >= s - 2.0 * np.pi) & (tau <= s + width - 2.0 * np.pi)))
+    # witnesses holding each probe direction: any of their boxes
+    ids, col = np.unique(who, return_inverse=True)
+    onehot = np.zeros((len(who), ids.size))
+    onehot[np.arange(len(who)), col] = 1.0
+    held = (inside.astype(np.float64) @ onehot) > 0
+    return bool(held.sum(axis=1).min() >= level)

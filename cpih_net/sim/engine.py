@@ -56,7 +56,7 @@ from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
-from cpih_net.sim.rules_memory import MemoryRule, memory_steps
+from cpih_net.sim.rules_memory import AgentMemory, MemoryRule, memory_steps
 from cpih_net.sim.scenario import Scenario
 from cpih_net.sim.step import agent_steps
 
@@ -220,7 +220,7 @@ def simulate(
     states = x0.copy()
     states.flags.writeable = False
     # a rule with memory (rules_memory): one memory per normal agent, carried across rounds
-    memories: dict[int, FloatArray | None] = {int(i): None for i in normal}
+    memories: dict[int, AgentMemory | None] = {int(i): None for i in normal}
     stateful = isinstance(rule, MemoryRule)
     started = time.perf_counter()
     for r in range(1, rounds + 1):
@@ -248,7 +248,8 @@ def simulate(
                 ids = group.receivers.tolist()
                 moved, stuck, kept = memory_steps(
                     rule, [memories[i] for i in ids], states[group.receivers], values,
-                    group.self_index, sizes=group.sizes, kind=imp.kind, alpha=alpha)
+                    group.self_index, sizes=group.sizes, kind=imp.kind, alpha=alpha,
+                    senders=group.hood)
                 memories.update(zip(ids, kept, strict=True))
             else:
                 moved, stuck = agent_steps(rule, states[group.receivers], values,

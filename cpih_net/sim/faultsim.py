@@ -48,6 +48,7 @@ from cpih_net.sim.faults import (
 from cpih_net.sim.network import make_network
 from cpih_net.sim.results import SimulationResult
 from cpih_net.sim.rules import step_size
+from cpih_net.sim.rules_memory import AgentMemory, MemoryRule, guarded_memory_step
 from cpih_net.sim.scenario import Scenario
 
 __all__ = ["FaultyResult", "simulate_faulty"]
@@ -102,6 +103,7 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
     counts: Counter[str] = Counter()
     events: list[dict[str, Any]] = []
     outage = {s.start for s in faults if s.kind == "router_restart"}
+    memories: dict[int, AgentMemory | None] = {}  # a memory rule's memory per normal agent
     started = time.perf_counter()
     for r in range(1, scenario.rounds + 1):
         alpha = step_size(scenario.rule.alpha, scenario.rule.schedule, r)
@@ -144,6 +146,14 @@ def simulate_faulty(scenario: Scenario) -> FaultyResult:
                     heard[k] = False
             keep_rows = np.flatnonzero(heard)
             sub = [hood[k] for k in keep_rows]
+            if isinstance(rule, MemoryRule):
+                new[i], starved, memories[i] = guarded_memory_step(
+                    rule, memories.get(i), states[i], values[keep_rows], sub.index(i),
+                    sizes=sizes[sub], kind=imp.kind, alpha=alpha, neighbourhood=len(hood),
+                    dim=d, senders=sub)
+                counts["starved_agent_rounds"] += int(starved)
+                counts["silent_links"] += len(hood) - len(sub)
+                continue
             outcome, starved = guarded_step(
                 rule, states[i], values[keep_rows], sub.index(i), sizes=sizes[sub],
                 kind=imp.kind, alpha=alpha, neighbourhood=len(hood), dim=d)

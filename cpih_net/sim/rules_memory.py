@@ -38,22 +38,31 @@ Examples
 >>> values = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0], [2.0, 2.0], [90.0, 90.0]])
 >>> memory = rule.initial_memory(own)
 >>> target, memory = rule.advance(memory, own, values, 0, sizes=np.full(6, 0.25))
->>> bool(np.all(target >= 0) and np.all(target <= 4)), memory.shape[1]
+>>> bool(np.all(target >= 0) and np.all(target <= 4)), memory.hull.shape[1]
 (True, 2)
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import ConvexPolytope, Region, cpih_region, cpih_regions_of_boxes
-from cpih_net.geometry.pointhull import bounded_vertices, hull_vertices, nearest_in_hull
+from cpih_net.geometry.depth import resolve_level
+from cpih_net.geometry.pointhull import (
+    bounded_vertices,
+    hull_vertices,
+    nearest_in_hull,
+    witnessed_arrays,
+)
 
-__all__ = ["MEMORY_RULES", "MemoryRule", "memory_steps", "trimmed_mean"]
+__all__ = ["MEMORY_RULES", "AgentMemory", "MemoryRule", "guarded_memory_step", "memory_steps",
+           "trimmed_mean"]
 
 FloatArray = NDArray[np.float64]
 
@@ -89,6 +98,34 @@ def trimmed_mean(values: ArrayLike, f: int) -> FloatArray:
     return np.asarray(mean)
 
 
+@dataclass(frozen=True, eq=False)
+class AgentMemory:
+    """What a memory rule carries from one round to the next for one agent.
+
+    Attributes
+    ----------
+    hull : ndarray, shape (k, d)
+        The vertices of ``K``, the remembered safe hull (at most ``max_vertices``).
+    seen : tuple of (int, float, ndarray)
+        Per neighbour id, its imprecision size and the vertices of the hull of every value
+        received from it so far (at most ``max_vertices``; planar boxes only, else empty):
+        the *witnesses*.
+    """
+
+    hull: FloatArray
+    seen: tuple[tuple[int, float, FloatArray], ...] = ()
+
+    def __post_init__(self) -> None:
+        self.hull.flags.writeable = False
+        for _j, _h, v in self.seen:
+            v.flags.writeable = False
+
+    @property
+    def size(self) -> int:
+        """How many points the memory holds (bounded by ``(neighbours + 1) * max_vertices``)."""
+        return int(self.hull.shape[0] + sum(v.shape[0] for _j, _h, v in self.seen))
+
+
 class MemoryRule:
     """Move towards the point of the remembered safe hull nearest to a robust estimate.
 
@@ -98,13 +135,22 @@ class MemoryRule:
         Values trimmed on each side of each coordinate by the estimate (the scenario's fault
         count).
     level : int, optional
-        CPIH depth level of the certified regions (default ``ceil(N / (d + 1))``).
+        CPIH depth level of the certified regions and of the witness test (default
+        ``ceil(N / (d + 1))``); at most ``level - 1`` neighbours may be Byzantine.
     memory : bool
-        Keep the regions of earlier rounds (``cpih_memory``); without, only this round's
-        region and the own state (``cpih_estimate``).
+        Keep what earlier rounds certified and every neighbour's earlier values
+        (``cpih_memory``); without, only this round's region and the own state
+        (``cpih_estimate``).
     max_vertices : int
-        At most this many vertices of ``K`` are kept (the memory per agent is bounded);
-        dropping vertices can only shrink ``K``, never unsafe.
+        At most this many vertices of ``K`` and of each neighbour's value hull are kept
+        (bounded memory); dropping vertices can only shrink what is certified, never unsafe.
+    gain : float
+        The target goes this fraction of the way from the own state to the chosen point (in
+        ``(0, 1]``; smaller averages the imprecision out over more rounds).
+    witnesses : bool
+        Planar boxes with memory only: each round, also certify the farthest point towards
+        the estimate that every halfplane through it holds a point of ``K`` or one earlier
+        box of ``level`` distinct neighbours (:func:`~cpih_net.geometry.pointhull.witnessed`).
 
     Attributes
     ----------
@@ -116,8 +162,11 @@ class MemoryRule:
 
     uses_regions = True
 
+    #: bisection steps of the witness search along the segment to the estimate
+    SEARCH_STEPS = 10
+
     def __init__(self, f: int = 1, level: int | None = None, memory: bool = True,
-                 max_vertices: int = 32, gain: float = 1.0) -> None:
+                 max_vertices: int = 32, gain: float = 1.0, witnesses: bool = True) -> None:
         if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or f < 0:
             raise InvalidInputError(f"f must be an integer >= 0, got {f!r}")
         if level is not None and (isinstance(level, bool) or int(level) < 1):
@@ -131,21 +180,29 @@ class MemoryRule:
         self.level = level
         self.memory = bool(memory)
         self.max_vertices = int(max_vertices)
+        self.witnesses = bool(witnesses) and self.memory
         self.stateful = self.memory
         self.name = "cpih_memory" if self.memory else "cpih_estimate"
 
     def __repr__(self) -> str:
         return (f"MemoryRule(f={self.f!r}, level={self.level!r}, memory={self.memory!r}, "
-                f"max_vertices={self.max_vertices!r})")
+                f"max_vertices={self.max_vertices!r}, gain={self.gain!r}, "
+                f"witnesses={self.witnesses!r})")
+
+    def with_level(self, level: int) -> MemoryRule:
+        """The same rule at a fixed depth level (for rounds in which neighbours are silent)."""
+        return MemoryRule(f=self.f, level=level, memory=self.memory,
+                          max_vertices=self.max_vertices, gain=self.gain,
+                          witnesses=self.witnesses)
 
     # -- the pieces ------------------------------------------------------------------------
 
-    def initial_memory(self, own_state: ArrayLike) -> FloatArray:
-        """The memory before round 1: ``K = {x_i(0)}``."""
-        x = np.asarray(own_state, dtype=np.float64).reshape(1, -1)
+    def initial_memory(self, own_state: ArrayLike) -> AgentMemory:
+        """The memory before round 1: ``K = {x_i(0)}``, no values seen."""
+        x = np.array(own_state, dtype=np.float64).reshape(1, -1)
         if not np.all(np.isfinite(x)):
             raise InvalidInputError("the own state must be finite")
-        return x.copy()
+        return AgentMemory(hull=x)
 
     def estimate(self, values: FloatArray, self_index: int) -> FloatArray:
         """The robust estimate ``m_i`` (the own state when there are too few values)."""
@@ -158,13 +215,55 @@ class MemoryRule:
         """This round's certified region: CPIH's with self-trust."""
         return cpih_region(list(regions), level=self.level, self_index=self_index)
 
-    def remember(self, memory: FloatArray | None, own_state: FloatArray,
+    def remember(self, memory: AgentMemory | None, own_state: FloatArray,
                  region_vertices: FloatArray) -> FloatArray:
         """``K`` grown by the own state and a certified region: its bounded vertices."""
         parts = [own_state.reshape(1, -1), region_vertices.reshape(-1, own_state.size)]
         if memory is not None and self.memory:
-            parts.insert(0, np.asarray(memory, dtype=np.float64).reshape(-1, own_state.size))
+            parts.insert(0, memory.hull)
         return bounded_vertices(hull_vertices(np.vstack(parts)), self.max_vertices)
+
+    def _seen(self, memory: AgentMemory | None, values: FloatArray, self_index: int,
+              senders: Sequence[int], sizes: FloatArray
+              ) -> tuple[tuple[int, float, FloatArray], ...]:
+        old = {j: (h, v) for j, h, v in memory.seen} if memory is not None else {}
+        out = []
+        for k, j in enumerate(senders):
+            if k == self_index:
+                continue
+            row = values[k].reshape(1, -1)
+            prev = old.get(int(j))
+            pts = row if prev is None else np.vstack([prev[1], row])
+            out.append((int(j), float(sizes[k]),
+                        bounded_vertices(hull_vertices(pts), self.max_vertices)))
+        # neighbours not heard this round keep what they showed before
+        heard = {j for j, _h, _v in out}
+        out.extend((j, h, v) for j, (h, v) in old.items() if j not in heard)
+        return tuple(sorted(out, key=lambda item: item[0]))
+
+    def _reach(self, hull: FloatArray, start: FloatArray, goal: FloatArray,
+               seen: tuple[tuple[int, float, FloatArray], ...], level: int
+               ) -> FloatArray | None:
+        """The farthest point of the segment ``start -> goal`` found witnessed, or ``None``."""
+        centres = np.vstack([v for _j, _h, v in seen])
+        widths = np.concatenate([np.full(len(v), h) for _j, h, v in seen])
+        owner = np.concatenate([np.full(len(v), n, dtype=np.intp)
+                                for n, (_j, _h, v) in enumerate(seen)])
+
+        def ok(t: float) -> bool:
+            return witnessed_arrays((1.0 - t) * start + t * goal, hull, centres, widths, owner,
+                                    level)
+
+        if ok(1.0):
+            return goal.copy()
+        lo, hi = 0.0, 1.0
+        for _ in range(self.SEARCH_STEPS):
+            mid = 0.5 * (lo + hi)
+            if ok(mid):
+                lo = mid
+            else:
+                hi = mid
+        return None if lo == 0.0 else np.asarray((1.0 - lo) * start + lo * goal)
 
     def choose(self, hull: FloatArray, own_state: FloatArray, estimate: FloatArray
                ) -> FloatArray:
@@ -175,21 +274,42 @@ class MemoryRule:
             return p
         return np.asarray((1.0 - self.gain) * own_state + self.gain * p)
 
+    def _finish(self, memory: AgentMemory | None, x: FloatArray, vals: FloatArray,
+                self_index: int, region_vertices: FloatArray, senders: Sequence[int],
+                sizes: FloatArray | None, kind: str) -> tuple[FloatArray, AgentMemory]:
+        hull = self.remember(memory, x, region_vertices)
+        m = self.estimate(vals, self_index)
+        seen: tuple[tuple[int, float, FloatArray], ...] = ()
+        if self.witnesses and x.size == 2 and kind == "box" and sizes is not None:
+            seen = self._seen(memory, vals, self_index, senders, sizes)
+            start = nearest_in_hull(hull, m)
+            if np.any(start != m):
+                level = resolve_level(len(vals), 2, self.level)
+                reached = self._reach(hull, start, m, seen, level)
+                if reached is not None:
+                    hull = bounded_vertices(hull_vertices(np.vstack([hull, reached])),
+                                            self.max_vertices)
+        return self.choose(hull, x, m), AgentMemory(hull=hull, seen=seen)
+
     # -- one agent, one round ------------------------------------------------------------
 
-    def advance(self, memory: FloatArray | None, own_state: ArrayLike, values: ArrayLike,
+    def advance(self, memory: AgentMemory | None, own_state: ArrayLike, values: ArrayLike,
                 self_index: int, regions: Sequence[Region] | None = None, *,
-                sizes: ArrayLike | None = None, kind: str = "box"
-                ) -> tuple[FloatArray, FloatArray]:
+                sizes: ArrayLike | None = None, kind: str = "box",
+                senders: Sequence[int] | None = None) -> tuple[FloatArray, AgentMemory]:
         """One round: the target and the new memory.
 
         Parameters
         ----------
-        memory : ndarray, shape (k, d), or None
-            The vertices of ``K`` so far (``None``: nothing remembered yet).
+        memory : AgentMemory or None
+            What the agent remembers (``None``: nothing yet).
         own_state, values, self_index, regions
             As for :meth:`~cpih_net.sim.rules.UpdateRule.target`; ``regions`` may be left out
             when ``sizes`` (one per row of ``values``) and ``kind`` are given.
+        sizes, kind
+            The neighbours' imprecision sizes and region kind (the witness test needs them).
+        senders : sequence of int, optional
+            The neighbour id of each row (default: the row numbers).
         """
         x = np.asarray(own_state, dtype=np.float64).reshape(-1)
         vals = np.array(values, dtype=np.float64)
@@ -198,15 +318,16 @@ class MemoryRule:
         if not np.all(np.isfinite(vals)) or not np.all(np.isfinite(x)):
             raise InvalidInputError("received values must be finite")
         vals[self_index] = x
+        size = None if sizes is None else np.asarray(sizes, dtype=np.float64).reshape(-1)
         if regions is None:
-            if sizes is None:
+            if size is None:
                 raise InvalidInputError("the memory rule needs regions or sizes")
             from cpih_net.sim.step import build_regions
 
-            regions = build_regions(vals, self_index, sizes, kind)
+            regions = build_regions(vals, self_index, size, kind)
         region = self.certified(x, vals, self_index, regions)
-        hull = self.remember(memory, x, region.vertices)
-        return self.choose(hull, x, self.estimate(vals, self_index)), hull
+        ids = list(range(len(vals))) if senders is None else [int(j) for j in senders]
+        return self._finish(memory, x, vals, self_index, region.vertices, ids, size, kind)
 
     def target(self, own_state: FloatArray, values: FloatArray, self_index: int,
                regions: Sequence[Region] | None = None) -> FloatArray | None:
@@ -216,28 +337,30 @@ class MemoryRule:
         x = np.asarray(own_state, dtype=np.float64)
         return self.advance(None, x, values, self_index, regions)[0]
 
-    def advance_among_boxes(self, memories: Sequence[FloatArray | None], own_states: FloatArray,
+    def advance_among_boxes(self, memories: Sequence[AgentMemory | None], own_states: FloatArray,
                             values: FloatArray, self_index: NDArray[np.intp],
-                            half_widths: FloatArray) -> tuple[list[FloatArray], list[FloatArray]]:
+                            sizes: FloatArray, senders: NDArray[np.intp]
+                            ) -> tuple[list[FloatArray], list[AgentMemory]]:
         """:meth:`advance` for planar agents whose neighbours are boxes of one size each.
 
         ``own_states (B, 2)``; ``values (B, m, 2)`` with each own row already the own state;
-        ``half_widths (B, 2)`` positive. The certified regions come from
-        :func:`~cpih_net.geometry.cpih_regions_of_boxes` (the same regions as the general
-        route, computed together).
+        ``sizes (B, m)`` (the other rows of each one positive and equal); ``senders (B, m)``.
+        The certified regions come from :func:`~cpih_net.geometry.cpih_regions_of_boxes`
+        (the same regions as the general route, computed together).
         """
         batch, m = values.shape[0], values.shape[1]
         keep = np.arange(m)[None, :] != self_index[:, None]
         centres = values[keep].reshape(batch, m - 1, 2)
-        regions = cpih_regions_of_boxes(own_states, centres, half_widths, level=self.level,
-                                        self_trust=True)
-        targets, hulls = [], []
+        half = sizes[keep].reshape(batch, m - 1)[:, 0]
+        regions = cpih_regions_of_boxes(own_states, centres, np.column_stack([half, half]),
+                                        level=self.level, self_trust=True)
+        targets, kept = [], []
         for b in range(batch):
-            hull = self.remember(memories[b], own_states[b], regions[b].vertices)
-            targets.append(self.choose(hull, own_states[b],
-                                       self.estimate(values[b], int(self_index[b]))))
-            hulls.append(hull)
-        return targets, hulls
+            t, mem = self._finish(memories[b], own_states[b], values[b], int(self_index[b]),
+                                  regions[b].vertices, senders[b].tolist(), sizes[b], "box")
+            targets.append(t)
+            kept.append(mem)
+        return targets, kept
 
 
 def _among_boxes(values: FloatArray, idx: NDArray[np.intp], size: FloatArray, kind: str) -> bool:
@@ -250,10 +373,10 @@ def _among_boxes(values: FloatArray, idx: NDArray[np.intp], size: FloatArray, ki
     return bool((peers > 0).all() and (peers == peers[:, :1]).all())
 
 
-def memory_steps(rule: MemoryRule, memories: Sequence[FloatArray | None], own_states: ArrayLike,
+def memory_steps(rule: MemoryRule, memories: Sequence[AgentMemory | None], own_states: ArrayLike,
                  values: ArrayLike, self_index: ArrayLike, *, sizes: ArrayLike,
-                 kind: str = "box", alpha: float
-                 ) -> tuple[FloatArray, NDArray[np.bool_], list[FloatArray]]:
+                 kind: str = "box", alpha: float, senders: ArrayLike | None = None
+                 ) -> tuple[FloatArray, NDArray[np.bool_], list[AgentMemory]]:
     """One round of a memory rule for a batch of agents with neighbourhoods of one size.
 
     The counterpart of :func:`~cpih_net.sim.step.agent_steps` for a rule with memory: the
@@ -264,8 +387,10 @@ def memory_steps(rule: MemoryRule, memories: Sequence[FloatArray | None], own_st
     states : ndarray, shape (B, d)
     empty : ndarray of bool, shape (B,)
         Always false (the self-trust region holds the own state).
-    memories : list of ndarray
-        Each agent's new memory (vertices of ``K``).
+    memories : list of AgentMemory
+        Each agent's new memory.
+
+    ``senders (B, m)`` are the neighbour ids of the rows (default: the row numbers).
 
     Examples
     --------
@@ -274,7 +399,7 @@ def memory_steps(rule: MemoryRule, memories: Sequence[FloatArray | None], own_st
     >>> vals = np.broadcast_to(x.reshape(1, 3, 1), (3, 3, 1)).copy()
     >>> states, empty, mem = memory_steps(rule, [None] * 3, x, vals, [0, 1, 2],
     ...                                   sizes=np.zeros((3, 3)), alpha=0.5)
-    >>> states.ravel(), [m.ravel().tolist() for m in mem]
+    >>> states.ravel(), [m.hull.ravel().tolist() for m in mem]
     (array([0.5, 1. , 1.5]), [[0.0, 1.0], [1.0], [1.0, 2.0]])
     """
     x = np.array(own_states, dtype=np.float64)
@@ -293,16 +418,60 @@ def memory_steps(rule: MemoryRule, memories: Sequence[FloatArray | None], own_st
     if not np.all(np.isfinite(vals)):
         raise InvalidInputError("received values must be finite")
     vals[np.arange(batch), idx] = x
+    ids = (np.broadcast_to(np.arange(vals.shape[1]), vals.shape[:2]) if senders is None
+           else np.asarray(senders, dtype=np.intp).reshape(vals.shape[:2]))
+    hulls: list[AgentMemory]
     if _among_boxes(vals, idx, size, kind):
-        rows = np.arange(batch)
-        half = size[rows, (idx + 1) % size.shape[1]]
-        targets, hulls = rule.advance_among_boxes(memories, x, vals, idx,
-                                                  np.column_stack([half, half]))
+        targets, hulls = rule.advance_among_boxes(memories, x, vals, idx, size, ids)
     else:
         targets, hulls = [], []
         for b in range(batch):
-            t, h = rule.advance(memories[b], x[b], vals[b], int(idx[b]), sizes=size[b], kind=kind)
+            t, h = rule.advance(memories[b], x[b], vals[b], int(idx[b]), sizes=size[b],
+                                kind=kind, senders=ids[b].tolist())
             targets.append(t)
             hulls.append(h)
     out = x + alpha * (np.array(targets).reshape(x.shape) - x)
     return out, np.zeros(batch, dtype=bool), hulls
+
+
+def guarded_memory_step(rule: MemoryRule, memory: AgentMemory | None, own_state: ArrayLike,
+                        values: ArrayLike, self_index: int, *, sizes: ArrayLike, kind: str,
+                        alpha: float, neighbourhood: int, dim: int,
+                        senders: Sequence[int] | None = None
+                        ) -> tuple[FloatArray, bool, AgentMemory | None]:
+    """One agent's round of a memory rule over the neighbours *heard*, safe when some are silent.
+
+    The counterpart of :func:`~cpih_net.sim.faults.guarded_step`: the certified region keeps the
+    depth level of the full neighbourhood (``neighbourhood`` regions, the agent included), and
+    an agent that heard fewer regions than that level stays put with its memory unchanged
+    (*starved*). With every neighbour heard this is exactly one row of :func:`memory_steps`
+    (the simulator's computation, bit for bit).
+
+    Returns
+    -------
+    (state, starved, memory)
+        ``senders`` are the neighbour ids of the rows heard (default: the row numbers).
+
+    Examples
+    --------
+    >>> rule = MemoryRule(f=1)
+    >>> state, starved, memory = guarded_memory_step(
+    ...     rule, None, [0.0], [[0.0], [1.0]], 0, sizes=[0.0, 0.0], kind="box", alpha=0.5,
+    ...     neighbourhood=6, dim=1)
+    >>> state, starved, memory
+    (array([0.]), True, None)
+    """
+    x = np.array(own_state, dtype=np.float64).reshape(-1)
+    vals = np.asarray(values, dtype=np.float64)
+    heard = len(vals)
+    if heard < neighbourhood:
+        level = rule.level if rule.level is not None else math.ceil(neighbourhood / (dim + 1))
+        if heard < level:
+            return x, True, memory
+        rule = rule.with_level(level)
+    ids = None if senders is None else np.asarray(senders, dtype=np.intp)[None, :]
+    states, _empty, kept = memory_steps(rule, [memory], x[None, :], vals[None, :, :],
+                                        [self_index],
+                                        sizes=np.asarray(sizes, dtype=np.float64)[None, :],
+                                        kind=kind, alpha=alpha, senders=ids)
+    return states[0], False, kept[0]
