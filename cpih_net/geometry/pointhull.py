@@ -46,6 +46,11 @@ def _cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
 def _chain_2d(pts: FloatArray) -> FloatArray:
     """Andrew's monotone chain: the hull's vertices counter-clockwise, collinear points
     dropped (a subset of ``pts``)."""
+    with np.errstate(all="ignore"):  # hostile values near the float limit: still a subset
+        return _chain_2d_unchecked(pts)
+
+
+def _chain_2d_unchecked(pts: FloatArray) -> FloatArray:
     order = np.lexsort((pts[:, 1], pts[:, 0]))
     p = pts[order]
     keep = np.ones(len(p), dtype=bool)
