@@ -165,11 +165,27 @@ class SimulationResult:
             "initial_diameter": self.agreement.initial_diameter,
             "final_diameter": self.agreement.final_diameter,
             "final_radius": self.agreement.final_radius,
+            **self._agreement_columns(),
             "empty_safe_region_rounds": self.empty_safe_region_rounds,
             "empty_safe_region_events": self.empty_safe_region_events,
             "within_sharp_bound": self.resilience.all_sharp,
             "within_paper_bound": self.resilience.all_paper,
             "elapsed": self.elapsed,
+        }
+
+    def _agreement_columns(self) -> dict[str, Any]:
+        """The final diameter in units of the imprecision size, the first round within 1.1
+        times it, and the largest diameter over the run's second half (how much it still
+        fluctuates)."""
+        history = np.asarray(self.agreement.diameter_history, dtype=np.float64)
+        final = self.agreement.final_diameter
+        size = self.scenario.imprecision.size
+        within = np.flatnonzero(history <= 1.1 * final) if history.size else history
+        late = history[history.size // 2:] if history.size else history
+        return {
+            "final_diameter_per_size": final / size if size > 0 else None,
+            "rounds_to_within_1_1": int(within[0]) if within.size else None,
+            "late_max_diameter": float(late.max()) if late.size else final,
         }
 
     def trajectory_records(self) -> list[dict[str, Any]]:

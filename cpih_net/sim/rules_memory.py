@@ -163,7 +163,7 @@ class MemoryRule:
     uses_regions = True
 
     #: bisection steps of the witness search along the segment to the estimate
-    SEARCH_STEPS = 10
+    SEARCH_STEPS = 8
 
     def __init__(self, f: int = 1, level: int | None = None, memory: bool = True,
                  max_vertices: int = 32, gain: float = 1.0, witnesses: bool = True) -> None:
@@ -283,7 +283,8 @@ class MemoryRule:
         if self.witnesses and x.size == 2 and kind == "box" and sizes is not None:
             seen = self._seen(memory, vals, self_index, senders, sizes)
             start = nearest_in_hull(hull, m)
-            if np.any(start != m):
+            # a search for less than a thousandth of the imprecision is not worth its cost
+            if float(np.linalg.norm(m - start)) > 1e-3 * float(np.max(sizes)):
                 level = resolve_level(len(vals), 2, self.level)
                 reached = self._reach(hull, start, m, seen, level)
                 if reached is not None:
