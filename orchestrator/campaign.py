@@ -54,8 +54,9 @@ __all__ = [
     "write_reproducer",
 ]
 
-CPIH_RULES = ("cpih", "cpih_self")
-#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in)
+CPIH_RULES = ("cpih", "cpih_self", "cpih_memory")
+#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in), and
+#: the memory rule of issue 14 (docs/agreement.md), judged like CPIH
 RULE_CHOICES = (*CPIH_RULES, *RULES)
 #: every strategy of the registry, ``omniscient`` (evaluates the receiver's rule) included, and
 #: ``static_far``: a static outlier at a magnitude drawn up to 1e300
