@@ -336,7 +336,10 @@ class MemoryRule:
         if regions is None:
             raise InvalidInputError("the memory rule needs one region per neighbour")
         x = np.asarray(own_state, dtype=np.float64)
-        return self.advance(None, x, values, self_index, regions)[0]
+        plain = self if not self.memory else MemoryRule(
+            f=self.f, level=self.level, memory=False, max_vertices=self.max_vertices,
+            gain=self.gain)
+        return plain.advance(None, x, values, self_index, regions)[0]
 
     def advance_among_boxes(self, memories: Sequence[AgentMemory | None], own_states: FloatArray,
                             values: FloatArray, self_index: NDArray[np.intp],

@@ -46,7 +46,7 @@ def test_the_campaign_draws_every_dimension_rule_strategy_and_fault_kind() -> No
     seen = _labels(15, 600)
     assert seen["dim"] == {1, 2, 3}
     assert seen["kind"] == {"box", "ball"}
-    assert seen["rule"] == set(RULES)
+    assert seen["rule"] == set(RULES) | {"cpih_memory"}
     assert seen["strategy"] >= set(STRATEGY_REGISTRY)  # omniscient (evaluates the rule) too
     assert seen["fault"] == set(FAULT_KINDS)
     assert max(seen["far"]) > 1e200  # the static outliers reach far-out magnitudes
