@@ -47,6 +47,16 @@ def main(paths: list[str]) -> int:
             out.append(f"{bad}/{len(runs)} · {statistics.median(per):.2g} ({max(per):.2g}) · "
                        f"{statistics.median(within):.0f}")
         print(f"| {rule} | {size} | " + " | ".join(out) + " |")
+    print()
+    print("| rule | δ | largest final diameter / δ | largest diameter over the second half / δ "
+          "| runs violating safety |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for rule, size in rows:
+        runs = [r for (ru, si, _a), rs in cells.items() if (ru, si) == (rule, size) for r in rs]
+        final = max(float(r["final_diameter"]) for r in runs) / float(size)
+        late = max(float(r["late_max_diameter"]) for r in runs) / float(size)
+        bad = sum(r["safety_held"] != "True" for r in runs)
+        print(f"| {rule} | {size} | {final:.3g} | {late:.3g} | {bad} / {len(runs)} |")
     return 0
 
 
