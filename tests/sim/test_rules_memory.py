@@ -48,7 +48,7 @@ def test_hull_vertices_match_qhull(points: list[tuple[float, float]]) -> None:
     assert all(any(np.array_equal(v, p) for p in pts) for v in ours)
     try:
         ref = ConvexHull(pts)
-    except Exception:  # noqa: BLE001 - flat sets: qhull refuses, nothing to compare
+    except Exception:  # flat sets: qhull refuses, nothing to compare
         return
     if ref.volume < 1e-6:
         return
@@ -242,7 +242,7 @@ def _run_and_check(seed: int, n: int, d: int, size: float, lies: list[tuple[floa
             else:
                 u = rng.standard_normal(values.shape)
                 u /= np.linalg.norm(u, axis=2, keepdims=True)
-                noise = u * size * rng.uniform(0, 1, size=values.shape[:2] + (1,))
+                noise = u * size * rng.uniform(0, 1, size=(*values.shape[:2], 1))
             values = values + noise
         for b in range(len(normal)):
             for j in range(len(normal), n):
