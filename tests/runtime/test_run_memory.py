@@ -9,6 +9,7 @@ import numpy as np
 
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.scenario import load_scenario
+from cpih_net.wire.keys import new_run_id
 from tests.runtime.test_run import assert_same_as_simulator, cpih_run, write_scenario
 
 MEMORY = """
@@ -41,6 +42,6 @@ def test_cpih_run_memory_rule_equals_simulate(tmp_path: Path) -> None:
     without = simulate(load_scenario(scenario, [("rule.name", "cpih_estimate")]))
     assert not np.allclose(with_memory.states, without.states, atol=1e-6)
     out = tmp_path / "out"
-    done = cpih_run(scenario, out, "runtest-memory", "--quiet")
+    done = cpih_run(scenario, out, new_run_id("runtest-memory"), "--quiet")
     assert done.returncode == 0, done.stderr
     assert_same_as_simulator(scenario, out)
