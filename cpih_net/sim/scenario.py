@@ -274,8 +274,8 @@ class RuleConfig:
 
     Attributes
     ----------
-    name : {"cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean"}
-        See :mod:`cpih_net.sim.rules`.
+    name : {"cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean", "cpih_memory", "cpih_estimate"}
+        See :mod:`cpih_net.sim.rules` and, for the last two, :mod:`cpih_net.sim.rules_memory`.
     alpha : float
         Step size in ``(0, 1]``: ``x <- x + alpha_r (p - x)``.
     schedule : {"constant", "inverse", "inverse_sqrt"}
@@ -283,8 +283,8 @@ class RuleConfig:
     safe_point : {"chebyshev", "nearest", "centroid"}
         Which point of a safe region the region-based rules move towards.
     f : int, optional
-        The number of faults ``vaidya_garg`` and ``wmsr`` tolerate (default: the number of
-        adversaries).
+        The number of faults ``vaidya_garg`` and ``wmsr`` tolerate, and the values trimmed on
+        each side by ``cpih_memory`` / ``cpih_estimate`` (default: the number of adversaries).
     level : int, optional
         Override of CPIH's depth level (default ``ceil(N / (d + 1))``).
     max_vertices : int
