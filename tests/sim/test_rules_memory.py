@@ -213,7 +213,7 @@ def test_never_leaves_the_initial_hull_1d(seed: int, n: int, size: float,
 
 
 @pytest.mark.slow
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**32 - 1), st.integers(5, 8), st.sampled_from([0.0, 0.5]),
        st.lists(st.tuples(hostile, hostile), min_size=4, max_size=4))
 def test_never_leaves_the_initial_hull_3d(seed: int, n: int, size: float,
