@@ -198,7 +198,7 @@ class NormalBehaviour:
             setup.rule, self.state[None, :], values[None], [hood.index(i)],
             sizes=setup.sizes[list(hood)][None], kind=setup.scenario.imprecision.kind,
             alpha=setup.alpha(round_), heard=heard[None], memory=[self.memory],
-            per_distance=setup.per_distance)
+            per_distance=setup.per_distance, senders=np.asarray(hood, dtype=np.intp)[None])
         self.state = np.asarray(steps.states[0], dtype=np.float64)
         if steps.memory is not None:
             self.memory = steps.memory[0]

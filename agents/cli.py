@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from cpih_net.errors import CpihError, PluginError
+from cpih_net.errors import CpihError, InvalidInputError, PluginError
 from cpih_net.wire.failure import FailureNotice, failure_key
 
 __all__ = ["configure", "run"]
@@ -129,7 +129,13 @@ async def _main(args: argparse.Namespace) -> int:
                 if resume is not None and len(resume.state) == scenario.dim:
                     behaviour.state = np.array(resume.state, dtype=np.float64)
                     if resume.memory is not None:  # the rule's memory, as checkpointed
-                        behaviour.memory = resume.memory
+                        back = getattr(behaviour.setup.rule, "memory_from_json", None)
+                        try:
+                            behaviour.memory = back(resume.memory) if callable(back) \
+                                else resume.memory
+                        except InvalidInputError as exc:  # damaged: forget (only less is
+                            log.warning("agent %d: %s; starting without memory", me, exc)
+                            behaviour.memory = None  # certified then, which is safe)
             checkpoint = Checkpoint(args.checkpoint) if args.checkpoint else None
             wrapped = FaultAwareBehaviour(behaviour, me, faults, checkpoint)
             links: list[FaultyLink] = []

@@ -43,8 +43,9 @@ class Checkpoint:
         """Atomically replace the checkpoint with ``(round_, state, memory)``."""
         tmp = self.path.with_suffix(self.path.suffix + ".tmp")
         doc: dict[str, Any] = {"round": round_, "state": [float(x) for x in state]}
-        if memory is not None:
-            doc["memory"] = memory
+        if memory is not None:  # a JSON value, or an object that says how to be one
+            doc["memory"] = memory.to_json() if callable(getattr(memory, "to_json", None)) \
+                else memory
         data = json.dumps(doc)
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:

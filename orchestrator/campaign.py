@@ -54,8 +54,9 @@ __all__ = [
     "write_reproducer",
 ]
 
-CPIH_RULES = ("cpih", "cpih_self")
-#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in)
+CPIH_RULES = ("cpih", "cpih_self", "cpih_memory")
+#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in), and
+#: the memory rule of issue 14 (docs/agreement.md), judged like CPIH
 RULE_CHOICES = (*CPIH_RULES, *RULES)
 #: every strategy of the registry, ``omniscient`` (evaluates the receiver's rule) included, and
 #: ``static_far``: a static outlier at a magnitude drawn up to 1e300
@@ -324,7 +325,8 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         data["inject"]["faults"] = _os_faults(seed, index, agents, data["rounds"])
     # drawn last, so that every earlier draw of a seed is what it was before the model existed:
     # a third of the runs have imprecision growing with distance (docs/imprecision.md)
-    if rng.random() < 1 / 3:
+    # (not for the memory rules, whose witnesses assume constant sizes: docs/agreement.md)
+    if rng.random() < 1 / 3 and rule not in ("cpih_memory", "cpih_estimate"):
         data["imprecision"]["per_distance"] = float(rng.choice([0.05, 0.1, 0.3,
                                                                 rng.uniform(0.0, 0.9)]))
     return scenario_from_dict(data)

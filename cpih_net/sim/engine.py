@@ -62,6 +62,7 @@ from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
+from cpih_net.sim.rules_memory import MemoryRule
 from cpih_net.sim.scenario import Scenario
 from cpih_net.sim.step import guarded_steps, has_memory, initial_memory
 
@@ -144,6 +145,9 @@ def rule_for(scenario: Scenario) -> UpdateRule:
         params = {"f": scenario.faults, "safe_point": r.safe_point}
     elif r.name == "wmsr":
         params = {"f": scenario.faults}
+    elif r.name in ("cpih_memory", "cpih_estimate"):
+        return MemoryRule(f=scenario.faults, level=r.level, memory=r.name == "cpih_memory",
+                          max_vertices=r.max_vertices, gain=r.gain)
     return make_rule(r.name, **params)
 
 
@@ -151,7 +155,8 @@ def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
     """The resilience report of a scenario on its network, at the depth level in force (a
     ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
     :func:`~cpih_net.sim.network.check_resilience`)."""
-    level = scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self") else None
+    level = (scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self", "cpih_memory",
+                                                           "cpih_estimate") else None)
     return check_resilience(network, scenario.byzantine_ids, scenario.dim,
                             declared=scenario.adversary.count, level=level)
 
@@ -273,15 +278,17 @@ def simulate(
             if live is None:
                 receivers, vals, idx = group.receivers, values, group.self_index
                 size, mask = group.sizes, None if heard is None else heard[g]
+                ids = group.hood
             elif live.size:
                 receivers, vals, idx = group.receivers[live], values[live], group.self_index[live]
                 size, mask = group.sizes[live], None if heard is None else heard[g][live]
+                ids = group.hood[live]
             else:
                 continue
             rows = None if memory is None else [memory[i] for i in receivers.tolist()]
             steps = guarded_steps(rule, states[receivers], vals, idx, sizes=size,
                                   kind=imp.kind, alpha=alpha, heard=mask, memory=rows,
-                                  per_distance=imp.per_distance)
+                                  per_distance=imp.per_distance, senders=ids)
             new[receivers] = steps.states
             done[receivers] = steps.empty
             if memory is not None and steps.memory is not None:

@@ -94,7 +94,8 @@ TOPOLOGIES = ("complete", "ring", "erdos_renyi", "geometric", "knn", "edges")
 INITIAL_DISTRIBUTIONS = ("uniform", "gaussian", "explicit", "file")
 IMPRECISION_KINDS = ("box", "ball")
 OBSERVATION_MODELS = ("uniform", "worst_case", "gaussian")
-UPDATE_RULES = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean")
+UPDATE_RULES = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean", "cpih_memory",
+                "cpih_estimate")
 SAFE_POINT_RULES = ("chebyshev", "nearest", "centroid")
 SCHEDULES = ("constant", "inverse", "inverse_sqrt")
 #: Built-in strategy names; any other value must be a dotted path ``package.module:Class``.
@@ -284,8 +285,8 @@ class RuleConfig:
 
     Attributes
     ----------
-    name : {"cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean"}
-        See :mod:`cpih_net.sim.rules`.
+    name : {"cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean", "cpih_memory", "cpih_estimate"}
+        See :mod:`cpih_net.sim.rules` and, for the last two, :mod:`cpih_net.sim.rules_memory`.
     alpha : float
         Step size in ``(0, 1]``: ``x <- x + alpha_r (p - x)``.
     schedule : {"constant", "inverse", "inverse_sqrt"}
@@ -293,10 +294,15 @@ class RuleConfig:
     safe_point : {"chebyshev", "nearest", "centroid"}
         Which point of a safe region the region-based rules move towards.
     f : int, optional
-        The number of faults ``vaidya_garg`` and ``wmsr`` tolerate (default: the number of
-        adversaries).
+        The number of faults ``vaidya_garg`` and ``wmsr`` tolerate, and the values trimmed on
+        each side by ``cpih_memory`` / ``cpih_estimate`` (default: the number of adversaries).
     level : int, optional
         Override of CPIH's depth level (default ``ceil(N / (d + 1))``).
+    max_vertices : int
+        ``cpih_memory`` keeps at most this many vertices of its remembered hull (>= 4).
+    gain : float
+        ``cpih_memory`` / ``cpih_estimate``: the fraction in ``(0, 1]`` of the way to its
+        chosen point that the target goes (a damped target averages the imprecision out).
     """
 
     name: str = "cpih"
@@ -305,9 +311,15 @@ class RuleConfig:
     safe_point: str = "chebyshev"
     f: int | None = None
     level: int | None = None
+    max_vertices: int = 32
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
         _choice("name", self.name, UPDATE_RULES)
+        if isinstance(self.max_vertices, bool) or self.max_vertices < 4:
+            _fail("max_vertices", f"must be an integer >= 4, got {self.max_vertices!r}")
+        if not 0.0 < self.gain <= 1.0:
+            _fail("gain", f"must be in (0, 1], got {self.gain!r}")
         if not 0.0 < self.alpha <= 1.0:
             _fail("alpha", f"must be in (0, 1], got {self.alpha!r}")
         _choice("schedule", self.schedule, SCHEDULES)
@@ -476,6 +488,11 @@ class Scenario:
                   f"(receiver, sender) pairs, more than the {MAX_LINKS} a run may have")
         if self.rule.level is not None and self.rule.level > n:
             _fail("rule.level", f"must be at most agents ({n}), got {self.rule.level}")
+        if self.rule.name in ("cpih_memory", "cpih_estimate") and self.imprecision.per_distance:
+            # its witnesses remember constant-size boxes: with regions that grow with distance
+            # they would certify too much (docs/agreement.md)
+            _fail("rule.name", f"{self.rule.name} does not support imprecision.per_distance "
+                  "(use cpih or cpih_self)")
         if self.network.topology == "knn" and self.network.k >= n:
             _fail("network.k", f"must be less than agents ({n}) for 'knn', got {self.network.k}")
         self.inject.validate_for(n)

@@ -191,7 +191,7 @@ def agent_steps(
 
 def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_index: ArrayLike,
            sizes: ArrayLike, kind: str, alpha: float, memory: Sequence[Any] | None = None,
-           *, per_distance: float = 0.0
+           *, per_distance: float = 0.0, senders: ArrayLike | None = None
            ) -> tuple[FloatArray, list[FloatArray | None], list[Any] | None]:
     """The new states, the rule's targets (``None``: empty) and the new memories of a batch:
     the one body of :func:`agent_step`, :func:`agent_steps` and :func:`guarded_steps`."""
@@ -217,7 +217,15 @@ def _steps(rule: UpdateRule, own_states: ArrayLike, values: ArrayLike, self_inde
         new_memory = list(memory) if memory is not None else [None] * batch
         if len(new_memory) != batch:
             raise DimensionMismatchError(f"{len(new_memory)} memories for {batch} agents")
-    if not remembers and not per_distance and _among_boxes(rule, vals, idx, size, kind):
+    if remembers and callable(getattr(rule, "steps_with_memory", None)):
+        # a rule with memory that does its own batch (and wants each row's neighbour id)
+        ids = (np.broadcast_to(np.arange(vals.shape[1]), vals.shape[:2]) if senders is None
+               else np.asarray(senders, dtype=np.intp).reshape(vals.shape[:2]))
+        assert new_memory is not None
+        found, new_memory = rule.steps_with_memory(  # type: ignore[attr-defined]
+            new_memory, x, vals, idx, size, kind, ids, per_distance=per_distance)
+        targets.extend(None if t is None else np.asarray(t, dtype=np.float64) for t in found)
+    elif not remembers and not per_distance and _among_boxes(rule, vals, idx, size, kind):
         # fast exact, in chunks
         chunk = receivers_per_chunk(vals.shape[1] - 1)
         for start in range(0, batch, chunk):
@@ -371,6 +379,7 @@ def guarded_steps(
     heard: ArrayLike | None = None,
     memory: Sequence[Any] | None = None,
     per_distance: float = 0.0,
+    senders: ArrayLike | None = None,
 ) -> Steps:
     """:func:`agent_steps` over the neighbours each agent *heard*: the one step of every path.
 
@@ -393,6 +402,9 @@ def guarded_steps(
     per_distance : float
         The growth ``b`` of the distance-dependent model (0: constant sizes), as for
         :func:`agent_step`.
+    senders : array_like of int, shape (B, m), optional
+        The neighbour id of each row of ``values`` (default: the row numbers), for a rule with
+        memory that remembers what each neighbour sent.
 
     Returns
     -------
@@ -415,7 +427,7 @@ def guarded_steps(
     size = np.asarray(sizes, dtype=np.float64)
     if heard is None:
         states, targets, mem = _steps(rule, x, vals, idx, size, kind, alpha, memory,
-                                      per_distance=per_distance)
+                                      per_distance=per_distance, senders=senders)
         return Steps(states, np.array([t is None for t in targets], dtype=bool),
                      np.zeros(batch, dtype=bool), mem)
     mask = np.array(heard, dtype=bool)
@@ -431,17 +443,21 @@ def guarded_steps(
     full = count == m
     if full.all():
         return guarded_steps(rule, x, vals, idx, sizes=size, kind=kind, alpha=alpha,
-                             memory=memory, per_distance=per_distance)
+                             memory=memory, per_distance=per_distance, senders=senders)
     out = np.array(x, dtype=np.float64, copy=True)
     empty = np.zeros(batch, dtype=bool)
     starved = np.zeros(batch, dtype=bool)
     mem = None if memory is None else list(memory)
 
+    ids = (np.broadcast_to(np.arange(vals.shape[1]), vals.shape[:2]) if senders is None
+           else np.asarray(senders, dtype=np.intp).reshape(vals.shape[:2]))
+
     def step(part: NDArray[np.intp], sub_rule: UpdateRule, sub_vals: FloatArray,
-             sub_idx: NDArray[np.intp], sub_size: FloatArray) -> None:
+             sub_idx: NDArray[np.intp], sub_size: FloatArray, sub_ids: NDArray[np.intp]) -> None:
         rows = None if mem is None else [mem[b] for b in part.tolist()]
         states, targets, moved = _steps(sub_rule, x[part], sub_vals, sub_idx, sub_size, kind,
-                                        alpha, rows, per_distance=per_distance)
+                                        alpha, rows, per_distance=per_distance,
+                                        senders=sub_ids)
         out[part] = states
         empty[part] = [t is None for t in targets]
         if mem is not None and moved is not None:
@@ -450,7 +466,7 @@ def guarded_steps(
 
     if full.any():
         part = np.flatnonzero(full)
-        step(part, rule, vals[part], idx[part], size[part])
+        step(part, rule, vals[part], idx[part], size[part], ids[part])
     for heard_count in np.unique(count[~full]).tolist():
         part = np.flatnonzero(~full & (count == heard_count))
         sub_rule: UpdateRule = rule
@@ -460,11 +476,18 @@ def guarded_steps(
                 starved[part] = empty[part] = True
                 continue
             sub_rule = _fixed_level(rule.safe_point, level, rule.self_trust)
+        elif callable(getattr(rule, "with_level", None)):  # a CPIH-based rule of its own
+            level = required_heard(m, x.shape[1], getattr(rule, "level", None))
+            if heard_count < level:
+                starved[part] = empty[part] = True
+                continue
+            sub_rule = rule.with_level(level)  # type: ignore[attr-defined]
         keep = mask[part]
         sub_vals = vals[part][keep].reshape(part.size, heard_count, -1)
         sub_size = size[part][keep].reshape(part.size, heard_count)
         sub_idx = np.cumsum(keep, axis=1)[np.arange(part.size), idx[part]] - 1
-        step(part, sub_rule, sub_vals, sub_idx, sub_size)
+        sub_ids = ids[part][keep].reshape(part.size, heard_count)
+        step(part, sub_rule, sub_vals, sub_idx, sub_size, sub_ids)
     return Steps(out, empty, starved, mem)
 
 

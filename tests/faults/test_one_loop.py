@@ -154,3 +154,74 @@ def test_cpih_run_equals_simulate_on_a_faulty_scenario(tmp_path: Path) -> None:
     assert summary["verdict"] == expected.verdict
     assert summary["runtime"]["plugin_failures"] == []
     assert summary["safety"]["held"] == expected.safety.held
+
+
+#: the memory rule with an agent killed in round 3 and restarted in round 5: the restarted
+#: process reads its remembered hull and witnesses from its checkpoint (agents.recovery)
+MEMORY_CRASH = """
+name = "memory-crash"
+seed = 5
+rounds = 8
+agents = 6
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.5
+[rule]
+name = "cpih_memory"
+[adversary]
+count = 1
+strategy = "equivocate"
+[checks]
+max_final_diameter = 100.0
+[[inject.faults]]
+kind = "crash"
+targets = [2]
+start = 3
+stop = 5
+"""
+
+
+def test_a_memory_survives_a_checkpoint_exactly(tmp_path: Path) -> None:
+    from agents.recovery import Checkpoint, read_checkpoint
+    from cpih_net.sim.rules_memory import AgentMemory, MemoryRule
+
+    memory = AgentMemory(hull=np.array([[0.1, 1.0 / 3.0], [2.0, -1e-300]]),
+                         seen=((4, 0.5, np.array([[np.pi, 1e300]])),))
+    point = Checkpoint(tmp_path / "agent.json")
+    point.write(7, [1.0, 2.0], memory)
+    back = read_checkpoint(tmp_path / "agent.json")
+    assert back is not None and back.round == 7
+    again = MemoryRule.memory_from_json(back.memory)
+    assert again is not None and np.array_equal(again.hull, memory.hull)
+    assert [(j, h) for j, h, _v in again.seen] == [(4, 0.5)]
+    assert np.array_equal(again.seen[0][2], memory.seen[0][2])
+    from cpih_net.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError):
+        MemoryRule.memory_from_json({"hull": [[float("nan"), 0.0]], "seen": []})
+
+
+def test_a_crashed_memory_agent_restarts_from_its_checkpointed_memory(tmp_path: Path) -> None:
+    """Real processes: the crashed agent's checkpoint holds its memory (hull and witnesses),
+    the run equals the simulator until the crash and stays safe after it. (After a restart the
+    run is not the simulator's bit for bit, for stateless rules too: a restarted process is
+    not always in time for the round it rejoins; docs/architecture.md.)"""
+    scenario = write_scenario(tmp_path / "memory-crash.toml", MEMORY_CRASH)
+    out = tmp_path / "out"
+    done = cpih_run(scenario, out, new_run_id("oneloop-memory"), "--round-timeout", "4",
+                    "--quiet")
+    assert done.returncode in (0, 1), done.stderr
+    expected = simulate(load_scenario(scenario))
+    states, _byzantine = read_trajectories(out / "trajectories.csv")
+    assert np.array_equal(states[:5], expected.states[:5])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["safety"]["held"]
+    points = sorted((out / "checkpoints").glob("agent-*.json"))
+    docs = [json.loads(p.read_text()) for p in points if p.is_file()]
+    crashed = [d for d in docs if "memory" in d]
+    assert crashed, f"no checkpoint holds a memory: {[p.name for p in points]}"
+    from cpih_net.sim.rules_memory import MemoryRule
+
+    memory = MemoryRule.memory_from_json(crashed[0]["memory"])
+    assert memory is not None and memory.hull.shape[1] == 2 and len(memory.seen) >= 4

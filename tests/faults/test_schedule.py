@@ -188,7 +188,7 @@ def test_recomputing_the_level_from_the_heard_count_would_be_unsafe(
     """The bug the guard fixes: the default level, recomputed from 3 heard regions, is 1."""
 
     def unguarded(rule, own, values, si, *, sizes, kind, alpha, heard=None, memory=None,
-                  per_distance=0.0):  # type: ignore[no-untyped-def]
+                  per_distance=0.0, senders=None):  # type: ignore[no-untyped-def]
         out, empty = np.array(own, dtype=float), np.zeros(len(own), dtype=bool)
         for b in range(len(own)):
             keep = np.ones(values.shape[1], bool) if heard is None else np.array(heard[b])
