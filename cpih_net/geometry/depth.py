@@ -446,6 +446,16 @@ def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
     if not wsets:
         return 0
     weight = np.ones(len(wsets), dtype=np.int64) if weights is None else np.asarray(weights)
+    # A vector of length <= tol is a tie for every unit ray here and in every sub-problem (its
+    # projections are no longer), so it never excludes its set: drop it, and count a set with
+    # nothing else as always in. Same count, far fewer undecided sets (a region at the point).
+    active = [w[np.linalg.norm(w, axis=1) > tol] for w in wsets]
+    idle = np.array([a.shape[0] == 0 for a in active])
+    if idle.any():
+        base = int(weight[idle].sum())
+        rest = [a for a, gone in zip(active, idle, strict=True) if not gone]
+        return base + _min_closed_count(rest, k, tol, weight[~idle])
+    wsets = active
     if k == 1:
         plus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] >= -tol))
         minus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] <= tol))

@@ -296,7 +296,9 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float) -> NDArray[np
     """Rows that no point of ``{A x <= b + tol}`` satisfies with slack beyond ``16 tol``.
 
     One LP (maximise the capped slacks) leaves a point where every other row has some
-    slack, maybe little; each row still within ``1e3 tol`` there gets its own LP.
+    slack, maybe little; the rows still within ``1e3 tol`` there are decided by
+    :func:`_decide_tight_rows` (a few LPs with certificates), and whatever it leaves
+    undecided gets an LP of its own (:func:`_max_slack_rows`).
     """
     m, d = A.shape
     res: Any = _lp(np.concatenate([np.zeros(d), -np.ones(m)]), np.hstack([A, np.eye(m)]), b + tol,
@@ -304,7 +306,117 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float) -> NDArray[np
     if res.status != 0:
         raise NumericalError(f"affine-hull linear program failed: {res.message}")
     implicit = np.zeros(m, dtype=bool)
-    for i in np.nonzero(res.x[d:] <= 1e3 * tol)[0]:
+    tight = res.x[d:] <= 1e3 * tol
+    undecided = _decide_tight_rows(A, b, tol, tight, implicit)
+    implicit |= _max_slack_rows(A, b, tol, undecided)
+    return implicit
+
+
+#: Rows of the slack LPs beyond which certificates are not tried (each row then has its LP).
+_CERTIFICATE_ROUNDS = 64
+
+
+def _decide_tight_rows(A: FloatArray, b: FloatArray, tol: float, tight: NDArray[np.bool_],
+                       implicit: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Decide the ``tight`` rows with few LPs; set ``implicit`` and return the rows left open.
+
+    Each round maximises the common slack ``s <= 32 tol`` of the open rows
+    (``A_T x + s <= b_T + tol``, the other rows as they are). Both answers are checked here, not taken from the solver:
+
+    * at the LP's point ``x`` (checked to lie in ``{A x <= b + tol}``), every open row with slack
+      beyond ``16 tol`` is not an implicit equality;
+    * the LP's duals ``y >= 0`` give, for every point of the polytope,
+      ``sum_i y_i slack_i(x) = y.(b + tol) - (A^T y).x <= y.(b + tol) + |A^T y|_1 R``
+      (``R`` bounds the coordinates: the unit frame's box rows), every term non-negative: so
+      ``slack_i <= that / y_i`` and rows where this is at most ``16 tol`` are implicit;
+    * a row in the span of implicit rows ``I``, ``A_j = l.A_I + e``, has
+      ``slack_j = (b_j - l.b_I) + l.z - e.x`` with ``0 <= z_i <= sigma_i`` (the slack bounds of
+      ``I``): bounded above without an LP (the flat region is a point: every row at once).
+
+    Each certificate only ever decides a row the way its own LP would (up to the solvers'
+    ``1e-10`` feasibility tolerance): the result is that of the row-by-row method.
+    """
+    m, d = A.shape
+    bt = b + tol
+    limit = 16 * tol
+    reach = _coordinate_reach(A, bt)
+    sigma = np.full(m, np.inf)  # certified bounds on the slack of the implicit rows
+    open_ = tight.copy()
+    for _ in range(_CERTIFICATE_ROUNDS):
+        if not open_.any():
+            break
+        rows = np.nonzero(open_)[0]
+        step = np.zeros((m, 1))
+        step[rows, 0] = 1.0
+        c = np.zeros(d + 1)
+        c[-1] = -1.0
+        res: Any = _lp(c, np.hstack([A, step]), bt, [(None, None)] * d + [(None, 2 * limit)])
+        if res.status != 0:
+            break  # the rows left go one by one (which handles solver failures)
+        decided = np.zeros(m, dtype=bool)
+        x = res.x[:d]
+        slack = bt - A @ x
+        if slack.min() >= -1e-12:  # the point is in the polytope (to rounding)
+            free = open_ & (slack > limit)
+            decided |= free
+        y = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
+        total = float(y @ bt) + float(np.abs(A.T @ y).sum()) * reach + 1e-15 * float(
+            np.abs(y).sum() * (np.abs(bt).max() + reach))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = np.where(y > 0, total / np.where(y > 0, y, 1.0), np.inf)
+        certified = open_ & ~decided & (bound <= limit)
+        if certified.any():
+            implicit |= certified
+            sigma[certified] = np.maximum(bound[certified], 0.0)
+            decided |= certified
+            spanned = _spanned_rows(A, bt, np.nonzero(implicit)[0], sigma, reach,
+                                    open_ & ~decided, limit)
+            implicit |= spanned
+            decided |= spanned
+            sigma[spanned] = limit
+        if not decided.any():
+            break
+        open_ &= ~decided
+    return open_
+
+
+def _coordinate_reach(A: FloatArray, b: FloatArray) -> float:
+    """A bound on every coordinate of ``{A x <= b}`` from its box rows ``+-e_j`` (else inf)."""
+    d = A.shape[1]
+    reach = 0.0
+    for j in range(d):
+        for sign in (1.0, -1.0):
+            rows = np.nonzero(A[:, j] * sign >= 1.0 - 1e-15)[0]
+            if rows.size == 0:
+                return math.inf
+            reach = max(reach, float(np.abs(b[rows]).min()))
+    return reach
+
+
+def _spanned_rows(A: FloatArray, bt: FloatArray, eq: NDArray[np.intp], sigma: FloatArray,
+                  reach: float, candidates: NDArray[np.bool_], limit: float) -> NDArray[np.bool_]:
+    """Candidate rows whose slack is at most ``limit`` on the whole polytope because they lie in
+    the span of the implicit rows ``eq`` (slacks at most ``sigma``); see :func:`_decide_tight_rows`."""
+    out = np.zeros(A.shape[0], dtype=bool)
+    cand = np.nonzero(candidates)[0]
+    if cand.size == 0 or eq.size == 0 or not math.isfinite(reach):
+        return out
+    basis = A[eq]  # (r, d)
+    lam, *_ = np.linalg.lstsq(basis.T, A[cand].T, rcond=None)  # (r, c)
+    resid = A[cand] - lam.T @ basis
+    upper = (bt[cand] - lam.T @ bt[eq] + np.clip(lam, 0.0, None).T @ sigma[eq]
+             + np.abs(resid).sum(axis=1) * reach)
+    upper += 1e-15 * (np.abs(lam).sum(axis=0) * np.abs(bt[eq]).max() + np.abs(bt[cand]))
+    out[cand[upper <= limit]] = True
+    return out
+
+
+def _max_slack_rows(A: FloatArray, b: FloatArray, tol: float, rows: NDArray[np.bool_]
+                    ) -> NDArray[np.bool_]:
+    """The row-by-row method: one LP per row in ``rows`` for its largest slack."""
+    d = A.shape[1]
+    implicit = np.zeros(A.shape[0], dtype=bool)
+    for i in np.nonzero(rows)[0]:
         row: Any = _lp(A[i], A, b + tol, [(None, None)] * d)
         if row.status == 4:
             # the solver gave up on a nearly degenerate row: taking it as tight can only
@@ -322,7 +434,8 @@ def _flat_vertices(A: FloatArray, b: FloatArray, implicit: NDArray[np.bool_], to
     """Vertices of a polytope lying in the affine subspace where the ``implicit`` rows are tight."""
     d = A.shape[1]
     rows, values = A[implicit], b[implicit]
-    _, s, vt = np.linalg.svd(rows, full_matrices=True)
+    # the same bits as full_matrices=True whenever rows >= d (LAPACK), without the (m, m) U
+    _, s, vt = np.linalg.svd(rows, full_matrices=rows.shape[0] < d)
     rank = int(np.sum(s > 1e-6 * s[0]))
     basis = vt[rank:].T  # (d, k)
     x, *_ = np.linalg.lstsq(rows, values, rcond=None)  # a point of the subspace
