@@ -474,11 +474,10 @@ def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
     scaled_tol = tol * np.maximum(norms, 1.0)[None, :]
     neg = signs < -scaled_tol
     tie = ~neg & (signs <= scaled_tol)
-    n = len(wsets)
-    has_neg = np.zeros((rays.shape[0], n), dtype=bool)
-    has_tie = np.zeros((rays.shape[0], n), dtype=bool)
-    np.logical_or.at(has_neg.T, owners, neg.T)
-    np.logical_or.at(has_tie.T, owners, tie.T)
+    # every set is non-empty and the owners run in blocks: one reduction per block
+    starts = np.concatenate([[0], np.cumsum([len(w) for w in wsets])[:-1]])
+    has_neg = np.logical_or.reduceat(neg, starts, axis=1)
+    has_tie = np.logical_or.reduceat(tie, starts, axis=1)
     always = (~has_neg & ~has_tie).astype(np.int64) @ weight
     undecided = ~has_neg & has_tie
     best = int(weight.sum())

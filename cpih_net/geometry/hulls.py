@@ -41,6 +41,7 @@ from cpih_net.geometry.depth import (
     _min_closed_count,
     axis_directions,
     batch_of,
+    default_ball_tolerance,
     level_values,
     pair_kink_directions,
     polytope_regions,
@@ -50,7 +51,15 @@ from cpih_net.geometry.depth import (
 )
 from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope, _affine_frame
-from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region, common_dimension
+from cpih_net.geometry.regions import (
+    Ball,
+    Box,
+    Point,
+    Polytope,
+    Region,
+    _unit_circumscribed_vertices,
+    common_dimension,
+)
 
 __all__ = ["cpih_region", "invariant_hull"]
 
@@ -295,9 +304,12 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
     """The safe region of regions already in a unit frame, with the absolute tolerance ``tol``,
     intersected with the box ``clip`` when given."""
     shape = _common_shape(regions)
-    approx = regions if shape is not None else polytope_regions(regions, ball_tolerance)
-    if d >= 3 and shape is None and _too_many_tuples(approx, d):
+    if shape is not None:
+        approx = regions
+    elif d >= 3 and _too_many_tuples(regions, d, ball_tolerance):
         approx = [_bounding_box(r) for r in regions]
+    else:
+        approx = polytope_regions(regions, ball_tolerance)
     batch = batch_of(approx)
     scale = 1.0  # the frame's unit
 
@@ -334,12 +346,21 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
 MAX_TUPLES = 2_000_000
 
 
-def _too_many_tuples(regions: list[Region], d: int) -> bool:
+def _too_many_tuples(regions: list[Region], d: int, ball_tolerance: float | None) -> bool:
+    """Whether the stand-ins of :func:`polytope_regions` hold a polytope and more than
+    ``MAX_TUPLES`` d-tuples of vertices (counted without building them)."""
     count = 0
+    polytopes = False
     for r in regions:
+        if isinstance(r, Ball) and r.radius > 0:
+            tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)
+            count += int(_unit_circumscribed_vertices(d, tol).shape[0])
+            polytopes = True
+            continue
         v = r.vertices
         count += 1 if v is None else int(v.shape[0])
-    return any(isinstance(r, Polytope) for r in regions) and math.comb(count, d) > MAX_TUPLES
+        polytopes = polytopes or isinstance(r, Polytope)
+    return polytopes and math.comb(count, d) > MAX_TUPLES
 
 
 def _bounding_box(region: Region) -> Region:
@@ -555,6 +576,12 @@ def _verified(region: ConvexPolytope, sets: list[FloatArray], t: int, own: int |
         weights[own] = t
     for v in region.vertices:
         shifted = [s - v for s in sets]  # frame units: bounded, and tol is the frame's
+        # regions at the vertex (to tol) are in every closed halfspace through it: when they
+        # alone weigh t (the own point with self-trust) the depth is there without a search
+        at = sum(wt for s, wt in zip(shifted, weights, strict=True)
+                 if float(np.max(np.linalg.norm(s, axis=1))) <= tol)
+        if at >= t:
+            continue
         if _min_closed_count(shifted, d, tol, weights) < t:
             return ConvexPolytope.empty(d, tol)
     return region

@@ -275,7 +275,7 @@ def _vertices_in_unit_frame(A: FloatArray, b: FloatArray, tol: float) -> FloatAr
     x0, radius = found
     if radius > 8 * tol:
         return _qhull_vertices(A, b, x0)
-    implicit = _implicit_equalities(A, b, tol)
+    implicit = _implicit_equalities(A, b, tol, (x0, radius))
     if not implicit.any():
         # Thin but with no face to collapse onto: intersect the slightly relaxed constraints.
         return _qhull_vertices(A, b + tol, x0) if radius > 0 else x0.reshape(1, d)
@@ -292,24 +292,61 @@ def _qhull_vertices(A: FloatArray, b: FloatArray, interior: FloatArray) -> Float
     return np.asarray(hs.intersections)
 
 
-def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float) -> NDArray[np.bool_]:
+def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
+                         centre: tuple[FloatArray, float] | None = None) -> NDArray[np.bool_]:
     """Rows that no point of ``{A x <= b + tol}`` satisfies with slack beyond ``16 tol``.
 
-    One LP (maximise the capped slacks) leaves a point where every other row has some
-    slack, maybe little; the rows still within ``1e3 tol`` there are decided by
-    :func:`_decide_tight_rows` (a few LPs with certificates), and whatever it leaves
-    undecided gets an LP of its own (:func:`_max_slack_rows`).
+    ``centre``, the Chebyshev centre and radius of that polytope, lets the vertices decide
+    most rows at once (:func:`_vertex_slacks`). Then one LP (maximise the capped slacks) leaves
+    a point where every other row has some slack, maybe little; the rows still open and within
+    ``1e3 tol`` there are decided by :func:`_decide_tight_rows` (a few LPs with certificates),
+    and whatever it leaves undecided gets an LP of its own (:func:`_max_slack_rows`).
     """
     m, d = A.shape
+    implicit = np.zeros(m, dtype=bool)
+    open_ = np.ones(m, dtype=bool)
+    if centre is not None:
+        largest = _vertex_slacks(A, b + tol, centre[0], centre[1], tol)
+        if largest is not None:
+            limit = 16 * tol
+            implicit = largest <= limit * (1 - 1e-3)
+            open_ = ~implicit & (largest < limit * (1 + 1e-3))
+            if not open_.any():
+                return implicit
     res: Any = _lp(np.concatenate([np.zeros(d), -np.ones(m)]), np.hstack([A, np.eye(m)]), b + tol,
                    [(None, None)] * d + [(0.0, 1.0)] * m)
     if res.status != 0:
         raise NumericalError(f"affine-hull linear program failed: {res.message}")
-    implicit = np.zeros(m, dtype=bool)
-    tight = res.x[d:] <= 1e3 * tol
+    tight = open_ & (res.x[d:] <= 1e3 * tol)
     undecided = _decide_tight_rows(A, b, tol, tight, implicit)
     implicit |= _max_slack_rows(A, b, tol, undecided)
     return implicit
+
+
+def _vertex_slacks(A: FloatArray, bt: FloatArray, x0: FloatArray, radius: float, tol: float
+                   ) -> FloatArray | None:
+    """Every row's largest slack over ``{A x <= bt}``, from its vertices; ``None`` if unsure.
+
+    The polytope is thin (Chebyshev radius ``radius <= 8 tol`` around ``x0``): in coordinates
+    ``y = (x - x0) / tol`` it has unit size across, and qhull finds its vertices to about
+    ``1e-12`` of their extent. A linear function attains its maximum over a polytope at a
+    vertex, so the largest slack of row ``j`` is ``max_v (bt_j - A_j v)``: the row-by-row LPs'
+    answer for every row at once. ``None`` (the LPs decide) when the centre is too close to
+    the boundary for qhull, when qhull fails, or when the vertices reach beyond ``1e6 tol``.
+    """
+    if not radius >= 1e-3 * tol:
+        return None
+    from scipy.spatial import HalfspaceIntersection, QhullError
+
+    offsets = (bt - A @ x0) / tol
+    try:
+        hs = HalfspaceIntersection(np.hstack([A, -offsets[:, None]]), np.zeros(A.shape[1]))
+    except QhullError:
+        return None
+    y = np.asarray(hs.intersections)
+    if y.size == 0 or not np.all(np.isfinite(y)) or float(np.max(np.abs(y))) > 1e6:
+        return None
+    return np.asarray(tol * np.max(offsets[:, None] - A @ y.T, axis=1))
 
 
 #: Rows of the slack LPs beyond which certificates are not tried (each row then has its LP).
