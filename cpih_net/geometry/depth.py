@@ -351,6 +351,162 @@ def tuple_normals(points: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
     return np.vstack(out), np.concatenate(firsts)
 
 
+#: Angle (radians) by which the plane sweep's side tests are loosened.
+_SWEEP_ANGLE = 1e-7
+
+#: How many pair-by-point angles one chunk of the plane sweep may hold.
+_SWEEP_CHUNK = 262_144
+
+
+def plane_kink_normals(points: FloatArray, t: int, own: int | None = None
+                       ) -> tuple[FloatArray, NDArray[np.intp]]:
+    """Unit normals of planes through three of ``points`` (3D) that can be a bend of the level.
+
+    The same normals, with the same bits, as :func:`tuple_normals` (both signs), restricted to
+    those whose plane has at most ``t - 1`` counted points strictly above and at least ``t`` on
+    or above it (a bend of the ``t``-th level needs both). With ``own`` (self-trust, the level
+    ``max(own, t-th of the others)``), the own point is not counted; the second condition
+    also holds when it is on or above the plane, and planes through it need only the first.
+    Also returns, per normal, the smallest index of its triple.
+
+    For every pair ``(a, b)`` the other points are sorted by their angle around the line
+    ``ab``; one binary search per third point ``c`` and side counts the points on each side
+    of the plane through ``a, b, c``: ``O(n^3 log n)`` time instead of the ``O(n^4)`` of
+    evaluating the level at every triple, and memory in bounded chunks. The side tests are
+    loosened by ``1e-7`` radians, and points within ``1e-6`` radians of the line (seen from
+    ``a``) count as on every plane through it; triples that are that close to degenerate are
+    kept unconditionally: rounding can only keep extra normals, never drop a bend.
+    """
+    n = points.shape[0]
+    counted = np.ones(n, dtype=bool)
+    if own is not None:
+        counted[own] = False
+    others = np.nonzero(counted)[0]
+    out_u: list[NDArray[np.intp]] = []
+    out_first: list[NDArray[np.bool_]] = []
+    # pairs of counted points, third points after the pair's second (each triple once)
+    ia, ib = np.triu_indices(others.size, 1)
+    pairs = np.column_stack([others[ia], others[ib]])
+    lowest = t
+    if pairs.size:
+        _sweep(points, pairs, counted, t, lowest, own, out_u, out_first)
+    if own is not None and others.size >= 2:
+        own_pairs = np.column_stack([np.full(others.size, own), others])
+        _sweep(points, own_pairs, counted, t, None, own, out_u, out_first)
+    if not out_u:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.intp)
+    tri = np.vstack(out_u).astype(np.intp)
+    flipped = np.concatenate(out_first)
+    # the order of tuple_normals: every triple in lexicographic order, then the negations
+    order = np.lexsort((tri[:, 2], tri[:, 1], tri[:, 0], flipped))
+    tri, flipped = tri[order], flipped[order]
+    normals, _ = _triple_normals(points, tri)
+    return np.where(flipped[:, None], -normals, normals), tri[:, 0]
+
+
+def _sweep(points: FloatArray, pairs: NDArray[np.intp], counted: NDArray[np.bool_], t: int,
+           lowest: int | None, own: int | None, out_tri: list[NDArray[np.intp]],
+           out_flipped: list[NDArray[np.bool_]]) -> None:
+    """:func:`plane_kink_normals` for the planes through each pair's line and a counted third
+    point of larger index than the pair's second: appends the kept triples (sorted indices)
+    and whether the normal kept is the negated cross product."""
+    n = points.shape[0]
+    eps = _SWEEP_ANGLE
+    step = max(1, _SWEEP_CHUNK // max(n, 1))
+    index = np.arange(n)
+    for start in range(0, pairs.shape[0], step):
+        a, b = pairs[start:start + step, 0], pairs[start:start + step, 1]
+        m = a.size
+        axis = points[b] - points[a]
+        length = np.linalg.norm(axis, axis=1)
+        coincident = length <= 1e-9
+        e = axis / np.where(coincident, 1.0, length)[:, None]
+        e[coincident] = (1.0, 0.0, 0.0)  # any line: every triple of the pair is kept below
+        # a unit vector orthogonal to e: cross with the axis least aligned with it
+        least = np.argmin(np.abs(e), axis=1)
+        helper = np.zeros((m, 3))
+        helper[np.arange(m), least] = 1.0
+        e1 = np.cross(e, helper)
+        e1 /= np.linalg.norm(e1, axis=1)[:, None]
+        e2 = np.cross(e, e1)
+        rel = points[None, :, :] - points[a][:, None, :]  # (m, n, 3)
+        x = np.einsum("mnk,mk->mn", rel, e1)
+        y = np.einsum("mnk,mk->mn", rel, e2)
+        r = np.hypot(x, y)
+        dist = np.linalg.norm(rel, axis=2)
+        near = (r <= 1e-6 * dist) | (dist <= 1e-9)
+        theta = np.arctan2(y, x)
+        theta += TWO_PI * (theta < 0)
+        live = counted[None, :] & ~near
+        padded = np.where(live, theta, 7.0 * math.pi)
+        order = np.argsort(padded, axis=1)
+        values = np.take_along_axis(padded, order, axis=1)
+        ties = (counted[None, :] & near).sum(axis=1)
+        valid = live.sum(axis=1)
+        offs = 8.0 * math.pi * np.arange(m)
+        flat = (values + offs[:, None]).ravel()
+        # queries: the live third points (index above the pair's second), in sorted order
+        # within each row (cache-friendly searches)
+        third_sorted = (order > b[:, None]) & np.take_along_axis(live, order, axis=1)
+        rq, pos = np.nonzero(third_sorted)
+        th = values[rq, pos]
+        start, cnt, off = rq * n, valid[rq], offs[rq]
+
+        s1 = _count_below(flat, start, cnt, off, th + eps, False)
+        s2 = _count_below(flat, start, cnt, off, th + (math.pi - eps), True)
+        s3 = _count_below(flat, start, cnt, off, th + (math.pi + eps), False)
+        s4 = _count_below(flat, start, cnt, off, th - eps, True)
+        # + (normal at theta_c + pi/2): strictly above = angles in (th, th + pi), loosened
+        keep_plus = s2 - s1 <= t - 1
+        keep_minus = s4 + cnt - s3 <= t - 1
+        if lowest is not None:
+            up_plus = s3 - s4 + ties[rq]
+            up_minus = s1 + cnt - s2 + ties[rq]
+            if own is not None:  # the own point on or above: the level may be its value
+                o_th, o_near = theta[rq, own], near[rq, own]
+                span = math.pi + 2 * eps
+                up_plus = up_plus + lowest * (o_near | (np.mod(o_th - th + eps, TWO_PI) <= span))
+                up_minus = up_minus + lowest * (
+                    o_near | (np.mod(o_th - th - math.pi + eps, TWO_PI) <= span))
+            keep_plus &= up_plus >= lowest
+            keep_minus &= up_minus >= lowest
+        cq = order[rq, pos]
+        plus_sure = np.zeros((m, n), dtype=bool)
+        minus_sure = np.zeros((m, n), dtype=bool)
+        ok_rows = ~coincident[rq]
+        plus_sure[rq[keep_plus & ok_rows], cq[keep_plus & ok_rows]] = True
+        minus_sure[rq[keep_minus & ok_rows], cq[keep_minus & ok_rows]] = True
+        third = counted[None, :] & (index[None, :] > b[:, None])
+        loose = third & (near | coincident[:, None])  # nearly degenerate: keep both
+        plus = plus_sure | loose
+        minus = minus_sure | loose
+        rows, cols = np.nonzero(plus | minus)
+        if rows.size == 0:
+            continue
+        tri = np.sort(np.column_stack([a[rows], b[rows], cols]), axis=1)
+        normals, ok = _triple_normals(points, tri)
+        # orient: + is the normal at angle theta_c + pi/2 in the (e1, e2) plane
+        ang = theta[rows, cols]
+        v_plus = -np.sin(ang)[:, None] * e1[rows] + np.cos(ang)[:, None] * e2[rows]
+        sign = np.where(np.einsum("ij,ij->i", normals, v_plus) >= 0, 1.0, -1.0)
+        want_p = plus[rows, cols] & ok  # near-degenerate triples are in both
+        want_m = minus[rows, cols] & ok
+        out_tri.append(np.vstack([tri[want_p], tri[want_m]]))
+        out_flipped.append(np.concatenate([sign[want_p] < 0, sign[want_m] > 0]))
+
+
+def _triple_normals(points: FloatArray, tri: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Unit normals of the planes through sorted index triples, as :func:`tuple_normals`
+    computes them (same bits), and whether each spans a plane."""
+    block = points[tri]
+    edges = block[:, 1:, :] - block[:, :1, :]
+    normals = _generalised_cross(edges)
+    norms = np.linalg.norm(normals, axis=1)
+    scale = np.prod(np.linalg.norm(edges, axis=2), axis=1)
+    ok = norms > 1e-10 * np.maximum(scale, 1e-300)
+    return normals / np.where(ok, norms, 1.0)[:, None], ok
+
+
 def _generalised_cross(edges: FloatArray) -> FloatArray:
     """Vectors orthogonal to the ``d - 1`` rows of each ``(d-1, d)`` matrix (cofactors)."""
     m, _, d = edges.shape

@@ -44,6 +44,7 @@ from cpih_net.geometry.depth import (
     default_ball_tolerance,
     level_values,
     pair_kink_directions,
+    plane_kink_normals,
     polytope_regions,
     resolve_level,
     self_pair_directions,
@@ -394,11 +395,16 @@ def _box_directions(batch: RegionBatch, t: int, own: int | None, tol: float, sca
     out = [axis_directions(d)]
     for signs in product((-1.0, 1.0), repeat=d):
         lowest = batch.centers - np.asarray(signs) * batch.half
-        normals, first = tuple_normals(lowest)
-        if normals.size == 0:
+        if _sweepable(lowest):
+            # in the closed orthant every box's lowest point is this corner: the level there
+            # is the level of the corners, and the plane sweep finds its bends
+            u, first = plane_kink_normals(lowest, t, own)
+        else:
+            normals, first = tuple_normals(lowest)
+            u = np.vstack([normals, -normals])
+            first = np.concatenate([first, first])
+        if u.size == 0:
             continue
-        u = np.vstack([normals, -normals])
-        first = np.concatenate([first, first])
         inside = np.all(u * np.asarray(signs) >= -1e-12, axis=1)
         u, first = u[inside], first[inside]
         level = level_values(u, batch, t, own)
@@ -472,7 +478,58 @@ def _intersect(directions: FloatArray, batch: RegionBatch, t: int, own: int | No
     hi, lo = values[:d], -values[d:2 * d]
     if np.any(lo > hi + 4 * tol):
         return ConvexPolytope.empty(d, tol)
-    return ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=(lo, np.maximum(hi, lo)))
+    bounds = (lo, np.maximum(hi, lo))
+    if d >= 3 and u.shape[0] > MANY_HALFSPACES:
+        return _intersect_by_rounds(u, values, tol, bounds)
+    return ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=bounds)
+
+
+#: Above this many halfspaces (d >= 3) they are intersected in rounds of the violated ones.
+MANY_HALFSPACES = 4_000
+
+
+def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
+                         bounds: tuple[FloatArray, FloatArray]) -> ConvexPolytope:
+    """``{x : u x <= values}`` (unit rows, the first ``2d`` the axes) by constraint generation.
+
+    Start from the axes and the rows nearest the box centre; intersect; add, for every vertex
+    of the result, the row it violates most if by more than ``tol``; repeat. Each result contains the full
+    intersection (it has fewer constraints) and the last one's vertices satisfy every row
+    to within ``tol``: it is the full intersection, with the contract of
+    :meth:`ConvexPolytope.from_halfspaces`. Most level directions of a large neighbourhood
+    are redundant; this keeps the linear program and qhull to the few hundred that are not.
+    """
+    d = u.shape[1]
+    centre = 0.5 * (bounds[0] + bounds[1])
+    margin = values - u @ centre
+    chosen = np.zeros(u.shape[0], dtype=bool)
+    chosen[:2 * d] = True
+    chosen[np.argsort(margin, kind="stable")[:256]] = True
+    while True:
+        rows = np.nonzero(chosen)[0]
+        region = ConvexPolytope.from_halfspaces(u[rows], values[rows], tol=tol, bounds=bounds)
+        if region.is_empty:
+            return region
+        worst, most = _most_violated(region.vertices, u, values)
+        cut = worst[most > tol]
+        if cut.size == 0:
+            return region
+        chosen[cut] = True
+
+
+def _most_violated(points: FloatArray, u: FloatArray, values: FloatArray
+                   ) -> tuple[NDArray[np.intp], FloatArray]:
+    """Per point, the row of ``u x <= values`` it violates most and by how much (chunked)."""
+    worst = np.zeros(points.shape[0], dtype=np.intp)
+    most = np.full(points.shape[0], -np.inf)
+    step = max(1, 1_000_000 // max(points.shape[0], 1))
+    for start in range(0, u.shape[0], step):
+        excess = points @ u[start:start + step].T - values[start:start + step]
+        arg = np.argmax(excess, axis=1)
+        best = excess[np.arange(arg.size), arg]
+        better = best > most
+        worst[better], most[better] = arg[better] + start, best[better]
+    return worst, most
 
 
 def _equal_shape_directions_2d(centres: FloatArray, t: int, own: int | None,
@@ -525,14 +582,34 @@ def _tuple_directions(generators: FloatArray, probe: RegionBatch, t: int, own: i
     At a bend, the ``d`` generators of the hyperplane all lie on the level, so the first
     one attains it; the test is loose, so rounding only ever keeps extra directions.
     """
-    normals, first = tuple_normals(generators)
-    if normals.size == 0:
-        return normals
-    u = np.vstack([normals, -normals])
-    first = np.concatenate([first, first])
+    if _sweepable(generators) and _is_point_batch(probe, generators):
+        u, first = plane_kink_normals(generators, t, own)
+    else:
+        normals, first = tuple_normals(generators)
+        if normals.size == 0:
+            return normals
+        u = np.vstack([normals, -normals])
+        first = np.concatenate([first, first])
     level = level_values(u, probe, t, own)
     gap = np.abs(np.einsum("ij,ij->i", u, generators[first]) - level)
     return u[gap <= 1e3 * tol]
+
+
+#: From this many generators on (d = 3), bends are found by the plane sweep of
+#: :func:`~cpih_net.geometry.depth.plane_kink_normals` (``O(n^3 log n)``) instead of evaluating
+#: the level at every triple (``O(n^4)``); below it the triples are cheap.
+SWEEP_FROM = 25
+
+
+def _sweepable(generators: FloatArray) -> bool:
+    return generators.shape[1] == 3 and generators.shape[0] >= SWEEP_FROM
+
+
+def _is_point_batch(probe: RegionBatch, generators: FloatArray) -> bool:
+    """Whether ``probe`` is exactly the points ``generators`` (the level of the points)."""
+    return (not probe.polytopes and not np.any(probe.half) and not np.any(probe.radii)
+            and probe.centers.shape == generators.shape
+            and bool(np.array_equal(probe.centers, generators)))
 
 
 def _flat_frame(batch: RegionBatch, tol: float) -> tuple[FloatArray, FloatArray] | None:

@@ -358,7 +358,8 @@ def _decide_tight_rows(A: FloatArray, b: FloatArray, tol: float, tight: NDArray[
     """Decide the ``tight`` rows with few LPs; set ``implicit`` and return the rows left open.
 
     Each round maximises the common slack ``s <= 32 tol`` of the open rows
-    (``A_T x + s <= b_T + tol``, the other rows as they are). Both answers are checked here, not taken from the solver:
+    (``A_T x + s <= b_T + tol``, the other rows as they are). Both answers are checked here,
+    not taken from the solver:
 
     * at the LP's point ``x`` (checked to lie in ``{A x <= b + tol}``), every open row with slack
       beyond ``16 tol`` is not an implicit equality;
