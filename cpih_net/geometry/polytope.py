@@ -349,8 +349,9 @@ def _vertex_slacks(A: FloatArray, bt: FloatArray, x0: FloatArray, radius: float,
     return np.asarray(tol * np.max(offsets[:, None] - A @ y.T, axis=1))
 
 
-#: Rows of the slack LPs beyond which certificates are not tried (each row then has its LP).
-_CERTIFICATE_ROUNDS = 64
+#: Rounds of certificates before the rows left get an LP each (a round that decides a row or
+#: two is no faster than those LPs, and ill-conditioned flat regions can go on like that).
+_CERTIFICATE_ROUNDS = 4
 
 
 def _decide_tight_rows(A: FloatArray, b: FloatArray, tol: float, tight: NDArray[np.bool_],

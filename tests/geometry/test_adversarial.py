@@ -62,11 +62,13 @@ placements = st.lists(st.sampled_from(PLACEMENTS), min_size=1, max_size=3).map(t
 
 
 @st.composite
-def instances(draw: st.DrawFn, dims: tuple[int, ...] = (1, 2, 3)) -> Instance:
-    """One receiver's round at the sharp bound, hostile values included."""
+def instances(draw: st.DrawFn, dims: tuple[int, ...] = (1, 2, 3), large: bool = False
+              ) -> Instance:
+    """One receiver's round at the sharp bound, hostile values included (``large``: 3D
+    neighbourhoods of 25 to 29, the plane-sweep route of issue 13)."""
     d = draw(st.sampled_from(dims))
     # neighbourhoods with at least one Byzantine neighbour at the sharp bound
-    n = draw(st.integers(d + 2, {1: 8, 2: 9, 3: 7}[d]))
+    n = draw(st.integers(25, 29) if large else st.integers(d + 2, {1: 8, 2: 9, 3: 7}[d]))
     return draw_instance(
         draw(seeds), d=d, n=n,
         kind=draw(st.sampled_from(["box", "ball"])),
@@ -115,6 +117,25 @@ def test_next_state_stays_in_the_honest_hull(inst: Instance, rule: str, point_ru
        point_rule=st.sampled_from(SAFE_POINT_RULES))
 def test_next_state_stays_in_the_honest_hull_3d(inst: Instance, rule: str, point_rule: str
                                                 ) -> None:
+    check_step(inst, rule, point_rule)
+
+
+@settings(max_examples=examples(3), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(3,), large=True), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES))
+def test_next_state_stays_in_the_honest_hull_3d_large(inst: Instance, rule: str, point_rule: str
+                                                      ) -> None:
+    check_step(inst, rule, point_rule)
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(30), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(3,), large=True), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES))
+def test_next_state_stays_in_the_honest_hull_3d_large_many(inst: Instance, rule: str,
+                                                           point_rule: str) -> None:
     check_step(inst, rule, point_rule)
 
 

@@ -1,0 +1,321 @@
+"""The 3D routes of issues 13 and 15 against brute force and against the routes they replace.
+
+* the plane sweep (:func:`cpih_net.geometry.depth.plane_kink_normals`) keeps every normal the
+  level filter keeps among all triples (the old route), bit for bit, and every exact level
+  plane of integer points (brute force in integer arithmetic);
+* implicit equalities from the vertices and from certificates equal the row-by-row LPs;
+* the region depth without its zero vectors equals the old recursion (copied below);
+* whole safe regions in 3D (sweep, rounds of halfspaces) equal the old route's and their
+  vertices have the exact region depth, on the adversarial inputs of issue 9: far outliers,
+  ties, coplanar and collinear sets, flat regions, ``N = 1 (mod 4)``.
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import cpih_net.geometry.hulls as hulls
+from cpih_net.geometry import Box, Point, Region, cpih_region, region_depth
+from cpih_net.geometry.depth import (
+    _min_closed_count,
+    _orthonormal_complement,
+    batch_of,
+    level_values,
+    plane_kink_normals,
+    resolve_level,
+    tuple_normals,
+    tuple_normals_of_directions,
+)
+from cpih_net.geometry.polytope import (
+    ConvexPolytope,
+    _chebyshev_lp,
+    _implicit_equalities,
+    _max_slack_rows,
+)
+from tests.geometry.conftest import examples
+
+seeds = st.integers(0, 2**32 - 1)
+KINDS = ("uniform", "lattice", "coplanar", "collinear", "far", "duplicates")
+
+
+def cloud(rng: np.random.Generator, n: int, kind: str) -> np.ndarray:
+    """``n`` points in 3D of one adversarial kind."""
+    p = rng.uniform(-1.0, 1.0, size=(n, 3))
+    if kind == "lattice":  # exact ties everywhere
+        p = np.round(p * 2) / 2
+    elif kind == "coplanar":
+        p[: n // 2, 2] = 0.25
+    elif kind == "collinear":
+        p[: n // 3] = p[0] + np.outer(rng.uniform(-1, 1, n // 3), [1.0, 2.0, 3.0])
+    elif kind == "far":
+        p[-1] = rng.choice([-1.0, 1.0], size=3) * 10.0 ** rng.uniform(5, 9, size=3)
+    elif kind == "duplicates":
+        p[n // 2:] = p[: n - n // 2]
+    return p
+
+
+def old_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-9) -> np.ndarray:
+    """The old route: every triple's normals, kept where the first point is on the level."""
+    normals, first = tuple_normals(points)
+    u = np.vstack([normals, -normals])
+    first = np.concatenate([first, first])
+    level = level_values(u, batch_of([Point(c) for c in points]), t, own)
+    return u[np.abs(np.einsum("ij,ij->i", u, points[first]) - level) <= 1e3 * tol]
+
+
+def new_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-9) -> np.ndarray:
+    u, first = plane_kink_normals(points, t, own)
+    if u.size == 0:
+        return u
+    level = level_values(u, batch_of([Point(c) for c in points]), t, own)
+    return u[np.abs(np.einsum("ij,ij->i", u, points[first]) - level) <= 1e3 * tol]
+
+
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, n=st.integers(4, 28), kind=st.sampled_from(KINDS),
+       shift=st.integers(-1, 1), trust=st.booleans())
+def test_plane_sweep_keeps_exactly_what_the_level_filter_keeps(seed: int, n: int, kind: str,
+                                                               shift: int, trust: bool) -> None:
+    rng = np.random.default_rng(seed)
+    points = cloud(rng, n, kind)
+    t = min(n, max(1, resolve_level(n, 3, None) + shift))
+    own = int(rng.integers(n)) if trust else None
+    old, new = old_directions(points, t, own), new_directions(points, t, own)
+    assert np.array_equal(old, new), (old.shape, new.shape)
+
+
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, n=st.integers(4, 14), span=st.sampled_from([1, 2, 4]))
+def test_plane_sweep_finds_every_exact_level_plane(seed: int, n: int, span: int) -> None:
+    """Brute force in integers: small integer points, every triple, exact side counts."""
+    rng = np.random.default_rng(seed)
+    ints = rng.integers(-span, span + 1, size=(n, 3))
+    t = resolve_level(n, 3, None)
+    found, _ = plane_kink_normals(ints.astype(float), t)
+    for i, j, k in combinations(range(n), 3):
+        normal = np.cross(ints[j] - ints[i], ints[k] - ints[i])  # exact (integers)
+        if not normal.any():
+            continue
+        for sign in (1, -1):
+            side = (ints - ints[i]) @ (sign * normal)
+            if np.sum(side > 0) <= t - 1 and np.sum(side >= 0) >= t:
+                unit = sign * normal / np.linalg.norm(normal)
+                assert found.size and np.min(np.abs(found - unit).max(axis=1)) < 1e-12, (
+                    f"level plane through {i, j, k} (sign {sign}) missing")
+
+
+def thin_polytope(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rows and offsets of a flat polytope in the unit frame (box rows included), with
+    redundant rows and rows through its affine hull from many directions."""
+    d = 3
+    centre = rng.uniform(-0.2, 0.2, size=d)
+    if kind == "point":
+        free = np.zeros((d, 0))
+    elif kind == "segment":
+        free = rng.normal(size=(d, 1))
+    else:
+        free = rng.normal(size=(d, 2))
+    free, _ = np.linalg.qr(free) if free.shape[1] else (free, None)
+    rows, offsets = [], []
+    # the affine hull from many directions (normals in its orthogonal complement)
+    comp = np.linalg.svd(np.hstack([free, np.zeros((d, d - free.shape[1]))]).T)[2][free.shape[1]:]
+    for _ in range(int(rng.integers(4, 40))):
+        a = rng.normal(size=comp.shape[0]) @ comp
+        a /= np.linalg.norm(a)
+        rows.append(a)
+        offsets.append(a @ centre + rng.choice([0.0, 0.0, 1e-12, 5e-9, 1e-6]))
+    # bounds inside the hull, and redundant rows
+    for _ in range(int(rng.integers(3, 30))):
+        a = rng.normal(size=d)
+        a /= np.linalg.norm(a)
+        rows.append(a)
+        offsets.append(a @ centre + rng.uniform(0.01, 0.3))
+    A = np.vstack([np.array(rows), np.eye(d), -np.eye(d)])
+    b = np.concatenate([offsets, np.full(d, 0.5), np.full(d, 0.5)])
+    return A, b
+
+
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["point", "segment", "polygon"]),
+       tol=st.sampled_from([1e-9, 1e-10, 3e-9]))
+def test_implicit_equalities_equal_the_row_by_row_lps(seed: int, kind: str, tol: float) -> None:
+    A, b = thin_polytope(np.random.default_rng(seed), kind)
+    found = _chebyshev_lp(A, b + tol, cap=4.0)
+    assert found is not None
+    every = _max_slack_rows(A, b, tol, np.ones(A.shape[0], dtype=bool))
+    assert np.array_equal(_implicit_equalities(A, b, tol, found), every)  # vertices
+    assert np.array_equal(_implicit_equalities(A, b, tol), every)  # certificates + LPs
+
+
+def old_min_closed_count(wsets: list[np.ndarray], k: int, tol: float,
+                         weights: np.ndarray | None = None) -> int:
+    """The region depth recursion before issue 15 (zero vectors kept, per-owner ``at``)."""
+    if not wsets:
+        return 0
+    weight = np.ones(len(wsets), dtype=np.int64) if weights is None else np.asarray(weights)
+    if k == 1:
+        plus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] >= -tol))
+        minus = sum(int(wt) for w, wt in zip(wsets, weight, strict=True) if np.all(w[:, 0] <= tol))
+        return min(plus, minus)
+    owners = np.concatenate([np.full(len(w), i) for i, w in enumerate(wsets)])
+    allw = np.vstack(wsets)
+    norms = np.linalg.norm(allw, axis=1)
+    normals = allw[norms > tol] / norms[norms > tol, None]
+    normals = np.vstack([normals, np.eye(k)])
+    if k == 2:
+        rays = np.column_stack([-normals[:, 1], normals[:, 0]])
+    else:
+        rays = tuple_normals_of_directions(normals, k)
+    rays = np.vstack([rays, -rays])
+    signs = rays @ allw.T
+    scaled_tol = tol * np.maximum(norms, 1.0)[None, :]
+    neg = signs < -scaled_tol
+    tie = ~neg & (signs <= scaled_tol)
+    n = len(wsets)
+    has_neg = np.zeros((rays.shape[0], n), dtype=bool)
+    has_tie = np.zeros((rays.shape[0], n), dtype=bool)
+    np.logical_or.at(has_neg.T, owners, neg.T)
+    np.logical_or.at(has_tie.T, owners, tie.T)
+    always = (~has_neg & ~has_tie).astype(np.int64) @ weight
+    undecided = ~has_neg & has_tie
+    best = int(weight.sum())
+    for qi in np.argsort(always, kind="stable"):
+        if always[qi] >= best:
+            break
+        cand = np.nonzero(undecided[qi])[0]
+        if cand.size == 0:
+            best = min(best, int(always[qi]))
+            continue
+        basis = _orthonormal_complement(rays[qi])
+        sub = [wsets[i][tie[qi, owners == i]] @ basis for i in cand]
+        best = min(best, int(always[qi]) + old_min_closed_count(sub, k - 1, tol, weight[cand]))
+    return best
+
+
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, n=st.integers(1, 6), at=st.integers(0, 2), lattice=st.booleans())
+def test_region_depth_without_zero_vectors_equals_the_old_recursion(seed: int, n: int, at: int,
+                                                                    lattice: bool) -> None:
+    rng = np.random.default_rng(seed)
+    sets = []
+    for i in range(n + at):
+        if i >= n:  # a region at the point: all its vectors zero
+            sets.append(np.zeros((int(rng.integers(1, 4)), 3)))
+            continue
+        w = rng.normal(size=(int(rng.choice([1, 2, 8])), 3))
+        if lattice:
+            w = np.round(w)
+        if rng.random() < 0.3:
+            w[0] = 0.0  # a corner at the point
+        sets.append(w)
+    weights = rng.integers(1, 3, size=len(sets))
+    assert _min_closed_count(sets, 3, 1e-9, weights) == old_min_closed_count(sets, 3, 1e-9, weights)
+
+
+def boxes(rng: np.random.Generator, n: int, kind: str, equal: bool) -> list[Region]:
+    centres = cloud(rng, n, kind) * 3.0
+    if equal:
+        return [Box(c, 0.3) for c in centres]
+    return [Box(c, rng.uniform(0.0, 0.5, size=3)) for c in centres]
+
+
+def old_route(regions: list[Region], **kw: object) -> ConvexPolytope:
+    saved = hulls.SWEEP_FROM, hulls.MANY_HALFSPACES
+    hulls.SWEEP_FROM, hulls.MANY_HALFSPACES = 10**9, 10**9
+    try:
+        return cpih_region(regions, **kw)  # type: ignore[arg-type]
+    finally:
+        hulls.SWEEP_FROM, hulls.MANY_HALFSPACES = saved
+
+
+def assert_same_region(new: ConvexPolytope, old: ConvexPolytope, scale: float) -> None:
+    assert new.is_empty == old.is_empty
+    if not new.is_empty:
+        assert new.dim == old.dim
+        assert new.hausdorff_distance(old) <= 1e-8 * scale
+
+
+# the old route takes up to a minute per unequal instance here (minutes with a far box)
+QUICK = {(kind, True) for kind in KINDS} | {("coplanar", False), ("duplicates", False)}
+CASES = [pytest.param(kind, equal, n, trust,
+                      marks=() if (kind, equal) in QUICK and not trust else pytest.mark.slow)
+         for kind in KINDS for equal in (True, False)
+         for n, trust in ((25, False), (29, True))  # 29 = 1 (mod 4)
+         if not (kind == "far" and not equal and trust)]
+
+
+@pytest.mark.parametrize(("kind", "equal", "n", "trust"), CASES)
+def test_3d_safe_regions_equal_the_old_route(kind: str, equal: bool, n: int, trust: bool) -> None:
+    rng = np.random.default_rng(sum(map(ord, kind)) + equal + n)
+    regions = boxes(rng, n, kind, equal)
+    if equal and kind != "far":
+        regions = [*regions[:-1], Point(regions[-1].center)] if trust else regions
+    own = n - 1 if trust else None
+    new = cpih_region(regions, self_index=own)
+    old = old_route(regions, self_index=own)
+    assert_same_region(new, old, 3.0)
+    t = resolve_level(n, 3, None)
+    # the region depth of every vertex, nudged inside (a brute-force arrangement search;
+    # it leaves far regions out, so it is exact only without them)
+    for v in new.vertices if own is None and kind != "far" else ():
+        assert region_depth(v + 1e-7 * (new.vertices.mean(axis=0) - v), regions) >= t
+
+
+@pytest.mark.slow
+def test_equal_boxes_at_scale_through_rounds_of_halfspaces() -> None:
+    """Enough centres for the rounds of :func:`hulls._intersect_by_rounds`; vertices checked."""
+    rng = np.random.default_rng(13)
+    regions = [Box(c, 0.3) for c in rng.uniform(0, 10, size=(100, 3))]
+    seen: list[int] = []
+    original = hulls._intersect_by_rounds
+
+    def spy(u: np.ndarray, *args: object) -> ConvexPolytope:
+        seen.append(u.shape[0])
+        return original(u, *args)  # type: ignore[arg-type]
+
+    hulls._intersect_by_rounds = spy  # type: ignore[assignment]
+    try:
+        new = cpih_region(regions)
+    finally:
+        hulls._intersect_by_rounds = original  # type: ignore[assignment]
+    assert seen and seen[0] > hulls.MANY_HALFSPACES
+    old = old_route(regions)
+    assert_same_region(new, old, 10.0)
+    assert new.volume == pytest.approx(old.volume, rel=1e-9)
+
+
+def test_the_campaign_step_that_took_minutes() -> None:
+    """Campaign seed 15 run 7 (3-D, cpih_self, boxes 0.55, worst case): the region is the own
+    point, found with no row-by-row LP (was about a second each, 116 s for the run)."""
+    h = 0.5518875020409687
+    regions: list[Region] = [
+        Point([-0.30447911286193363, 0.10565448446518755, -0.15883411097773886]),
+        Box([-0.8109880918875463, -0.6003288354040659, 0.764543321416526], h),
+        Box([-0.16275193671166915, 0.17713907484161256, -0.30633605842929434], h),
+        Box([-0.16275193671166915, 0.17713907484161256, -0.30633605842929434], h),
+    ]
+    import cpih_net.geometry.polytope as polytope
+
+    calls: list[int] = []
+    original = polytope._max_slack_rows
+
+    def spy(A: np.ndarray, b: np.ndarray, tol: float, rows: np.ndarray) -> np.ndarray:
+        calls.append(int(rows.sum()))
+        return original(A, b, tol, rows)
+
+    polytope._max_slack_rows = spy  # type: ignore[assignment]
+    try:
+        region = cpih_region(regions, level=2, self_index=0)
+    finally:
+        polytope._max_slack_rows = original  # type: ignore[assignment]
+    assert region.dim == 0
+    assert np.allclose(region.vertices[0], regions[0].center, atol=1e-12)
+    assert sum(calls) == 0
+    assert math.isclose(float(old_route(regions, level=2, self_index=0).vertices[0][0]),
+                        float(region.vertices[0][0]), abs_tol=1e-12)
