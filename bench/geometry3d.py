@@ -49,8 +49,8 @@ def old_routes() -> Iterator[None]:
     saved = (hulls.SWEEP_FROM, hulls.MANY_HALFSPACES, polytope._vertex_slacks,
              polytope._decide_tight_rows)
     hulls.SWEEP_FROM = hulls.MANY_HALFSPACES = 10**9
-    polytope._vertex_slacks = lambda *a: None  # type: ignore[assignment]
-    polytope._decide_tight_rows = lambda A, b, tol, tight, implicit: tight  # type: ignore
+    polytope._vertex_slacks = lambda *a: None
+    polytope._decide_tight_rows = lambda A, b, tol, tight, implicit: tight
     try:
         yield
     finally:
