@@ -271,7 +271,7 @@ def test_3d_safe_regions_equal_the_old_route(kind: str, equal: bool, n: int, tru
 def test_equal_boxes_at_scale_through_rounds_of_halfspaces() -> None:
     """Enough centres for the rounds of :func:`hulls._intersect_by_rounds`; vertices checked."""
     rng = np.random.default_rng(13)
-    regions = [Box(c, 0.3) for c in rng.uniform(0, 10, size=(100, 3))]
+    regions: list[Region] = [Box(c, 0.3) for c in rng.uniform(0, 10, size=(100, 3))]
     seen: list[int] = []
     original = hulls._intersect_by_rounds
 
@@ -283,7 +283,7 @@ def test_equal_boxes_at_scale_through_rounds_of_halfspaces() -> None:
     try:
         new = cpih_region(regions)
     finally:
-        hulls._intersect_by_rounds = original  # type: ignore[assignment]
+        hulls._intersect_by_rounds = original
     assert seen and seen[0] > hulls.MANY_HALFSPACES
     old = old_route(regions)
     assert_same_region(new, old, 10.0)
@@ -309,11 +309,11 @@ def test_the_campaign_step_that_took_minutes() -> None:
         calls.append(int(rows.sum()))
         return original(A, b, tol, rows)
 
-    polytope._max_slack_rows = spy  # type: ignore[assignment]
+    polytope._max_slack_rows = spy
     try:
         region = cpih_region(regions, level=2, self_index=0)
     finally:
-        polytope._max_slack_rows = original  # type: ignore[assignment]
+        polytope._max_slack_rows = original
     assert region.dim == 0
     assert np.allclose(region.vertices[0], regions[0].center, atol=1e-12)
     assert sum(calls) == 0
