@@ -121,6 +121,25 @@ def test_next_state_stays_in_the_honest_hull_3d(inst: Instance, rule: str, point
     check_step(inst, rule, point_rule)
 
 
+@settings(max_examples=examples(3), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(3,), sizes=(25, 29)), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES))
+def test_next_state_stays_in_the_honest_hull_3d_large(inst: Instance, rule: str, point_rule: str
+                                                      ) -> None:
+    check_step(inst, rule, point_rule)
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(30), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(inst=instances(dims=(3,), sizes=(25, 29)), rule=st.sampled_from(RULES),
+       point_rule=st.sampled_from(SAFE_POINT_RULES))
+def test_next_state_stays_in_the_honest_hull_3d_large_many(inst: Instance, rule: str,
+                                                           point_rule: str) -> None:
+    check_step(inst, rule, point_rule)
+
+
 @pytest.mark.slow
 @settings(max_examples=examples(1500), deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
