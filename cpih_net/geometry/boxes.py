@@ -904,8 +904,23 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
         if good[q] and found[q]:
             out[b] = np.array([centre_x[q], centre_y[q]])
         else:
-            out[b] = ConvexPolytope.polygon(rings[b], float(tol[b])).chebyshev_center()
+            out[b] = _slow_chebyshev_centre(rings[b], float(tol[b]))
     return out
+
+
+def _slow_chebyshev_centre(ring: FloatArray, tol: float) -> FloatArray | None:
+    """A thin or ill-formed ring's centre through :class:`ConvexPolytope`; where qhull cannot
+    build it (coordinates near the largest floats, left by values beyond the resilience bound),
+    the mean of its vertices, a point of the convex ring, or ``None`` (empty: the agent stays)
+    when even that overflows."""
+    from scipy.spatial import QhullError
+
+    try:
+        return ConvexPolytope.polygon(ring, tol).chebyshev_center()
+    except (QhullError, ValueError, FloatingPointError):
+        with np.errstate(over="ignore", invalid="ignore"):
+            centre = ring.mean(axis=0)
+        return centre if np.all(np.isfinite(centre)) else None
 
 
 @lru_cache(maxsize=32)

@@ -918,6 +918,8 @@ class Evaluating:
         rng = stream(ctx.seed, StreamKind.ADVERSARY, ctx.round, ctx.receiver, ctx.receiver)
         with np.errstate(over="ignore", invalid="ignore"):  # far candidates are clipped
             cands = self.candidates(ctx, observed, rng)
+        if not len(cands):  # every hostile candidate overflowed: the honest centre stands in
+            cands = centre.reshape(1, -1)
         count = len(cands)
         # the assignments: every Byzantine row the same candidate first, then mixed ones
         same = min(count, self.budget)

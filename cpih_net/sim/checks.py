@@ -179,13 +179,24 @@ class HullDistance:
         slack = x @ self.hull.A.T - self.hull.b
         if not len(x) or np.maximum.reduce(slack, axis=None) <= 0:  # the usual case: all inside (not NaN)
             return None
-        positive = np.maximum.reduce(slack, axis=1) > 0
+        # a row that is not finite (NaN, inf) is outside too: "not inside" rather than "> 0",
+        # which NaN fails
+        positive = ~(np.maximum.reduce(slack, axis=1) <= 0)
         if not np.count_nonzero(positive):
             return None
         return np.flatnonzero(positive)
 
     def _exact(self, x: FloatArray, outside: NDArray[np.intp]) -> FloatArray:
-        """The distances of the rows ``outside`` of ``x``."""
+        """The distances of the rows ``outside`` of ``x`` (infinite for a row that is not
+        finite: a state that is not a point is as far out as can be)."""
+        rows = x[outside]
+        bad = ~np.all(np.isfinite(rows), axis=1)
+        if np.any(bad):
+            out = np.full(len(outside), np.inf)
+            good = ~bad
+            if np.any(good):
+                out[good] = self._exact(x, outside[good])
+            return out
         if self._edges is not None:
             start, edge = self._edges
             rel = x[outside, None, :] - start[None, :, :]  # (points, edges, 2)

@@ -251,16 +251,28 @@ class MemoryRule:
         loop's call (:func:`cpih_net.sim.step.guarded_steps`)."""
         if per_distance:  # regions of the distance model; the witnesses assume constant boxes
             raise InvalidInputError("cpih_memory does not support imprecision.per_distance")
+        from scipy.spatial import QhullError
+
         if _among_boxes(values, self_index, sizes, kind):
-            return self.advance_among_boxes(memories, own_states, values, self_index, sizes,
-                                            senders)
-        targets, kept = [], []
+            try:
+                return self.advance_among_boxes(memories, own_states, values, self_index,
+                                                sizes, senders)
+            except QhullError:  # one agent's region near the float limits: row by row below
+                pass
+        targets: list[FloatArray] = []
+        kept: list[AgentMemory | None] = []
         for b in range(own_states.shape[0]):
-            t, h = self.advance(memories[b], own_states[b], values[b], int(self_index[b]),
-                                sizes=sizes[b], kind=kind, senders=senders[b].tolist())
+            try:
+                t, h = self.advance(memories[b], own_states[b], values[b], int(self_index[b]),
+                                    sizes=sizes[b], kind=kind, senders=senders[b].tolist())
+            except QhullError:
+                # qhull cannot build this round's region (coordinates near the largest floats,
+                # left by values beyond the resilience bound): the agent stays and remembers
+                # what it did, which is safe
+                t, h = np.array(own_states[b], dtype=np.float64), memories[b]
             targets.append(t)
             kept.append(h)
-        return targets, kept
+        return targets, kept  # type: ignore[return-value]
 
     @staticmethod
     def memory_from_json(doc: Any) -> AgentMemory | None:
@@ -335,6 +347,8 @@ class MemoryRule:
         """The target: ``x + gain (p - x)`` for ``p`` the point of ``conv(hull)`` nearest to
         ``estimate`` (in ``conv(hull)`` too, as the own state ``x`` is)."""
         p = nearest_in_hull(hull, estimate)
+        if not np.all(np.isfinite(p)):  # overflow near a hull reaching 1e300: stay (x is in K)
+            p = np.array(own_state, dtype=np.float64)
         if self.gain == 1.0:
             return p
         return np.asarray((1.0 - self.gain) * own_state + self.gain * p)
