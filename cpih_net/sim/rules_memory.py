@@ -262,6 +262,7 @@ class MemoryRule:
         targets: list[FloatArray] = []
         kept: list[AgentMemory | None] = []
         for b in range(own_states.shape[0]):
+            h: AgentMemory | None
             try:
                 t, h = self.advance(memories[b], own_states[b], values[b], int(self_index[b]),
                                     sizes=sizes[b], kind=kind, senders=senders[b].tolist())
