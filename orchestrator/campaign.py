@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
 from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
 from cpih_net.sim.faults import FAULT_KINDS, FaultSchedule, RandomFaults
-from cpih_net.sim.rules import RULES
+from cpih_net.sim.rules import RULES, CpihRule
 from cpih_net.sim.scenario import (
-    ADVERSARY_STRATEGIES,
     Scenario,
     scenario_from_dict,
     scenario_to_dict,
@@ -54,12 +54,13 @@ __all__ = [
     "write_reproducer",
 ]
 
-CPIH_RULES = ("cpih", "cpih_self")
+#: the rules of the registry that are CPIH (what the campaign hunts violations of)
+CPIH_RULES = tuple(name for name, entry in RULES.items() if issubclass(entry.cls, CpihRule))
 #: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in)
 RULE_CHOICES = (*CPIH_RULES, *RULES)
 #: every strategy of the registry, ``omniscient`` (evaluates the receiver's rule) included, and
 #: ``static_far``: a static outlier at a magnitude drawn up to 1e300
-STRATEGIES = (*ADVERSARY_STRATEGIES, "static_far")
+STRATEGIES = (*STRATEGY_REGISTRY, "static_far")
 #: the dimensions drawn
 DIMENSIONS = (1, 2, 3)
 #: fault kinds of the in-process runs: every declared kind (the infrastructure ones leave the

@@ -11,6 +11,7 @@ from cpih_net.geometry.regions import Ball, Box, Point, Polytope, Region
 from cpih_net.geometry.safepoint import (
     SAFE_POINT_RULES,
     DeepestPoint,
+    SafePointRule,
     choose_point,
     deepest_point,
     safe_point,
@@ -26,6 +27,7 @@ __all__ = [
     "Point",
     "Polytope",
     "Region",
+    "SafePointRule",
     "centerpoint_region",
     "choose_point",
     "cpih_region",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -14,13 +14,15 @@ from cpih_net.geometry.hulls import cpih_region
 from cpih_net.geometry.polytope import ConvexPolytope
 from cpih_net.geometry.regions import Region, as_finite_vector, common_dimension
 
-__all__ = ["SAFE_POINT_RULES", "DeepestPoint", "choose_point", "deepest_point", "safe_point"]
+__all__ = ["SAFE_POINT_RULES", "DeepestPoint", "SafePointRule", "choose_point", "deepest_point",
+           "safe_point"]
 
 FloatArray = NDArray[np.float64]
+#: The type of a safe-point rule name: the one list of the names.
 SafePointRule = Literal["chebyshev", "nearest", "centroid"]
 
 #: The rules :func:`safe_point` accepts.
-SAFE_POINT_RULES: tuple[str, ...] = ("chebyshev", "nearest", "centroid")
+SAFE_POINT_RULES: tuple[str, ...] = get_args(SafePointRule)
 
 
 def choose_point(region: ConvexPolytope, own_state: ArrayLike, rule: str = "chebyshev"

@@ -31,13 +31,19 @@ name               value sent to receiver ``i``
 =================  ================================================================================
 
 Any other name is a dotted path ``package.module:Class`` (or ``package.module.Class``) to a
-user-supplied strategy class.
+user-supplied strategy class: any class with ``value(ctx)``.
+
+Every built-in strategy is one frozen dataclass whose fields are its parameters, a subclass
+of :class:`Adversary` registered in :data:`STRATEGIES` under its name; the scenario loader
+checks ``[adversary.params]`` against the fields, and ``cpih simulate --help`` lists them.
+Adding a strategy is adding its class (and its row in the table above) and its tests.
 
 A strategy may also have a method ``values(batch) -> ndarray`` answering many (sender,
 receiver) pairs of one round at once (an :class:`AdversaryBatch`), which must equal ``value``
 on each pair's :meth:`AdversaryBatch.context` exactly; the simulator asks through
 :func:`batch_values`, which falls back to one ``value`` call per pair. Every built-in but
-``omniscient`` has one.
+``omniscient`` and ``evaluating`` implements ``values`` only, its ``value`` being ``values``
+on a batch of one.
 
 Examples
 --------
@@ -66,14 +72,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import CpihError, InvalidInputError, PluginError
 from cpih_net.sim.random import StreamKind, random_batch, stream
+from cpih_net.sim.registry import Registry
 from cpih_net.sim.rules import UpdateRule
 from cpih_net.sim.step import agent_step
 
 __all__ = [
     "STRATEGIES",
+    "Adversary",
     "AdversaryBatch",
     "AdversaryContext",
-    "BatchStrategy",
     "Collude",
     "DriftAway",
     "Equivocate",
@@ -86,6 +93,7 @@ __all__ = [
     "StaticOutlier",
     "Strategy",
     "batch_values",
+    "check_strategy",
     "checked_values",
     "describe_exception",
     "make_strategy",
@@ -320,13 +328,41 @@ class AdversaryBatch(_RunFacts):
         return uniq, first, inverse.reshape(-1)
 
 
-@runtime_checkable
-class BatchStrategy(Strategy, Protocol):
-    """A strategy that also answers many pairs of one round at once."""
+#: strategy name -> :class:`~cpih_net.sim.registry.Entry` (call it with the parameters)
+STRATEGIES: Registry[Adversary] = Registry("strategy")
 
-    def values(self, batch: AdversaryBatch) -> FloatArray:
+
+class Adversary:
+    """Base of the built-in strategies: a frozen dataclass whose fields are its parameters.
+
+    A subclass given a ``name`` is registered in :data:`STRATEGIES`. It implements one of
+    :meth:`values` (many pairs of one round at once; :meth:`value` is then that on a batch of
+    one) or :meth:`value` (one pair; :meth:`values` then asks it pair by pair)::
+
+        @dataclass(frozen=True, eq=False)
+        class Far(Adversary, name="far"):
+            \\"\\"\\"One line the help shows.\\"\\"\\"
+            distance: float = 1e3
+            def values(self, batch): ...
+
+    A plug-in needs none of this: any class with ``value(ctx)`` is a strategy.
+    """
+
+    def __init_subclass__(cls, *, name: str | None = None, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.value is Adversary.value and cls.values is Adversary.values:
+            raise TypeError(f"{cls.__qualname__} must define value(ctx) or values(batch)")
+        if name is not None:
+            STRATEGIES.add(name, cls)
+
+    def value(self, ctx: AdversaryContext) -> FloatArray:
+        """The value ``ctx.sender`` sends to ``ctx.receiver`` in ``ctx.round``: :meth:`values`
+        on the batch of this one pair."""
+        return np.asarray(self.values(AdversaryBatch.of_contexts([ctx]))[0])
+
+    def values(self, batch: AdversaryBatch) -> list[object] | FloatArray:
         """``value(batch.context(k))`` for every pair ``k``, shape ``(len(batch), d)``."""
-        ...
+        return [self.value(ctx) for ctx in batch.contexts()]
 
 
 def _defining_class(cls: type[Any], name: str) -> type[Any] | None:
@@ -338,10 +374,11 @@ def _defining_class(cls: type[Any], name: str) -> type[Any] | None:
 
 @lru_cache(maxsize=256)
 def _batches(cls: type[Any]) -> bool:
-    """Whether ``cls`` has a ``values`` method defined at or below its ``value``'s class."""
+    """Whether ``cls`` has a ``values`` method of its own, defined at or below its ``value``'s
+    class (not :class:`Adversary`'s pair-by-pair default)."""
     many = _defining_class(cls, "values")
     one = _defining_class(cls, "value")
-    return many is not None and callable(vars(many)["values"]) and (
+    return many is not None and many is not Adversary and callable(vars(many)["values"]) and (
         one is None or issubclass(many, one))
 
 
@@ -410,7 +447,13 @@ def _per_receiver(batch: AdversaryBatch,
     return np.asarray(table[inverse])
 
 
-class StaticOutlier:
+def _set(obj: object, name: str, value: object) -> None:
+    """Set a field of a frozen strategy (its parameters normalised, its per-run caches)."""
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True, eq=False)
+class StaticOutlier(Adversary, name="static"):
     """Always send one fixed point.
 
     Parameters
@@ -429,68 +472,67 @@ class StaticOutlier:
         ``+-1e300`` (finite).
     """
 
-    def __init__(
-        self,
-        point: ArrayLike | None = None,
-        distance: float = 2.0,
-        direction: ArrayLike | None = None,
-        magnitude: float | None = None,
-    ) -> None:
-        self.point = _vector(point, "point")
-        self.distance = float(distance)
-        self.direction = _vector(direction, "direction")
-        self.magnitude = None if magnitude is None else float(magnitude)
-        if self.magnitude is not None and not math.isfinite(self.magnitude):
-            raise InvalidInputError(f"magnitude must be finite, got {magnitude!r}")
-        self._derived: tuple[InitialSummary, FloatArray] | None = None
+    point: Sequence[float] | None = None
+    distance: float = 2.0
+    direction: Sequence[float] | None = None
+    magnitude: float | None = None
+    _point: FloatArray | None = field(init=False, repr=False, default=None)
+    _direction: FloatArray | None = field(init=False, repr=False, default=None)
+    _derived: tuple[InitialSummary, FloatArray] | None = field(init=False, repr=False,
+                                                                default=None)
+
+    def __post_init__(self) -> None:
+        _set(self, "_point", _vector(self.point, "point"))
+        _set(self, "distance", float(self.distance))
+        _set(self, "_direction", _vector(self.direction, "direction"))
+        if self.magnitude is not None:
+            _set(self, "magnitude", float(self.magnitude))
+            if not math.isfinite(self.magnitude):
+                raise InvalidInputError(f"magnitude must be finite, got {self.magnitude!r}")
 
     def _target(self, dim: int, summary: InitialSummary) -> FloatArray:
         """The point (not a copy: callers copy it)."""
-        if self.point is not None:
-            if self.point.size != dim:
+        if self._point is not None:
+            if self._point.size != dim:
                 raise InvalidInputError(
-                    f"point has {self.point.size} coordinates, states have {dim}"
+                    f"point has {self._point.size} coordinates, states have {dim}"
                 )
-            return self.point
+            return self._point
         if self._derived is None or self._derived[0] is not summary:  # once per run
-            u = _direction(dim, self.direction)
+            u = _direction(dim, self._direction)
             if self.magnitude is None:
                 point = summary.anchor + (1.0 + self.distance) * summary.spread * u
             else:
                 point = np.clip(summary.anchor + self.magnitude * u, -_HUGE, _HUGE)
-            self._derived = (summary, np.asarray(point))
+            _set(self, "_derived", (summary, np.asarray(point)))
+        assert self._derived is not None
         return self._derived[1]
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        return self._target(ctx.dim, ctx.summary).copy()
-
     def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch`` (one point for all)."""
         return _rows(self._target(batch.dim, batch.summary), len(batch))
 
 
-class DriftAway:
+@dataclass(frozen=True, eq=False)
+class DriftAway(Adversary, name="drift"):
     """Start at the own initial state and drift away from the normal agents.
 
     The value in round ``r`` is ``x0 + speed * r * u`` with ``u`` the unit vector from the
     normal agents' initial centroid to the sender's initial state ``x0``.
     """
 
-    def __init__(self, speed: float = 0.05) -> None:
-        self.speed = float(speed)
-        self._units: tuple[object, object, dict[int, FloatArray]] | None = None
+    speed: float = 0.05
+    _units: tuple[object, object, dict[int, FloatArray]] | None = field(
+        init=False, repr=False, default=None)
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        x0 = ctx.initial_states[ctx.sender]
-        u = _unit(x0 - ctx.anchor)
-        return np.asarray(x0 + self.speed * ctx.round * u)
+    def __post_init__(self) -> None:
+        _set(self, "speed", float(self.speed))
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch`` (one direction per sender and run)."""
         x0, summary = batch.initial_states, batch.summary
         if self._units is None or self._units[0] is not summary or self._units[1] is not x0:
-            self._units = (summary, x0, {})
-        units = self._units[2]
+            _set(self, "_units", (summary, x0, {}))
+        assert self._units is not None
+        units = self._units[2]  # one direction per sender and run
         uniq, inverse = np.unique(batch.senders, return_inverse=True)
         for j in uniq.tolist():
             if j not in units:
@@ -499,7 +541,8 @@ class DriftAway:
         return np.asarray(x0[batch.senders] + (self.speed * batch.round) * u[inverse.reshape(-1)])
 
 
-class HullEscape:
+@dataclass(frozen=True, eq=False)
+class HullEscape(Adversary, name="hull_escape"):
     """Sit just outside the current normal hull, on the receiver's side.
 
     With ``c`` the centroid of the current normal states and ``u`` the unit vector from ``c`` to
@@ -509,28 +552,20 @@ class HullEscape:
     the hull's boundary).
     """
 
-    def __init__(self, margin: float | None = None, scale: float = 1.0) -> None:
-        self.margin = margin
-        self.scale = float(scale)
+    margin: float | None = None
+    scale: float = 1.0
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        normal_states = ctx.states[ctx.normal]
-        c = normal_states.mean(axis=0)
-        fallback = _unit(ctx.initial_states[ctx.receiver] - ctx.anchor)
-        u = _unit(ctx.states[ctx.receiver] - c, fallback)
-        support = float(np.max((normal_states - c) @ u))
-        margin = ctx.own_size if self.margin is None else float(self.margin)
-        return np.asarray(c + self.scale * (support + margin) * u)
+    def __post_init__(self) -> None:
+        _set(self, "scale", float(self.scale))
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch`` (the direction once per receiver)."""
         normal_states = batch.states[batch.normal]
         c = normal_states.mean(axis=0)
         centred = normal_states - c
         uniq, _first, inverse = batch.by_receiver()
         units = np.empty((uniq.size, batch.dim))
         supports = np.empty(uniq.size)
-        for t, i in enumerate(uniq.tolist()):
+        for t, i in enumerate(uniq.tolist()):  # the direction once per receiver
             fallback = _unit(batch.initial_states[i] - batch.anchor)
             units[t] = u = _unit(batch.states[i] - c, fallback)
             supports[t] = float(np.max(centred @ u))
@@ -543,19 +578,18 @@ class HullEscape:
         return np.asarray(c + coef[:, None] * units[inverse])
 
 
-class Equivocate:
+@dataclass(frozen=True, eq=False)
+class Equivocate(Adversary, name="equivocate"):
     """A different value for every receiver, pulling the receivers apart.
 
     Receiver ``i`` gets its own current state pushed ``distance`` hull radii away from the
     centroid of the current normal states.
     """
 
-    def __init__(self, distance: float = 1.0) -> None:
-        self.distance = float(distance)
+    distance: float = 1.0
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        c = ctx.states[ctx.normal].mean(axis=0)
-        return self._push(ctx.states, c, ctx.receiver, ctx.spread)
+    def __post_init__(self) -> None:
+        _set(self, "distance", float(self.distance))
 
     def _push(self, states: FloatArray, c: FloatArray, receiver: int,
               spread: float) -> FloatArray:
@@ -571,13 +605,13 @@ class Equivocate:
         return np.asarray(x + self.distance * spread * u)
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch`` (once per receiver)."""
         c = batch.states[batch.normal].mean(axis=0)
         spread = batch.spread
         return _per_receiver(batch, lambda i, _k: self._push(batch.states, c, i, spread))
 
 
-class Collude:
+@dataclass(frozen=True, eq=False)
+class Collude(Adversary, name="collude"):
     """Every Byzantine agent converges on one shared fake point.
 
     The value in round ``r`` is ``x0 + min(1, r / ramp) (fake - x0)``, from the sender's own
@@ -585,25 +619,20 @@ class Collude:
     :class:`StaticOutlier` point for ``distance`` and ``direction``.
     """
 
-    def __init__(
-        self,
-        point: ArrayLike | None = None,
-        distance: float = 0.5,
-        direction: ArrayLike | None = None,
-        ramp: int = 20,
-    ) -> None:
-        self.target = StaticOutlier(point=point, distance=distance, direction=direction)
-        self.ramp = max(int(ramp), 1)
+    point: Sequence[float] | None = None
+    distance: float = 0.5
+    direction: Sequence[float] | None = None
+    ramp: int = 20
+    _fake: StaticOutlier = field(init=False, repr=False, default=None)  # type: ignore[assignment]
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        x0 = ctx.initial_states[ctx.sender]
-        fake = self.target.value(ctx)
-        return np.asarray(x0 + min(1.0, ctx.round / self.ramp) * (fake - x0))
+    def __post_init__(self) -> None:
+        _set(self, "_fake", StaticOutlier(point=self.point, distance=self.distance,
+                                          direction=self.direction))
+        _set(self, "ramp", max(int(self.ramp), 1))
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch``."""
         x0 = batch.initial_states[batch.senders]
-        fake = self.target._target(batch.dim, batch.summary)
+        fake = self._fake._target(batch.dim, batch.summary)
         return np.asarray(x0 + min(1.0, batch.round / self.ramp) * (fake - x0))
 
 
@@ -611,7 +640,8 @@ def _params(value: Mapping[str, Any] | None) -> dict[str, Any]:
     return dict(value or {})
 
 
-class MimicThenDefect:
+@dataclass(frozen=True, eq=False)
+class MimicThenDefect(Adversary, name="mimic"):
     """Look normal until ``defect_round``, then attack with another strategy.
 
     Until then it sends the centroid of the current normal states in the receiver's
@@ -627,54 +657,32 @@ class MimicThenDefect:
         Its parameters.
     """
 
-    def __init__(
-        self,
-        defect_round: int = 50,
-        then: str = "hull_escape",
-        then_params: Mapping[str, Any] | None = None,
-    ) -> None:
-        self.defect_round = int(defect_round)
-        self.then = make_strategy(then, **_params(then_params))
+    defect_round: int = 50
+    then: str = "hull_escape"
+    then_params: Mapping[str, Any] | None = None
+    _then: Strategy = field(init=False, repr=False, default=None)  # type: ignore[assignment]
 
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        if ctx.round >= self.defect_round:
-            return self.then.value(ctx)
-        hood = [j for j in ctx.neighbours if j not in ctx.byzantine]
-        return np.asarray(ctx.states[hood].mean(axis=0))
+    def __post_init__(self) -> None:
+        _set(self, "defect_round", int(self.defect_round))
+        _set(self, "_then", make_strategy(self.then, **_params(self.then_params)))
+
+    @classmethod
+    def check_params(cls, params: Mapping[str, Any], where: str) -> None:
+        """Check the strategy ``then`` names and its parameters."""
+        then = params.get("then", "hull_escape")
+        then_params = params.get("then_params") or {}
+        check_strategy(then, then_params, f"{where}.then_params")
 
     def values(self, batch: AdversaryBatch) -> list[object] | FloatArray:
-        """:meth:`value` for every pair of ``batch`` (the mimicry once per receiver)."""
         if batch.round >= self.defect_round:
-            return batch_values(self.then, batch)
+            return batch_values(self._then, batch)
         bad = batch.byzantine
 
-        def mimic(_i: int, k: int) -> FloatArray:
+        def mimic(_i: int, k: int) -> FloatArray:  # once per receiver
             hood = [j for j in batch.neighbours[k] if j not in bad]
             return np.asarray(batch.states[hood].mean(axis=0))
 
         return _per_receiver(batch, mimic)
-
-
-class RandomValue:
-    """A value drawn uniformly from the normal initial bounding box, inflated by ``scale``."""
-
-    def __init__(self, scale: float = 2.0) -> None:
-        self.scale = float(scale)
-
-    def value(self, ctx: AdversaryContext) -> FloatArray:
-        mid, half = self._box(ctx.initial_states[ctx.normal])
-        return np.asarray(mid + half * (2.0 * ctx.rng().random(ctx.dim) - 1.0))
-
-    def _box(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        return (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-9) * self.scale
-
-    def values(self, batch: AdversaryBatch) -> FloatArray:
-        """:meth:`value` for every pair of ``batch`` (the draws in one vectorised pass)."""
-        mid, half = self._box(batch.initial_states[batch.normal])
-        u = random_batch(batch.seed, StreamKind.ADVERSARY, batch.round, batch.senders,
-                         batch.receivers, batch.dim)
-        return np.asarray(mid + half * (2.0 * u - 1.0))
 
 
 def _spread_directions(dim: int, count: int) -> FloatArray:
@@ -698,7 +706,8 @@ class _Cache:
     hits: int = field(default=0)
 
 
-class Omniscient:
+@dataclass(frozen=True, eq=False)
+class Omniscient(Adversary, name="omniscient"):
     """Simulate the receiver's rule on candidate values and send the most damaging.
 
     Candidates sit outside the current normal hull in ``directions`` evenly spread directions,
@@ -711,20 +720,23 @@ class Omniscient:
     Cost: ``directions * (len(margins) + 1)`` rule evaluations per receiver and round.
     """
 
-    def __init__(self, directions: int = 8, margins: tuple[float, ...] = (0.5, 1.0)) -> None:
-        self.directions = max(int(directions), 2)
-        self.margins = tuple(float(m) for m in margins)
-        self._cache = _Cache()
-        self._hull: Any = None
-        self._hull_key: int | None = None
+    directions: int = 8
+    margins: tuple[float, ...] = (0.5, 1.0)
+    _cache: _Cache = field(init=False, repr=False, default_factory=lambda: _Cache())
+    _hull: Any = field(init=False, repr=False, default=None)
+    _hull_key: int | None = field(init=False, repr=False, default=None)
+
+    def __post_init__(self) -> None:
+        _set(self, "directions", max(int(self.directions), 2))
+        _set(self, "margins", tuple(float(m) for m in self.margins))
 
     def _hull_distance(self, ctx: AdversaryContext) -> Any:
         from cpih_net.sim.checks import HullDistance
 
         key = id(ctx.initial_states)
         if self._hull is None or self._hull_key != key:
-            self._hull = HullDistance(ctx.initial_states[ctx.normal])
-            self._hull_key = key
+            _set(self, "_hull", HullDistance(ctx.initial_states[ctx.normal]))
+            _set(self, "_hull_key", key)
         return self._hull
 
     def candidates(self, ctx: AdversaryContext) -> FloatArray:
@@ -747,7 +759,7 @@ class Omniscient:
             return self._cache.value.copy()
         blind = ctx.observed is None or ctx.rule is None
         chosen = HullEscape().value(ctx) if blind else self._worst(ctx)
-        self._cache = _Cache(key=key, value=chosen)
+        _set(self, "_cache", _Cache(key=key, value=chosen))
         return chosen.copy()
 
     def _worst(self, ctx: AdversaryContext) -> FloatArray:
@@ -771,7 +783,8 @@ class Omniscient:
         return np.asarray(chosen)
 
 
-class Evaluating:
+@dataclass(frozen=True, eq=False)
+class Evaluating(Adversary, name="evaluating"):
     """The omniscient attacker with a hostile candidate pool and a bounded budget.
 
     For every (round, receiver) it builds a pool of candidate values from everything it
@@ -818,22 +831,27 @@ class Evaluating:
         Random candidates added to the pool.
     """
 
-    def __init__(self, budget: int = 96, directions: int = 8,
-                 magnitudes: Sequence[float] = (1e3, 1e9, 1e100, 1e300),
-                 random: int = 32) -> None:
-        if int(budget) < 1:
-            raise InvalidInputError(f"budget must be >= 1, got {budget!r}")
-        if int(random) < 0:
-            raise InvalidInputError(f"random must be >= 0, got {random!r}")
-        self.budget = int(budget)
-        self.random = int(random)
-        self.directions = max(int(directions), 2)
-        self.magnitudes = tuple(float(m) for m in magnitudes)
+    budget: int = 96
+    directions: int = 8
+    magnitudes: Sequence[float] = (1e3, 1e9, 1e100, 1e300)
+    random: int = 32
+    _cache: dict[tuple[object, ...], dict[int, FloatArray]] = field(
+        init=False, repr=False, default_factory=dict)
+    #: rule evaluations made so far (for tests and benchmarks)
+    evaluations: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        if int(self.budget) < 1:
+            raise InvalidInputError(f"budget must be >= 1, got {self.budget!r}")
+        if int(self.random) < 0:
+            raise InvalidInputError(f"random must be >= 0, got {self.random!r}")
+        _set(self, "budget", int(self.budget))
+        _set(self, "random", int(self.random))
+        _set(self, "directions", max(int(self.directions), 2))
+        given = self.magnitudes
+        _set(self, "magnitudes", tuple(float(m) for m in given))
         if not all(math.isfinite(m) and m > 0 for m in self.magnitudes):
-            raise InvalidInputError(f"magnitudes must be finite and positive, got {magnitudes!r}")
-        self._cache: dict[tuple[object, ...], dict[int, FloatArray]] = {}
-        #: rule evaluations made so far (for tests and benchmarks)
-        self.evaluations = 0
+            raise InvalidInputError(f"magnitudes must be finite and positive, got {given!r}")
 
     def value(self, ctx: AdversaryContext) -> FloatArray:
         if ctx.observed is None or ctx.rule is None:
@@ -926,7 +944,7 @@ class Evaluating:
             values[byz_rows] = cands[plan]
             nexts[p] = agent_step(ctx.rule, x, values, own_row, sizes=sizes, kind=ctx.kind,
                                   alpha=ctx.alpha).state
-            self.evaluations += 1
+            _set(self, "evaluations", self.evaluations + 1)
         outside = _outside_hull(nexts, truth)
         finite = np.all(np.isfinite(nexts), axis=1)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -956,18 +974,24 @@ def _outside_hull(points: FloatArray, hull_points: FloatArray) -> FloatArray:
     return out
 
 
-#: strategy name -> class
-STRATEGIES: dict[str, type[Any]] = {
-    "static": StaticOutlier,
-    "drift": DriftAway,
-    "hull_escape": HullEscape,
-    "equivocate": Equivocate,
-    "collude": Collude,
-    "mimic": MimicThenDefect,
-    "omniscient": Omniscient,
-    "evaluating": Evaluating,
-    "random": RandomValue,
-}
+@dataclass(frozen=True, eq=False)
+class RandomValue(Adversary, name="random"):
+    """A value drawn uniformly from the normal initial bounding box, inflated by ``scale``."""
+
+    scale: float = 2.0
+
+    def __post_init__(self) -> None:
+        _set(self, "scale", float(self.scale))
+
+    def _box(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, 1e-9) * self.scale
+
+    def values(self, batch: AdversaryBatch) -> FloatArray:
+        mid, half = self._box(batch.initial_states[batch.normal])
+        u = random_batch(batch.seed, StreamKind.ADVERSARY, batch.round, batch.senders,
+                         batch.receivers, batch.dim)  # the draws in one vectorised pass
+        return np.asarray(mid + half * (2.0 * u - 1.0))
 
 
 def _load_dotted(path: str) -> type[Any]:
@@ -990,26 +1014,59 @@ def _load_dotted(path: str) -> type[Any]:
     return obj
 
 
+def _is_dotted(name: str) -> bool:
+    return "." in name or ":" in name
+
+
+def check_strategy(name: str, params: Mapping[str, Any], where: str = "params") -> None:
+    """Check a built-in strategy's name and parameters (names and types) without building it;
+    a dotted path is left to :func:`make_strategy` (the plug-in is not imported here).
+
+    Raises
+    ------
+    InvalidInputError
+        For an unknown name, a parameter the class does not take or one of the wrong type;
+        the message names ``where`` and lists what is accepted.
+    """
+    if not isinstance(name, str):
+        raise InvalidInputError(f"{where}: a strategy is a name, got {name!r}")
+    if name not in STRATEGIES and _is_dotted(name):
+        return
+    if name not in STRATEGIES:
+        raise InvalidInputError(
+            f"{where}: unknown strategy {name!r} (choose from {STRATEGIES.choices()} "
+            "or give a dotted path 'package.module:Class')")
+    if not isinstance(params, Mapping):
+        raise InvalidInputError(f"{where}: must be a table, got {params!r}")
+    entry = STRATEGIES.check(name, params, where)
+    nested = getattr(entry.cls, "check_params", None)
+    if nested is not None:
+        nested(params, where)
+
+
 def make_strategy(name: str, **params: Any) -> Strategy:
     """Build the strategy called ``name`` (or found at a dotted path) with ``params``.
 
     Raises
     ------
     InvalidInputError
-        For an unknown name, parameters the class does not take, or an object without a
-        ``value`` method.
+        For an unknown name, parameters the class does not take (or of the wrong type, for a
+        built-in strategy), or an object without a ``value`` method.
     PluginError
         For a module that cannot be imported (missing, a syntax error, raising while imported)
         or a constructor that raised.
     """
-    factory = STRATEGIES.get(name)
-    if factory is None:
-        if "." not in name and ":" not in name:
+    entry = STRATEGIES.get(name)
+    if entry is None:
+        if not _is_dotted(name):
             raise InvalidInputError(
-                f"unknown strategy {name!r} (choose from {', '.join(STRATEGIES)} "
+                f"unknown strategy {name!r} (choose from {STRATEGIES.choices()} "
                 "or give a dotted path 'package.module:Class')"
             )
-        factory = _load_dotted(name)
+        factory: Callable[..., Any] = _load_dotted(name)
+    else:
+        check_strategy(name, params, "params")
+        factory = entry
     try:
         strategy = factory(**params)
     except TypeError as exc:

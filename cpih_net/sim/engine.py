@@ -128,24 +128,14 @@ def agent_sizes(scenario: Scenario) -> FloatArray:
 
 def rule_for(scenario: Scenario) -> UpdateRule:
     """The update rule a scenario describes."""
-    r = scenario.rule
-    params: dict[str, object] = {}
-    if r.name in ("cpih", "cpih_self"):
-        params = {"safe_point": r.safe_point, "level": r.level}
-    elif r.name == "centerpoint":
-        params = {"safe_point": r.safe_point}
-    elif r.name == "vaidya_garg":
-        params = {"f": scenario.faults, "safe_point": r.safe_point}
-    elif r.name == "wmsr":
-        params = {"f": scenario.faults}
-    return make_rule(r.name, **params)
+    return make_rule(scenario.rule.name, **scenario.rule.parameters(scenario.faults))
 
 
 def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
     """The resilience report of a scenario on its network, at the depth level in force (a
     ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
     :func:`~cpih_net.sim.network.check_resilience`)."""
-    level = scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self") else None
+    level = scenario.rule.parameters(scenario.faults).get("level")
     return check_resilience(network, scenario.byzantine_ids, scenario.dim,
                             declared=scenario.adversary.count, level=level)
 

@@ -29,6 +29,14 @@ contains at least ``F + 1`` points: the safe area is exactly the Tukey depth reg
 ``F + 1``. This replaces ``C(N, F)`` hull intersections by one depth region, and the tests check
 it against the enumeration.
 
+A rule is one frozen dataclass whose fields are its parameters, a subclass of :class:`Rule`
+that registers itself in :data:`RULES` under its name (``class WmsrRule(Rule, name="wmsr")``).
+The scenario loader, ``cpih simulate --help`` and the campaigns read the names and the
+parameters from there: adding a rule is adding its class (and its row in the table above)
+and its tests. A parameter the scenario's ``[rule]`` table has (``safe_point``, ``level``,
+``f``: the scenario's fault count) is passed from there; any other comes from
+``[rule.params]``.
+
 Examples
 --------
 >>> rule = make_rule("mean")
@@ -42,16 +50,19 @@ array([0.5])
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.geometry import (
+    SAFE_POINT_RULES,
     ConvexPolytope,
     Region,
+    SafePointRule,
     centerpoint_region,
     choose_point,
     safe_point,
@@ -59,12 +70,14 @@ from cpih_net.geometry import (
 )
 from cpih_net.geometry.boxes import chebyshev_centres, frames_of_boxes, rings_of_boxes
 from cpih_net.geometry.depth import resolve_level
+from cpih_net.sim.registry import Registry
 
 __all__ = [
     "RULES",
     "CenterpointRule",
     "CpihRule",
     "MeanRule",
+    "Rule",
     "UpdateRule",
     "VaidyaGargRule",
     "WmsrRule",
@@ -87,8 +100,11 @@ class UpdateRule(Protocol):
         Whether :meth:`target` reads ``regions`` (the caller builds them only then).
     """
 
-    name: str
-    uses_regions: bool
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def uses_regions(self) -> bool: ...
 
     def target(
         self,
@@ -114,7 +130,72 @@ class UpdateRule(Protocol):
         ...
 
 
-class CpihRule:
+#: rule name -> :class:`~cpih_net.sim.registry.Entry` (call it with the rule's parameters)
+RULES: Registry[Rule] = Registry("update rule")
+
+
+class Rule:
+    """Base of the built-in rules: a frozen dataclass whose fields are the rule's parameters.
+
+    A subclass given a ``name``, or ``variants`` (names, each with some parameters fixed), is
+    registered in :data:`RULES`::
+
+        @dataclass(frozen=True)
+        class MyRule(Rule, name="my_rule"):
+            \"\"\"One line the help shows.\"\"\"
+            f: int = 1
+            def target(self, own_state, values, self_index, regions=None): ...
+    """
+
+    #: the name the class is registered under
+    rule_name: ClassVar[str] = ""
+    #: whether :meth:`target` reads ``regions``
+    uses_regions: ClassVar[bool] = False
+
+    def __init_subclass__(cls, *, name: str | None = None,
+                          variants: dict[str, dict[str, Any]] | None = None,
+                          **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if name is not None:
+            cls.rule_name = name
+            RULES.add(name, cls)
+        for variant, preset in (variants or {}).items():
+            cls.rule_name = cls.rule_name or variant
+            RULES.add(variant, cls, preset)
+
+    @property
+    def name(self) -> str:
+        """The rule's name in scenarios and results."""
+        return type(self).rule_name
+
+    def target(
+        self,
+        own_state: FloatArray,
+        values: FloatArray,
+        self_index: int,
+        regions: Sequence[Region] | None = None,
+    ) -> FloatArray | None:
+        """See :meth:`UpdateRule.target`."""
+        raise NotImplementedError
+
+
+#: a ``safe_point`` field: its accepted names are :data:`~cpih_net.geometry.SafePointRule`'s
+_SAFE_POINT = {"annotation": SafePointRule}
+
+
+def _check_safe_point(value: str) -> None:
+    if value not in SAFE_POINT_RULES:
+        raise InvalidInputError(f"unknown safe point rule {value!r} "
+                                f"(choose from {', '.join(map(repr, SAFE_POINT_RULES))})")
+
+
+def _check_faults(f: int) -> None:
+    if f < 0:
+        raise InvalidInputError(f"f must be >= 0, got {f}")
+
+
+@dataclass(frozen=True)
+class CpihRule(Rule, variants={"cpih": {"self_trust": False}, "cpih_self": {"self_trust": True}}):
     """CPIH: move towards a safe point of the neighbours' CPIH safe region.
 
     Parameters
@@ -124,7 +205,8 @@ class CpihRule:
     level : int, optional
         Depth level (default ``ceil(N / (d + 1))``, which the paper's bound needs).
     self_trust : bool
-        Intersect only over subsets containing the agent itself (a larger region, still safe).
+        Intersect only over subsets containing the agent itself (a larger region, still safe):
+        the rule ``cpih_self``.
 
     Notes
     -----
@@ -136,21 +218,18 @@ class CpihRule:
     itself, without being clipped.
     """
 
-    uses_regions = True
+    uses_regions: ClassVar[bool] = True
 
-    def __init__(
-        self, safe_point: str = "chebyshev", level: int | None = None, self_trust: bool = False
-    ) -> None:
-        if safe_point not in ("chebyshev", "nearest", "centroid"):
-            raise InvalidInputError(f"unknown safe point rule {safe_point!r}")
-        self.safe_point = safe_point
-        self.level = level
-        self.self_trust = self_trust
-        self.name = "cpih_self" if self_trust else "cpih"
+    safe_point: str = field(default="chebyshev", metadata=_SAFE_POINT)
+    level: int | None = None
+    self_trust: bool = False
 
-    def __repr__(self) -> str:
-        return (f"CpihRule(safe_point={self.safe_point!r}, level={self.level!r}, "
-                f"self_trust={self.self_trust!r})")
+    def __post_init__(self) -> None:
+        _check_safe_point(self.safe_point)
+
+    @property
+    def name(self) -> str:
+        return "cpih_self" if self.self_trust else "cpih"
 
     def target(
         self,
@@ -192,21 +271,18 @@ class CpihRule:
                 for b, ring in enumerate(rings)]
 
 
-class CenterpointRule:
+@dataclass(frozen=True)
+class CenterpointRule(Rule, name="centerpoint"):
     """Move towards a point of the centerpoint region of the observed values.
 
     The values are taken as exact points: this is the method of Abbas et al. (2022), which is
     safe without imprecision and leaves the hull of the normal states with it.
     """
 
-    uses_regions = False
-    name = "centerpoint"
+    safe_point: str = field(default="chebyshev", metadata=_SAFE_POINT)
 
-    def __init__(self, safe_point: str = "chebyshev") -> None:
-        self.safe_point = safe_point
-
-    def __repr__(self) -> str:
-        return f"CenterpointRule(safe_point={self.safe_point!r})"
+    def __post_init__(self) -> None:
+        _check_safe_point(self.safe_point)
 
     def target(
         self,
@@ -218,7 +294,8 @@ class CenterpointRule:
         return choose_point(centerpoint_region(values), own_state, self.safe_point)
 
 
-class VaidyaGargRule:
+@dataclass(frozen=True)
+class VaidyaGargRule(Rule, name="vaidya_garg"):
     """Move towards a point of the Vaidya-Garg safe area of the observed values.
 
     The safe area, the intersection of the convex hulls of all ``(N - f)``-subsets, is computed
@@ -231,17 +308,12 @@ class VaidyaGargRule:
     safe_point : {"chebyshev", "nearest", "centroid"}
     """
 
-    uses_regions = False
-    name = "vaidya_garg"
+    f: int = 1
+    safe_point: str = field(default="chebyshev", metadata=_SAFE_POINT)
 
-    def __init__(self, f: int = 1, safe_point: str = "chebyshev") -> None:
-        if f < 0:
-            raise InvalidInputError(f"f must be >= 0, got {f}")
-        self.f = f
-        self.safe_point = safe_point
-
-    def __repr__(self) -> str:
-        return f"VaidyaGargRule(f={self.f!r}, safe_point={self.safe_point!r})"
+    def __post_init__(self) -> None:
+        _check_faults(self.f)
+        _check_safe_point(self.safe_point)
 
     def safe_area(self, values: FloatArray) -> ConvexPolytope | None:
         """The safe area of ``values``, or ``None`` when ``f >= len(values)`` (no subsets)."""
@@ -260,7 +332,8 @@ class VaidyaGargRule:
         return None if area is None else choose_point(area, own_state, self.safe_point)
 
 
-class WmsrRule:
+@dataclass(frozen=True)
+class WmsrRule(Rule, name="wmsr"):
     """Coordinate-wise W-MSR with equal weights.
 
     In each coordinate, the ``f`` largest values strictly above the agent's own and the ``f``
@@ -268,16 +341,10 @@ class WmsrRule:
     is the mean of the rest, the agent's own value included.
     """
 
-    uses_regions = False
-    name = "wmsr"
+    f: int = 1
 
-    def __init__(self, f: int = 1) -> None:
-        if f < 0:
-            raise InvalidInputError(f"f must be >= 0, got {f}")
-        self.f = f
-
-    def __repr__(self) -> str:
-        return f"WmsrRule(f={self.f!r})"
+    def __post_init__(self) -> None:
+        _check_faults(self.f)
 
     def target(
         self,
@@ -297,14 +364,9 @@ class WmsrRule:
         return result
 
 
-class MeanRule:
+@dataclass(frozen=True)
+class MeanRule(Rule, name="mean"):
     """The plain average of the observed values (no resilience at all)."""
-
-    uses_regions = False
-    name = "mean"
-
-    def __repr__(self) -> str:
-        return "MeanRule()"
 
     def target(
         self,
@@ -316,49 +378,18 @@ class MeanRule:
         return np.asarray(values.mean(axis=0))
 
 
-def _cpih_self(**params: Any) -> CpihRule:
-    return CpihRule(self_trust=True, **params)
-
-
-#: rule name -> constructor taking the rule's keyword parameters
-RULES: dict[str, Callable[..., UpdateRule]] = {
-    "cpih": CpihRule,
-    "cpih_self": _cpih_self,
-    "centerpoint": CenterpointRule,
-    "vaidya_garg": VaidyaGargRule,
-    "wmsr": WmsrRule,
-    "mean": MeanRule,
-}
-
-#: the parameters each rule accepts, for building a rule from a scenario
-RULE_PARAMETERS: dict[str, tuple[str, ...]] = {
-    "cpih": ("safe_point", "level"),
-    "cpih_self": ("safe_point", "level"),
-    "centerpoint": ("safe_point",),
-    "vaidya_garg": ("f", "safe_point"),
-    "wmsr": ("f",),
-    "mean": (),
-}
-
-
 def make_rule(name: str, **params: Any) -> UpdateRule:
     """Build the rule called ``name`` with its keyword parameters.
 
     Raises
     ------
     InvalidInputError
-        For an unknown name or a parameter the rule does not take.
+        For an unknown name, a parameter the rule does not take or one of the wrong type
+        (the message lists what is accepted).
     """
-    try:
-        factory = RULES[name]
-    except KeyError:
-        raise InvalidInputError(
-            f"unknown update rule {name!r} (choose from {', '.join(RULES)})"
-        ) from None
-    unknown = sorted(set(params) - set(RULE_PARAMETERS[name]))
-    if unknown:
-        raise InvalidInputError(f"rule {name!r} takes no parameter {', '.join(unknown)}")
-    return factory(**params)
+    entry = RULES.check(name, params, "rule")
+    rule: UpdateRule = entry(**params)
+    return rule
 
 
 def step_size(alpha: float, schedule: str, round: int) -> float:

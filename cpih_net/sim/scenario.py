@@ -57,11 +57,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
-from cpih_net.errors import ScenarioError
+from cpih_net.errors import InvalidInputError, ScenarioError
+from cpih_net.geometry.safepoint import SAFE_POINT_RULES
+from cpih_net.sim.adversaries import STRATEGIES, check_strategy
 from cpih_net.sim.faults import FaultSchedule
+from cpih_net.sim.rules import RULES
 
 __all__ = [
-    "ADVERSARY_STRATEGIES",
     "HISTORY_BUDGET_BYTES",
     "IMPRECISION_KINDS",
     "INITIAL_DISTRIBUTIONS",
@@ -69,10 +71,8 @@ __all__ = [
     "MAX_LINKS",
     "MAX_ROUNDS",
     "OBSERVATION_MODELS",
-    "SAFE_POINT_RULES",
     "SCHEDULES",
     "TOPOLOGIES",
-    "UPDATE_RULES",
     "AdversaryConfig",
     "ChecksConfig",
     "ImprecisionConfig",
@@ -94,21 +94,11 @@ TOPOLOGIES = ("complete", "ring", "erdos_renyi", "geometric", "knn", "edges")
 INITIAL_DISTRIBUTIONS = ("uniform", "gaussian", "explicit", "file")
 IMPRECISION_KINDS = ("box", "ball")
 OBSERVATION_MODELS = ("uniform", "worst_case", "gaussian")
-UPDATE_RULES = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean")
-SAFE_POINT_RULES = ("chebyshev", "nearest", "centroid")
 SCHEDULES = ("constant", "inverse", "inverse_sqrt")
-#: Built-in strategy names; any other value must be a dotted path ``package.module:Class``.
-ADVERSARY_STRATEGIES = (
-    "static",
-    "drift",
-    "hull_escape",
-    "equivocate",
-    "collude",
-    "mimic",
-    "omniscient",
-    "evaluating",
-    "random",
-)
+# The rule names are those of :data:`cpih_net.sim.rules.RULES`, the strategy names those of
+# :data:`cpih_net.sim.adversaries.STRATEGIES` (any other strategy is a dotted path
+# ``package.module:Class``), the safe-point rules
+# :data:`cpih_net.geometry.safepoint.SAFE_POINT_RULES`.
 
 
 #: At most this many agents (the wire protocol's limit, so every scenario also runs over Zenoh).
@@ -136,6 +126,14 @@ def _fail(name: str, message: str) -> typing.NoReturn:
 def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
         _fail(name, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def _checked(check: typing.Callable[[], object]) -> None:
+    """Run a registry check, its :class:`InvalidInputError` as a :class:`ScenarioError`."""
+    try:
+        check()
+    except InvalidInputError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def _positive(name: str, value: float, *, strict: bool = True) -> None:
@@ -273,8 +271,9 @@ class RuleConfig:
 
     Attributes
     ----------
-    name : {"cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean"}
-        See :mod:`cpih_net.sim.rules`.
+    name : str
+        A rule of :data:`cpih_net.sim.rules.RULES` (``cpih``, ``cpih_self``, ...; ``cpih
+        simulate --help`` lists them with their parameters).
     alpha : float
         Step size in ``(0, 1]``: ``x <- x + alpha_r (p - x)``.
     schedule : {"constant", "inverse", "inverse_sqrt"}
@@ -286,6 +285,11 @@ class RuleConfig:
         adversaries).
     level : int, optional
         Override of CPIH's depth level (default ``ceil(N / (d + 1))``).
+    params : mapping, optional
+        The rule's other parameters (``[rule.params]``), checked against the rule's class.
+
+    A rule takes ``safe_point``, ``level`` and ``f`` from here when it has a parameter of that
+    name (``f`` is :attr:`Scenario.faults`); a rule without one ignores them.
     """
 
     name: str = "cpih"
@@ -294,9 +298,10 @@ class RuleConfig:
     safe_point: str = "chebyshev"
     f: int | None = None
     level: int | None = None
+    params: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        _choice("name", self.name, UPDATE_RULES)
+        _choice("name", self.name, tuple(RULES))
         if not 0.0 < self.alpha <= 1.0:
             _fail("alpha", f"must be in (0, 1], got {self.alpha!r}")
         _choice("schedule", self.schedule, SCHEDULES)
@@ -305,6 +310,26 @@ class RuleConfig:
             _positive("f", self.f, strict=False)
         if self.level is not None:
             _positive("level", self.level)
+        if self.params is not None:
+            if not isinstance(self.params, types.MappingProxyType):
+                object.__setattr__(self, "params", types.MappingProxyType(dict(self.params)))
+            shared = sorted(set(self.params) & set(_RULE_FIELDS))
+            if shared:
+                _fail(f"params.{shared[0]}", f"give it as rule.{shared[0]}")
+            _checked(lambda: RULES.check(self.name, dict(self.params or {}), "params"))
+
+    def parameters(self, faults: int) -> dict[str, Any]:
+        """The keyword parameters of the rule's class: those it takes of ``safe_point``,
+        ``level`` and ``f`` (``faults``), and :attr:`params`."""
+        accepted = RULES[self.name].parameters
+        shared = {"safe_point": self.safe_point, "level": self.level, "f": faults}
+        out = {k: v for k, v in shared.items() if k in accepted}
+        out.update(self.params or {})
+        return out
+
+
+#: the fields of ``[rule]`` that are not rule parameters or are passed to every rule taking them
+_RULE_FIELDS = ("name", "alpha", "schedule", "safe_point", "f", "level", "params")
 
 
 @dataclass(frozen=True)
@@ -318,9 +343,11 @@ class AdversaryConfig:
     ids : tuple of int
         Which agents (default: the last ``count`` agents).
     strategy : str
-        A name from :data:`ADVERSARY_STRATEGIES` or a dotted path ``package.module:Class``.
+        A strategy of :data:`cpih_net.sim.adversaries.STRATEGIES` (``cpih simulate --help``
+        lists them with their parameters) or a dotted path ``package.module:Class``.
     params : mapping
-        Keyword arguments of the strategy's constructor.
+        Keyword arguments of the strategy's constructor (for a built-in strategy and a
+        ``count`` above 0, checked against its class here).
     """
 
     count: int = 0
@@ -334,15 +361,17 @@ class AdversaryConfig:
             _fail("ids", f"has {len(self.ids)} entries but count is {self.count}")
         if len(set(self.ids)) != len(self.ids):
             _fail("ids", f"has duplicates: {list(self.ids)}")
-        if self.strategy not in ADVERSARY_STRATEGIES and ":" not in self.strategy \
+        if self.strategy not in STRATEGIES and ":" not in self.strategy \
                 and "." not in self.strategy:
             _fail(
                 "strategy",
-                f"must be one of {', '.join(map(repr, ADVERSARY_STRATEGIES))} or a dotted path "
+                f"must be one of {STRATEGIES.choices()} or a dotted path "
                 f"'package.module:Class', got {self.strategy!r}",
             )
         if not isinstance(self.params, types.MappingProxyType):
             object.__setattr__(self, "params", types.MappingProxyType(dict(self.params)))
+        if self.count:  # as at run time: without adversaries the strategy is never built
+            _checked(lambda: check_strategy(self.strategy, self.params, "params"))
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from typing import Any
 
 from cpih_net.errors import InvalidInputError
 from cpih_net.format import NOTHING, number, percent, plural
+from cpih_net.sim.rules import RULES
 
 __all__ = [
     "Cell",
@@ -53,8 +54,8 @@ __all__ = [
     "write_sweep_report",
 ]
 
-#: the order rules are shown in (others follow, sorted)
-RULE_ORDER = ("cpih", "cpih_self", "centerpoint", "vaidya_garg", "wmsr", "mean")
+#: the order rules are shown in: the registry's (others follow, sorted)
+RULE_ORDER = tuple(RULES)
 
 
 def _typed(text: str) -> Any:

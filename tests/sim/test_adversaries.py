@@ -150,7 +150,7 @@ def test_user_strategy_by_dotted_path() -> None:
         ("tests.sim.no_such_module:X", {}, "cannot import"),
         ("tests.sim.plugin_strategy:Nope", {}, "has no 'Nope'"),
         ("tests.sim.plugin_strategy:NoValue", {}, "no value"),
-        ("static", {"colour": "red"}, "bad parameters"),
+        ("static", {"colour": "red"}, "takes no parameter .colour. .it takes point, distance"),
     ],
 )
 def test_bad_strategies(name: str, params: dict[str, object], message: str) -> None:

@@ -13,6 +13,7 @@ from scipy.spatial.distance import pdist
 from cpih_net.errors import ScenarioError
 from cpih_net.sim.adversaries import (
     STRATEGIES,
+    Adversary,
     AdversaryBatch,
     AdversaryContext,
     InitialSummary,
@@ -119,6 +120,83 @@ CASES: list[tuple[str, dict[str, Any]]] = [
 ]
 
 
+# ---- one-pair references, written from the strategies' definitions (the strategies implement
+# ``values`` only, their ``value`` being a batch of one: these keep that batch honest)
+
+
+def _unit(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    norm = float(np.linalg.norm(v))
+    if norm > 1e-12:
+        return v / norm
+    if fallback is not None:
+        return fallback
+    e = np.zeros(v.size)
+    e[0] = 1.0
+    return e
+
+
+def _ref_static(ctx: AdversaryContext, point: Any = None, distance: float = 2.0,
+                direction: Any = None, magnitude: float | None = None) -> np.ndarray:
+    if point is not None:
+        return np.asarray(point, dtype=np.float64)
+    u = _unit(np.ones(ctx.dim) if direction is None else np.asarray(direction, dtype=float))
+    if magnitude is None:
+        return ctx.anchor + (1.0 + distance) * ctx.spread * u
+    return np.clip(ctx.anchor + magnitude * u, -1e300, 1e300)
+
+
+def _ref_drift(ctx: AdversaryContext, speed: float = 0.05) -> np.ndarray:
+    x0 = ctx.initial_states[ctx.sender]
+    return x0 + speed * ctx.round * _unit(x0 - ctx.anchor)
+
+
+def _ref_hull_escape(ctx: AdversaryContext, margin: float | None = None,
+                     scale: float = 1.0) -> np.ndarray:
+    normal = ctx.states[ctx.normal]
+    c = normal.mean(axis=0)
+    u = _unit(ctx.states[ctx.receiver] - c, _unit(ctx.initial_states[ctx.receiver] - ctx.anchor))
+    support = float(np.max((normal - c) @ u))
+    return c + scale * (support + (ctx.own_size if margin is None else margin)) * u
+
+
+def _ref_equivocate(ctx: AdversaryContext, distance: float = 1.0) -> np.ndarray:
+    c = ctx.states[ctx.normal].mean(axis=0)
+    x = ctx.states[ctx.receiver]
+    angle = 2.0 * np.pi * ctx.receiver / len(ctx.states)
+    fallback = np.zeros(ctx.dim)
+    fallback[0] = np.cos(angle)
+    if ctx.dim > 1:
+        fallback[1] = np.sin(angle)
+    return x + distance * ctx.spread * _unit(x - c, _unit(fallback))
+
+
+def _ref_collude(ctx: AdversaryContext, ramp: int = 20) -> np.ndarray:
+    x0 = ctx.initial_states[ctx.sender]
+    fake = _ref_static(ctx, distance=0.5)
+    return x0 + min(1.0, ctx.round / ramp) * (fake - x0)
+
+
+def _ref_random(ctx: AdversaryContext, scale: float = 2.0) -> np.ndarray:
+    pts = ctx.initial_states[ctx.normal]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    half = np.maximum((hi - lo) / 2.0, 1e-9) * scale
+    return (lo + hi) / 2.0 + half * (2.0 * ctx.rng().random(ctx.dim) - 1.0)
+
+
+def _ref_mimic(ctx: AdversaryContext, defect_round: int = 50, then: str = "hull_escape"
+               ) -> np.ndarray:
+    if ctx.round >= defect_round:
+        return REFERENCES[then](ctx)
+    return ctx.states[[j for j in ctx.neighbours if j not in ctx.byzantine]].mean(axis=0)
+
+
+REFERENCES: dict[str, Any] = {
+    "static": _ref_static, "drift": _ref_drift, "hull_escape": _ref_hull_escape,
+    "equivocate": _ref_equivocate, "collude": _ref_collude, "random": _ref_random,
+    "mimic": _ref_mimic,
+}
+
+
 @pytest.mark.parametrize(("name", "params"), CASES)
 @pytest.mark.parametrize("d", [1, 2, 3])
 @pytest.mark.parametrize("round_", [1, 3, 40])
@@ -134,12 +212,22 @@ def test_batch_values_equal_the_per_call_values(name: str, params: dict[str, Any
     # and the batch's own contexts are the ones ``value`` would have been given
     again = make_strategy(name, **params)
     np.testing.assert_array_equal(np.array([again.value(c) for c in batch.contexts()]), want)
+    # the one-pair reference written from the definition agrees to rounding
+    reference = REFERENCES.get(name)
+    if reference is not None:
+        ref = np.array([reference(ctx, **params) for ctx in contexts])
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
 
 
-def test_every_builtin_but_the_evaluating_ones_has_a_batch_method() -> None:
-    for name, cls in STRATEGIES.items():
-        assert callable(getattr(cls, "values", None)) == (
-            name not in ("omniscient", "evaluating")), name
+def test_the_builtins_implement_values_only_but_the_evaluating_ones() -> None:
+    """One implementation per strategy: ``values`` (``value`` is its batch of one), or
+    ``value`` alone for the attackers that evaluate one receiver at a time."""
+    for name, entry in STRATEGIES.items():
+        cls = entry.cls
+        assert issubclass(cls, Adversary), name
+        one_at_a_time = name in ("omniscient", "evaluating")
+        assert ("value" in vars(cls)) == one_at_a_time, name
+        assert ("values" in vars(cls)) != one_at_a_time, name
 
 
 def test_a_subclass_that_changes_value_only_is_asked_pair_by_pair() -> None:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -8,11 +9,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from cpih_net.errors import InvalidInputError
+from cpih_net.errors import InvalidInputError, ScenarioError
 from cpih_net.geometry import ConvexPolytope, cpih_region
 from cpih_net.sim.network import sharp_bound
 from cpih_net.sim.observe import observe
-from cpih_net.sim.rules import RULES, UpdateRule, VaidyaGargRule, make_rule, step_size
+from cpih_net.sim.rules import (
+    RULES,
+    CpihRule,
+    Rule,
+    UpdateRule,
+    VaidyaGargRule,
+    make_rule,
+    step_size,
+)
 from cpih_net.sim.step import agent_step, build_regions
 
 
@@ -32,10 +41,68 @@ def test_every_rule_satisfies_the_protocol() -> None:
 def test_make_rule_errors() -> None:
     with pytest.raises(InvalidInputError, match="unknown update rule"):
         make_rule("median")
-    with pytest.raises(InvalidInputError, match="takes no parameter f"):
+    with pytest.raises(InvalidInputError, match="choose from 'cpih', 'cpih_self', 'centerpoint'"):
+        make_rule("median")
+    with pytest.raises(InvalidInputError,
+                       match=r"rule.f: update rule 'cpih' takes no parameter 'f' "
+                             r"\(it takes safe_point, level\)"):
         make_rule("cpih", f=1)
-    with pytest.raises(InvalidInputError, match="safe point"):
+    with pytest.raises(InvalidInputError, match="takes no parameter 'self_trust'"):
+        make_rule("cpih", self_trust=True)  # that is the rule cpih_self
+    with pytest.raises(InvalidInputError,
+                       match=r"rule.safe_point: must be 'chebyshev' or 'nearest' or 'centroid'"):
         make_rule("cpih", safe_point="deepest-ish")
+    with pytest.raises(InvalidInputError, match=r"rule.f: must be an integer, got '1'"):
+        make_rule("wmsr", f="1")
+    with pytest.raises(InvalidInputError, match=r"rule.level: must be an integer or none"):
+        make_rule("cpih_self", level=1.5)
+    with pytest.raises(InvalidInputError, match="unknown safe point rule 'x'"):
+        CpihRule(safe_point="x")  # the class checks it too, built directly
+
+
+def test_a_rule_is_a_frozen_value_whose_fields_are_its_parameters() -> None:
+    assert make_rule("cpih_self", level=2) == CpihRule(level=2, self_trust=True)
+    assert hash(make_rule("wmsr", f=2)) == hash(make_rule("wmsr", f=2))
+    assert make_rule("wmsr", f=2) != make_rule("wmsr", f=1)
+    assert repr(make_rule("vaidya_garg", f=3)) == "VaidyaGargRule(f=3, safe_point='chebyshev')"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        make_rule("wmsr").f = 4  # type: ignore[misc]
+    assert {name: list(entry.parameters) for name, entry in RULES.items()} == {
+        "cpih": ["safe_point", "level"], "cpih_self": ["safe_point", "level"],
+        "centerpoint": ["safe_point"], "vaidya_garg": ["f", "safe_point"], "wmsr": ["f"],
+        "mean": []}
+
+
+def test_a_new_rule_is_one_class() -> None:
+    """Defining the class registers it; the scenario loader and the engine then take it,
+    its own parameters from ``[rule.params]``."""
+    from cpih_net.sim.engine import rule_for, simulate
+    from cpih_net.sim.scenario import scenario_from_dict
+
+    @dataclasses.dataclass(frozen=True)
+    class Towards(Rule, name="towards_test_only"):
+        """Move towards a fixed point (a test rule)."""
+
+        point: tuple[float, ...] = (0.0, 0.0)
+        f: int = 0
+
+        def target(self, own_state, values, self_index, regions=None):  # type: ignore[no-untyped-def]
+            return np.asarray(self.point, dtype=np.float64)
+
+    try:
+        s = scenario_from_dict({"rounds": 3, "rule": {"name": "towards_test_only",
+                                                     "params": {"point": [1, 2]}},
+                                "adversary": {"count": 1}})
+        assert rule_for(s) == Towards(point=[1, 2], f=1)  # type: ignore[arg-type]
+        assert simulate(s).record()["rule"] == "towards_test_only"
+        with pytest.raises(ScenarioError, match=r"rule.params.point: must be an array of numbers"):
+            scenario_from_dict({"rule": {"name": "towards_test_only", "params": {"point": "x"}}})
+        with pytest.raises(ScenarioError, match=r"rule.params.f: give it as rule.f"):
+            scenario_from_dict({"rule": {"name": "towards_test_only", "params": {"f": 1}}})
+        with pytest.raises(TypeError, match="registered twice"):
+            type("Again", (Rule,), {}, name="towards_test_only")
+    finally:
+        del RULES._entries["towards_test_only"]
 
 
 def test_mean() -> None:

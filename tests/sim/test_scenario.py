@@ -8,8 +8,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cpih_net.errors import InvalidInputError, ScenarioError
+from cpih_net.sim.rules import RULES
 from cpih_net.sim.scenario import (
-    UPDATE_RULES,
     Scenario,
     apply_overrides,
     load_scenario,
@@ -66,6 +66,22 @@ def test_scenario_error_is_a_value_error() -> None:
         ({"adversary": {"count": 1, "ids": [9]}}, "adversary.ids[0]: must be an agent id"),
         ({"adversary": {"count": 2, "ids": [1]}}, "adversary.ids: has 1 entries but count is 2"),
         ({"adversary": {"strategy": "sneaky"}}, "adversary.strategy: must be one of"),
+        ({"adversary": {"count": 1, "strategy": "drift", "params": {"sped": 1}}},
+         "adversary.params.sped: strategy 'drift' takes no parameter 'sped' (it takes speed)"),
+        ({"adversary": {"count": 1, "strategy": "drift", "params": {"speed": "fast"}}},
+         "adversary.params.speed: must be a number, got 'fast'"),
+        ({"adversary": {"count": 1, "strategy": "static", "params": {"point": [1, "a"]}}},
+         "adversary.params.point: must be an array of numbers or none"),
+        ({"adversary": {"count": 1, "strategy": "mimic", "params": {"then": "sneaky"}}},
+         "adversary.params.then_params: unknown strategy 'sneaky' (choose from 'static'"),
+        ({"adversary": {"count": 1, "strategy": "mimic", "params": {"then_params": {"speed": 1}}}},
+         "adversary.params.then_params.speed: strategy 'hull_escape' takes no parameter"),
+        ({"rule": {"safe_point": "deepest"}},
+         "rule.safe_point: must be one of 'chebyshev', 'nearest', 'centroid'"),
+        ({"rule": {"name": "wmsr", "params": {"g": 1}}},
+         "rule.params.g: update rule 'wmsr' takes no parameter 'g' (it takes f)"),
+        ({"rule": {"name": "mean", "params": {"f": 1}}}, "rule.params.f: give it as rule.f"),
+        ({"rule": {"params": 3}}, "rule.params: must be a table"),
         ({"initial": {"distribution": "explicit"}}, "initial.states: is required"),
         ({"initial": {"distribution": "explicit", "states": [[0, 0]] * 5}},
          "initial.states: must have 6 states"),
@@ -84,6 +100,14 @@ def test_invalid_fields_are_named(data: dict[str, Any], message: str) -> None:
     assert str(info.value).startswith(message), str(info.value)
 
 
+def test_strategy_parameters_are_checked_only_when_there_are_adversaries() -> None:
+    """As at run time, where a run without adversaries never builds the strategy."""
+    s = scenario_from_dict({"adversary": {"count": 0, "params": {"speed": 1}}})
+    assert s.adversary.params == {"speed": 1}
+    with pytest.raises(ScenarioError, match=r"adversary.strategy: must be one of"):
+        scenario_from_dict({"adversary": {"count": 0, "strategy": "sneaky"}})
+
+
 def test_integers_are_accepted_for_floats_and_integral_floats_for_ints() -> None:
     s = scenario_from_dict({"rule": {"alpha": 1}, "rounds": 10.0})
     assert s.rule.alpha == 1.0 and isinstance(s.rule.alpha, float)
@@ -95,7 +119,7 @@ scenario_dicts = st.fixed_dictionaries(
         "seed": st.integers(0, 2**32),
         "rounds": st.integers(0, 10_000),
         "rule": st.fixed_dictionaries(
-            {"name": st.sampled_from(UPDATE_RULES), "alpha": st.floats(0.01, 1.0)},
+            {"name": st.sampled_from(list(RULES)), "alpha": st.floats(0.01, 1.0)},
             optional={"f": st.integers(0, 3), "level": st.integers(1, 4)},
         ),
         "imprecision": st.fixed_dictionaries(
@@ -103,7 +127,7 @@ scenario_dicts = st.fixed_dictionaries(
         ),
         "adversary": st.fixed_dictionaries(
             {"count": st.integers(0, 2)},
-            optional={"params": st.dictionaries(st.sampled_from(["distance", "speed"]),
+            optional={"params": st.dictionaries(st.sampled_from(["distance", "magnitude"]),
                                                 st.floats(0, 3))},
         ),
         "checks": st.fixed_dictionaries({}, optional={"max_final_diameter": st.floats(0, 9)}),
