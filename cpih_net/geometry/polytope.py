@@ -689,6 +689,51 @@ class ConvexPolytope:
         return (f"ConvexPolytope(dim={self.dim}, d={self.ambient_dim}, "
                 f"vertices={self.vertices.shape[0]})")
 
+    # -- value semantics -----------------------------------------------------------------------
+
+    def _vertex_set(self) -> FloatArray:
+        return np.unique(self.vertices + 0.0, axis=0)  # + 0.0: -0.0 is 0.0
+
+    def __eq__(self, other: object) -> bool:
+        """Equal when of the same ambient dimension with exactly the same vertex set (in any
+        order); the tolerance and the H-representation, ways of computing it, do not count.
+        Computed vertices carry rounding: :meth:`equals_exact` compares within a tolerance.
+
+        Examples
+        --------
+        >>> a = ConvexPolytope.from_vertices([[0, 0], [1, 0], [0, 1]])
+        >>> a == ConvexPolytope.from_vertices([[0, 0], [1, 0], [0, 1]])
+        True
+        >>> b = ConvexPolytope.from_vertices([[1, 0], [0, 1], [0, 0], [0.2, 0.2]])
+        >>> a == b, a.equals_exact(b, 1e-12), len({a, b, ConvexPolytope.empty(2)})
+        (False, True, 3)
+        """
+        if self is other:
+            return True
+        if not isinstance(other, ConvexPolytope):
+            return NotImplemented
+        if self.ambient_dim != other.ambient_dim or self.dim != other.dim:
+            return False
+        mine, theirs = self._vertex_set(), other._vertex_set()
+        return mine.shape == theirs.shape and bool(np.array_equal(mine, theirs))
+
+    def equals_exact(self, other: ConvexPolytope, tolerance: float = 0.0) -> bool:
+        """Whether ``other`` has the same ambient and affine dimension and every vertex of
+        each lies within ``tolerance`` (per coordinate) of a vertex of the other."""
+        if not math.isfinite(tolerance) or tolerance < 0:
+            raise InvalidInputError(f"tolerance must be finite and >= 0, got {tolerance!r}")
+        if self.ambient_dim != other.ambient_dim or self.dim != other.dim:
+            return False
+        a, b = self.vertices, other.vertices
+        if a.shape[0] == 0 or b.shape[0] == 0:
+            return a.shape[0] == b.shape[0]
+        gaps = np.max(np.abs(a[:, None, :] - b[None, :, :]), axis=2)
+        return bool(np.all(gaps.min(axis=1) <= tolerance) and np.all(gaps.min(axis=0) <= tolerance))
+
+    def __hash__(self) -> int:
+        vertices = np.ascontiguousarray(self._vertex_set())
+        return hash((self.ambient_dim, self.dim, vertices.shape, vertices.tobytes()))
+
 
 def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     """Chebyshev centre of a small polygon (unit rows ``A``), without an LP solver.

@@ -7,6 +7,24 @@ dimension ``d >= 1``.
 
 The geometry only ever needs two things of a region: its *support function*
 ``h(u) = max_{x in B} u.x`` and, for polytopes, its vertices.
+
+Regions are values, as shapely's geometries are: two regions are equal (``==``) when they
+are of the same type and have exactly the same coordinates (a :class:`Polytope`: the same
+vertex set, in any order), and equal regions hash alike, so they work as dict keys and in
+sets. The comparison is exact, float for float (``0.0`` and ``-0.0`` are equal); regions of
+different types are unequal even when they are the same set (``Box(c, 0) != Point(c)``), and
+a region never equals a non-region. Coordinates are always finite (the constructors refuse NaN
+and infinities), so equality is reflexive. :meth:`Region.equals_exact` compares within a
+tolerance.
+
+Examples
+--------
+>>> Box([0, 0], 1) == Box([0.0, 0.0], [1.0, 1.0]), Box([0, 0], 1) == Box([0, 0], 2)
+(True, False)
+>>> len({Ball([1, 2], 0.5), Ball([1.0, 2.0], 0.5), Point([1, 2])})
+2
+>>> Box([0, 0], 1).equals_exact(Box([1e-9, 0], 1), tolerance=1e-6)
+True
 """
 
 from __future__ import annotations
@@ -16,6 +34,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from functools import lru_cache
+from hashlib import blake2b
 from itertools import product
 from typing import Any
 
@@ -70,10 +89,65 @@ def _as_directions(directions: ArrayLike, dim: int) -> tuple[FloatArray, bool]:
     return u, single
 
 
-class Region(ABC):
-    """A compact convex set in R^d that contains an agent's true state."""
+def _canonical(array: FloatArray) -> FloatArray:
+    """``array`` with ``-0.0`` as ``0.0`` (equal coordinates, equal bytes)."""
+    return array + 0.0
 
-    __slots__ = ()
+
+class Region(ABC):
+    """A compact convex set in R^d that contains an agent's true state.
+
+    Regions are immutable values: ``==`` and :func:`hash` go by type and coordinates (see the
+    module notes).
+    """
+
+    __slots__ = ("_hash",)
+    _hash: int  # computed on first use: the arrays are read-only
+
+    @abstractmethod
+    def _key(self) -> tuple[FloatArray, ...]:
+        """The arrays that define the region, compared exactly by ``==``."""
+
+    def __eq__(self, other: object) -> bool:
+        if self is other:
+            return True
+        if type(other) is not type(self):
+            return NotImplemented if not isinstance(other, Region) else False
+        assert isinstance(other, Region)
+        mine, theirs = self._key(), other._key()
+        return all(a.shape == b.shape and bool(np.array_equal(a, b))
+                   for a, b in zip(mine, theirs, strict=True))
+
+    def __hash__(self) -> int:
+        try:
+            return self._hash
+        except AttributeError:
+            pass
+        digest = blake2b(type(self).__name__.encode(), digest_size=8)
+        for array in self._key():
+            digest.update(repr(array.shape).encode())
+            digest.update(np.ascontiguousarray(_canonical(array)).tobytes())
+        value = int.from_bytes(digest.digest(), "little", signed=True)
+        object.__setattr__(self, "_hash", value)
+        return value
+
+    def equals_exact(self, other: Region, tolerance: float = 0.0) -> bool:
+        """Whether ``other`` is of the same type with every coordinate within ``tolerance``
+        (absolute) of this one's; ``tolerance=0`` is ``==``.
+
+        Examples
+        --------
+        >>> Ball([0, 0], 1).equals_exact(Ball([0, 0], 1 + 1e-12), 1e-9)
+        True
+        >>> Ball([0, 0], 1).equals_exact(Box([0, 0], 1), 1.0)
+        False
+        """
+        if not math.isfinite(tolerance) or tolerance < 0:
+            raise InvalidRegionError(f"tolerance must be finite and >= 0, got {tolerance!r}")
+        if type(other) is not type(self):
+            return False
+        return all(a.shape == b.shape and bool(np.all(np.abs(a - b) <= tolerance))
+                   for a, b in zip(self._key(), other._key(), strict=True))
 
     @property
     @abstractmethod
@@ -163,6 +237,9 @@ class Point(Region):
     def __init__(self, x: ArrayLike) -> None:
         self._x = as_finite_vector(x, "Point coordinates")
 
+    def _key(self) -> tuple[FloatArray, ...]:
+        return (self._x,)
+
     def __repr__(self) -> str:
         return f"Point({self._x.tolist()})"
 
@@ -223,6 +300,9 @@ class Box(Region):
         self._h = h
         self._v: FloatArray | None = None
 
+    def _key(self) -> tuple[FloatArray, ...]:
+        return (self._c, self._h)
+
     def __repr__(self) -> str:
         return f"Box({self._c.tolist()}, {self._h.tolist()})"
 
@@ -279,6 +359,9 @@ class Ball(Region):
             raise InvalidRegionError(f"Ball radius must be finite and >= 0, got {radius!r}")
         self._c = c
         self._r = r
+
+    def _key(self) -> tuple[FloatArray, ...]:
+        return (self._c, np.array([self._r]))
 
     def __repr__(self) -> str:
         return f"Ball({self._c.tolist()}, {self._r})"
@@ -402,6 +485,23 @@ class Polytope(Region):
 
     def __repr__(self) -> str:
         return f"Polytope({self._v.tolist()})"
+
+    def _key(self) -> tuple[FloatArray, ...]:
+        # the vertex set, in one order whatever the order given (rows sorted)
+        return (_dedupe_rows(_canonical(self._v)),)
+
+    def equals_exact(self, other: Region, tolerance: float = 0.0) -> bool:
+        """Whether ``other`` is a polytope whose vertices are, one for one, within
+        ``tolerance`` of this one's (every vertex of each near a vertex of the other)."""
+        if tolerance == 0 or not isinstance(other, Polytope):
+            return super().equals_exact(other, tolerance)
+        if not math.isfinite(tolerance) or tolerance < 0:
+            raise InvalidRegionError(f"tolerance must be finite and >= 0, got {tolerance!r}")
+        a, b = self._v, other._v
+        if a.shape[1] != b.shape[1]:
+            return False
+        gaps = np.max(np.abs(a[:, None, :] - b[None, :, :]), axis=2)
+        return bool(np.all(gaps.min(axis=1) <= tolerance) and np.all(gaps.min(axis=0) <= tolerance))
 
     @property
     def dim(self) -> int:
