@@ -714,7 +714,3 @@ def to_toml(data: Mapping[str, Any], prefix: str = "") -> str:
                 f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in item.items()) + "\n"
     return text
 
-
-def outcomes_by_rule(outcomes: Sequence[RunOutcome]) -> dict[str, dict[str, int]]:
-    """The per-rule table of :class:`CampaignReport` for any list of outcomes."""
-    return CampaignReport(0, tuple(outcomes)).per_rule()

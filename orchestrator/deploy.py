@@ -358,8 +358,3 @@ def write_bundles(inventory: Inventory, out: str | os.PathLike[str], *, run_id: 
                 _chown_tree(directory, owner)
             bundles.append(Bundle(directory.name, directory, mine))
     return bundles
-
-
-def process_name(participant: str) -> str:
-    """The process name of a participant's key-file name (``"3"`` -> ``"agent-3"``)."""
-    return _process_name(participant)

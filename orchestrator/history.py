@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["HistoryReader", "JsonlWriter", "RunHistory", "read_history"]
+__all__ = ["JsonlWriter", "RunHistory", "read_history"]
 
 
 class JsonlWriter:
@@ -174,5 +174,3 @@ def read_history(out_dir: str | os.PathLike[str]) -> RunHistory:
     history.faults = [r for _, r in _lines(out / "faults.jsonl") if r is not None]
     return history
 
-
-HistoryReader = read_history

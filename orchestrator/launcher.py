@@ -129,10 +129,6 @@ class ProcessGroup:
             self.children.append(child)
         return child
 
-    def poll_failed(self) -> list[Child]:
-        """Children that exited with a non-zero code."""
-        return [c for c in self.children if c.process.poll() not in (None, 0)]
-
     def stop(self) -> None:
         """SIGTERM every child's process group, then SIGKILL whatever is left; reap all."""
         with self._lock:

@@ -31,7 +31,7 @@ from __future__ import annotations
 import contextlib
 import functools
 from array import array
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeGuard
 
@@ -46,7 +46,6 @@ __all__ = [
     "RunMonitor",
     "SafetyReport",
     "diameter",
-    "normal_rows",
     "safety_tolerance",
     "verdict",
 ]
@@ -386,8 +385,3 @@ class RunMonitor:
         """``"pass"``, ``"fail"`` or ``"unknown"`` (see :func:`verdict`)."""
         return verdict(self.safety(), self.agreement())
 
-
-def normal_rows(n: int, byzantine: Sequence[int]) -> NDArray[np.intp]:
-    """Indices of the normal agents among ``n``."""
-    bad = set(byzantine)
-    return np.array([i for i in range(n) if i not in bad], dtype=np.intp)

@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
     except (CpihError, OSError) as exc:
         print(f"cpih simulate: error: {exc}", file=sys.stderr)
         return 2
-    except ImportError as exc:  # matplotlib missing for plots
-        print(f"cpih simulate: error: {exc} (install cpih-net[plot] or pass --no-plots)",
+    except ImportError as exc:  # matplotlib (a dependency) broken or removed: no plots
+        print(f"cpih simulate: error: {exc} (plots need matplotlib; pass --no-plots)",
               file=sys.stderr)
         return 2
     if not args.quiet:
