@@ -12,11 +12,33 @@ import sys
 
 from cpih_net.errors import CpihError
 
-__all__ = ["configure", "run"]
+__all__ = ["configure", "names_help", "run"]
+
+
+def names_help() -> str:
+    """The rules, strategies and safe-point rules a scenario may name, with their parameters:
+    read from the registries (``cpih simulate --help`` ends with it)."""
+    from cpih_net.geometry.safepoint import SAFE_POINT_RULES
+    from cpih_net.sim.adversaries import STRATEGIES
+    from cpih_net.sim.rules import RULES
+
+    return "\n".join([
+        "update rules ([rule] name = ...; safe_point, level and f from [rule], others from "
+        "[rule.params]):",
+        RULES.help(),
+        "",
+        "Byzantine strategies ([adversary] strategy = ..., parameters in [adversary.params]; "
+        "or a dotted path 'package.module:Class' to a class with value(ctx)):",
+        STRATEGIES.help(),
+        "",
+        f"safe-point rules ([rule] safe_point = ...): {', '.join(SAFE_POINT_RULES)}",
+    ])
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Declare the options of ``cpih simulate``."""
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = names_help()
     parser.add_argument("scenario", metavar="SCENARIO.toml", help="the scenario file")
     parser.add_argument("--out", metavar="DIR", required=True,
                         help="directory for summary.json, trajectories.csv and plots")
