@@ -15,7 +15,13 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the names below, for type checkers; at run time they load on first use
-    from cpih_net.sim.adversaries import STRATEGIES, AdversaryContext, Strategy, make_strategy
+    from cpih_net.sim.adversaries import (
+        STRATEGIES,
+        Adversary,
+        AdversaryContext,
+        Strategy,
+        make_strategy,
+    )
     from cpih_net.sim.checks import AgreementReport, HullDistance, RunMonitor, SafetyReport, diameter
     from cpih_net.sim.engine import initial_states, simulate
     from cpih_net.sim.executor import DaskExecutor, Executor, LocalExecutor, RunFailure
@@ -23,7 +29,7 @@ if TYPE_CHECKING:  # the names below, for type checkers; at run time they load o
     from cpih_net.sim.observe import observe, observe_many, region_around
     from cpih_net.sim.random import StreamKind, random_batch, stream
     from cpih_net.sim.results import SimulationResult, write_outputs
-    from cpih_net.sim.rules import RULES, UpdateRule, make_rule
+    from cpih_net.sim.rules import RULES, Rule, UpdateRule, make_rule
     from cpih_net.sim.scenario import (
         Scenario,
         load_scenario,
@@ -38,6 +44,7 @@ if TYPE_CHECKING:  # the names below, for type checkers; at run time they load o
 #: public name -> the module that defines it. Importing ``cpih_net.sim`` loads none of them:
 #: an agent process that needs the step function does not pay for sweeps, executors or plots.
 _EXPORTS: dict[str, str] = {
+    "Adversary": "cpih_net.sim.adversaries",
     "AdversaryContext": "cpih_net.sim.adversaries",
     "STRATEGIES": "cpih_net.sim.adversaries",
     "Strategy": "cpih_net.sim.adversaries",
@@ -66,6 +73,7 @@ _EXPORTS: dict[str, str] = {
     "SimulationResult": "cpih_net.sim.results",
     "write_outputs": "cpih_net.sim.results",
     "RULES": "cpih_net.sim.rules",
+    "Rule": "cpih_net.sim.rules",
     "UpdateRule": "cpih_net.sim.rules",
     "make_rule": "cpih_net.sim.rules",
     "Scenario": "cpih_net.sim.scenario",
@@ -97,6 +105,7 @@ def __dir__() -> list[str]:
 __all__ = [
     "RULES",
     "STRATEGIES",
+    "Adversary",
     "AdversaryContext",
     "AgreementReport",
     "DaskExecutor",
@@ -105,6 +114,7 @@ __all__ = [
     "LocalExecutor",
     "Network",
     "ResilienceReport",
+    "Rule",
     "RunFailure",
     "RunMonitor",
     "SafetyReport",
