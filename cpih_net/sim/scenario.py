@@ -319,17 +319,19 @@ class RuleConfig:
             _checked(lambda: RULES.check(self.name, dict(self.params or {}), "params"))
 
     def parameters(self, faults: int) -> dict[str, Any]:
-        """The keyword parameters of the rule's class: those it takes of ``safe_point``,
-        ``level`` and ``f`` (``faults``), and :attr:`params`."""
+        """The keyword parameters of the rule's class: each one it takes that is a field of
+        ``[rule]`` (``f`` is ``faults``), and :attr:`params`."""
         accepted = RULES[self.name].parameters
-        shared = {"safe_point": self.safe_point, "level": self.level, "f": faults}
-        out = {k: v for k, v in shared.items() if k in accepted}
+        out = {k: faults if k == "f" else getattr(self, k)
+               for k in accepted if k in _RULE_FIELDS and k not in _NOT_PARAMETERS}
         out.update(self.params or {})
         return out
 
 
-#: the fields of ``[rule]`` that are not rule parameters or are passed to every rule taking them
-_RULE_FIELDS = ("name", "alpha", "schedule", "safe_point", "f", "level", "params")
+#: the fields of ``[rule]``: a rule parameter of one of these names is given there
+_RULE_FIELDS = tuple(f.name for f in dataclasses.fields(RuleConfig))
+#: the fields of ``[rule]`` that are never a rule's parameters
+_NOT_PARAMETERS = ("name", "alpha", "schedule", "params")
 
 
 @dataclass(frozen=True)
