@@ -30,11 +30,12 @@ from typing import Any
 
 import numpy as np
 
+from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
 from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
 from cpih_net.sim.faults import FAULT_KINDS, FAULTS, FaultSchedule, RandomFaults
-from cpih_net.sim.rules import RULES
+from cpih_net.sim.rules import RULES, CpihRule
+from cpih_net.sim.rules_memory import MemoryRule
 from cpih_net.sim.scenario import (
-    ADVERSARY_STRATEGIES,
     Scenario,
     scenario_from_dict,
     scenario_to_dict,
@@ -54,13 +55,16 @@ __all__ = [
     "write_reproducer",
 ]
 
-CPIH_RULES = ("cpih", "cpih_self", "cpih_memory")
-#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in), and
-#: the memory rule of issue 14 (docs/agreement.md), judged like CPIH
+#: the rules of the registry that promise CPIH's safety (what the campaign hunts violations
+#: of): CPIH, and the memory rule of issue 14 (docs/agreement.md), judged like CPIH
+CPIH_RULES = tuple(name for name, entry in RULES.items()
+                   if issubclass(entry.cls, CpihRule)
+                   or (issubclass(entry.cls, MemoryRule) and entry.preset.get("memory", True)))
+#: every rule of the registry, CPIH drawn twice as often (it is what the campaign hunts in)
 RULE_CHOICES = (*CPIH_RULES, *RULES)
 #: every strategy of the registry, ``omniscient`` (evaluates the receiver's rule) included, and
 #: ``static_far``: a static outlier at a magnitude drawn up to 1e300
-STRATEGIES = (*ADVERSARY_STRATEGIES, "static_far")
+STRATEGIES = (*STRATEGY_REGISTRY, "static_far")
 #: the dimensions drawn
 DIMENSIONS = (1, 2, 3)
 #: fault kinds of the in-process runs: every declared kind (the infrastructure ones leave the
@@ -723,7 +727,3 @@ def to_toml(data: Mapping[str, Any], prefix: str = "") -> str:
                 f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in item.items()) + "\n"
     return text
 
-
-def outcomes_by_rule(outcomes: Sequence[RunOutcome]) -> dict[str, dict[str, int]]:
-    """The per-rule table of :class:`CampaignReport` for any list of outcomes."""
-    return CampaignReport(0, tuple(outcomes)).per_rule()

@@ -62,7 +62,6 @@ from cpih_net.sim.observe import observe_many, uniform_box_offsets
 from cpih_net.sim.random import StreamKind, stream
 from cpih_net.sim.results import SimulationResult, StepSnapshot
 from cpih_net.sim.rules import UpdateRule, make_rule, step_size
-from cpih_net.sim.rules_memory import MemoryRule
 from cpih_net.sim.scenario import Scenario
 from cpih_net.sim.step import guarded_steps, has_memory, initial_memory
 
@@ -135,28 +134,14 @@ def agent_sizes(scenario: Scenario) -> FloatArray:
 
 def rule_for(scenario: Scenario) -> UpdateRule:
     """The update rule a scenario describes."""
-    r = scenario.rule
-    params: dict[str, object] = {}
-    if r.name in ("cpih", "cpih_self"):
-        params = {"safe_point": r.safe_point, "level": r.level}
-    elif r.name == "centerpoint":
-        params = {"safe_point": r.safe_point}
-    elif r.name == "vaidya_garg":
-        params = {"f": scenario.faults, "safe_point": r.safe_point}
-    elif r.name == "wmsr":
-        params = {"f": scenario.faults}
-    elif r.name in ("cpih_memory", "cpih_estimate"):
-        return MemoryRule(f=scenario.faults, level=r.level, memory=r.name == "cpih_memory",
-                          max_vertices=r.max_vertices, gain=r.gain)
-    return make_rule(r.name, **params)
+    return make_rule(scenario.rule.name, **scenario.rule.parameters(scenario.faults))
 
 
 def resilience_for(scenario: Scenario, network: Network) -> ResilienceReport:
     """The resilience report of a scenario on its network, at the depth level in force (a
     ``rule.level`` of ``cpih`` / ``cpih_self`` changes the bound, see
     :func:`~cpih_net.sim.network.check_resilience`)."""
-    level = (scenario.rule.level if scenario.rule.name in ("cpih", "cpih_self", "cpih_memory",
-                                                           "cpih_estimate") else None)
+    level = scenario.rule.parameters(scenario.faults).get("level")
     return check_resilience(network, scenario.byzantine_ids, scenario.dim,
                             declared=scenario.adversary.count, level=level)
 

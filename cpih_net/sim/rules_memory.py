@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -61,6 +61,7 @@ from cpih_net.geometry.pointhull import (
     nearest_in_hull,
     witnessed_arrays,
 )
+from cpih_net.sim.rules import Rule
 
 __all__ = ["MEMORY_RULES", "AgentMemory", "MemoryRule", "guarded_memory_step", "memory_steps",
            "trimmed_mean"]
@@ -160,7 +161,9 @@ class AgentMemory:
         return cls(hull=hull, seen=seen)
 
 
-class MemoryRule:
+@dataclass(frozen=True)
+class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
+                                 "cpih_estimate": {"memory": False}}):
     """Move towards the point of the remembered safe hull nearest to a robust estimate.
 
     Parameters
@@ -194,34 +197,41 @@ class MemoryRule:
         Whether the rule carries memory from round to round (:meth:`advance`).
     """
 
-    uses_regions = True
+    uses_regions: ClassVar[bool] = True
 
     #: bisection steps of the witness search along the segment to the estimate
-    SEARCH_STEPS = 8
+    SEARCH_STEPS: ClassVar[int] = 8
 
-    def __init__(self, f: int = 1, level: int | None = None, memory: bool = True,
-                 max_vertices: int = 32, gain: float = 1.0, witnesses: bool = True) -> None:
-        if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or f < 0:
-            raise InvalidInputError(f"f must be an integer >= 0, got {f!r}")
-        if level is not None and (isinstance(level, bool) or int(level) < 1):
-            raise InvalidInputError(f"level must be an integer >= 1, got {level!r}")
-        if isinstance(max_vertices, bool) or int(max_vertices) < 4:
-            raise InvalidInputError(f"max_vertices must be at least 4, got {max_vertices!r}")
-        if not 0.0 < float(gain) <= 1.0:
-            raise InvalidInputError(f"gain must be in (0, 1], got {gain!r}")
-        self.gain = float(gain)
-        self.f = int(f)
-        self.level = level
-        self.memory = bool(memory)
-        self.max_vertices = int(max_vertices)
-        self.witnesses = bool(witnesses) and self.memory
-        self.stateful = self.memory
-        self.name = "cpih_memory" if self.memory else "cpih_estimate"
+    f: int = 1
+    level: int | None = None
+    memory: bool = True
+    max_vertices: int = 32
+    gain: float = 1.0
+    witnesses: bool = True
 
-    def __repr__(self) -> str:
-        return (f"MemoryRule(f={self.f!r}, level={self.level!r}, memory={self.memory!r}, "
-                f"max_vertices={self.max_vertices!r}, gain={self.gain!r}, "
-                f"witnesses={self.witnesses!r})")
+    def __post_init__(self) -> None:
+        if isinstance(self.f, bool) or not isinstance(self.f, (int, np.integer)) or self.f < 0:
+            raise InvalidInputError(f"f must be an integer >= 0, got {self.f!r}")
+        if self.level is not None and (isinstance(self.level, bool) or int(self.level) < 1):
+            raise InvalidInputError(f"level must be an integer >= 1, got {self.level!r}")
+        if isinstance(self.max_vertices, bool) or int(self.max_vertices) < 4:
+            raise InvalidInputError(f"max_vertices must be at least 4, got {self.max_vertices!r}")
+        if not 0.0 < float(self.gain) <= 1.0:
+            raise InvalidInputError(f"gain must be in (0, 1], got {self.gain!r}")
+        object.__setattr__(self, "f", int(self.f))
+        object.__setattr__(self, "max_vertices", int(self.max_vertices))
+        object.__setattr__(self, "gain", float(self.gain))
+        object.__setattr__(self, "memory", bool(self.memory))
+        object.__setattr__(self, "witnesses", bool(self.witnesses) and self.memory)
+
+    @property
+    def name(self) -> str:
+        return "cpih_memory" if self.memory else "cpih_estimate"
+
+    @property
+    def stateful(self) -> bool:
+        """Whether the rule carries memory from round to round (:meth:`advance`)."""
+        return self.memory
 
     def with_level(self, level: int) -> MemoryRule:
         """The same rule at a fixed depth level (for rounds in which neighbours are silent)."""

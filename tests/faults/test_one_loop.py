@@ -69,19 +69,34 @@ start = 4
 """
 
 
-def test_loading_a_scenario_imports_neither_scipy_nor_the_step() -> None:
+def test_loading_a_scenario_imports_no_scipy() -> None:
     code = (
         "import sys\n"
         "from cpih_net.sim.scenario import load_scenario\n"
         f"s = load_scenario({str(ROOT / 'examples/faults/every-fault.toml')!r})\n"
         "assert len(s.inject.faults) == 12\n"
-        "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'\n"
-        "             or m in ('cpih_net.sim.step', 'cpih_net.sim.rules'))\n"
-        "print(','.join(bad))\n")
+        "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy')))\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, check=False, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == ""
+
+
+def test_the_fault_modules_import_no_geometry() -> None:
+    """What a fault kind is and does needs no geometry, no step and no rule (every import
+    statement of the fault modules, at any depth of the file)."""
+    import ast
+
+    for path in ("cpih_net/sim/faults.py", "cpih_net/net/faults.py", "agents/faults.py",
+                 "orchestrator/faults.py"):
+        tree = ast.parse((ROOT / path).read_text())
+        names = {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+        names |= {a.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+                  for a in node.names}
+        bad = sorted(n for n in names if n.split(".")[0] == "scipy"
+                     or n.startswith("cpih_net.geometry")
+                     or n in ("cpih_net.sim.step", "cpih_net.sim.rules", "cpih_net.sim.engine"))
+        assert bad == [], f"{path} imports {bad}"
 
 
 def test_a_non_finite_byzantine_value_is_dropped_and_counted() -> None:

@@ -13,7 +13,7 @@ from cpih_net.geometry.boxes import _slow_chebyshev_centre
 from cpih_net.geometry.polytope import ConvexPolytope
 from cpih_net.sim.checks import HullDistance, RunMonitor
 from cpih_net.sim.engine import simulate
-from orchestrator.campaign import draw_scenario
+from cpih_net.sim.scenario import scenario_from_dict
 
 
 def test_a_state_that_is_not_finite_is_a_violation() -> None:
@@ -47,15 +47,27 @@ def test_a_ring_qhull_cannot_build_falls_back_to_a_point_of_it() -> None:
         assert _slow_chebyshev_centre(huge, 1e-9) is None
 
 
+#: campaign seed 15 run 16 as drawn when it was found (draws change as the registries grow)
+SEED_15_RUN_16 = {
+    "name": "campaign-15-p16", "seed": 833892555, "rounds": 19, "agents": 10, "dim": 2,
+    "initial": {"distribution": "gaussian", "scale": 1.0},
+    "network": {"topology": "ring", "k": 8},
+    "imprecision": {"kind": "box", "size": 0.4210474120770479, "model": "worst_case"},
+    "rule": {"name": "cpih_memory", "alpha": 1.0},
+    "adversary": {"count": 4, "strategy": "evaluating"},
+    "output": {"plots": False},
+}
+
+
 def test_campaign_seed_15_run_16_is_judged() -> None:
     """Four evaluating attackers in a ring of ten (beyond the bound): once every hostile
     candidate overflowed (the attacker raised on an empty choice), a memory agent went to NaN
     (the checker called it safe) and qhull failed on its region near 1e290."""
-    scenario = draw_scenario(15, 16)
-    assert scenario.rule.name == "cpih_memory" and scenario.adversary.strategy == "evaluating"
+    scenario = scenario_from_dict(SEED_15_RUN_16)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         run = simulate(scenario)
     assert run.resilience.failing  # beyond the bound: unsafe is allowed, unjudged is not
     assert np.all(np.isfinite(run.states))
     assert run.verdict in ("pass", "fail")
+    assert max(run.safety.violation_history) > 1e100  # the attackers did reach the far floats

@@ -7,16 +7,15 @@ A deliberate change of results must update these hashes, saying why in the commi
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cpih_net.sim.engine import simulate
-from cpih_net.sim.scenario import load_scenario
-from orchestrator.campaign import draw_scenario
+from cpih_net.sim.scenario import load_scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,17 +39,16 @@ def test_every_fault_example() -> None:
     assert (_hash(run.states), _hash(run.empty)) == ("45c9978f9ea2b470", "9b2e42331e3af4c7")
 
 
+#: campaign seed 7, runs 0 and 3 as main drew them when these hashes were taken (campaign
+#: draws change as the registries grow: the scenarios are kept, not the draw)
+DRAWN = [json.loads(line) for line in
+         (ROOT / "tests" / "sim" / "golden_draws.jsonl").read_text().splitlines()]
+
+
 @pytest.mark.parametrize(("index", "states", "empty"), [
     (0, "6c7416a0f43baf74", "efbb03b7a7f6fd3c"),
-    (3, "22b1aec5fc989445", "b753b12c68162212"),
+    (1, "22b1aec5fc989445", "b753b12c68162212"),
 ])
 def test_drawn_campaign_scenarios(index: int, states: str, empty: str) -> None:
-    scenario = draw_scenario(7, index, dimensions=(1, 2),
-                             strategies=("static", "drift", "static_far", "equivocate"))
-    # campaigns now also draw the distance model's growth (issue 14), last, so every earlier
-    # draw is unchanged: with it set back to 0 the run is the one these hashes were taken of
-    assert scenario.imprecision.per_distance > 0
-    scenario = dataclasses.replace(
-        scenario, imprecision=dataclasses.replace(scenario.imprecision, per_distance=0.0))
-    run = simulate(scenario)
+    run = simulate(scenario_from_dict(DRAWN[index]))
     assert (_hash(run.states), _hash(run.empty)) == (states, empty)
