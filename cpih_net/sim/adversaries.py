@@ -92,6 +92,7 @@ __all__ = [
     "RandomValue",
     "StaticOutlier",
     "Strategy",
+    "asked",
     "batch_values",
     "check_strategy",
     "checked_values",
@@ -1168,6 +1169,19 @@ def checked_values(raw: object, count: int, d: int, name: str,
     return out
 
 
+def asked(name: str, round_: int, ask: Callable[[], Any]) -> Any:
+    """``ask()``, a strategy's answer, with anything it raises as a
+    :class:`~cpih_net.errors.PluginError` naming the strategy and the round (the run cannot be
+    judged)."""
+    try:
+        return ask()
+    except PluginError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"adversary.strategy: {name!r} raised in round {round_}: "
+                          f"{describe_exception(exc)}") from exc
+
+
 def strategy_values(strategy: Strategy, batch: AdversaryBatch, name: str) -> FloatArray:
     """What every pair of ``batch`` is sent (:func:`batch_values`), checked: a ``(len(batch),
     dim)`` array of finite numbers.
@@ -1178,23 +1192,11 @@ def strategy_values(strategy: Strategy, batch: AdversaryBatch, name: str) -> Flo
         When the strategy raised (any exception) or returned anything else: the run cannot
         be judged.
     """
-    try:
-        raw = batch_values(strategy, batch)
-    except PluginError:
-        raise
-    except Exception as exc:
-        raise PluginError(f"adversary.strategy: {name!r} raised in round {batch.round}: "
-                          f"{describe_exception(exc)}") from exc
+    raw = asked(name, batch.round, lambda: batch_values(strategy, batch))
     return checked_values(raw, len(batch), batch.dim, name, batch.round)
 
 
 def strategy_value(strategy: Strategy, ctx: AdversaryContext, name: str) -> FloatArray:
     """``strategy.value(ctx)``, checked as in :func:`strategy_values` (one receiver)."""
-    try:
-        raw = strategy.value(ctx)
-    except PluginError:
-        raise
-    except Exception as exc:
-        raise PluginError(f"adversary.strategy: {name!r} raised in round {ctx.round}: "
-                          f"{describe_exception(exc)}") from exc
+    raw = asked(name, ctx.round, lambda: strategy.value(ctx))
     return _checked(raw, ctx.dim, name, ctx.round)

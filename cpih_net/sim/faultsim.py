@@ -33,7 +33,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cpih_net.errors import PluginError
 from cpih_net.sim.adversaries import (
     AdversaryBatch,
     AdversaryContext,
@@ -102,15 +101,9 @@ def delivered_values(strategy: Strategy, batch: AdversaryBatch,
     the wrong number or shape of values, or no numbers) is a :class:`~cpih_net.errors.PluginError`,
     as in :func:`~cpih_net.sim.adversaries.strategy_values`.
     """
-    try:
-        raw = batch_values(strategy, batch)
-    except PluginError:
-        raise
-    except Exception as exc:
-        from cpih_net.sim.adversaries import describe_exception
+    from cpih_net.sim.adversaries import asked
 
-        raise PluginError(f"adversary.strategy: {name!r} raised in round {batch.round}: "
-                          f"{describe_exception(exc)}") from exc
+    raw = asked(name, batch.round, lambda: batch_values(strategy, batch))
     count, d = len(batch), batch.dim
     if (type(raw) is np.ndarray and raw.dtype == np.float64 and raw.shape == (count, d)
             and np.isfinite(np.add.reduce(raw, axis=None))):
@@ -138,15 +131,9 @@ def delivered_value(strategy: Strategy, ctx: AdversaryContext, name: str) -> Flo
     """:func:`delivered_values` for one receiver (a Byzantine agent process): the checked
     value, or ``None`` when it is not finite (the process sends nothing: the receiver would
     drop it as malformed)."""
-    try:
-        raw = strategy.value(ctx)
-    except PluginError:
-        raise
-    except Exception as exc:
-        from cpih_net.sim.adversaries import describe_exception
+    from cpih_net.sim.adversaries import asked
 
-        raise PluginError(f"adversary.strategy: {name!r} raised in round {ctx.round}: "
-                          f"{describe_exception(exc)}") from exc
+    raw = asked(name, ctx.round, lambda: strategy.value(ctx))
     try:
         v = np.asarray(raw, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError, OverflowError):

@@ -496,36 +496,12 @@ def memory_steps(rule: MemoryRule, memories: Sequence[AgentMemory | None], own_s
     >>> states.ravel(), [m.hull.ravel().tolist() for m in mem]
     (array([0.5, 1. , 1.5]), [[0.0, 1.0], [1.0], [1.0, 2.0]])
     """
-    x = np.array(own_states, dtype=np.float64)
-    vals = np.array(values, dtype=np.float64)
-    idx = np.asarray(self_index, dtype=np.intp).reshape(-1)
-    size = np.asarray(sizes, dtype=np.float64)
-    batch = x.shape[0]
-    if vals.ndim != 3 or vals.shape[0] != batch or vals.shape[2] != x.shape[1]:
-        raise DimensionMismatchError(f"values have shape {vals.shape}, own states {x.shape}")
-    if idx.shape != (batch,) or size.shape != vals.shape[:2] or len(memories) != batch:
-        raise DimensionMismatchError(
-            f"self_index {idx.shape}, sizes {size.shape} and {len(memories)} memories do not "
-            f"match values {vals.shape}")
-    if np.any(idx < 0) or np.any(idx >= vals.shape[1]):
-        raise InvalidInputError(f"self_index outside the {vals.shape[1]} values")
-    if not np.all(np.isfinite(vals)):
-        raise InvalidInputError("received values must be finite")
-    vals[np.arange(batch), idx] = x
-    ids = (np.broadcast_to(np.arange(vals.shape[1]), vals.shape[:2]) if senders is None
-           else np.asarray(senders, dtype=np.intp).reshape(vals.shape[:2]))
-    hulls: list[AgentMemory]
-    if _among_boxes(vals, idx, size, kind):
-        targets, hulls = rule.advance_among_boxes(memories, x, vals, idx, size, ids)
-    else:
-        targets, hulls = [], []
-        for b in range(batch):
-            t, h = rule.advance(memories[b], x[b], vals[b], int(idx[b]), sizes=size[b],
-                                kind=kind, senders=ids[b].tolist())
-            targets.append(t)
-            hulls.append(h)
-    out = x + alpha * (np.array(targets).reshape(x.shape) - x)
-    return out, np.zeros(batch, dtype=bool), hulls
+    from cpih_net.sim.step import guarded_steps  # (the step imports the rules)
+
+    steps = guarded_steps(rule, own_states, values, self_index, sizes=sizes, kind=kind,
+                          alpha=alpha, memory=list(memories), senders=senders)
+    assert steps.memory is not None
+    return steps.states, steps.empty, steps.memory
 
 
 def guarded_memory_step(rule: MemoryRule, memory: AgentMemory | None, own_state: ArrayLike,
