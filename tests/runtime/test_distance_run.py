@@ -3,9 +3,9 @@
 Real OS processes over Zenoh: each normal agent's process observes its neighbours with the error
 bound ``a + b |x_j - x_i|`` from the seed streams and builds the distance model's regions from
 its own state and the values it received; the Byzantine processes attack (equivocating, and
-``hull_escape``, which reads the sizes and the region kind). The ``evaluating`` attacker is left
-out: with ball regions and ``cpih_self`` it differs between ``cpih run`` and ``cpih simulate``
-on main already, under constant imprecision too (reported to the lead).
+``hull_escape``, which reads the sizes and the region kind). The ``evaluating`` attacker with
+ball regions and ``cpih_self`` once differed between the two under constant imprecision (before
+the one round loop); it is kept here, with constant sizes, so that it cannot again.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import pytest
 from cpih_net.sim.engine import simulate
 from cpih_net.sim.results import read_trajectories
 from cpih_net.sim.scenario import load_scenario
+from cpih_net.wire.keys import new_run_id
 from tests.runtime.test_run import cpih_run, write_scenario
 
 DISTANCE = """
@@ -45,13 +46,14 @@ strategy = "{strategy}"
 @pytest.mark.parametrize(("kind", "a", "b", "rule", "strategy"), [
     ("box", 0.0, 0.05, "cpih", "equivocate"),
     ("ball", 0.2, 0.1, "cpih_self", "hull_escape"),
+    ("ball", 0.2, 0.0, "cpih_self", "evaluating"),
 ])
 def test_cpih_run_equals_simulate_bit_for_bit(tmp_path: Path, kind: str, a: float, b: float,
                                               rule: str, strategy: str) -> None:
     text = DISTANCE.format(kind=kind, a=a, b=b, rule=rule, strategy=strategy)
     scenario = write_scenario(tmp_path / "distance.toml", text)
     out = tmp_path / "out"
-    done = cpih_run(scenario, out, f"runtest-distance-{kind}", "--quiet")
+    done = cpih_run(scenario, out, new_run_id(f"runtest-distance-{kind}"), "--quiet")
     assert done.returncode in (0, 2), done.stderr  # no agreement threshold: "unknown"
     expected = simulate(load_scenario(scenario))
     states, byzantine = read_trajectories(out / "trajectories.csv")
