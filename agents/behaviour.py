@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -219,15 +219,21 @@ class ByzantineBehaviour:
     timeout : float
         How long :meth:`prepare` waits for the previous round's reports; a normal agent whose
         report is late keeps its last known state.
+    absent : callable, optional
+        ``absent(r)``: the agents the scenario takes down in round ``r`` (they report nothing;
+        their state is the last one known, as in the simulator), so :meth:`prepare` does not
+        wait for them.
     """
 
     def __init__(self, setup: RunSetup, agent: int, reports: AsyncSubscriber,
-                 acceptor: Acceptor, timeout: float) -> None:
+                 acceptor: Acceptor, timeout: float,
+                 absent: Callable[[int], frozenset[int]] | None = None) -> None:
         self.setup = setup
         self.agent = agent
         self.reports = reports
         self.acceptor = acceptor
         self.timeout = timeout
+        self.absent = absent
         self.states: FloatArray = setup.x0.copy()  # Byzantine rows stay initial (engine rule)
         self._pending: dict[int, dict[int, Vector]] = {}
         self._observed: dict[int, FloatArray] = {}
@@ -240,6 +246,8 @@ class ByzantineBehaviour:
         if round_ == 1:
             return
         wanted = set(self.setup.normal)
+        if self.absent is not None:
+            wanted -= self.absent(round_ - 1)
         deadline = time.monotonic() + self.timeout
         got = self._pending.setdefault(round_ - 1, {})
         while not wanted <= got.keys():

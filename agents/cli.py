@@ -77,7 +77,7 @@ async def _main(args: argparse.Namespace) -> int:
     from agents.recovery import Checkpoint, read_checkpoint
     from cpih_net.net.faults import FaultyLink
     from cpih_net.net.recovery import ReportCache
-    from cpih_net.sim.faults import LINK_KINDS, resolve_schedule
+    from cpih_net.sim.faults import LINK_KINDS, down_agents, resolve_schedule
 
     faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
                               rounds=scenario.rounds)
@@ -123,7 +123,8 @@ async def _main(args: argparse.Namespace) -> int:
                                frozenset(setup.normal), keyring=keyring, policy=plan.policy,
                                window=scenario.rounds)
                 behaviour: NormalBehaviour | ByzantineBehaviour = ByzantineBehaviour(
-                    setup, me, feed, spy, args.round_timeout)
+                    setup, me, feed, spy, args.round_timeout,
+                    absent=lambda r: down_agents(faults, r))
             else:
                 behaviour = NormalBehaviour(setup, me)
                 if resume is not None and len(resume.state) == scenario.dim:

@@ -1,8 +1,12 @@
-"""An agent process under fault injection: slowness, checkpoints, and rejoining after a restart.
+"""An agent process under fault injection: slowness, down rounds, checkpoints, and rejoining.
 
 * :class:`FaultAwareBehaviour` wraps a behaviour: it sleeps before sending in rounds where the
   scenario makes this agent ``slow``, and after every update it writes a checkpoint
-  (:class:`agents.recovery.Checkpoint`: the round, the state and the rule's memory).
+  (:class:`agents.recovery.Checkpoint`: the round, the state and the rule's memory). In a
+  round where the scenario takes this agent down (``crash``, ``pause``) it sends nothing and
+  updates as having heard nobody, as the simulator's down agent: the driver's signal comes
+  when the round begins, and a process a little faster than the signal must not deliver what
+  the simulator says it never sent.
 * A restarted agent asks the orchestrator's control cache for its latest signed ``open``
   (:func:`cpih_net.net.control.latest_open`), so it knows the round the others are in and
   rejoins at the next one (``AgentPlan.first_round``), reporting the rounds it missed with the
@@ -16,7 +20,7 @@ from collections.abc import Mapping, Sequence
 
 from agents.recovery import Checkpoint
 from agents.runtime import Behaviour, Update
-from cpih_net.sim.faults import FaultSpec, slow_delay
+from cpih_net.sim.faults import FaultSpec, down_agents, slow_delay
 
 __all__ = ["FaultAwareBehaviour"]
 
@@ -55,20 +59,33 @@ class FaultAwareBehaviour:
             await asyncio.sleep(delay)
         await self.inner.prepare(round_)
 
+    def is_down(self, round_: int) -> bool:
+        """Whether the scenario takes this agent down in ``round_``."""
+        return self.agent in down_agents(self.faults, round_)
+
     def outgoing(self, round_: int, receiver: int) -> Sequence[float] | None:
-        """The inner behaviour's value (link faults act on the publisher, not here)."""
+        """The inner behaviour's value (link faults act on the publisher, not here); none in
+        a round this agent is down."""
+        if self.is_down(round_):
+            return None
         return self.inner.outgoing(round_, receiver)
 
     def outgoing_many(self, round_: int,
                       receivers: Sequence[int]) -> Mapping[int, Sequence[float] | None]:
         """The inner behaviour's values for several receivers (its ``outgoing_many`` if any)."""
+        if self.is_down(round_):
+            return dict.fromkeys(receivers)
         many = getattr(self.inner, "outgoing_many", None)
         if many is not None:
             return dict(many(round_, receivers))
         return {k: self.inner.outgoing(round_, k) for k in receivers}
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
-        """The inner update, then the checkpoint of the new state (before it is reported)."""
+        """The inner update, then the checkpoint of the new state (before it is reported).
+        In a round this agent is down it heard nobody (what a rejoining agent reports for the
+        rounds it missed, docs/protocol.md section 10)."""
+        if self.is_down(round_):
+            received = {}
         update = self.inner.update(round_, received)
         if update is not None and self.checkpoint is not None:
             self.checkpoint.write(round_, update.state, getattr(self.inner, "memory", None))

@@ -12,7 +12,10 @@ Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of age
    ``behaviour.outgoing(r, k)``;
 3. collect the in-neighbours' STATE messages of round ``r`` until all have arrived or
    ``round_timeout`` seconds have passed: a neighbour that did not deliver by then is *silent*
-   in round ``r``;
+   in round ``r``. After ``recover_after`` seconds, and then every ``recover_after`` seconds,
+   the agent asks the senders still missing for their message
+   (:class:`cpih_net.net.recovery.StateCache`): a push the network lost (a link cut with
+   bytes in flight) arrives after all, through whatever path the routers found;
 4. ``behaviour.update(r, received)`` gives the new state, which goes to the orchestrator in a
    REPORT message on ``cpih/<run>/report/<i>``.
 
@@ -43,6 +46,7 @@ import zenoh
 
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.net.control import ControlPlane
+from cpih_net.net.recovery import StateCache, ask_states
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.keys import alive_key, barrier_key, report_key, state_inbox, state_key
 from cpih_net.wire.messages import (
@@ -140,6 +144,9 @@ class AgentPlan:
     first_round: int = 1
     #: called with each piece of equivocation evidence the acceptor finds (signed runs)
     evidence_sink: Callable[[Any], None] | None = None
+    #: seconds of waiting for a round's messages before asking the missing senders for them
+    #: (and then between two askings); ``0`` never asks
+    recover_after: float = 1.0
 
 
 @dataclass
@@ -198,22 +205,45 @@ class _Inbox:
             self._again = True
             self._loop.call_soon(self.drain)  # the rest after the timers and the waiters
 
+    def take_reply(self, round_: int, sender: int, key: str, payload: bytes) -> None:
+        """An answer to asking ``sender`` for its round-``round_`` message (on the loop).
 
-async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan,
-                   round_: int) -> dict[int, Vector]:
+        Checked as any pushed message, unless the push came in meanwhile: an answer that
+        crossed its push is not a duplicate anyone sent.
+        """
+        if round_ != self.current or sender in self.pending.get(round_, {}):
+            return
+        msg = self.acceptor.accept(key, payload, self.current)
+        if msg is not None:
+            assert isinstance(msg, StateMessage)
+            self.pending.setdefault(msg.round, {})[msg.sender] = msg.value
+            if self.sub is not None:
+                self.sub.notify()
+
+
+async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_: int,
+                   ask: Callable[[int, set[int]], None]) -> dict[int, Vector]:
     """Gather round ``round_``'s values until every sender delivered or the deadline passed.
 
     The deadline holds however busy the inbox is: checking happens as messages arrive, and
-    this only waits for the next hand-over.
+    this only waits for the next hand-over. Every ``plan.recover_after`` seconds of waiting,
+    ``ask(round_, missing)`` asks the missing senders again for what they sent.
     """
     wanted = set(plan.senders) if plan.wait_for_senders else set()
-    deadline = time.monotonic() + plan.round_timeout
+    now = time.monotonic()
+    deadline = now + plan.round_timeout
+    every = plan.recover_after if plan.recover_after > 0 else float("inf")
+    next_ask = now + every
     inbox.drain()
-    while not wanted <= inbox.pending.get(round_, {}).keys():
-        remaining = deadline - time.monotonic()
+    while not wanted <= (have := inbox.pending.get(round_, {}).keys()):
+        now = time.monotonic()
+        remaining = deadline - now
         if remaining <= 0:
             break  # the deadline passed
-        await sub.wait_nonempty(remaining)
+        if now >= next_ask:
+            ask(round_, wanted - have)
+            next_ask = now + every
+        await sub.wait_nonempty(min(remaining, next_ask - now))
     got = inbox.pending.pop(round_, {})
     for old in [k for k in inbox.pending if k < round_]:
         del inbox.pending[old]  # rounds skipped (a pause): never collected
@@ -276,9 +306,10 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                         keyring=keyring, policy=plan.policy, window=1,
                         on_evidence=plan.evidence_sink)
     stats.rejected = acceptor.rejected
-    publishers = {k: session.declare_publisher(
+    sent = StateCache(session, plan.run_id, plan.agent)
+    publishers = {k: sent.emitting(session.declare_publisher(
         state_key(plan.run_id, plan.agent, k),
-        congestion_control=zenoh.CongestionControl.BLOCK) for k in plan.receivers}
+        congestion_control=zenoh.CongestionControl.BLOCK)) for k in plan.receivers}
     reporter = session.declare_publisher(report_key(plan.run_id, plan.agent),
                                          congestion_control=zenoh.CongestionControl.BLOCK)
     if wrap is not None:
@@ -290,6 +321,16 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     ahead = bool(getattr(behaviour, "outgoing_ahead", False))
     sealed: tuple[int, dict[int, bytes]] | None = None  # next round's envelopes, made early
     hints: dict[str, zenoh.LivelinessToken] = {}
+
+    def take(round_: int) -> Callable[[int, str, bytes], None]:
+        def on_reply(sender: int, key: str, payload: bytes) -> None:  # on Zenoh's thread
+            with contextlib.suppress(RuntimeError):  # the loop closed: the agent is gone
+                loop.call_soon_threadsafe(inbox.take_reply, round_, sender, key, payload)
+        return on_reply
+
+    def ask(round_: int, missing: set[int]) -> None:
+        ask_states(session, plan.run_id, plan.agent, round_, sorted(missing), take(round_),
+                   timeout=max(plan.recover_after, 0.1))
 
     def hint(key: str, on: bool = True) -> None:
         """Liveliness tokens are hints for a fault harness and the orchestrator only."""
@@ -335,10 +376,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 envelopes = sealed[1] if sealed is not None and sealed[0] == r else \
                     _seal_round(behaviour, plan, r, tuple(publishers), signer)
                 sealed = None
+                sent.forget_before(r - 1)  # everyone is past those rounds
                 for k, pub in publishers.items():
                     if k in envelopes:
+                        sent.offer(k, r, envelopes[k])
                         pub.put(envelopes[k])
-                received = await _collect(sub, inbox, plan, r)
+                received = await _collect(sub, inbox, plan, r, ask)
                 acceptor.forget_before(r)
                 if forget_reports is not None:  # only rounds still asked for (bounded memory)
                     forget_reports(control.opened - 2)
@@ -368,6 +411,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
         for token in hints.values():
             with contextlib.suppress(zenoh.ZError):
                 token.undeclare()
+        sent.close()
         for pub in (*publishers.values(), reporter):
             pub.undeclare()
     return stats

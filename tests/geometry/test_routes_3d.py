@@ -60,13 +60,20 @@ def cloud(rng: np.random.Generator, n: int, kind: str) -> np.ndarray:
     return p
 
 
-def old_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-9) -> np.ndarray:
-    """The old route: every triple's normals, kept where the first point is on the level."""
+def old_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-9,
+                   gaps: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """The old route: every triple's normals, kept where the first point is on the level
+    (within ``1e3 * tol``); with ``gaps``, also how far each kept plane is from the level,
+    relative to the magnitude of its first point (at least 1)."""
     normals, first = tuple_normals(points)
     u = np.vstack([normals, -normals])
     first = np.concatenate([first, first])
     level = level_values(u, batch_of([Point(c) for c in points]), t, own)
-    return u[np.abs(np.einsum("ij,ij->i", u, points[first]) - level) <= 1e3 * tol]
+    gap = np.abs(np.einsum("ij,ij->i", u, points[first]) - level)
+    keep = gap <= 1e3 * tol
+    # a gap is rounding only below about 1e-16 of the magnitudes involved
+    gap /= np.maximum(1.0, np.abs(points[first]).max(axis=1))
+    return (u[keep], gap[keep]) if gaps else u[keep]
 
 
 def new_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-9) -> np.ndarray:
@@ -82,12 +89,29 @@ def new_directions(points: np.ndarray, t: int, own: int | None, tol: float = 1e-
        shift=st.integers(-1, 1), trust=st.booleans())
 def test_plane_sweep_keeps_exactly_what_the_level_filter_keeps(seed: int, n: int, kind: str,
                                                                shift: int, trust: bool) -> None:
+    """The sweep keeps the old route's normals, in its order, except planes that are really
+    off the level: the old filter's tolerance (1e-6) also keeps planes whose gap to the level
+    is a genuine offset of a point near them (seed 1, n = 27, collinear: 8e-7), which are no
+    bend and which the sweep rightly drops. A dropped plane at the level within rounding
+    would be a lost bend."""
     rng = np.random.default_rng(seed)
     points = cloud(rng, n, kind)
     t = min(n, max(1, resolve_level(n, 3, None) + shift))
     own = int(rng.integers(n)) if trust else None
-    old, new = old_directions(points, t, own), new_directions(points, t, own)
-    assert np.array_equal(old, new), (old.shape, new.shape)
+    old, gap = old_directions(points, t, own, gaps=True)
+    new = new_directions(points, t, own)
+    dropped, j = [], 0  # the sweep's rows are a subsequence of the old route's
+    for k, u in enumerate(old):
+        if j < new.shape[0] and np.array_equal(u, new[j]):
+            j += 1
+        else:
+            dropped.append(k)
+    assert j == new.shape[0], "the sweep made a normal the old route does not have"
+    # a dropped plane is off the level by more than rounding, or its normal is kept anyway
+    # (the same plane through another triple of it)
+    present = {tuple(u) for u in new}
+    lost = [k for k in dropped if gap[k] <= 1e-9 and tuple(old[k]) not in present]
+    assert lost == [], [(old[k], gap[k]) for k in lost]
 
 
 @settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
