@@ -106,8 +106,12 @@ async def _main(args: argparse.Namespace) -> int:
         # cache (a liveliness token would be only a hint)
         current = latest_open(session, run_id, rounds=scenario.rounds, keyring=keyring,
                               policy=plan.policy)
+        # it joins the round that is open: the others are still collecting it (a restart
+        # comes as a round begins) and keep what they sent in it, so it asks them for that
+        # (cpih_net.net.recovery.StateCache); if the round closed meanwhile, its late messages
+        # are dropped as stale and it goes on with the next
         plan = dataclasses.replace(plan, resume_round=(resume[0] + 1) if resume else 1,
-                                   first_round=max(current + 1, 1))
+                                   first_round=max(current, 1))
         log.warning("agent %d rejoins at round %d (checkpoint: round %s)", me,
                     plan.first_round, resume[0] if resume else None)
     try:

@@ -222,18 +222,20 @@ class _Inbox:
 
 
 async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_: int,
-                   ask: Callable[[int, set[int]], None]) -> dict[int, Vector]:
+                   ask: Callable[[int, set[int]], None], *,
+                   ask_now: bool = False) -> dict[int, Vector]:
     """Gather round ``round_``'s values until every sender delivered or the deadline passed.
 
     The deadline holds however busy the inbox is: checking happens as messages arrive, and
-    this only waits for the next hand-over. Every ``plan.recover_after`` seconds of waiting,
+    this only waits for the next hand-over. Every ``plan.recover_after`` seconds of waiting
+    (from the start with ``ask_now``: a rejoining agent missed the pushes),
     ``ask(round_, missing)`` asks the missing senders again for what they sent.
     """
     wanted = set(plan.senders) if plan.wait_for_senders else set()
     now = time.monotonic()
     deadline = now + plan.round_timeout
     every = plan.recover_after if plan.recover_after > 0 else float("inf")
-    next_ask = now + every
+    next_ask = now if ask_now and plan.recover_after > 0 else now + every
     inbox.drain()
     while not wanted <= (have := inbox.pending.get(round_, {}).keys()):
         now = time.monotonic()
@@ -352,6 +354,9 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
             if skip_to == 1:
                 hint(barrier_key(plan.run_id, 1, plan.agent))
             control.join(min(skip_to, plan.rounds + 1))
+            rejoined = plan.first_round > 1
+            if rejoined:  # the round to join is open already: learn it now, not at a poll
+                await control.query()
             for r in range(plan.resume_round, plan.rounds + 1):
                 if r < skip_to:  # missed (crashed, frozen): heard nobody, so did not move
                     _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
@@ -381,7 +386,8 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     if k in envelopes:
                         sent.offer(k, r, envelopes[k])
                         pub.put(envelopes[k])
-                received = await _collect(sub, inbox, plan, r, ask)
+                received = await _collect(sub, inbox, plan, r, ask,
+                                          ask_now=rejoined and r == plan.first_round)
                 acceptor.forget_before(r)
                 if forget_reports is not None:  # only rounds still asked for (bounded memory)
                     forget_reports(control.opened - 2)

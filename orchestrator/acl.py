@@ -8,7 +8,8 @@
     may publish only STATE messages ``cpih/*/state/i/*``, its REPORT ``cpih/*/report/i``,
     evidence ``cpih/*/evidence/i`` and its failure notice ``cpih/*/failed/i``, declare only
     its own liveliness tokens (``cpih/*/alive/i``, ``cpih/*/barrier/*/i``), put its signed
-    control messages ``cpih/*/control/i`` and serve its report cache; the orchestrator (user
+    control messages ``cpih/*/control/i`` and serve its report and state caches
+    (``cpih/*/reports/i``, ``cpih/*/state/i/*``); the orchestrator (user
     ``orchestrator``) alone may put on and answer queries for ``cpih/*/control/orchestrator``
     (round openings, abort), and nobody may declare the old abort token
     ``cpih/*/control/abort``. Everything may be delivered to everyone (integrity, not secrecy,
@@ -89,7 +90,7 @@ def acl_rules(n_agents: int) -> dict[str, Any]:
                                         f"cpih/*/evidence/{me}", f"cpih/*/failed/{me}"]})
             speak.append({"id": f"{name}-cache", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"],
-                          "key_exprs": [f"cpih/*/reports/{me}"]})
+                          "key_exprs": [f"cpih/*/reports/{me}", f"cpih/*/state/{me}/*"]})
         rules.extend(speak)
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"id": f"{name}-policy", "subjects": [name],

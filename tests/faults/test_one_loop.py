@@ -219,9 +219,9 @@ def test_a_memory_survives_a_checkpoint_exactly(tmp_path: Path) -> None:
 
 def test_a_crashed_memory_agent_restarts_from_its_checkpointed_memory(tmp_path: Path) -> None:
     """Real processes: the crashed agent's checkpoint holds its memory (hull and witnesses),
-    the run equals the simulator until the crash and stays safe after it. (After a restart the
-    run is not the simulator's bit for bit, for stateless rules too: a restarted process is
-    not always in time for the round it rejoins; docs/architecture.md.)"""
+    the run equals the simulator until the crash, and after it too when the restarted process
+    joined the round it was restarted in (it asks the others for that round's messages): the
+    usual case. A restart slower than the round timeout joins later; the run then stays safe."""
     scenario = write_scenario(tmp_path / "memory-crash.toml", MEMORY_CRASH)
     out = tmp_path / "out"
     done = cpih_run(scenario, out, new_run_id("oneloop-memory"), "--round-timeout", "4",
@@ -232,6 +232,10 @@ def test_a_crashed_memory_agent_restarts_from_its_checkpointed_memory(tmp_path: 
     assert np.array_equal(states[:5], expected.states[:5])
     summary = json.loads((out / "summary.json").read_text())
     assert summary["safety"]["held"]
+    log = (out / "logs" / "agent-2.log").read_text()
+    assert "rejoins at round" in log
+    if "rejoins at round 5 " in log:  # in time for round 5, where the simulator has it back
+        assert np.array_equal(states, expected.states, equal_nan=True)
     points = sorted((out / "checkpoints").glob("agent-*.json"))
     docs = [json.loads(p.read_text()) for p in points if p.is_file()]
     crashed = [d for d in docs if "memory" in d]

@@ -73,7 +73,9 @@ def test_cpih_run_with_kernel_link_faults(tmp_path: Path) -> None:
     out = tmp_path / "run"
     done = subprocess.run([sys.executable, "-m", "cpih_net.cli", "run",
                            str(ROOT / "examples" / "faults" / "os-links.toml"), "--netns",
-                           "--out", str(out), "--round-timeout", "2", "--quiet"], cwd=ROOT,
+                           # a round timeout of several leases (1 s): the router notices the
+                           # cut well inside the round, however loaded the machine
+                           "--out", str(out), "--round-timeout", "4", "--quiet"], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -83,7 +85,8 @@ def test_cpih_run_with_kernel_link_faults(tmp_path: Path) -> None:
               if json.loads(line).get("type") == "round"]
     assert [r["round"] for r in rounds] == list(range(1, 11))
     assert any(1 in r["down"] for r in rounds if r["round"] in (3, 4))  # liveliness lost
-    assert all(1 not in r["down"] for r in rounds if r["round"] >= 6)  # and back
+    # and back (round 10 restarts the router: every agent is briefly away there)
+    assert all(1 not in r["down"] for r in rounds if 6 <= r["round"] <= 9)
     journal = [json.loads(line) for line in (out / "faults.jsonl").read_text().splitlines()]
     acts = {(e["kind"], e["action"]) for e in journal}
     assert {("link_down", "inject"), ("link_down", "heal"), ("link_oneway", "inject"),

@@ -163,6 +163,44 @@ def test_router_acl_confines_each_agent_to_its_own_keys(tmp_path: Path) -> None:
             session.close()
 
 
+def test_only_the_sender_answers_for_its_state_messages_behind_the_acl(tmp_path: Path) -> None:
+    """The state cache behind the router's ACL: agent 0 serves what it sent (a receiver that
+    missed it gets it), agent 2 may ask, and agent 1 cannot answer in agent 0's name (its
+    queryable on 0's state keys is refused by the router), so a forged answer never arrives."""
+    from cpih_net.net.recovery import StateCache
+
+    port = free_port()
+    write_deploy_config(tmp_path, 3, listen=f"tcp/127.0.0.1:{port}",
+                        connect=f"tcp/127.0.0.1:{port}")
+    router = _open(tmp_path / "zenoh-router-acl.json5")
+    opened = [router]
+    try:
+        a0, a1, a2 = (_open(tmp_path / f"agent-{i}.json5") for i in range(3))
+        opened += [a0, a1, a2]
+        cache = StateCache(a0, "r1", 0)
+
+        class _Wire:
+            def put(self, data: bytes) -> None:
+                pass
+
+        cache.offer(2, 4, b"agent 0's envelope")
+        cache.emitting(_Wire()).put(b"agent 0's envelope")
+        forged = a1.declare_queryable(
+            state_key("r1", 0, 2), lambda q: q.reply(state_key("r1", 0, 2), b"forged by 1"))
+        answers: list[bytes] = []
+        deadline = time.monotonic() + 10
+        while not answers and time.monotonic() < deadline:
+            answers = [r.ok.payload.to_bytes() for r in
+                       a2.get(f"{state_key('r1', 0, 2)}?round=4", timeout=1.0)
+                       if r.ok is not None]
+        assert answers == [b"agent 0's envelope"]
+        forged.undeclare()
+        cache.close()
+    finally:
+        for session in reversed(opened):
+            session.close()
+
+
 def test_a_whole_signed_run_passes_through_the_acl_router(tmp_path: Path,
                                                           group: ProcessGroup) -> None:
     """Every key the protocol uses is allowed for its owner: a run completes behind the ACL."""
