@@ -289,7 +289,8 @@ def run(args: argparse.Namespace) -> int:
         if kinds & set(DRIVER_KINDS):
             assert journal is not None
             watcher = RoundWatcher(endpoint, run_id, scenario.agents + 1, config_file=(
-                str(client_config(acl, OBSERVER)) if use_acl else None))
+                str(client_config(acl, OBSERVER)) if use_acl else None),
+                history=Path(args.out) / "history.jsonl")
             driver = FaultDriver(faults, scenario.rounds, group, watcher, journal,
                                  restart_agent=lambda i: start_agent(i, rejoin=True),
                                  restart_router=restart_router,

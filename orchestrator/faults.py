@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import os
 import shutil
 import signal
@@ -95,6 +96,10 @@ def netem_support() -> NetemSupport:
                            check=False)
 
 
+#: how often the round watcher looks at the history file (seconds)
+HISTORY_POLL = 0.02
+
+
 class RoundWatcher:
     """Tracks the highest round that began, from the openings and the barrier tokens.
 
@@ -102,6 +107,11 @@ class RoundWatcher:
     arrives at barrier ``r``: ``R + 1``); round 1 when
     *every* participant has arrived at barrier 1 (before that the run has not started, and a
     process fault would only stop a participant from joining).
+
+    The openings come over the router, so while the watcher's session reconnects (a router
+    restart) it would learn of rounds late, several at once. With ``history`` it also reads
+    the orchestrator's ``history.jsonl`` (a round recorded means the next one began) and takes
+    whichever view is ahead.
 
     Parameters
     ----------
@@ -112,10 +122,13 @@ class RoundWatcher:
         How many participants arrive at barrier 1 (the agents and the orchestrator).
     config_file : str, optional
         A Zenoh client configuration (credentials for a router with access control).
+    history : path-like, optional
+        The orchestrator's ``history.jsonl`` (it may not exist yet).
     """
 
     def __init__(self, endpoint: str, run_id: str, participants: int = 0, *,
-                 config_file: str | None = None) -> None:
+                 config_file: str | None = None,
+                 history: str | os.PathLike[str] | None = None) -> None:
         from cpih_net.net.config import SessionSettings, open_session
         from cpih_net.wire.keys import barrier_pattern, control_key
         from cpih_net.wire.messages import ORCHESTRATOR
@@ -123,6 +136,14 @@ class RoundWatcher:
         self.run_id = run_id
         self.participants = participants
         self.latest = 0
+        self._history = None if history is None else os.fspath(history)
+        # what the file held before (an earlier run in the same directory) is not this run's
+        try:
+            self._read = os.path.getsize(self._history) if self._history else 0
+        except OSError:
+            self._read = 0  # bytes of the history consumed (complete lines only)
+        self._ours = False  # after this run's header ("run", or "resume" of it)
+        self._recorded = 0  # the highest round the history recorded for this run
         self._first: set[int] = set()
         self.changed = threading.Condition()
         self._session = open_session(SessionSettings(connect=(endpoint,),
@@ -166,11 +187,47 @@ class RoundWatcher:
                 self.latest = round_
                 self.changed.notify_all()
 
+    def _read_history(self) -> None:
+        """Take the rounds recorded in the history since the last look (round ``r`` recorded:
+        round ``r + 1`` began)."""
+        if self._history is None:
+            return
+        try:
+            with open(self._history, "rb") as fh:
+                fh.seek(self._read)
+                chunk = fh.read()
+        except OSError:
+            return
+        end = chunk.rfind(b"\n") + 1  # a line still being written waits for the next look
+        self._read += end
+        for line in chunk[:end].splitlines():
+            try:
+                doc = json.loads(line)
+                kind = doc.get("type")
+                if kind == "run":
+                    self._ours = doc.get("run_id") == self.run_id
+                elif kind == "round" and self._ours:
+                    self._recorded = max(self._recorded, int(doc["round"]))
+            except (ValueError, KeyError, TypeError, AttributeError):
+                continue
+        began = self._recorded + 1 if self._recorded else 0
+        if began:
+            with self.changed:
+                if began > self.latest:
+                    self.latest = began
+                    self.changed.notify_all()
+
     def wait_beyond(self, round_: int, timeout: float) -> int:
         """Wait until a round above ``round_`` began (or ``timeout``); return the latest."""
-        with self.changed:
-            self.changed.wait_for(lambda: self.latest > round_, timeout)
-            return self.latest
+        deadline = time.monotonic() + timeout
+        while True:
+            self._read_history()
+            with self.changed:
+                remaining = deadline - time.monotonic()
+                if self.latest > round_ or remaining <= 0:
+                    return self.latest
+                self.changed.wait_for(lambda: self.latest > round_,
+                                      min(remaining, HISTORY_POLL if self._history else remaining))
 
     def close(self) -> None:
         """Close the session (idempotent)."""
@@ -278,14 +335,23 @@ class FaultDriver(threading.Thread):
     def run(self) -> None:
         """Follow the rounds; apply each fault when its start and stop rounds begin."""
         done = 0
+        missed: set[int] = set()  # faults whose whole window passed unseen
         try:
             while not self._halt.is_set() and done <= self.rounds:
                 latest = self.watcher.wait_beyond(done, 0.2)
                 for r in range(done + 1, min(latest, self.rounds + 1) + 1):
-                    for spec in self.faults:
-                        if spec.start == r:
+                    for k, spec in enumerate(self.faults):
+                        if spec.start == r and r < spec.stop <= latest:
+                            # its rounds are over already (the watcher missed the openings,
+                            # e.g. while it reconnected to a restarted router): making it now
+                            # would hit other rounds than the schedule's; say so instead
+                            missed.add(k)
+                            self._record(r, spec, "skip", (), (
+                                f"rounds {spec.start}..{spec.stop - 1} had passed when the "
+                                f"driver learned that round {latest} began"))
+                        elif spec.start == r:
                             self._begin(spec, r)
-                        if spec.stop == r:
+                        if spec.stop == r and k not in missed:
                             self._end(spec, r)
                     done = r
                 if latest > self.rounds:

@@ -329,3 +329,95 @@ def test_alive_tokens_that_come_and_go_make_nobody_departed(
         stop.set()
         thread.join(10)
     assert runtime["down_agent_rounds"] == []
+
+
+# ----------------------------------------------------------- the state caches (recovery)
+
+DELAYED = SCENARIO + """
+[[inject.faults]]
+kind = "delay"        # agent 1's messages of rounds 2-3 arrive after 1.5 s: receivers ask
+targets = [1]
+delay_ms = 1500
+start = 2
+stop = 4
+"""
+
+
+def test_hostile_answers_and_a_query_flood_change_nothing(
+        tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
+    """While receivers really ask for agent 1's late messages, the attacker answers every
+    question on every state key first (forged values under agent 1's name, junk, oversized
+    bytes) and floods every agent's state cache with questions (precise, wildcard, junk
+    rounds). The answers are checked like pushes and dropped; the delayed pushes are taken
+    when they come; the run equals the simulator and no round passes its timeout."""
+    from cpih_net.wire.messages import StateMessage, encode_signed
+
+    run_id = new_run_id("attack-cache")
+    answered = [0]
+
+    def answer(query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        parts = key.split("/")
+        try:
+            sender, receiver, round_ = int(parts[3]), int(parts[4]), \
+                int(str(query.parameters.get("round")))
+        except (IndexError, ValueError):
+            return
+        inner = encode_signed(StateMessage(run_id, round_, sender, receiver, (1e6, -1e6)))
+        for payload in (msgpack.packb([inner, os.urandom(64)]), os.urandom(40),
+                        b"\x00" * 70_000):
+            with _quiet():
+                query.reply(key, payload)
+                answered[0] += 1
+
+    queryable = rogue.declare_queryable(f"cpih/{run_id}/state/*/*",
+                                        zenoh.handlers.Callback(answer, indirect=False))
+    stop = threading.Event()
+    asked = [0]
+
+    def flood() -> None:
+        selectors = [f"cpih/{run_id}/state/*/*", f"cpih/{run_id}/state/**?round=2"]
+        selectors += [f"{state_key(run_id, j, k)}?round={r}" for j in range(5) for k in range(5)
+                      if j != k for r in (0, 2, 3, 10**9)]
+        k = 0
+        while not stop.is_set():
+            with _quiet():
+                rogue.get(selectors[k % len(selectors)], zenoh.handlers.Callback(
+                    lambda _reply: None, indirect=False), timeout=0.5)
+            asked[0] += 1
+            k += 1
+            if k % 50 == 0:
+                time.sleep(0.01)
+
+    thread = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    try:
+        scenario = write_scenario(tmp_path / "s.toml", DELAYED)
+        out = tmp_path / "out"
+        done = cpih_run(scenario, out, run_id, "--connect", router, "--quiet",
+                        "--round-timeout", str(ROUND_TIMEOUT), timeout=240)
+    finally:
+        stop.set()
+        thread.join(10)
+        queryable.undeclare()
+    assert done.returncode == 0, done.stderr + done.stdout
+    assert_same_as_simulator(scenario, out)
+    runtime = json.loads((out / "summary.json").read_text())["runtime"]
+    assert runtime["rounds_completed"] == 6 and runtime["lost_reports"] == []
+    assert runtime["round_seconds_max"] < ROUND_TIMEOUT
+    assert asked[0] > 500  # the flood ran through the run
+    assert answered[0] > 0  # receivers asked, and the attacker answered them
+    rejected = runtime["rejected_by_agents"]
+    assert isinstance(rejected, dict)
+    # its forgeries reached the signature check (and failed it), its junk the decoder
+    assert any(v.get("signature", 0) > 0 for v in rejected.values()), rejected
+
+
+class _quiet:
+    """Ignore Zenoh's refusals (a closed query, a reply after the timeout)."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type[BaseException] | None, *_: object) -> bool:
+        return kind is not None and issubclass(kind, zenoh.ZError)

@@ -244,3 +244,48 @@ def test_a_crashed_memory_agent_restarts_from_its_checkpointed_memory(tmp_path: 
 
     memory = MemoryRule.memory_from_json(crashed[0]["memory"])
     assert memory is not None and memory.hull.shape[1] == 2 and len(memory.seen) >= 4
+
+
+def test_a_damaged_checkpointed_memory_restarts_without_it_safely(tmp_path: Path) -> None:
+    """Real processes: while agent 2 is down, its checkpoint's memory is damaged (a hull with
+    NaN, as a torn disk might leave). The restarted process refuses it, says so, and goes on
+    without memory (its state alone is certified, which is safe); the run stays safe."""
+    import subprocess
+    import time
+
+    from tests.runtime.test_run import processes_mentioning
+
+    scenario = write_scenario(tmp_path / "memory-crash.toml", MEMORY_CRASH)
+    out = tmp_path / "out"
+    run_id = new_run_id("oneloop-damaged")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cpih_net.cli", "run", str(scenario), "--out", str(out),
+         "--run-id", run_id, "--round-timeout", "4", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    damaged = False
+    try:
+        journal, point = out / "faults.jsonl", out / "checkpoints" / "agent-2.json"
+        deadline = time.monotonic() + 120
+        while not damaged and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+            text = journal.read_text() if journal.exists() else ""
+            if '"inject"' in text and '"heal"' not in text and point.exists():
+                doc = json.loads(point.read_text())
+                assert "memory" in doc, doc  # the memory rule checkpoints its memory
+                doc["memory"]["hull"] = [[float("nan"), 0.0]]
+                point.write_text(json.dumps(doc))
+                damaged = True
+        _, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        assert processes_mentioning(run_id) == [], "cpih run left processes behind"
+    assert damaged, "the crash never came"
+    assert proc.returncode in (0, 1), stderr
+    log = (out / "logs" / "agent-2.log").read_text()
+    assert "rejoins at round" in log
+    assert "starting without memory" in log, log[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["safety"]["held"]
+    assert summary["runtime"]["rounds_completed"] == summary["rounds"]

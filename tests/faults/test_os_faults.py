@@ -85,8 +85,7 @@ def test_cpih_run_with_kernel_link_faults(tmp_path: Path) -> None:
               if json.loads(line).get("type") == "round"]
     assert [r["round"] for r in rounds] == list(range(1, 11))
     assert any(1 in r["down"] for r in rounds if r["round"] in (3, 4))  # liveliness lost
-    # and back (round 10 restarts the router: every agent is briefly away there)
-    assert all(1 not in r["down"] for r in rounds if 6 <= r["round"] <= 9)
+    assert all(1 not in r["down"] for r in rounds if r["round"] >= 6)  # and back
     journal = [json.loads(line) for line in (out / "faults.jsonl").read_text().splitlines()]
     acts = {(e["kind"], e["action"]) for e in journal}
     assert {("link_down", "inject"), ("link_down", "heal"), ("link_oneway", "inject"),
