@@ -408,28 +408,27 @@ class _Control:
                 restarted.append(i)
         return restarted
 
-    def restart_router(self, down_s: float) -> None:
+    def _kill(self, name: str) -> None:
+        """SIGKILL the child ``name`` and wait (bounded) until it is gone; record it."""
         d = self.driver
-        router = d._child("router")
-        d._signal(router, signal.SIGKILL)
-        if router is not None:
+        child = d._child(name)
+        d._signal(child, signal.SIGKILL)
+        if child is not None:
             with contextlib.suppress(subprocess.TimeoutExpired):
-                router.process.wait(5)
-        self.record("inject", (), "router SIGKILL")
+                child.process.wait(5)
+        self.record("inject", (), f"{name} SIGKILL")
+
+    def restart_router(self, down_s: float) -> None:
+        self._kill("router")
         time.sleep(down_s)
-        d.restart_router()
+        self.driver.restart_router()
         self.record("heal", (), "router restarted on the same endpoint")
 
     def restart_orchestrator(self, down_s: float) -> None:
         d = self.driver
         d.orchestrator_ready.clear()
         d.orchestrator_restarting.set()
-        orch = d._child("orchestrator")
-        d._signal(orch, signal.SIGKILL)
-        if orch is not None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                orch.process.wait(5)
-        self.record("inject", (), "orchestrator SIGKILL")
+        self._kill("orchestrator")
         time.sleep(down_s)
         d.restart_orchestrator()
         d.orchestrator_ready.set()
