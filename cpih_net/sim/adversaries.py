@@ -74,7 +74,7 @@ from cpih_net.errors import CpihError, InvalidInputError, PluginError
 from cpih_net.sim.random import StreamKind, random_batch, stream
 from cpih_net.sim.registry import Registry
 from cpih_net.sim.rules import UpdateRule
-from cpih_net.sim.step import agent_step
+from cpih_net.sim.step import agent_steps
 
 __all__ = [
     "STRATEGIES",
@@ -776,14 +776,14 @@ class Omniscient(Adversary, name="omniscient"):
         byz_rows = [k for k, j in enumerate(hood) if j in ctx.byzantine]
         x = ctx.states[ctx.receiver]
         distance = self._hull_distance(ctx)
+        cands = self.candidates(ctx)
+        picks = np.repeat(np.arange(len(cands))[:, None], len(byz_rows), axis=1)
+        nexts = _next_states(rule, x, ctx.observed, own_row, byz_rows, cands, picks,
+                             sizes=ctx.sizes[list(hood)], kind=ctx.kind, alpha=ctx.alpha,
+                             per_distance=ctx.per_distance)
         best: tuple[float, float] = (-math.inf, -math.inf)
-        chosen = self.candidates(ctx)[0]
-        for candidate in self.candidates(ctx):
-            values = ctx.observed.copy()
-            values[byz_rows] = candidate
-            nxt = agent_step(rule, x, values, own_row, sizes=ctx.sizes[list(hood)],
-                             kind=ctx.kind, alpha=ctx.alpha,
-                             per_distance=ctx.per_distance).state
+        chosen = cands[0]
+        for candidate, nxt in zip(cands, nexts, strict=True):
             score = (round(distance.one(nxt), 12), float(np.linalg.norm(nxt - ctx.anchor)))
             if score > best:
                 best, chosen = score, candidate
@@ -947,13 +947,10 @@ class Evaluating(Adversary, name="evaluating"):
         if len(byz_rows) > 1:
             extra = self.budget - len(plans)
             plans += [rng.integers(0, count, len(byz_rows)) for _ in range(max(extra, 0))]
-        nexts = np.empty((len(plans), ctx.dim))
-        for p, plan in enumerate(plans):
-            values = observed.copy()
-            values[byz_rows] = cands[plan]
-            nexts[p] = agent_step(ctx.rule, x, values, own_row, sizes=sizes, kind=ctx.kind,
-                                  alpha=ctx.alpha, per_distance=ctx.per_distance).state
-            _set(self, "evaluations", self.evaluations + 1)
+        nexts = _next_states(ctx.rule, x, observed, own_row, byz_rows, cands, np.array(plans),
+                             sizes=sizes, kind=ctx.kind, alpha=ctx.alpha,
+                             per_distance=ctx.per_distance)
+        _set(self, "evaluations", self.evaluations + len(plans))
         outside = _outside_hull(nexts, truth)
         finite = np.all(np.isfinite(nexts), axis=1)
         with np.errstate(over="ignore", invalid="ignore"):
@@ -961,6 +958,23 @@ class Evaluating(Adversary, name="evaluating"):
         best = max(range(len(plans)), key=lambda p: (float(outside[p]), float(away[p]), -p))
         return {hood[k]: np.asarray(cands[int(best_c)])
                 for k, best_c in zip(byz_rows, plans[best], strict=True)}
+
+
+def _next_states(rule: UpdateRule, own: FloatArray, observed: FloatArray, own_row: int,
+                 byz_rows: Sequence[int], cands: FloatArray, plans: NDArray[np.intp], *,
+                 sizes: FloatArray, kind: str, alpha: float, per_distance: float) -> FloatArray:
+    """The receiver's next state for each plan (row ``p``: its Byzantine rows send
+    ``cands[plans[p]]``), all in one batch of the receiver's own step: each row is exactly
+    :func:`~cpih_net.sim.step.agent_step` on those values (:func:`agent_steps`' contract)."""
+    count = len(plans)
+    values = np.repeat(np.asarray(observed, dtype=np.float64)[None], count, axis=0)
+    if len(byz_rows):
+        values[:, list(byz_rows)] = cands[np.asarray(plans, dtype=np.intp).reshape(count, -1)]
+    states, _empty = agent_steps(rule, np.repeat(np.asarray(own)[None], count, axis=0), values,
+                                 np.full(count, own_row, dtype=np.intp),
+                                 sizes=np.repeat(np.asarray(sizes)[None], count, axis=0),
+                                 kind=kind, alpha=alpha, per_distance=per_distance)
+    return states
 
 
 def _outside_hull(points: FloatArray, hull_points: FloatArray) -> FloatArray:

@@ -356,3 +356,42 @@ def test_evaluating_sweep_has_no_cpih_violation_full(tmp_path: Path, dims: str,
         "imprecision.model=uniform,worst_case", f"rule.name={rules}"],
         "--rounds", "1", "--seeds", "0:2", "--set", "adversary.params.budget=24")
     assert_no_violation(rows)
+
+
+@pytest.mark.parametrize(("rule", "dim", "kind", "size", "moved"), [
+    ("cpih", 2, "box", 0.05, False),        # the among-boxes fast route, batched
+    ("cpih_self", 2, "box", 0.0, True),     # the general route
+    ("cpih_memory", 2, "box", 0.4, False),  # a rule with memory (none yet): its own batch
+    ("cpih", 3, "ball", 0.3, True),
+    ("mean", 1, "box", 0.2, True),
+])
+def test_the_attackers_batched_evaluation_is_the_receivers_own_step(
+        rule: str, dim: int, kind: str, size: float, moved: bool) -> None:
+    # the omniscient and evaluating attackers score every plan with one batch of the
+    # receiver's step; each row must be exactly the receiver's agent_step on those values,
+    # the hostile candidates (far, tied, one ulp off) included
+    from cpih_net.sim.adversaries import _next_states
+    from cpih_net.sim.step import agent_step
+
+    rng = np.random.default_rng(dim * 10 + len(rule))
+    states = rng.uniform(0, 10, (7, dim))
+    states[0] = states[1:5].mean(axis=0)  # a receiver inside: plain CPIH's region not empty
+    observed = states + rng.uniform(-size, size, states.shape)
+    observed[0] = states[0]
+    ctx = _ctx(0, 5, observed, states)
+    cands = Evaluating().candidates(ctx, observed, np.random.default_rng(1))[:40]
+    plans = np.column_stack([np.arange(40), rng.integers(0, 40, 40)])
+    sizes = np.full(7, size)
+    the_rule = make_rule(rule, f=1) if rule == "cpih_memory" else make_rule(rule)
+    with np.errstate(over="ignore", invalid="ignore"):
+        batch = _next_states(the_rule, states[0], observed, 0, [5, 6], cands, plans,
+                             sizes=sizes, kind=kind, alpha=0.5, per_distance=0.0)
+        for p, plan in enumerate(plans):
+            values = observed.copy()
+            values[[5, 6]] = cands[plan]
+            one = agent_step(the_rule, states[0], values, 0, sizes=sizes, kind=kind,
+                             alpha=0.5).state
+            np.testing.assert_array_equal(batch[p], one)
+    # where the hostile values move the receiver's step, the plans really differ (in the
+    # other cases the certified point does not depend on them here: CPIH's promise)
+    assert (len({row.tobytes() for row in batch}) > 1) == moved
