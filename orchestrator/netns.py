@@ -24,13 +24,16 @@ namespaces cannot be made (not root, no ``ip``) without making any.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import shutil
 import subprocess
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
-__all__ = ["Star", "available", "ip", "star"]
+__all__ = ["Star", "available", "claim_subnet", "ip", "remove_leftovers", "star"]
 
 #: the router's port inside the hub namespace (private to it)
 ROUTER_PORT = 7447
@@ -131,9 +134,61 @@ class Star:
             ip("netns", "del", self.made.pop())
 
 
+#: how many subnets a claim can choose from (``20 .. 20 + SUBNETS - 1``)
+SUBNETS = 200
+
+
+@contextlib.contextmanager
+def claim_subnet(space: str) -> Iterator[int]:
+    """A subnet number in ``[20, 220)`` that no other holder of a claim on ``space`` uses
+    until the ``with`` block ends (an exclusive ``flock`` on a file of the temporary
+    directory, released by the kernel even if the holder is killed).
+
+    Runs side by side (two checkouts, two test sessions) get different addresses and
+    namespace names. The search starts at a place derived from the process id.
+
+    Raises
+    ------
+    RuntimeError
+        When every subnet is claimed.
+
+    Examples
+    --------
+    >>> with claim_subnet("doc") as a, claim_subnet("doc") as b:
+    ...     a != b and 20 <= min(a, b) and max(a, b) < 220
+    True
+    """
+    folder = Path(tempfile.gettempdir()) / "cpih-netns-claims"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    first = os.getpid() % SUBNETS
+    for step in range(SUBNETS):
+        subnet = 20 + (first + step) % SUBNETS
+        handle = open(folder / f"{space}-{subnet}.lock", "a")  # noqa: SIM115 (held below)
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            continue
+        try:
+            yield subnet
+        finally:
+            handle.close()  # releases the lock
+        return
+    raise RuntimeError(f"every one of the {SUBNETS} {space} subnets is in use")
+
+
+def remove_leftovers(names: tuple[str, ...]) -> None:
+    """Namespaces of these names left by a run that was killed (its claim is ours now)."""
+    present = {line.split()[0] for line in ip("netns", "list").stdout.splitlines() if line}
+    for name in names:
+        if name in present:
+            ip("netns", "del", name)
+
+
 @contextlib.contextmanager
 def star(agents: int, *, tag: str | None = None) -> Iterator[Star]:
-    """The namespaces of a run of ``agents`` agents; removed on leaving, also on an error.
+    """The namespaces of a run of ``agents`` agents (on a subnet of its own:
+    :func:`claim_subnet`); removed on leaving, also on an error.
 
     Raises
     ------
@@ -145,11 +200,19 @@ def star(agents: int, *, tag: str | None = None) -> Iterator[Star]:
         raise RuntimeError(f"cannot make network namespaces: {reason}")
     if not 1 <= agents <= 200:
         raise ValueError(f"agents must be in [1, 200], got {agents}")
-    tag = tag or f"cq{os.getpid() % 10000}"
-    subnet = os.getpid() % 200 + 20
+    with claim_subnet("star") as subnet, _star(agents, tag or f"cq{subnet}", subnet,
+                                                  own_names=tag is None) as net:
+        yield net
+
+
+@contextlib.contextmanager
+def _star(agents: int, tag: str, subnet: int, *, own_names: bool) -> Iterator[Star]:
     net = Star(tag=tag, hub=f"{tag}hub", agents=tuple(f"{tag}a{i}" for i in range(agents)),
                router_address=f"10.219.{subnet}.1", host_device=f"{tag}r")
     host_address = f"10.219.{subnet}.254"
+    if own_names:  # names of our claimed subnet: what is there was left by a killed run
+        remove_leftovers((net.hub, *net.agents))
+        ip("link", "del", net.host_device)
     try:
         _must("netns", "add", net.hub)
         net.made.append(net.hub)
