@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -223,17 +223,27 @@ class ByzantineBehaviour:
         ``absent(r)``: the agents the scenario takes down in round ``r`` (they report nothing;
         their state is the last one known, as in the simulator), so :meth:`prepare` does not
         wait for them.
+    recover : callable, optional
+        ``await recover()``: the reports the agents' report caches hold, as ``(report key,
+        envelope)`` pairs (:func:`cpih_net.net.recovery.fetch_reports`). Asked after
+        ``recover_after`` seconds without every report, and then as often: a report put while
+        the router was away (a router restart) reached the orchestrator through the caches,
+        and the adversary must see the same true states to make the simulator's values.
     """
 
     def __init__(self, setup: RunSetup, agent: int, reports: AsyncSubscriber,
                  acceptor: Acceptor, timeout: float,
-                 absent: Callable[[int], frozenset[int]] | None = None) -> None:
+                 absent: Callable[[int], frozenset[int]] | None = None, *,
+                 recover: Callable[[], Awaitable[list[tuple[str, bytes]]]] | None = None,
+                 recover_after: float = 1.0) -> None:
         self.setup = setup
         self.agent = agent
         self.reports = reports
         self.acceptor = acceptor
         self.timeout = timeout
         self.absent = absent
+        self.recover = recover
+        self.recover_after = recover_after
         self.states: FloatArray = setup.x0.copy()  # Byzantine rows stay initial (engine rule)
         self._pending: dict[int, dict[int, Vector]] = {}
         self._observed: dict[int, FloatArray] = {}
@@ -249,24 +259,36 @@ class ByzantineBehaviour:
         if self.absent is not None:
             wanted -= self.absent(round_ - 1)
         deadline = time.monotonic() + self.timeout
+        next_ask = time.monotonic() + self.recover_after if self.recover is not None \
+            else float("inf")
         got = self._pending.setdefault(round_ - 1, {})
         while not wanted <= got.keys():
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            remaining = deadline - now
             if remaining <= 0:
                 self.late_reports += len(wanted - got.keys())
                 break
+            if now >= next_ask and self.recover is not None:
+                for key, payload in await self.recover():
+                    self._take(key, payload, round_ - 1)
+                next_ask = time.monotonic() + self.recover_after
+                continue
             try:
-                key, payload = await asyncio.wait_for(self.reports.queue.get(), remaining)
+                key, payload = await asyncio.wait_for(self.reports.queue.get(),
+                                                      min(remaining, next_ask - now))
             except TimeoutError:
                 continue
-            msg = self.acceptor.accept(key, payload, round_ - 1)
-            if isinstance(msg, ReportMessage):
-                self._pending.setdefault(msg.round, {})[msg.sender] = msg.state
+            self._take(key, payload, round_ - 1)
         for j, state in self._pending.pop(round_ - 1, {}).items():
             self.states[j] = state
         for old in [r for r in self._pending if r < round_ - 1]:  # skipped rounds (bounded)
             del self._pending[old]
         self.acceptor.forget_before(round_ - 1)
+
+    def _take(self, key: str, payload: bytes, round_: int) -> None:
+        msg = self.acceptor.accept(key, payload, round_)
+        if isinstance(msg, ReportMessage):
+            self._pending.setdefault(msg.round, {}).setdefault(msg.sender, msg.state)
 
     def _observed_by(self, round_: int, receiver: int) -> FloatArray:
         """What ``receiver`` observes of its neighbourhood this round (the engine's array)."""

@@ -54,7 +54,7 @@ async def _main(args: argparse.Namespace) -> int:
     from cpih_net.net.options import scenario_overrides, session_settings
     from cpih_net.sim.scenario import load_scenario
     from cpih_net.wire.accept import Acceptor
-    from cpih_net.wire.keys import report_pattern
+    from cpih_net.wire.keys import report_key, report_pattern
     from cpih_net.wire.messages import ORCHESTRATOR, Kind, check_run_id
     from cpih_net.wire.signing import KeyRing, Signer, check_bundle
 
@@ -76,7 +76,7 @@ async def _main(args: argparse.Namespace) -> int:
     from agents.faults import FaultAwareBehaviour
     from agents.recovery import Checkpoint, read_checkpoint
     from cpih_net.net.faults import FaultyLink
-    from cpih_net.net.recovery import ReportCache
+    from cpih_net.net.recovery import ReportCache, fetch_reports
     from cpih_net.sim.faults import LINK_KINDS, down_agents, resolve_schedule
 
     faults = resolve_schedule(scenario.inject, seed=scenario.seed, agents=scenario.agents,
@@ -126,9 +126,15 @@ async def _main(args: argparse.Namespace) -> int:
                 spy = Acceptor(run_id, ORCHESTRATOR, Kind.REPORT, scenario.dim,
                                frozenset(setup.normal), keyring=keyring, policy=plan.policy,
                                window=scenario.rounds)
+                async def recover_reports() -> list[tuple[str, bytes]]:
+                    replies = await loop.run_in_executor(None, fetch_reports, session, run_id,
+                                                         "*", 1.0)
+                    return [(report_key(run_id, int(key.rsplit("/", 1)[-1])), payload)
+                            for key, payload in replies if key.rsplit("/", 1)[-1].isdigit()]
+
                 behaviour: NormalBehaviour | ByzantineBehaviour = ByzantineBehaviour(
                     setup, me, feed, spy, args.round_timeout,
-                    absent=lambda r: down_agents(faults, r))
+                    absent=lambda r: down_agents(faults, r), recover=recover_reports)
             else:
                 behaviour = NormalBehaviour(setup, me)
                 if resume is not None and len(resume.state) == scenario.dim:
@@ -142,7 +148,8 @@ async def _main(args: argparse.Namespace) -> int:
                             log.warning("agent %d: %s; starting without memory", me, exc)
                             behaviour.memory = None  # certified then, which is safe)
             checkpoint = Checkpoint(args.checkpoint) if args.checkpoint else None
-            wrapped = FaultAwareBehaviour(behaviour, me, faults, checkpoint)
+            wrapped = FaultAwareBehaviour(behaviour, me, faults, checkpoint,
+                                          seed=scenario.seed)
             links: list[FaultyLink] = []
             has_link_faults = any(f.kind in LINK_KINDS for f in faults)
 

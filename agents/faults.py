@@ -4,12 +4,14 @@
   scenario makes this agent ``slow``, and after every update it writes a checkpoint
   (:class:`agents.recovery.Checkpoint`: the round, the state and the rule's memory). In a
   round where the scenario takes this agent down (``crash``, ``pause``) it sends nothing and
-  updates as having heard nobody, as the simulator's down agent: the driver's signal comes
+  keeps its state and memory, as the simulator's down agent: the driver's signal comes
   when the round begins, and a process a little faster than the signal must not deliver what
-  the simulator says it never sent.
+  the simulator says it never sent. The runtime reads :meth:`FaultAwareBehaviour.is_down`
+  too: it collects nothing in a down round, and after one it asks which round is open, so a
+  process woken from a pause joins the open round at once (the round its pause ends in).
 * A restarted agent asks the orchestrator's control cache for its latest signed ``open``
   (:func:`cpih_net.net.control.latest_open`), so it knows the round the others are in and
-  rejoins at the next one (``AgentPlan.first_round``), reporting the rounds it missed with the
+  joins that round (``AgentPlan.first_round``), reporting the rounds it missed with the
   state it had.
 """
 
@@ -20,7 +22,7 @@ from collections.abc import Mapping, Sequence
 
 from agents.recovery import Checkpoint
 from agents.runtime import Behaviour, Update
-from cpih_net.sim.faults import FaultSpec, down_agents, slow_delay
+from cpih_net.sim.faults import FaultSpec, down_agents, link_fate, slow_delay
 
 __all__ = ["FaultAwareBehaviour"]
 
@@ -41,11 +43,13 @@ class FaultAwareBehaviour:
     """
 
     def __init__(self, inner: Behaviour, agent: int, faults: Sequence[FaultSpec],
-                 checkpoint: Checkpoint | None) -> None:
+                 checkpoint: Checkpoint | None, *, seed: int = 0) -> None:
         self.inner = inner
         self.agent = agent
         self.faults = tuple(faults)
         self.checkpoint = checkpoint
+        self.seed = seed
+        self._outage = frozenset(s.start for s in self.faults if s.loses_round)
 
     @property
     def outgoing_ahead(self) -> bool:
@@ -62,6 +66,24 @@ class FaultAwareBehaviour:
     def is_down(self, round_: int) -> bool:
         """Whether the scenario takes this agent down in ``round_``."""
         return self.agent in down_agents(self.faults, round_)
+
+    def unheard(self, round_: int, senders: Sequence[int]) -> frozenset[int]:
+        """The ``senders`` whose round-``round_`` message the scenario says this agent does
+        not hear, as the simulator's mask (:meth:`cpih_net.sim.faultsim.RoundFaults.heard`):
+        every one in a round the router restarts in, the agents down in the round, and those
+        whose message a link fault drops, corrupts or holds back (kernel-made cuts included).
+
+        The runtime neither waits for them nor takes their message if it came after all (a
+        kernel cut made after the round began, a corruption an unsigned run cannot see, a
+        message of a router-restart round that was recovered): which values a round's update
+        sees is the scenario's data, the same on every path.
+        """
+        others = [j for j in senders if j != self.agent]
+        if round_ in self._outage:
+            return frozenset(others)
+        down = down_agents(self.faults, round_)
+        return frozenset(j for j in others if j in down or not link_fate(
+            self.faults, self.seed, round_, j, self.agent).delivered_in_round)
 
     def outgoing(self, round_: int, receiver: int) -> Sequence[float] | None:
         """The inner behaviour's value (link faults act on the publisher, not here); none in
@@ -82,11 +104,18 @@ class FaultAwareBehaviour:
 
     def update(self, round_: int, received: Mapping[int, Vector]) -> Update | None:
         """The inner update, then the checkpoint of the new state (before it is reported).
-        In a round this agent is down it heard nobody (what a rejoining agent reports for the
-        rounds it missed, docs/protocol.md section 10)."""
-        if self.is_down(round_):
-            received = {}
-        update = self.inner.update(round_, received)
+
+        In a round this agent is down it does not update at all, as the simulator's down
+        agent: its state (and the rule's memory) stay what they were, reported as not empty
+        (what a rejoining or woken agent reports for the rounds it missed, docs/protocol.md
+        section 10). A behaviour without a ``state`` (a Byzantine one) updates as having heard
+        nobody.
+        """
+        state = getattr(self.inner, "state", None)
+        if self.is_down(round_) and state is not None:
+            update: Update | None = Update(tuple(float(x) for x in state), False)
+        else:
+            update = self.inner.update(round_, {} if self.is_down(round_) else received)
         if update is not None and self.checkpoint is not None:
             self.checkpoint.write(round_, update.state, getattr(self.inner, "memory", None))
         return update

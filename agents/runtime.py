@@ -79,7 +79,14 @@ class Behaviour(Protocol):
     An optional attribute ``outgoing_ahead`` (default false) declares that
     ``outgoing(r + 1, k)`` may be called as soon as ``update(r, ...)`` returned, before
     ``prepare(r + 1)``; an optional method ``outgoing_many(r, receivers)`` returns the values
-    for several receivers at once (a mapping; equal to one ``outgoing`` call each).
+    for several receivers at once (a mapping; equal to one ``outgoing`` call each). An
+    optional method ``is_down(r)`` says that the scenario takes the agent down in round ``r``
+    (crashed or paused, :class:`agents.faults.FaultAwareBehaviour`): the runtime then collects
+    nothing in that round (what it would hear is not used) and, after it, asks the
+    orchestrator's cache which round is open, so that an agent woken from a pause joins the
+    open round at once (docs/protocol.md, section 5.2, step 5). An optional method
+    ``unheard(r, senders)`` names the senders whose round-``r`` message the scenario's faults
+    make unheard: the runtime neither waits for them nor takes their message.
     """
 
     async def prepare(self, round_: int) -> None:
@@ -222,16 +229,18 @@ class _Inbox:
 
 
 async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_: int,
-                   ask: Callable[[int, set[int]], None], *,
-                   ask_now: bool = False) -> dict[int, Vector]:
+                   ask: Callable[[int, set[int]], None], *, ask_now: bool = False,
+                   unheard: frozenset[int] = frozenset()) -> dict[int, Vector]:
     """Gather round ``round_``'s values until every sender delivered or the deadline passed.
 
     The deadline holds however busy the inbox is: checking happens as messages arrive, and
     this only waits for the next hand-over. Every ``plan.recover_after`` seconds of waiting
     (from the start with ``ask_now``: a rejoining agent missed the pushes),
-    ``ask(round_, missing)`` asks the missing senders again for what they sent.
+    ``ask(round_, missing)`` asks the missing senders again for what they sent. Senders in
+    ``unheard`` (the scenario's faults say their message is not heard) are neither waited
+    for nor taken.
     """
-    wanted = set(plan.senders) if plan.wait_for_senders else set()
+    wanted = set(plan.senders) - unheard if plan.wait_for_senders else set()
     now = time.monotonic()
     deadline = now + plan.round_timeout
     every = plan.recover_after if plan.recover_after > 0 else float("inf")
@@ -247,6 +256,8 @@ async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_:
             next_ask = now + every
         await sub.wait_nonempty(min(remaining, next_ask - now))
     got = inbox.pending.pop(round_, {})
+    for j in unheard & got.keys():
+        del got[j]
     for old in [k for k in inbox.pending if k < round_]:
         del inbox.pending[old]  # rounds skipped (a pause): never collected
     return got
@@ -320,6 +331,14 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     forget_reports: Callable[[int], None] | None = getattr(reporter, "forget_before", None)
     inbox = _Inbox(acceptor, loop)
     skip_to = max(plan.first_round, plan.resume_round)
+    is_down: Callable[[int], bool] | None = getattr(behaviour, "is_down", None)
+    unheard: Callable[[int, Sequence[int]], Any] | None = getattr(behaviour, "unheard", None)
+
+    def down(round_: int) -> bool:
+        return is_down is not None and bool(is_down(round_))
+
+    # the round joined after missing pushes (a restart, a pause): asks the caches at once
+    catch_up = plan.first_round if plan.first_round > 1 else 0
     ahead = bool(getattr(behaviour, "outgoing_ahead", False))
     sealed: tuple[int, dict[int, bytes]] | None = None  # next round's envelopes, made early
     hints: dict[str, zenoh.LivelinessToken] = {}
@@ -386,8 +405,14 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     if k in envelopes:
                         sent.offer(k, r, envelopes[k])
                         pub.put(envelopes[k])
-                received = await _collect(sub, inbox, plan, r, ask,
-                                          ask_now=rejoined and r == plan.first_round)
+                if down(r):  # heard nobody: take nothing, wait for nothing
+                    inbox.drain()
+                    received = {}
+                    inbox.pending.pop(r, None)
+                else:
+                    received = await _collect(
+                        sub, inbox, plan, r, ask, ask_now=r == catch_up,
+                        unheard=frozenset(unheard(r, plan.senders)) if unheard else frozenset())
                 acceptor.forget_before(r)
                 if forget_reports is not None:  # only rounds still asked for (bounded memory)
                     forget_reports(control.opened - 2)
@@ -399,8 +424,19 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 _report(reporter, plan, r, behaviour.update(r, received), acceptor, signer,
                         stats, heard=tuple(received))
                 stats.round_seconds.append(time.monotonic() - start)
+                if down(r) and control.opened <= r + 1 and not control.aborted:
+                    # a paused process wakes when a later round opens, and the openings
+                    # pushed while it was frozen are lost with its session: ask for the latest
+                    await control.query(max(plan.recover_after, 0.1))
                 if control.opened > r + 1:  # signed: the others went on without us (paused)
-                    skip_to = control.opened + 1
+                    # the open round is still collecting (a pause ends as a round begins):
+                    # join it, as the simulator has the agent back in it, and ask the others'
+                    # state caches at once for the messages pushed while it was frozen
+                    skip_to = catch_up = control.opened
+                    log.warning("agent %d: after round %d, round %d is open: joins it",
+                                plan.agent, r, skip_to)
+                elif down(r) and r < plan.rounds and not down(r + 1):
+                    catch_up = r + 1  # back from a down round: the pushes may be lost
                 elif ahead and r < plan.rounds:  # while the orchestrator closes round r
                     sealed = (r + 1, _seal_round(behaviour, plan, r + 1, tuple(publishers),
                                                  signer))
