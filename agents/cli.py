@@ -132,8 +132,12 @@ async def _main(args: argparse.Namespace) -> int:
                     return [(report_key(run_id, int(key.rsplit("/", 1)[-1])), payload)
                             for key, payload in replies if key.rsplit("/", 1)[-1].isdigit()]
 
+                # it waits for the true states (the reports) at most three quarters of the
+                # round timeout, so that its values still reach the receivers within their
+                # deadline when a report cannot come (an agent the kernel cut off): it then
+                # takes the last state it knew, as the orchestrator does
                 behaviour: NormalBehaviour | ByzantineBehaviour = ByzantineBehaviour(
-                    setup, me, feed, spy, args.round_timeout,
+                    setup, me, feed, spy, 0.75 * args.round_timeout,
                     absent=lambda r: down_agents(faults, r), recover=recover_reports)
             else:
                 behaviour = NormalBehaviour(setup, me)

@@ -78,6 +78,8 @@ class FaultAwareBehaviour:
         message of a router-restart round that was recovered): which values a round's update
         sees is the scenario's data, the same on every path.
         """
+        if not self.faults:
+            return frozenset()
         others = [j for j in senders if j != self.agent]
         if round_ in self._outage:
             return frozenset(others)

@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from cpih_net.wire.keys import new_run_id
@@ -23,6 +24,8 @@ agents = 5
 dim = 2
 [imprecision]
 size = 0.3
+[rule]
+name = "{rule}"
 [adversary]
 count = 1
 strategy = "{strategy}"
@@ -32,15 +35,17 @@ max_final_diameter = 100.0
 
 
 def run_faulty(tmp_path: Path, name: str, faults: str, *, rounds: int = 8, seed: int = 4,
-               strategy: str = "equivocate") -> tuple[int, dict[str, Any], Path]:
+               strategy: str = "equivocate", rule: str = "cpih",
+               round_timeout: float = 2) -> tuple[int, dict[str, Any], Path]:
     """``cpih run`` a five-agent scenario with ``faults``; return exit code, summary, out."""
     scenario = tmp_path / f"{name}.toml"
-    scenario.write_text(BASE.format(seed=seed, rounds=rounds, strategy=strategy) + faults)
+    scenario.write_text(BASE.format(seed=seed, rounds=rounds, strategy=strategy, rule=rule)
+                        + faults)
     out = tmp_path / name
     run_id = new_run_id(f"faults-{name}")
     done = subprocess.run(
         python_command("-m", "cpih_net.cli", "run", str(scenario), "--out", str(out), "--quiet",
-                       "--round-timeout", "2", "--run-id", run_id, "--report"),
+                       "--round-timeout", str(round_timeout), "--run-id", run_id, "--report"),
         capture_output=True, text=True, timeout=300, check=False)
     assert not processes_mentioning(run_id), "processes left behind"
     summary = json.loads((out / "summary.json").read_text())
@@ -87,16 +92,38 @@ stop = 7
     assert (out / "checkpoints" / "agent-1.json").is_file()
 
 
-def test_pause_is_detected_by_lease_and_resumed(tmp_path: Path) -> None:
+def test_pause_mid_run_equals_the_simulator_every_row(tmp_path: Path) -> None:
+    """Agent 2 SIGSTOPped when round 3 begins, SIGCONTed when round 6 begins: the simulator
+    has it down in rounds 3..5 and back in round 6. The woken process joins the open round at
+    once (it asks which round is open, and the others' state caches for what it missed), so
+    every row of the trajectories is the simulator's, bit for bit. The rule moves every agent
+    every round (wmsr), so a woken agent that kept still one round more, or was not heard in
+    round 6, would show."""
+    from cpih_net.sim.engine import simulate
+    from cpih_net.sim.results import read_trajectories
+    from cpih_net.sim.scenario import load_scenario
+
     code, summary, out = run_faulty(tmp_path, "pause", """
 [[inject.faults]]
 kind = "pause"
 targets = [2]
 start = 3
 stop = 6
-""")
+""", rounds=7, rule="wmsr", round_timeout=4)
     assert code == 0 and summary["safety"]["held"] and no_data_lost(summary)
     assert actions(out, "pause") == [("inject", [2]), ("heal", [2])]
+    expected = simulate(load_scenario(tmp_path / "pause.toml"))
+    moves = np.any(expected.states[1:] != expected.states[:-1], axis=2)  # (round, agent)
+    assert moves[5, 2] and not moves[2:5, 2].any()  # still while down, moves when back
+    states, byzantine = read_trajectories(out / "trajectories.csv")
+    assert byzantine == expected.byzantine
+    for r in range(expected.states.shape[0]):
+        assert np.array_equal(states[r], expected.states[r]), f"round {r} differs"
+    # down in the paused rounds, as the simulator has it (reported or detected departed)
+    history = read_history(out)
+    assert all(2 in history.rounds[r]["down"] or 2 in history.rounds[r]["reported"]
+               for r in (3, 4, 5))
+    assert 2 in history.rounds[6]["reported"]
 
 
 def test_router_restart_loses_no_data(tmp_path: Path) -> None:
@@ -211,7 +238,7 @@ def test_a_run_that_cannot_finish_is_stopped_and_judged_unknown(tmp_path: Path) 
     """No hang: every message lost, so every round waits its deadline; the run's deadline
     (--deadline) stops it long before its 100 rounds and it is judged unknown."""
     scenario = tmp_path / "stuck.toml"
-    scenario.write_text(BASE.format(seed=1, rounds=100, strategy="drift") + """
+    scenario.write_text(BASE.format(seed=1, rounds=100, strategy="drift", rule="cpih") + """
 [[inject.faults]]
 kind = "drop"
 p = 1.0
