@@ -235,13 +235,16 @@ kinds = ["crash", "pause", "drop", "partition", "router_restart", "orchestrator_
 
 
 def test_a_run_that_cannot_finish_is_stopped_and_judged_unknown(tmp_path: Path) -> None:
-    """No hang: every message lost, so every round waits its deadline; the run's deadline
-    (--deadline) stops it long before its 100 rounds and it is judged unknown."""
+    """No hang: an agent sleeps 2 s before sending, every round, beyond the 1 s round
+    timeout (a loss the schedule predicts is not waited for, a late message is), so every
+    round waits its deadline; the run's deadline (--deadline) stops it long before its 100
+    rounds and it is judged unknown."""
     scenario = tmp_path / "stuck.toml"
     scenario.write_text(BASE.format(seed=1, rounds=100, strategy="drift", rule="cpih") + """
 [[inject.faults]]
-kind = "drop"
-p = 1.0
+kind = "slow"
+targets = [0]
+delay_ms = 2000
 """)
     out = tmp_path / "stuck"
     run_id = new_run_id("faults-stuck")
@@ -254,6 +257,6 @@ p = 1.0
     assert "passed its deadline" in done.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["verdict"] == "unknown"
-    assert summary["safety"]["held"]  # CPIH heard nobody, so nobody moved
+    assert summary["safety"]["held"]  # CPIH is safe whoever it did not hear
     history = read_history(out)
     assert history.contiguous() and 0 < history.last_round < 100
