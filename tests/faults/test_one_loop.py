@@ -289,3 +289,32 @@ def test_a_damaged_checkpointed_memory_restarts_without_it_safely(tmp_path: Path
     summary = json.loads((out / "summary.json").read_text())
     assert summary["safety"]["held"]
     assert summary["runtime"]["rounds_completed"] == summary["rounds"]
+
+
+@pytest.mark.slow
+def test_cpih_run_equals_simulate_on_every_fault_kind(tmp_path: Path) -> None:
+    """Real processes, every fault kind of the shipped example at once (crash and restart,
+    pause, slowness, bursty loss, delay, duplication, reordering, corruption, a partition, a
+    router restart, an orchestrator crash; netem is skipped with its reason), under a rule
+    that moves every agent every round (wmsr; the example's CPIH stays put throughout, which
+    would hide a difference): every row of the trajectories is the simulator's, bit for bit,
+    and no report is lost."""
+    example = ROOT / "examples/faults/every-fault.toml"
+    out = tmp_path / "out"
+    done = cpih_run(example, out, new_run_id("oneloop-every"), "--set", "rule.name=wmsr",
+                    "--round-timeout", "4", "--quiet")
+    assert done.returncode == 0, done.stderr[-2000:]
+    expected = simulate(load_scenario(example, ["rule.name=wmsr"]))
+    moves = np.any(expected.states[1:] != expected.states[:-1], axis=2)
+    assert moves.sum() > expected.states.shape[0] * 2  # agents really move
+    states, byzantine = read_trajectories(out / "trajectories.csv")
+    assert byzantine == expected.byzantine
+    for r in range(expected.states.shape[0]):
+        assert np.array_equal(states[r], expected.states[r]), f"round {r} differs"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runtime"]["lost_reports"] == []
+    assert summary["verdict"] == expected.verdict
+    journal = [json.loads(line) for line in (out / "faults.jsonl").read_text().splitlines()]
+    made = {e["kind"] for e in journal if e["action"] in ("inject", "armed")}
+    assert made >= {"crash", "pause", "slow", "drop", "delay", "duplicate", "reorder",
+                    "corrupt", "partition", "router_restart", "orchestrator_crash"}

@@ -90,3 +90,70 @@ def test_cpih_run_with_kernel_link_faults(tmp_path: Path) -> None:
     acts = {(e["kind"], e["action"]) for e in journal}
     assert {("link_down", "inject"), ("link_down", "heal"), ("link_oneway", "inject"),
             ("link_oneway", "heal"), ("router_restart", "heal")} <= acts
+
+
+#: kernel cuts under a rule that moves every agent every round: agent 1 cut off both ways in
+#: rounds 3..4, what agent 2 sends blackholed in rounds 6..7
+KERNEL_CUTS = """
+name = "kernel-cuts-equal"
+seed = 4
+rounds = 8
+agents = 5
+dim = 2
+[imprecision]
+kind = "box"
+size = 0.3
+[rule]
+name = "wmsr"
+[adversary]
+count = 1
+strategy = "drift"
+[checks]
+max_final_diameter = 100.0
+[[inject.faults]]
+kind = "link_down"
+targets = [1]
+start = 3
+stop = 5
+[[inject.faults]]
+kind = "link_oneway"
+targets = [2]
+start = 6
+stop = 8
+"""
+
+
+@pytest.mark.slow
+def test_kernel_cuts_give_the_simulators_values(tmp_path: Path) -> None:
+    """Real veth cuts (``--netns``): the receivers take nothing the simulator says they do not
+    hear, so every row is the simulator's, bit for bit, but for what cannot be: the
+    ``link_oneway`` target's reports of its cut rounds never reach the orchestrator (it is
+    recorded down, with its last reported state), while the simulator has it moving. From the
+    heal on it is the simulator's again (its next report carries its true state; ``drift``
+    reads only the initial states, so the adversary's stale view of it changes nothing)."""
+    import numpy as np
+
+    from cpih_net.sim.engine import simulate
+    from cpih_net.sim.results import read_trajectories
+    from cpih_net.sim.scenario import load_scenario
+
+    scenario = tmp_path / "cuts.toml"
+    scenario.write_text(KERNEL_CUTS)
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "cpih_net.cli", "run", str(scenario),
+                           "--netns", "--out", str(out), "--round-timeout", "4", "--quiet"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    expected = simulate(load_scenario(scenario))
+    states, _ = read_trajectories(out / "trajectories.csv")
+    rounds = {r["round"]: r for r in map(json.loads, (out / "history.jsonl").read_text()
+                                         .splitlines()) if r.get("type") == "round"}
+    for r in range(expected.states.shape[0]):
+        if r in (6, 7):  # agent 2's reports were blackholed: its last reported state stands
+            others = [i for i in range(5) if i != 2]
+            assert np.array_equal(states[r, others], expected.states[r, others]), r
+            assert 2 in rounds[r]["down"] or 2 in rounds[r]["missing"]
+            assert np.array_equal(states[r, 2], states[5, 2])
+        else:
+            assert np.array_equal(states[r], expected.states[r]), f"round {r} differs"
+    assert not np.array_equal(expected.states[7, 2], expected.states[5, 2])  # it did move
