@@ -15,7 +15,11 @@ Rounds are numbered ``1 .. rounds`` like the simulator's. One round ``r`` of age
    in round ``r``. After ``recover_after`` seconds, and then every ``recover_after`` seconds,
    the agent asks the senders still missing for their message
    (:class:`cpih_net.net.recovery.StateCache`): a push the network lost (a link cut with
-   bytes in flight) arrives after all, through whatever path the routers found;
+   bytes in flight) arrives after all, through whatever path the routers found. Senders the
+   scenario's faults make unheard (``behaviour.unheard``) are neither waited for nor taken,
+   and in a round the scenario takes the agent down (``behaviour.is_down``) it collects
+   nothing; after such a round it asks which round is open and joins that one (woken from a
+   pause), asking the state caches at once;
 4. ``behaviour.update(r, received)`` gives the new state, which goes to the orchestrator in a
    REPORT message on ``cpih/<run>/report/<i>``.
 

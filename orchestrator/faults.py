@@ -9,7 +9,7 @@ the driver applies what the schedule says for ``r``:
 ``crash``               SIGKILL the agent's process group at ``start``; at ``stop`` start it
                         again with ``--rejoin`` (it reads its checkpoint and rejoins)
 ``pause``               SIGSTOP at ``start``, SIGCONT at ``stop`` (the others see its lease
-                        expire and go on; it skips to the current round when it wakes)
+                        expire and go on; it joins the open round when it wakes)
 ``router_restart``      SIGKILL the router at ``start``, start it again on the same port after
                         ``down_ms``
 ``orchestrator_crash``  SIGKILL the orchestrator at ``start``, start it again with ``--resume``
