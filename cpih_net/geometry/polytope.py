@@ -452,19 +452,30 @@ def _spanned_rows(A: FloatArray, bt: FloatArray, eq: NDArray[np.intp], sigma: Fl
 
 def _max_slack_rows(A: FloatArray, b: FloatArray, tol: float, rows: NDArray[np.bool_]
                     ) -> NDArray[np.bool_]:
-    """The row-by-row method: one LP per row in ``rows`` for its largest slack."""
+    """The row-by-row method: one LP per row in ``rows`` for its largest slack.
+
+    Rows repeated exactly (the same normal and offset, as the halfspaces of several subsets
+    often are) pose the same LP: it is solved once for all of them.
+    """
     d = A.shape[1]
     implicit = np.zeros(A.shape[0], dtype=bool)
-    for i in np.nonzero(rows)[0]:
+    asked = np.nonzero(rows)[0]
+    if asked.size == 0:
+        return implicit
+    _, first, repeat = np.unique(np.column_stack([A[asked], b[asked]]), axis=0,
+                                 return_index=True, return_inverse=True)
+    decided = np.zeros(first.size, dtype=bool)
+    for u, i in enumerate(asked[first]):
         row: Any = _lp(A[i], A, b + tol, [(None, None)] * d)
         if row.status == 4:
             # the solver gave up on a nearly degenerate row: taking it as tight can only
             # shrink the result (a face of the polytope), never enlarge it
-            implicit[i] = True
+            decided[u] = True
             continue
         if row.status != 0:
             raise NumericalError(f"slack linear program failed: {row.message}")
-        implicit[i] = b[i] + tol - row.fun <= 16 * tol
+        decided[u] = b[i] + tol - row.fun <= 16 * tol
+    implicit[asked] = decided[repeat.reshape(-1)]
     return implicit
 
 

@@ -177,6 +177,34 @@ def test_implicit_equalities_equal_the_row_by_row_lps(seed: int, kind: str, tol:
     assert np.array_equal(_implicit_equalities(A, b, tol), every)  # certificates + LPs
 
 
+def one_lp_per_row(A: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
+    """The row-by-row method from its definition: one LP per row for its largest slack."""
+    from cpih_net.geometry.polytope import _lp
+
+    out = np.zeros(A.shape[0], dtype=bool)
+    for i in range(A.shape[0]):
+        res = _lp(A[i], A, b + tol, [(None, None)] * A.shape[1])
+        out[i] = True if res.status == 4 else b[i] + tol - res.fun <= 16 * tol  # type: ignore[attr-defined]
+    return out
+
+
+def test_repeated_rows_get_the_answer_of_their_own_lp() -> None:
+    # the halfspaces of several subsets often repeat exactly; one LP answers for all copies
+    mixed = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        A, b = thin_polytope(rng, ("point", "segment", "polygon")[seed % 3])
+        order = rng.permutation(2 * A.shape[0])
+        A2, b2 = np.vstack([A, A])[order], np.concatenate([b, b])[order]
+        every = one_lp_per_row(A2, b2, 1e-9)
+        asked = np.ones(A2.shape[0], dtype=bool)
+        assert np.array_equal(_max_slack_rows(A2, b2, 1e-9, asked), every), seed
+        some = rng.random(A2.shape[0]) < 0.5  # only the rows asked are decided
+        assert np.array_equal(_max_slack_rows(A2, b2, 1e-9, some), every & some), seed
+        mixed += bool(every.any() and not every.all())
+    assert mixed >= 3  # instances with implicit rows and loose ones both
+
+
 def old_min_closed_count(wsets: list[np.ndarray], k: int, tol: float,
                          weights: np.ndarray | None = None) -> int:
     """The region depth recursion before issue 15 (zero vectors kept, per-owner ``at``)."""
