@@ -60,6 +60,7 @@ from cpih_net.geometry.frame import _TINY as _SCALE_TINY
 from cpih_net.geometry.frame import FAR, robust_frames
 from cpih_net.geometry.polytope import RELATIVE_TOLERANCE, ConvexPolytope
 from cpih_net.geometry.regions import as_finite_points, as_finite_vector
+from cpih_net.geometry.rings import SLOTS, clip_rings, inscribed_centres
 
 __all__ = ["BoxFrames", "cpih_region_of_boxes", "cpih_regions_of_boxes", "frames_of_boxes",
            "point_among_boxes"]
@@ -516,7 +517,7 @@ def _settled_at_own(ux: FloatArray, uy: FloatArray, g: FloatArray, x: FloatArray
     angle.sort(axis=1)
     count = tight.sum(axis=1)
     steps = angle[:, 1:] - angle[:, :-1]
-    steps[_SLOTS[None, :steps.shape[1]] >= (count - 1)[:, None]] = 0.0
+    steps[SLOTS[None, :steps.shape[1]] >= (count - 1)[:, None]] = 0.0
     wrap = angle[:, 0] + 2.0 * math.pi - angle[np.arange(x.shape[0]), np.maximum(count - 1, 0)]
     widest = np.maximum(steps.max(axis=1, initial=0.0), wrap)
     return np.asarray(inside & (count >= 3) & (widest < math.pi - 0.01))
@@ -703,130 +704,6 @@ def _fan_of(count: int, batch: int) -> Directions:
 
 
 # ---------------------------------------------------------------------------------------------
-# clipping many polygons at once
-
-
-def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], ux: FloatArray,
-               uy: FloatArray, g: FloatArray, tol: FloatArray,
-               active: BoolArray | None = None) -> list[FloatArray]:
-    """Cut every agent's convex polygon by its halfplanes ``u.p <= g`` (unit ``u = (ux, uy)``).
-
-    ``rings (B, V, 2)`` holds counter-clockwise polygons of ``counts[b]`` vertices (0: empty).
-    Each agent is clipped by its most violated halfplane again and again; after each cut the
-    halfplanes its polygon satisfies are dropped for good (the polygon only shrinks). A vertex
-    within ``tol`` of a line counts as inside and stays where it is, so polygons that collapse
-    to a segment or a point survive rounding. Consecutive vertices closer than ``tol`` (per
-    coordinate) are merged at the end. ``active`` (default all) masks halfplanes out.
-    """
-    n = np.asarray(counts, dtype=np.intp).copy()
-    if g.shape[1] == 0 or rings.shape[1] == 0:
-        return _merged_rings(rings[:, :, 0], rings[:, :, 1], n, tol)
-    rows = np.arange(rings.shape[0])
-    px, py = _pad_with_first(np.ascontiguousarray(rings[:, :, 0]),
-                             np.ascontiguousarray(rings[:, :, 1]), n)
-    active = np.ones(g.shape, dtype=bool) if active is None else active.copy()
-    active[n == 0] = False
-    if active.sum() < 0.7 * active.size:
-        keep = np.nonzero(active.any(axis=0))[0]
-        ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
-    tol_col = tol[:, None]
-    while active.shape[1]:
-        # the padding repeats vertex 0, so the largest reach over all slots is the polygon's
-        reach = px[:, :, None] * ux[:, None, :]
-        reach += py[:, :, None] * uy[:, None, :]
-        excess = reach.max(axis=1)
-        excess -= g
-        excess[~active] = -np.inf
-        j = excess.argmax(axis=1)
-        worst = excess[rows, j]
-        cut = worst > tol
-        if not cut.any():
-            break
-        active &= excess > tol_col
-        active[rows, j] = False
-        b = g[rows, j]
-        b[~cut] = 1e300  # agents that are done are "cut" by a halfplane that keeps everything
-        px, py, n = _clip_once(px, py, n, ux[rows, j], uy[rows, j], b, tol_col)
-        active[n == 0] = False
-        alive = active.any(axis=0)
-        if alive.sum() < 0.7 * alive.size:  # drop the columns no agent needs any more
-            if not alive.any():
-                break
-            keep = np.nonzero(alive)[0]
-            ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
-    return _merged_rings(px, py, n, tol)
-
-
-#: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).
-_SLOTS = np.arange(1 << 16)
-
-
-def _pad_with_first(px: FloatArray, py: FloatArray, n: NDArray[np.intp]
-                    ) -> tuple[FloatArray, FloatArray]:
-    """Fill every ring's unused slots with its first vertex (the largest reach is unchanged)."""
-    unused = _SLOTS[None, :px.shape[1]] >= n[:, None]
-    return np.where(unused, px[:, :1], px), np.where(unused, py[:, :1], py)
-
-
-def _clip_once(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ax: FloatArray,
-               ay: FloatArray, b: FloatArray, tol_col: FloatArray
-               ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
-    """One Sutherland-Hodgman step: every agent's ring cut by its own halfplane.
-
-    Vertex ``i`` emits itself if inside and the crossing point on edge ``(i, i + 1)`` if that
-    edge crosses the line: two slots per vertex, compacted by one stable sort; the slots past
-    a ring's end repeat its first vertex.
-    """
-    batch, cap = px.shape
-    rows = np.arange(batch)[:, None]
-    valid = _SLOTS[None, :cap] < n[:, None]
-    nxt = _SLOTS[None, 1:cap + 1] % np.maximum(n, 1)[:, None]
-    s0 = px * ax[:, None]
-    s0 += py * ay[:, None]
-    s0 -= b[:, None]
-    in0 = s0 <= tol_col
-    cross = (in0 != in0[rows, nxt]) & valid
-    w = np.divide(s0, s0 - s0[rows, nxt], out=np.zeros_like(s0), where=cross)
-    np.maximum(w, 0.0, out=w)
-    np.minimum(w, 1.0, out=w)
-    emit = np.empty((batch, 2 * cap), dtype=bool)
-    emit[:, 0::2] = in0 & valid
-    emit[:, 1::2] = cross
-    total = emit.sum(axis=1)
-    width = max(int(total.max()), 1)
-    order = np.argsort(~emit, axis=1, kind="stable")[:, :width]
-    order = np.where(_SLOTS[None, :width] < total[:, None], order, order[:, :1])
-    both = np.empty((batch, 2 * cap))
-    both[:, 0::2] = px
-    both[:, 1::2] = px + w * (px[rows, nxt] - px)
-    qx = both[rows, order]
-    both[:, 0::2] = py
-    both[:, 1::2] = py + w * (py[rows, nxt] - py)
-    qy = both[rows, order]
-    return qx, qy, total
-
-
-def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: FloatArray
-                  ) -> list[FloatArray]:
-    """Each ring with vertices within ``tol`` (per coordinate) of their successor dropped;
-    a ring whose vertices all merge keeps its first."""
-    cap = px.shape[1]
-    if cap == 0:
-        return [np.zeros((0, 2)) for _ in range(px.shape[0])]
-    slots = _SLOTS[None, :cap]
-    nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
-    rows = np.arange(px.shape[0])[:, None]
-    tol_col = tol[:, None]
-    apart = (np.abs(px - px[rows, nxt]) > tol_col) | (np.abs(py - py[rows, nxt]) > tol_col)
-    apart &= slots < n[:, None]
-    none = ~apart.any(axis=1) & (n > 0)
-    apart[none, 0] = True  # all merged: keep the first
-    both = np.empty((px.shape[0], cap, 2))
-    both[:, :, 0], both[:, :, 1] = px, py
-    return [both[b][apart[b]] for b in range(px.shape[0])]
-
-
-# ---------------------------------------------------------------------------------------------
 # Chebyshev centres of many polygons
 
 
@@ -853,7 +730,7 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
         return out
     cap = int(sizes[batch].max())
     n = sizes[batch]
-    slots = _SLOTS[None, :cap]
+    slots = SLOTS[None, :cap]
     valid = slots < n[:, None]
     # pad every ring by repeating its first vertex: padded edges repeat the last real edge's
     # start, so they are dropped below by the validity mask
@@ -879,27 +756,10 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
             & (np.where(valid, np.where(pair, depth, -np.inf).max(axis=2), np.inf).min(axis=1)
                > 4 * tol_b)
             & np.all((turn < 1.0 - 1e-15) | ~valid, axis=1))
-    i, j, k = _triples_of(cap)
-    live = valid[:, i] & valid[:, j] & valid[:, k]
-    # Cramer's rule for [a 1] (p, r) = b over the three edges of every triple
-    a1x, a1y, b1 = ax[:, i], ay[:, i], local[:, i]
-    a2x, a2y, b2 = ax[:, j], ay[:, j], local[:, j]
-    a3x, a3y, b3 = ax[:, k], ay[:, k], local[:, k]
-    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
-    live &= np.abs(det) > 1e-12
-    safe = np.where(live, det, 1.0)
-    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
-    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
-    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
-    slack = (local[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
-             - r[:, :, None])
     bound = np.maximum(1e-9 * np.where(valid, np.abs(local), 0.0).max(axis=1), tol_b)
-    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
-    best = np.where(feasible, r, -np.inf).argmax(axis=1)
-    found = feasible[np.arange(batch.size), best]
-    pick = np.arange(batch.size)
-    centre_x = origin[:, 0] + px[pick, best]
-    centre_y = origin[:, 1] + py[pick, best]
+    px, py, found = inscribed_centres(ax, ay, local, valid, bound)
+    centre_x = origin[:, 0] + px
+    centre_y = origin[:, 1] + py
     for q, b in enumerate(batch):
         if good[q] and found[q]:
             out[b] = np.array([centre_x[q], centre_y[q]])
@@ -921,10 +781,3 @@ def _slow_chebyshev_centre(ring: FloatArray, tol: float) -> FloatArray | None:
         with np.errstate(over="ignore", invalid="ignore"):
             centre = ring.mean(axis=0)
         return centre if np.all(np.isfinite(centre)) else None
-
-
-@lru_cache(maxsize=32)
-def _triples_of(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    idx = np.array([(a, b, c) for a in range(k) for b in range(a + 1, k) for c in range(b + 1, k)],
-                   dtype=np.intp).reshape(-1, 3)
-    return idx[:, 0], idx[:, 1], idx[:, 2]

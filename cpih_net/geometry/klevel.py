@@ -40,8 +40,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from cpih_net.geometry.boxes import clip_rings
 from cpih_net.geometry.polytope import ConvexPolytope
+from cpih_net.geometry.rings import clip_rings
 
 __all__ = ["depth_ring", "eroded_ring", "planar_region", "violations"]
 

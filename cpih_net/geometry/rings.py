@@ -1,0 +1,195 @@
+"""Kernels on many convex polygons at once: clipping by halfplanes, inscribed discs.
+
+A batch holds ``B`` counter-clockwise rings (or ``B`` sets of halfplanes), padded to one
+width; every value is computed elementwise along the batch, so a polygon's result does not
+depend on which others share its batch. The single case is a batch of one: the general
+route's 2D halfspace intersection (:class:`~cpih_net.geometry.polytope.ConvexPolytope`)
+and its Chebyshev centre call these kernels just as the boxes route does.
+
+Examples
+--------
+>>> square = np.array([[[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]])
+>>> clip_rings(square, np.array([4]), np.array([[1.0]]), np.array([[0.0]]), np.array([[1.0]]),
+...            np.array([1e-9]))[0].tolist()
+[[0.0, 0.0], [1.0, 0.0], [1.0, 2.0], [0.0, 2.0]]
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["SLOTS", "clip_rings", "inscribed_centres"]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], ux: FloatArray,
+               uy: FloatArray, g: FloatArray, tol: FloatArray,
+               active: BoolArray | None = None) -> list[FloatArray]:
+    """Cut every agent's convex polygon by its halfplanes ``u.p <= g`` (unit ``u = (ux, uy)``).
+
+    ``rings (B, V, 2)`` holds counter-clockwise polygons of ``counts[b]`` vertices (0: empty).
+    Each agent is clipped by its most violated halfplane again and again; after each cut the
+    halfplanes its polygon satisfies are dropped for good (the polygon only shrinks). A vertex
+    within ``tol`` of a line counts as inside and stays where it is, so polygons that collapse
+    to a segment or a point survive rounding. Consecutive vertices closer than ``tol`` (per
+    coordinate) are merged at the end. ``active`` (default all) masks halfplanes out.
+    """
+    n = np.asarray(counts, dtype=np.intp).copy()
+    if g.shape[1] == 0 or rings.shape[1] == 0:
+        return _merged_rings(rings[:, :, 0], rings[:, :, 1], n, tol)
+    rows = np.arange(rings.shape[0])
+    px, py = _pad_with_first(np.ascontiguousarray(rings[:, :, 0]),
+                             np.ascontiguousarray(rings[:, :, 1]), n)
+    active = np.ones(g.shape, dtype=bool) if active is None else active.copy()
+    active[n == 0] = False
+    if active.sum() < 0.7 * active.size:
+        keep = np.nonzero(active.any(axis=0))[0]
+        ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    tol_col = tol[:, None]
+    while active.shape[1]:
+        # the padding repeats vertex 0, so the largest reach over all slots is the polygon's
+        reach = px[:, :, None] * ux[:, None, :]
+        reach += py[:, :, None] * uy[:, None, :]
+        excess = reach.max(axis=1)
+        excess -= g
+        excess[~active] = -np.inf
+        j = excess.argmax(axis=1)
+        worst = excess[rows, j]
+        cut = worst > tol
+        if not cut.any():
+            break
+        active &= excess > tol_col
+        active[rows, j] = False
+        b = g[rows, j]
+        b[~cut] = 1e300  # agents that are done are "cut" by a halfplane that keeps everything
+        px, py, n = _clip_once(px, py, n, ux[rows, j], uy[rows, j], b, tol_col)
+        active[n == 0] = False
+        alive = active.any(axis=0)
+        if alive.sum() < 0.7 * alive.size:  # drop the columns no agent needs any more
+            if not alive.any():
+                break
+            keep = np.nonzero(alive)[0]
+            ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    return _merged_rings(px, py, n, tol)
+
+
+#: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).
+SLOTS = np.arange(1 << 16)
+
+
+def _pad_with_first(px: FloatArray, py: FloatArray, n: NDArray[np.intp]
+                    ) -> tuple[FloatArray, FloatArray]:
+    """Fill every ring's unused slots with its first vertex (the largest reach is unchanged)."""
+    unused = SLOTS[None, :px.shape[1]] >= n[:, None]
+    return np.where(unused, px[:, :1], px), np.where(unused, py[:, :1], py)
+
+
+def _clip_once(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ax: FloatArray,
+               ay: FloatArray, b: FloatArray, tol_col: FloatArray
+               ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+    """One Sutherland-Hodgman step: every agent's ring cut by its own halfplane.
+
+    Vertex ``i`` emits itself if inside and the crossing point on edge ``(i, i + 1)`` if that
+    edge crosses the line: two slots per vertex, compacted by one stable sort; the slots past
+    a ring's end repeat its first vertex.
+    """
+    batch, cap = px.shape
+    rows = np.arange(batch)[:, None]
+    valid = SLOTS[None, :cap] < n[:, None]
+    nxt = SLOTS[None, 1:cap + 1] % np.maximum(n, 1)[:, None]
+    s0 = px * ax[:, None]
+    s0 += py * ay[:, None]
+    s0 -= b[:, None]
+    in0 = s0 <= tol_col
+    cross = (in0 != in0[rows, nxt]) & valid
+    w = np.divide(s0, s0 - s0[rows, nxt], out=np.zeros_like(s0), where=cross)
+    np.maximum(w, 0.0, out=w)
+    np.minimum(w, 1.0, out=w)
+    emit = np.empty((batch, 2 * cap), dtype=bool)
+    emit[:, 0::2] = in0 & valid
+    emit[:, 1::2] = cross
+    total = emit.sum(axis=1)
+    width = max(int(total.max()), 1)
+    order = np.argsort(~emit, axis=1, kind="stable")[:, :width]
+    order = np.where(SLOTS[None, :width] < total[:, None], order, order[:, :1])
+    both = np.empty((batch, 2 * cap))
+    both[:, 0::2] = px
+    both[:, 1::2] = px + w * (px[rows, nxt] - px)
+    qx = both[rows, order]
+    both[:, 0::2] = py
+    both[:, 1::2] = py + w * (py[rows, nxt] - py)
+    qy = both[rows, order]
+    return qx, qy, total
+
+
+def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: FloatArray
+                  ) -> list[FloatArray]:
+    """Each ring with vertices within ``tol`` (per coordinate) of their successor dropped;
+    a ring whose vertices all merge keeps its first."""
+    cap = px.shape[1]
+    if cap == 0:
+        return [np.zeros((0, 2)) for _ in range(px.shape[0])]
+    slots = SLOTS[None, :cap]
+    nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
+    rows = np.arange(px.shape[0])[:, None]
+    tol_col = tol[:, None]
+    apart = (np.abs(px - px[rows, nxt]) > tol_col) | (np.abs(py - py[rows, nxt]) > tol_col)
+    apart &= slots < n[:, None]
+    none = ~apart.any(axis=1) & (n > 0)
+    apart[none, 0] = True  # all merged: keep the first
+    both = np.empty((px.shape[0], cap, 2))
+    both[:, :, 0], both[:, :, 1] = px, py
+    return [both[b][apart[b]] for b in range(px.shape[0])]
+
+
+# ---------------------------------------------------------------------------------------------
+# inscribed discs
+
+
+def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: BoolArray,
+                      bound: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The centre of the largest disc inside ``{p : ax p_x + ay p_y <= b}`` for every row.
+
+    ``ax, ay, b`` are ``(B, K)`` (unit normals; ``valid`` masks the padding). The optimum of
+    ``max r : a.p + r <= b`` is attained where three constraints are tight: every triple is
+    solved by Cramer's rule and the feasible one (every slack ``>= -bound``) with the largest
+    radius is taken. Returns the centres' coordinates ``(B,)`` each and whether one was found.
+
+    Examples
+    --------
+    >>> ax = np.array([[1.0, 0.0, -1.0, 0.0]]); ay = np.array([[0.0, 1.0, 0.0, -1.0]])
+    >>> px, py, found = inscribed_centres(ax, ay, np.array([[3.0, 1.0, 1.0, 1.0]]),
+    ...                                   np.ones((1, 4), dtype=bool), np.array([1e-9]))
+    >>> float(py[0]), bool(found[0])
+    (0.0, True)
+    """
+    i, j, k = _triples_of(ax.shape[1])
+    live = valid[:, i] & valid[:, j] & valid[:, k]
+    # Cramer's rule for [a 1] (p, r) = b over the three edges of every triple
+    a1x, a1y, b1 = ax[:, i], ay[:, i], b[:, i]
+    a2x, a2y, b2 = ax[:, j], ay[:, j], b[:, j]
+    a3x, a3y, b3 = ax[:, k], ay[:, k], b[:, k]
+    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
+    live &= np.abs(det) > 1e-12
+    safe = np.where(live, det, 1.0)
+    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
+    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
+    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
+    slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
+             - r[:, :, None])
+    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
+    best = np.where(feasible, r, -np.inf).argmax(axis=1)
+    pick = np.arange(ax.shape[0])
+    return px[pick, best], py[pick, best], feasible[pick, best]
+
+
+@lru_cache(maxsize=32)
+def _triples_of(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    idx = np.array([(a, b, c) for a in range(k) for b in range(a + 1, k) for c in range(b + 1, k)],
+                   dtype=np.intp).reshape(-1, 3)
+    return idx[:, 0], idx[:, 1], idx[:, 2]
