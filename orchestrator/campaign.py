@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from cpih_net.geometry.shapes import SHAPES
 from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
 from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
 from cpih_net.sim.faults import FAULT_KINDS, FAULTS, FaultSchedule, RandomFaults
@@ -101,7 +102,7 @@ class RunOutcome:
         strategy plug-in did (``detail`` says what).
     dim : int
     imprecision : str
-        ``box`` or ``ball``.
+        A shape of :data:`cpih_net.geometry.shapes.SHAPES` (``box`` or ``ball``).
     strategy : str
         The Byzantine strategy (``static_far`` for a static outlier at a drawn far-out point).
     lost_reports : int
@@ -314,7 +315,7 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         "agents": agents, "dim": dim,
         "initial": {"distribution": str(rng.choice(["uniform", "gaussian"]))},
         "network": network,
-        "imprecision": {"kind": str(rng.choice(["box", "ball"])),
+        "imprecision": {"kind": str(rng.choice(list(SHAPES))),
                         "size": float(rng.choice([0.0, rng.uniform(0.05, 0.6)])),
                         "model": str(rng.choice(["uniform", "worst_case"]))},
         "rule": {"name": rule, "alpha": float(rng.choice([0.5, 1.0, rng.uniform(0.1, 1.0)]))},

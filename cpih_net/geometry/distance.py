@@ -25,19 +25,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import InvalidInputError
-from cpih_net.geometry.regions import Ball, Box, Point, Region, as_finite_vector
+from cpih_net.geometry.regions import Region, as_finite_vector
+from cpih_net.geometry.shapes import shape
+from cpih_net.geometry.shapes.base import LIMIT
 
 __all__ = ["LIMIT", "distance_region", "distance_set_contains", "norms", "validate_growth"]
 
 FloatArray = NDArray[np.float64]
 
-#: Regions reaching beyond this coordinate magnitude are never built: an honest region is
-#: assumed to lie within ``|coordinate| <= LIMIT`` (docs/imprecision.md), so a value whose
-#: region would not is a Byzantine value, and any region is safe for it (the observed point).
-LIMIT = 2.0**1000
-
-#: Outward rounding margin, relative to the magnitudes involved (a few ulps of them).
-_MARGIN = 16.0 * np.finfo(np.float64).eps
 
 
 def validate_growth(a: float, b: float) -> None:
@@ -72,15 +67,7 @@ def norms(v: ArrayLike, kind: str) -> FloatArray:
     [4.0]
     """
     w = np.atleast_2d(np.asarray(v, dtype=np.float64))
-    m = np.max(np.abs(w), axis=1)
-    if kind == "box":
-        return np.asarray(m)
-    safe = np.where(m > 0, m, 1.0)
-    total = np.zeros(w.shape[0])
-    for k in range(w.shape[1]):  # a fixed summation order
-        c = w[:, k] / safe
-        total += c * c
-    return np.asarray(m * np.sqrt(total))
+    return shape(kind).norms(w)
 
 
 def _norm(v: FloatArray, kind: str) -> float:
@@ -126,54 +113,9 @@ def distance_region(kind: str, own: ArrayLike, observed: ArrayLike, a: float, b:
     if x.shape != o.shape:
         raise InvalidInputError(f"own state {x.shape} and observed value {o.shape} differ in shape")
     validate_growth(a, b)
-    if kind not in ("box", "ball"):
-        raise InvalidInputError(f"unknown region kind {kind!r} (expected 'box' or 'ball')")
+    found = shape(kind)
     with np.errstate(over="ignore", invalid="ignore"):  # overflow means a far value: o
-        return _region(kind, x, o, float(a), float(b))
-
-
-def _region(kind: str, x: FloatArray, o: FloatArray, a: float, b: float) -> Region:
-    v = o * 0.25 - x * 0.25  # quarter units: no difference of finite floats overflows
-    aq = a * 0.25 / (1.0 - b)  # the widening a / (1 - b), in quarter units
-    if kind == "ball":
-        dist = _norm(v, "ball")
-        shift = (b * b / (1.0 - b * b)) * v
-        radius = 4.0 * (b * dist / (1.0 - b * b) + aq)
-        centre = o + 4.0 * shift
-        if not np.all(np.isfinite(centre)) or not math.isfinite(radius):
-            return Point(o)
-        if radius > 0:
-            radius += _MARGIN * (radius + float(np.max(np.abs(centre)))
-                                 + float(np.max(np.abs(x))))
-        if radius + float(np.max(np.abs(centre))) > LIMIT:
-            return Point(o)
-        return Point(centre) if radius == 0.0 else Ball(centre, radius)
-    # max norm: per axis k, the largest excursion of y_k - o_k away from (up) and towards
-    # (down) the observer, sign-wise, over R with a = 0 (docs/imprecision.md, section 2)
-    absv = np.abs(v)
-    d = v.size
-    order = np.sort(absv)
-    top = float(order[-1])
-    second = float(order[-2]) if d > 1 else 0.0
-    others = np.where(absv == top, second, top)  # per axis, the largest over the others
-    far = b / (1.0 - b)
-    near = b / (1.0 + b)
-    base = far * others
-    own_away = far * absv
-    own_toward = near * absv
-    up = np.maximum(base, np.where(v > 0, own_away, own_toward)) + aq
-    down = np.maximum(base, np.where(v < 0, own_away, own_toward)) + aq
-    centre = o + 2.0 * (up - down)
-    half = 2.0 * (up + down)
-    if not (np.all(np.isfinite(centre)) and np.all(np.isfinite(half))):
-        return Point(o)
-    scale = float(np.max(np.abs(centre))) + float(np.max(np.abs(x))) + float(np.max(half))
-    half = half + _MARGIN * scale * (half > 0)
-    if float(np.max(np.abs(centre) + half)) > LIMIT:
-        return Point(o)
-    if not np.any(half > 0):
-        return Point(o)
-    return Box(centre, half)
+        return found.distance_region(x, o, float(a), float(b))
 
 
 def distance_set_contains(kind: str, own: ArrayLike, observed: ArrayLike, a: float, b: float,

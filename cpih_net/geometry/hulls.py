@@ -185,7 +185,7 @@ def _framed_region(regions: list[Region], d: int, t: int, own: int | None,
                  for i in range(len(regions))]
         return _depth_region(local, d, t, own, ball_tolerance, RELATIVE_TOLERANCE).mapped(o, s)
     index = np.nonzero(kept)[0].tolist()
-    local = [_in_frame(regions[i], o, s) for i in index]
+    local = [regions[i]._in_frame(o, s) for i in index]
     own_local = None if own is None else index.index(own)
     clip = None
     if len(index) < len(regions):
@@ -268,17 +268,7 @@ def _extents(regions: list[Region]) -> tuple[FloatArray, FloatArray]:
     lower = np.empty((len(regions), regions[0].dim))
     upper = np.empty_like(lower)
     for i, r in enumerate(regions):
-        if isinstance(r, Box):
-            lower[i], upper[i] = r.center - r.half_widths, r.center + r.half_widths
-        elif isinstance(r, Ball):
-            lower[i], upper[i] = r.center - r.radius, r.center + r.radius
-        elif isinstance(r, Point):
-            lower[i] = upper[i] = r.center
-        else:
-            verts = r.vertices
-            if verts is None:  # pragma: no cover - user subclass without vertices
-                raise InvalidInputError(f"region {i} has no vertices and is not a Ball")
-            lower[i], upper[i] = verts.min(axis=0), verts.max(axis=0)
+        lower[i], upper[i] = r._bounds()
     return lower, upper
 
 
@@ -288,18 +278,6 @@ def _clamped_interval(low: float, high: float, origin: float, scale: float) -> R
     if ends[0] == ends[1]:
         return Point(ends[:1])
     return Box(0.5 * ends[:1] + 0.5 * ends[1:], 0.5 * ends[1:] - 0.5 * ends[:1])
-
-
-def _in_frame(region: Region, origin: FloatArray, scale: float) -> Region:
-    """``(region - origin) / scale`` (``scale`` a power of two: exact up to the translation)."""
-    if isinstance(region, Point):
-        return Point((region.center - origin) / scale)
-    if isinstance(region, Box):
-        return Box((region.center - origin) / scale, region.half_widths / scale)
-    if isinstance(region, Ball):
-        return Ball((region.center - origin) / scale, region.radius / scale)
-    verts = np.asarray(region.vertices)
-    return Polytope.of_vertices((verts - origin) / scale)
 
 
 def _depth_region(regions: list[Region], d: int, t: int, own: int | None,

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cpih_net.errors import DimensionMismatchError, InvalidRegionError
+from cpih_net.errors import DimensionMismatchError, InvalidInputError, InvalidRegionError
 
 __all__ = ["Ball", "Box", "Point", "Polytope", "Region", "common_dimension"]
 
@@ -213,6 +213,18 @@ class Region(ABC):
         del tolerance
         return self
 
+    def _bounds(self) -> tuple[FloatArray, FloatArray]:
+        """The lowest and highest coordinates (here from the vertices; curved regions say)."""
+        verts = self.vertices
+        if verts is None:  # pragma: no cover - a user subclass without vertices
+            raise InvalidInputError(f"{type(self).__name__} has no vertices and no bounds")
+        return verts.min(axis=0), verts.max(axis=0)
+
+    def _in_frame(self, origin: FloatArray, scale: float) -> Region:
+        """``(region - origin) / scale``, of the same shape (here the polytope of the moved
+        vertices); ``scale`` a power of two keeps it exact up to the translation."""
+        return Polytope.of_vertices((np.asarray(self.vertices) - origin) / scale)
+
 
 @lru_cache(maxsize=8)
 def _signs(d: int) -> FloatArray:
@@ -257,6 +269,12 @@ class Point(Region):
 
     def _support(self, u: FloatArray) -> FloatArray:
         return u @ self._x
+
+    def _bounds(self) -> tuple[FloatArray, FloatArray]:
+        return self._x, self._x
+
+    def _in_frame(self, origin: FloatArray, scale: float) -> Region:
+        return Point((self._x - origin) / scale)
 
     def _contains(self, x: FloatArray, tol: float) -> bool:
         return bool(np.all(np.abs(x - self._x) <= tol))
@@ -330,6 +348,12 @@ class Box(Region):
     def _support(self, u: FloatArray) -> FloatArray:
         return u @ self._c + np.abs(u) @ self._h
 
+    def _bounds(self) -> tuple[FloatArray, FloatArray]:
+        return self._c - self._h, self._c + self._h
+
+    def _in_frame(self, origin: FloatArray, scale: float) -> Region:
+        return Box((self._c - origin) / scale, self._h / scale)
+
     def _contains(self, x: FloatArray, tol: float) -> bool:
         return bool(np.all(np.abs(x - self._c) <= self._h + tol))
 
@@ -385,6 +409,12 @@ class Ball(Region):
 
     def _support(self, u: FloatArray) -> FloatArray:
         return u @ self._c + self._r * np.linalg.norm(u, axis=1)
+
+    def _bounds(self) -> tuple[FloatArray, FloatArray]:
+        return self._c - self._r, self._c + self._r
+
+    def _in_frame(self, origin: FloatArray, scale: float) -> Region:
+        return Ball((self._c - origin) / scale, self._r / scale)
 
     def _contains(self, x: FloatArray, tol: float) -> bool:
         return bool(np.linalg.norm(x - self._c) <= self._r + tol)

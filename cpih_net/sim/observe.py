@@ -32,13 +32,12 @@ Box([1.0, 2.0], [0.5, 0.5])
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import InvalidInputError
-from cpih_net.geometry import Ball, Box, Point, Region
+from cpih_net.geometry import Region
+from cpih_net.geometry.shapes import region_of_size, shape
 from cpih_net.sim.random import StreamKind, random_batch, random_rounds, stream
 
 __all__ = [
@@ -53,17 +52,12 @@ FloatArray = NDArray[np.float64]
 
 
 def region_around(kind: str, value: ArrayLike, size: float) -> Region:
-    """The region a receiver builds around an observed ``value``: a box or ball of ``size``.
+    """The region a receiver builds around an observed ``value``: a box or ball of ``size``
+    (the registered shape ``kind``, :data:`cpih_net.geometry.shapes.SHAPES`).
 
     A size of 0 gives a :class:`~cpih_net.geometry.Point`.
     """
-    if size == 0:
-        return Point(value)
-    if kind == "box":
-        return Box(value, size)
-    if kind == "ball":
-        return Ball(value, size)
-    raise InvalidInputError(f"unknown region kind {kind!r} (expected 'box' or 'ball')")
+    return region_of_size(kind, value, size)
 
 
 def sample_in_region(
@@ -76,39 +70,17 @@ def sample_in_region(
     anchor: ArrayLike | None = None,
     sigma: float = 0.5,
 ) -> FloatArray:
-    """Draw one point within ``size`` of ``center`` following ``model`` (see the module notes)."""
-    d = center.size
+    """Draw one point within ``size`` of ``center`` following ``model`` (see the module notes);
+    the shape ``kind`` draws it."""
     if model == "uniform":
-        if kind == "box":
-            return center + size * (2.0 * rng.random(d) - 1.0)
-        direction = rng.standard_normal(d)
-        norm = float(np.linalg.norm(direction))
-        radius = size * rng.random() ** (1.0 / d)
-        return center + (radius / norm) * direction if norm > 0 else center.copy()
+        return shape(kind).sample_uniform(rng, center, size)
     if model == "worst_case":
         if anchor is None:
             raise InvalidInputError("the worst_case observation model needs an anchor point")
         away = center - np.asarray(anchor, dtype=np.float64)
-        if kind == "box":
-            return center + size * np.sign(away)
-        norm = float(np.linalg.norm(away))
-        return center + (size / norm) * away if norm > 0 else center.copy()
+        return shape(kind).sample_boundary(center, size, away)
     if model == "gaussian":
-        from scipy import special
-
-        scale = sigma * size
-        if kind == "box":
-            edge = special.ndtr(size / scale)
-            u = rng.uniform(1.0 - edge, edge, d)
-            return center + scale * np.clip(special.ndtri(u), -size / scale, size / scale)
-        # Isotropic Gaussian truncated to the ball: a uniform direction and a radius drawn by
-        # inverting P(|z| <= rho) = P(d/2, rho^2 / (2 scale^2)) (regularised lower gamma).
-        direction = rng.standard_normal(d)
-        norm = float(np.linalg.norm(direction))
-        top = special.gammainc(d / 2.0, size**2 / (2.0 * scale**2))
-        radius = scale * math.sqrt(2.0 * special.gammaincinv(d / 2.0, rng.random() * top))
-        radius = min(radius, size)
-        return center + (radius / norm) * direction if norm > 0 else center.copy()
+        return shape(kind).sample_gaussian(rng, center, size, sigma * size)
     raise InvalidInputError(
         f"unknown observation model {model!r} (expected 'uniform', 'worst_case' or 'gaussian')"
     )
@@ -171,9 +143,10 @@ def observe_many(
 
     Row ``k`` is what ``receivers[k]`` sees of ``senders[k]``'s ``true_states[k]``, drawn from
     ``stream(seed, OBSERVE, round, senders[k], receivers[k])`` (:func:`observe` is this on one
-    pair). The paper's model (``uniform`` in a ``box``) is drawn for all pairs in one
-    vectorised pass (:func:`~cpih_net.sim.random.random_batch`, bit for bit the per-pair
-    streams); the others go pair by pair through :func:`sample_in_region`.
+    pair). The paper's model (``uniform`` in a ``box``, a shape that draws its uniform points
+    from ``d`` unit uniforms) is drawn for all pairs in one vectorised pass
+    (:func:`~cpih_net.sim.random.random_batch`, bit for bit the per-pair streams); the others
+    go pair by pair through :func:`sample_in_region`.
 
     Parameters
     ----------
@@ -195,9 +168,9 @@ def observe_many(
     if not s.shape == r.shape == size.shape == x.shape[:1]:
         raise InvalidInputError(f"senders {s.shape}, receivers {r.shape}, sizes {size.shape} and "
                                 f"true_states {x.shape} do not describe the same pairs")
-    if model == "uniform" and kind == "box":
+    if model == "uniform" and shape(kind).draws_uniforms:
         u = random_batch(seed, StreamKind.OBSERVE, round, s, r, x.shape[1])
-        out = x + size[:, None] * (2.0 * u - 1.0)
+        out = x + shape(kind).uniform_offsets(u, size)
         exact = (size == 0) | (s == r)
         out[exact] = x[exact]
         return np.asarray(out)

@@ -59,6 +59,7 @@ from typing import Any, Union
 
 from cpih_net.errors import InvalidInputError, ScenarioError
 from cpih_net.geometry.safepoint import SAFE_POINT_RULES
+from cpih_net.geometry.shapes import SHAPES
 from cpih_net.sim.adversaries import STRATEGIES, check_strategy
 from cpih_net.sim.faults import FaultSchedule
 from cpih_net.sim.rules import RULES
@@ -92,7 +93,7 @@ __all__ = [
 
 TOPOLOGIES = ("complete", "ring", "erdos_renyi", "geometric", "knn", "edges")
 INITIAL_DISTRIBUTIONS = ("uniform", "gaussian", "explicit", "file")
-IMPRECISION_KINDS = ("box", "ball")
+IMPRECISION_KINDS = tuple(SHAPES)  # the registered region shapes: "box", "ball"
 OBSERVATION_MODELS = ("uniform", "worst_case", "gaussian")
 SCHEDULES = ("constant", "inverse", "inverse_sqrt")
 # The rule names are those of :data:`cpih_net.sim.rules.RULES`, the strategy names those of
@@ -236,8 +237,9 @@ class ImprecisionConfig:
     Attributes
     ----------
     kind : {"box", "ball"}
-        The shape of the region around each observation: an axis-aligned cube of half-width
-        ``size`` (the paper's square) or a Euclidean ball of radius ``size``.
+        The shape of the region around each observation, one of
+        :data:`cpih_net.geometry.shapes.SHAPES`: an axis-aligned cube of half-width ``size``
+        (the paper's square) or a Euclidean ball of radius ``size``.
     size : float
         Half-width or radius shared by every agent (0: exact observations).
     sizes : tuple of float

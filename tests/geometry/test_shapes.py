@@ -1,0 +1,178 @@
+"""The region shapes (``geometry.shapes``): one module each, looked up by name everywhere.
+
+Every registered shape is checked against its definition: its region has the right class and
+size, its norm is the definition's (and has the same bits alone and in a batch), each
+observation model's draw lies in its region (the boundary draw on the boundary), and the
+vectorised uniform draw equals the one-point draw bit for bit. The consumers (scenario kinds,
+the observation models, the distance regions, the campaign draws) take exactly the registry's
+names, and a hostile name is refused by each with a precise error.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cpih_net.errors import CpihError, InvalidInputError
+from cpih_net.geometry import Point
+from cpih_net.geometry.distance import distance_region, distance_set_contains, norms
+from cpih_net.geometry.shapes import SHAPES, region_of_size, shape
+from tests.geometry.conftest import examples
+
+NAMES = sorted(SHAPES)
+
+
+def _definition_norm(name: str, w: np.ndarray) -> np.ndarray:
+    return {"box": np.max(np.abs(w), axis=1), "ball": np.linalg.norm(w, axis=1)}[name]
+
+
+def test_the_registry_lists_box_then_ball_and_every_consumer_takes_its_names() -> None:
+    from cpih_net.sim.scenario import IMPRECISION_KINDS, ImprecisionConfig
+
+    assert list(SHAPES) == ["box", "ball"]  # campaigns draw in this order: seeds stay
+    assert tuple(SHAPES) == IMPRECISION_KINDS
+    for name, found in SHAPES.items():
+        assert found.name == name and shape(name) is found
+        assert ImprecisionConfig(kind=name, size=1.0).kind == name
+        assert repr(found) == f"shape({name!r})"
+
+
+def test_campaign_draws_only_registered_shapes() -> None:
+    from orchestrator.campaign import draw_scenario
+
+    kinds = {draw_scenario(7, k).imprecision.kind for k in range(40)}
+    assert kinds == set(SHAPES)
+
+
+@pytest.mark.parametrize("hostile", ["hexagon", "Box", "box ", "", "__class__", "ball\x00"])
+def test_hostile_kind_names_are_refused_everywhere(hostile: str) -> None:
+    from cpih_net.errors import ScenarioError
+    from cpih_net.sim.observe import observe, region_around
+    from cpih_net.sim.scenario import ImprecisionConfig
+
+    with pytest.raises(InvalidInputError, match="unknown region kind"):
+        shape(hostile)
+    with pytest.raises(InvalidInputError, match="unknown region kind"):
+        region_around(hostile, [0.0, 0.0], 1.0)
+    with pytest.raises(InvalidInputError, match="unknown region kind"):
+        distance_region(hostile, [0.0, 0.0], [1.0, 0.0], 0.1, 0.1)
+    with pytest.raises(InvalidInputError, match="unknown region kind"):
+        norms([[1.0, 2.0]], hostile)
+    for model in ("uniform", "worst_case", "gaussian"):
+        with pytest.raises(InvalidInputError, match="unknown region kind"):
+            observe(model, 1, 2, 0, 1, [5.0, 5.0], kind=hostile, size=1.0, anchor=[0.0, 0.0])
+    with pytest.raises(ScenarioError):
+        ImprecisionConfig(kind=hostile, size=1.0)
+    assert issubclass(InvalidInputError, CpihError)
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(NAMES), d=st.integers(1, 4),
+       size=st.floats(1e-6, 1e3))
+def test_every_shape_draws_inside_its_region(seed: int, name: str, d: int, size: float) -> None:
+    found = shape(name)
+    rng = np.random.default_rng(seed)
+    centre = rng.uniform(-100, 100, d)
+    region = region_of_size(name, centre, size)
+    assert type(region) is found.region_class
+    assert region == found.region(centre, size)
+    slack = 1e-9 * (size + float(np.max(np.abs(centre))))
+    for draw in (found.sample_uniform(rng, centre, size),
+                 found.sample_gaussian(rng, centre, size, 0.5 * size)):
+        assert draw.shape == (d,)
+        assert region.contains(draw, tol=slack)
+        assert found.norms((draw - centre)[None])[0] <= size + slack
+    away = rng.standard_normal(d)
+    edge = found.sample_boundary(centre, size, away)
+    assert region.contains(edge, tol=slack)
+    assert found.norms((edge - centre)[None])[0] == pytest.approx(size, abs=slack)
+    assert region_of_size(name, centre, 0.0) == Point(centre)
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(NAMES), m=st.integers(1, 6),
+       d=st.integers(1, 5), exponent=st.integers(-300, 300))
+def test_norms_are_the_definitions_and_batch_independent(seed: int, name: str, m: int, d: int,
+                                                        exponent: int) -> None:
+    rng = np.random.default_rng(seed)
+    w = rng.standard_normal((m, d)) * 10.0 ** exponent
+    got = shape(name).norms(w)
+    with np.errstate(over="ignore", under="ignore"):
+        scaled = _definition_norm(name, w / 10.0 ** exponent) * 10.0 ** exponent
+    assert np.all(np.isfinite(got))
+    assert got == pytest.approx(scaled, rel=1e-12)
+    for k in range(m):  # a row alone has the same bits as in the batch
+        assert shape(name).norms(w[k:k + 1])[0] == got[k]
+    assert np.array_equal(norms(w, name), got)
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 5), d=st.integers(1, 4))
+def test_vectorised_uniform_draws_are_the_one_point_draws(seed: int, m: int, d: int) -> None:
+    for found in SHAPES.values():
+        if not found.draws_uniforms:
+            with pytest.raises(NotImplementedError):
+                found.uniform_offsets(np.zeros((m, d)), np.ones(m))
+            continue
+        rng = np.random.default_rng(seed)
+        centres = rng.uniform(-10, 10, (m, d))
+        sizes = rng.uniform(0.1, 2.0, m)
+        u = np.random.default_rng(seed + 1).random((m, d))
+        batch = centres + found.uniform_offsets(u, sizes)
+        one = np.random.default_rng(seed + 1)  # yields the same uniforms, row by row
+        for k in range(m):
+            assert np.array_equal(found.sample_uniform(one, centres[k], float(sizes[k])),
+                                  batch[k])
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), name=st.sampled_from(NAMES), d=st.integers(1, 3),
+       a=st.floats(0.0, 2.0), b=st.floats(0.0, 0.9))
+def test_distance_regions_of_every_shape_hold_the_model_set(seed: int, name: str, d: int,
+                                                           a: float, b: float) -> None:
+    """Brute force from the definition: points of ``R`` sampled along rays from ``o`` (the
+    farthest one on each ray found by bisection) lie in the shape's distance region."""
+    rng = np.random.default_rng(seed)
+    x, o = rng.uniform(-5, 5, d), rng.uniform(-5, 5, d)
+    region = distance_region(name, x, o, a, b)
+    assert isinstance(region, (Point, shape(name).region_class))
+    for _ in range(8):
+        ray = rng.standard_normal(d)
+        ray /= float(shape(name).norms(ray[None])[0]) or 1.0
+        lo, hi = 0.0, 1e3
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if distance_set_contains(name, x, o, a, b, o + mid * ray):
+                lo = mid
+            else:
+                hi = mid
+        far = o + lo * ray
+        assert distance_set_contains(name, x, o, a, b, far)
+        assert region.contains(far, tol=1e-9 * (1 + float(np.max(np.abs(far)))))
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), d=st.integers(1, 3), power=st.integers(-8, 8))
+def test_every_region_class_knows_its_bounds_and_its_frame(seed: int, d: int, power: int) -> None:
+    """What the general route asks of any region (``_bounds``, ``_in_frame``), against the
+    support function: the bounds are ``-h(-e_k)`` and ``h(e_k)``, and the framed region's
+    support is ``(h(u) - u.origin) / scale``."""
+    from cpih_net.geometry import Ball, Box, Polytope
+
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-10, 10, d)
+    regions = [Point(c), Box(c, rng.uniform(0.1, 2, d)), Ball(c, float(rng.uniform(0.1, 2))),
+               Polytope(c + rng.uniform(-1, 1, (d + 2, d)))]
+    origin, scale = rng.uniform(-5, 5, d), 2.0 ** power
+    eye = np.eye(d)
+    u = rng.standard_normal((8, d))
+    for region in regions:
+        lo, hi = region._bounds()
+        assert np.allclose(hi, region.support(eye), rtol=1e-12, atol=1e-12)
+        assert np.allclose(lo, region.lower(eye), rtol=1e-12, atol=1e-12)
+        framed = region._in_frame(origin, scale)
+        assert type(framed) is type(region)
+        expected = (region.support(u) - u @ origin) / scale
+        assert np.allclose(framed.support(u), expected, rtol=1e-9, atol=1e-9 / scale)
