@@ -1,10 +1,11 @@
-"""The planar kernels (``geometry.rings``) under both their callers, against brute force.
+"""The planar kernels (``geometry.rings``) and the general route's 2D intersection, against brute force.
 
-``clip_rings`` is the one implementation of 2D halfplane clipping: the general route
-(``ConvexPolytope.from_halfspaces``) calls it on a batch of one, the boxes route on a whole
-batch. These tests check the general route against the brute-force oracle (scipy's LP and
-qhull from the definitions) and that a polygon has the same bits alone and in any batch;
-``inscribed_centres`` (the boxes route's Chebyshev centres) on its degenerate inputs.
+``clip_rings`` clips for the boxes route (a batch) and ``klevel`` (a batch of one); the general
+route's 2D intersection (``ConvexPolytope.from_halfspaces``) still has its own scalar clipper
+(``docs/geometry.md``, "How", says why). These tests check that route against the brute-force
+oracle (scipy's LP and qhull from the definitions), that a polygon has the same bits alone and in
+any batch of ``clip_rings``, and ``inscribed_centres`` (the boxes route's Chebyshev centres) on its
+degenerate inputs.
 """
 
 from __future__ import annotations
