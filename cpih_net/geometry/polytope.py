@@ -176,6 +176,10 @@ def _clip_ring(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> Fl
     every constraint the polygon already satisfies is dropped for good (the polygon only
     shrinks), so the number of cuts is close to the number of edges. Returns the ring, with
     zero rows when the intersection is empty.
+
+    Not :func:`~cpih_net.geometry.rings.clip_rings` on a batch of one: that merges vertices
+    closer than ``tol`` once at the end, this after every cut, and the centerpoint examples
+    (``examples/paper/centerpoint-imprecise``) move in their last bits (``docs/geometry.md``).
     """
     poly = [(float(p[0]), float(p[1])) for p in ring]
     while A.shape[0] and poly:
@@ -902,7 +906,9 @@ def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
     """Chebyshev centre of a small polygon (unit rows ``A``), without an LP solver.
 
     The optimum of ``max r : A x + r <= b`` is attained where three constraints are tight;
-    trying every triple is cheaper than calling a solver for a dozen edges.
+    trying every triple is cheaper than calling a solver for a dozen edges. Not
+    :func:`~cpih_net.geometry.rings.inscribed_centres` on a batch of one (Cramer's rule in the
+    ring's own frame): the other rounding moves the centerpoint examples by an ulp.
     """
     i, j, k = _triples(A.shape[0])
     system = np.stack([np.column_stack([A[idx], np.ones(len(idx))]) for idx in (i, j, k)], axis=1)
