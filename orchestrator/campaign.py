@@ -329,8 +329,8 @@ def draw_scenario(seed: int, index: int, *, distributed: bool = False,
         data["inject"]["faults"] = _os_faults(seed, index, agents, data["rounds"])
     # drawn last, so that every earlier draw of a seed is what it was before the model existed:
     # a third of the runs have imprecision growing with distance (docs/imprecision.md)
-    # (not for the memory rules, whose witnesses assume constant sizes: docs/agreement.md)
-    if rng.random() < 1 / 3 and rule not in ("cpih_memory", "cpih_estimate"):
+    # (the memory rules too: their witnesses are the distance model's regions, docs/agreement.md)
+    if rng.random() < 1 / 3:
         data["imprecision"]["per_distance"] = float(rng.choice([0.05, 0.1, 0.3,
                                                                 rng.uniform(0.0, 0.9)]))
     return scenario_from_dict(data)

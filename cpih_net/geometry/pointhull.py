@@ -25,7 +25,7 @@ from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry.polytope import ConvexPolytope
 
 __all__ = ["ANGLE_MARGIN", "bounded_vertices", "hull_vertices", "nearest_in_hull", "witnessed",
-           "witnessed_arrays"]
+           "witnessed_arrays", "witnessed_boxes"]
 
 FloatArray = NDArray[np.float64]
 
@@ -237,6 +237,24 @@ def witnessed_arrays(p: ArrayLike, hull: ArrayLike, centres: FloatArray, widths:
                      owner: NDArray[np.intp], level: int) -> bool:
     """:func:`witnessed` with the witnesses' boxes flattened: centres ``(n, 2)``, half-widths
     ``(n,)`` and the witness each belongs to ``(n,)`` (for repeated tests with one set)."""
+    arc = _arc(p, hull)
+    if arc is None:
+        return True
+    q, k, origin, start, length = arc
+    if not len(centres) or np.unique(owner).size < level:
+        return False
+    scale = float(np.max(np.abs(k))) + float(np.max(np.abs(q))) + float(widths.max())
+    slack = 1e-12 * max(scale, 1e-300) + 4.0 * float(np.spacing(np.max(np.abs(origin))))
+    w = widths + slack
+    return _held(q, centres - origin, np.column_stack([w, w]), owner, level, start, length)
+
+
+def _arc(p: ArrayLike, hull: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, float,
+                                                  float] | None:
+    """``(q, k, origin, start, length)``: ``p`` and the hull's vertices in the frame of the
+    first vertex, and the arc ``[start, start + length]`` of directions ``u`` whose halfplane
+    ``{u.y <= u.p}`` misses ``conv(hull)`` (widened by :data:`ANGLE_MARGIN`); ``None`` when
+    there is none (``p`` is in the hull)."""
     k = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
     origin = k[0].copy()
     q = np.asarray(p, dtype=np.float64).reshape(2) - origin
@@ -249,7 +267,7 @@ def witnessed_arrays(p: ArrayLike, hull: ArrayLike, centres: FloatArray, widths:
         near = k[0]
     gap = near - q
     if not np.any(gap):  # p is in conv(hull)
-        return True
+        return None
     # the directions u whose halfplane {x : u.x <= u.p} misses conv(hull): u.(k - p) > 0 for
     # every vertex k; relative to the direction from p to the hull they are within pi / 2
     ref = float(np.arctan2(gap[1], gap[0]))
@@ -257,20 +275,61 @@ def witnessed_arrays(p: ArrayLike, hull: ArrayLike, centres: FloatArray, widths:
     lo = float(rel.max()) - np.pi / 2 - ANGLE_MARGIN
     hi = float(rel.min()) + np.pi / 2 + ANGLE_MARGIN
     if lo >= hi:
+        return None
+    return q, k, origin, ref + lo, hi - lo
+
+
+def witnessed_boxes(p: ArrayLike, hull: ArrayLike, centres: FloatArray, half_widths: FloatArray,
+                    owner: NDArray[np.intp], level: int) -> bool:
+    """:func:`witnessed_arrays` for boxes of their own half-width per axis (planar).
+
+    Box ``n`` is ``{y : |y_k - centres[n, k]| <= half_widths[n, k]}``, owned by witness
+    ``owner[n]``; ``p`` passes when every closed halfplane through it holds a point of
+    ``conv(hull)`` or a whole box of ``level`` distinct witnesses. The margins are those of
+    :func:`witnessed`, except that each box is widened by ``1e-12`` of *its own* scale (its
+    distance to the frame's origin and its half-widths, plus the hull's and ``p``'s), so that a
+    box far away or huge (a liar's) widens no other box: an honest box keeps a margin relative
+    to the honest scale, however small (the regions of the distance model shrink with the
+    group).
+
+    Examples
+    --------
+    >>> square = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+    >>> c = np.array([[10.0, 10.0], [10.0, -10.0], [12.0, 0.0]])
+    >>> w = np.array([[0.5, 2.0], [0.5, 2.0], [0.5, 0.1]])
+    >>> who = np.arange(3)
+    >>> witnessed_boxes([3.0, 0.0], square, c, w, who, 2), witnessed_boxes([11.0, 0.0], square,
+    ...                                                                     c, w, who, 2)
+    (True, False)
+    """
+    arc = _arc(p, hull)
+    if arc is None:
         return True
-    length = hi - lo
-    start = ref + lo
+    q, k, origin, start, length = arc
     if not len(centres) or np.unique(owner).size < level:
         return False
-    scale = float(np.max(np.abs(k))) + float(np.max(np.abs(q))) + float(widths.max())
-    slack = 1e-12 * max(scale, 1e-300) + 4.0 * float(np.spacing(np.max(np.abs(origin))))
-    c = centres - origin
-    w = widths + slack
-    outside = np.max(np.abs(q - c), axis=1) > w
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2) - origin
+    hw = np.asarray(half_widths, dtype=np.float64).reshape(-1, 2)
+    base = float(np.max(np.abs(k))) + float(np.max(np.abs(q)))
+    # a box near the float limit may overflow here (its margin, corners or angles become inf
+    # or NaN): it then fails every test below and holds no halfplane, which is conservative
+    with np.errstate(over="ignore", invalid="ignore"):
+        own = np.max(np.abs(c), axis=1) + np.max(hw, axis=1)
+        slack = 1e-12 * np.maximum(base + own, 1e-300) + 4.0 * float(
+            np.spacing(np.max(np.abs(origin))))
+        return _held(q, c, hw + slack[:, None], owner, level, start, length)
+
+
+def _held(q: FloatArray, c: FloatArray, w: FloatArray, owner: NDArray[np.intp], level: int,
+          start: float, length: float) -> bool:
+    """Whether every direction of the arc ``[start, start + length]`` is held by ``level``
+    distinct owners: a box ``c[n] +- w[n]`` (per axis, frame of the hull) lies in the
+    halfplane ``{u.y <= u.q}``."""
+    outside = np.any(np.abs(q - c) > w, axis=1)
     c, w, who = c[outside], w[outside], owner[outside]
     # the box lies in the halfplane iff u.(p - corner) >= 0 for its four corners
     signs = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
-    to_p = q - (c[:, None, :] + w[:, None, None] * signs[None])
+    to_p = q - (c[:, None, :] + w[:, None, :] * signs[None])
     centre_dir = np.arctan2(q[1] - c[:, 1], q[0] - c[:, 0])
     rel_c = _wrap(np.arctan2(to_p[..., 1], to_p[..., 0]) - centre_dir[:, None])
     a = rel_c.max(axis=1) - np.pi / 2 + ANGLE_MARGIN

@@ -45,7 +45,7 @@ Examples
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -53,18 +53,19 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
-from cpih_net.geometry import ConvexPolytope, Region, cpih_region, cpih_regions_of_boxes
+from cpih_net.geometry import Box, ConvexPolytope, Point, Region, cpih_region, cpih_regions_of_boxes
 from cpih_net.geometry.depth import resolve_level
 from cpih_net.geometry.pointhull import (
     bounded_vertices,
     hull_vertices,
     nearest_in_hull,
     witnessed_arrays,
+    witnessed_boxes,
 )
 from cpih_net.sim.rules import Rule
 
-__all__ = ["MEMORY_RULES", "AgentMemory", "MemoryRule", "guarded_memory_step", "memory_steps",
-           "trimmed_mean"]
+__all__ = ["MEMORY_RULES", "AgentMemory", "MemoryRule", "guarded_memory_step", "honest_scale",
+           "keep_best_regions", "memory_steps", "region_row", "trimmed_mean"]
 
 FloatArray = NDArray[np.float64]
 
@@ -110,28 +111,40 @@ class AgentMemory:
         The vertices of ``K``, the remembered safe hull (at most ``max_vertices``).
     seen : tuple of (int, float, ndarray)
         Per neighbour id, its imprecision size and the vertices of the hull of every value
-        received from it so far (at most ``max_vertices``; planar boxes only, else empty):
-        the *witnesses*.
+        received from it so far (at most ``max_vertices``; planar boxes of constant size only,
+        else empty): the *witnesses*.
+    boxes : tuple of (int, ndarray)
+        Under the distance-dependent model (planar boxes): per neighbour id, regions this
+        agent built for that neighbour's values in earlier rounds, one row
+        ``(centre_x, centre_y, half_width_x, half_width_y)`` each (at most ``max_vertices``):
+        the witnesses of that model (``docs/agreement.md``, "Distance-dependent imprecision").
     """
 
     hull: FloatArray
     seen: tuple[tuple[int, float, FloatArray], ...] = ()
+    boxes: tuple[tuple[int, FloatArray], ...] = ()
 
     def __post_init__(self) -> None:
         self.hull.flags.writeable = False
         for _j, _h, v in self.seen:
             v.flags.writeable = False
+        for _j, v in self.boxes:
+            v.flags.writeable = False
 
     @property
     def size(self) -> int:
         """How many points the memory holds (bounded by ``(neighbours + 1) * max_vertices``)."""
-        return int(self.hull.shape[0] + sum(v.shape[0] for _j, _h, v in self.seen))
+        return int(self.hull.shape[0] + sum(v.shape[0] for _j, _h, v in self.seen)
+                   + sum(v.shape[0] for _j, v in self.boxes))
 
     def to_json(self) -> dict[str, Any]:
         """The memory as plain JSON values (an agent process checkpoints it; floats round-trip
         exactly through JSON)."""
-        return {"hull": self.hull.tolist(),
-                "seen": [[j, h, v.tolist()] for j, h, v in self.seen]}
+        doc: dict[str, Any] = {"hull": self.hull.tolist(),
+                               "seen": [[j, h, v.tolist()] for j, h, v in self.seen]}
+        if self.boxes:
+            doc["boxes"] = [[j, v.tolist()] for j, v in self.boxes]
+        return doc
 
     @classmethod
     def from_json(cls, doc: Any) -> AgentMemory:
@@ -153,12 +166,15 @@ class AgentMemory:
             hull = np.array(doc["hull"], dtype=np.float64)
             seen = tuple((int(j), float(h), np.array(v, dtype=np.float64).reshape(-1, hull.shape[1]))
                          for j, h, v in doc["seen"])
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            boxes = tuple((int(j), np.array(v, dtype=np.float64).reshape(-1, 4))
+                          for j, v in doc.get("boxes", []))
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
             raise InvalidInputError(f"not a memory of cpih_memory: {exc}") from exc
         if hull.ndim != 2 or hull.shape[0] == 0 or not np.all(np.isfinite(hull)) or not all(
-                np.all(np.isfinite(v)) for _j, _h, v in seen):
+                np.all(np.isfinite(v)) for _j, _h, v in seen) or not all(
+                np.all(np.isfinite(v)) and np.all(v[:, 2:] >= 0) for _j, v in boxes):
             raise InvalidInputError("not a memory of cpih_memory: bad hull or values")
-        return cls(hull=hull, seen=seen)
+        return cls(hull=hull, seen=seen, boxes=boxes)
 
 
 @dataclass(frozen=True)
@@ -259,11 +275,9 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
                           ) -> tuple[list[FloatArray], list[AgentMemory]]:
         """A batch's targets and new memories (what :func:`memory_steps` moves by); the round
         loop's call (:func:`cpih_net.sim.step.guarded_steps`)."""
-        if per_distance:  # regions of the distance model; the witnesses assume constant boxes
-            raise InvalidInputError("cpih_memory does not support imprecision.per_distance")
         from scipy.spatial import QhullError
 
-        if _among_boxes(values, self_index, sizes, kind):
+        if not per_distance and _among_boxes(values, self_index, sizes, kind):
             try:
                 return self.advance_among_boxes(memories, own_states, values, self_index,
                                                 sizes, senders)
@@ -275,7 +289,8 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
             h: AgentMemory | None
             try:
                 t, h = self.advance(memories[b], own_states[b], values[b], int(self_index[b]),
-                                    sizes=sizes[b], kind=kind, senders=senders[b].tolist())
+                                    sizes=sizes[b], kind=kind, senders=senders[b].tolist(),
+                                    per_distance=per_distance)
             except QhullError:
                 # qhull cannot build this round's region (coordinates near the largest floats,
                 # left by values beyond the resilience bound): the agent stays and remembers
@@ -329,6 +344,27 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
         out.extend((j, h, v) for j, (h, v) in old.items() if j not in heard)
         return tuple(sorted(out, key=lambda item: item[0]))
 
+    def _seen_regions(self, memory: AgentMemory | None, regions: Sequence[Region],
+                      self_index: int, senders: Sequence[int]
+                      ) -> tuple[tuple[int, FloatArray], ...]:
+        """The distance model's witnesses after this round: per neighbour, the regions built
+        for its values (this round's added), at most ``max_vertices`` of them
+        (:func:`keep_best_regions`)."""
+        old = dict(memory.boxes) if memory is not None else {}
+        out = []
+        for k, j in enumerate(senders):
+            if k == self_index:
+                continue
+            row = region_row(regions[k])
+            if row is None:  # not a box (cannot happen for the box kind): no witness
+                continue
+            prev = old.get(int(j))
+            rows = row[None, :] if prev is None else np.vstack([prev, row[None, :]])
+            out.append((int(j), keep_best_regions(rows, self.max_vertices)))
+        heard = {j for j, _v in out}
+        out.extend((j, v) for j, v in old.items() if j not in heard)
+        return tuple(sorted(out, key=lambda item: item[0]))
+
     def _reach(self, hull: FloatArray, start: FloatArray, goal: FloatArray,
                seen: tuple[tuple[int, float, FloatArray], ...], level: int
                ) -> FloatArray | None:
@@ -342,6 +378,27 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
             return witnessed_arrays((1.0 - t) * start + t * goal, hull, centres, widths, owner,
                                     level)
 
+        return self._bisect(ok, start, goal)
+
+    def _reach_boxes(self, hull: FloatArray, start: FloatArray, goal: FloatArray,
+                     boxes: tuple[tuple[int, FloatArray], ...], level: int
+                     ) -> FloatArray | None:
+        """:meth:`_reach` with the distance model's remembered regions as the witnesses."""
+        rows = np.vstack([v for _j, v in boxes])
+        owner = np.concatenate([np.full(len(v), n, dtype=np.intp)
+                                for n, (_j, v) in enumerate(boxes)])
+        centres, half = rows[:, :2], rows[:, 2:]
+
+        def ok(t: float) -> bool:
+            return witnessed_boxes((1.0 - t) * start + t * goal, hull, centres, half, owner,
+                                   level)
+
+        return self._bisect(ok, start, goal)
+
+    def _bisect(self, ok: Callable[[float], bool], start: FloatArray, goal: FloatArray
+                ) -> FloatArray | None:
+        """The farthest point of ``start -> goal`` that ``ok`` passes (at the bisection's
+        resolution), or ``None``."""
         if ok(1.0):
             return goal.copy()
         lo, hi = 0.0, 1.0
@@ -366,10 +423,35 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
 
     def _finish(self, memory: AgentMemory | None, x: FloatArray, vals: FloatArray,
                 self_index: int, region_vertices: FloatArray, senders: Sequence[int],
-                sizes: FloatArray | None, kind: str) -> tuple[FloatArray, AgentMemory]:
+                sizes: FloatArray | None, kind: str,
+                distance_regions: Sequence[Region] | None = None
+                ) -> tuple[FloatArray, AgentMemory]:
         hull = self.remember(memory, x, region_vertices)
         m = self.estimate(vals, self_index)
         seen: tuple[tuple[int, float, FloatArray], ...] = ()
+        if distance_regions is not None:  # the distance model: regions depend on the receiver
+            boxes: tuple[tuple[int, FloatArray], ...] = ()
+            if self.witnesses and x.size == 2 and kind == "box":
+                boxes = self._seen_regions(memory, distance_regions, self_index, senders)
+                start = nearest_in_hull(hull, m)
+                scale = honest_scale(distance_regions, self_index, self.f)
+                if boxes and float(np.linalg.norm(m - start)) > 1e-3 * scale:
+                    level = resolve_level(len(vals), 2, self.level)
+                    found = self._reach_boxes(hull, start, m, boxes, level)
+                    points = [] if found is None else [found]
+                    if found is None or np.any(found != m):
+                        # the witnessed set is convex (docs/agreement.md): when the estimate
+                        # is out of reach, look along the rays towards every value received
+                        # too, and keep every point found (their hull is witnessed)
+                        for k in range(len(vals)):
+                            if k != self_index and np.any(vals[k] != start):
+                                more = self._reach_boxes(hull, start, vals[k], boxes, level)
+                                if more is not None:
+                                    points.append(more)
+                    if points:
+                        hull = bounded_vertices(hull_vertices(np.vstack([hull, *points])),
+                                                self.max_vertices)
+            return self.choose(hull, x, m), AgentMemory(hull=hull, boxes=boxes)
         if self.witnesses and x.size == 2 and kind == "box" and sizes is not None:
             seen = self._seen(memory, vals, self_index, senders, sizes)
             start = nearest_in_hull(hull, m)
@@ -387,7 +469,8 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
     def advance(self, memory: AgentMemory | None, own_state: ArrayLike, values: ArrayLike,
                 self_index: int, regions: Sequence[Region] | None = None, *,
                 sizes: ArrayLike | None = None, kind: str = "box",
-                senders: Sequence[int] | None = None) -> tuple[FloatArray, AgentMemory]:
+                senders: Sequence[int] | None = None, per_distance: float = 0.0
+                ) -> tuple[FloatArray, AgentMemory]:
         """One round: the target and the new memory.
 
         Parameters
@@ -401,6 +484,11 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
             The neighbours' imprecision sizes and region kind (the witness test needs them).
         senders : sequence of int, optional
             The neighbour id of each row (default: the row numbers).
+        per_distance : float
+            The growth ``b`` of the distance-dependent model (0: constant sizes; ``sizes`` are
+            then its constant parts ``a``): the regions are
+            :func:`~cpih_net.geometry.distance.distance_region`'s around each value, seen from
+            the own state, and the witnesses are those regions (planar boxes).
         """
         x = np.asarray(own_state, dtype=np.float64).reshape(-1)
         vals = np.array(values, dtype=np.float64)
@@ -415,10 +503,14 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
                 raise InvalidInputError("the memory rule needs regions or sizes")
             from cpih_net.sim.step import build_regions
 
-            regions = build_regions(vals, self_index, size, kind)
+            regions = build_regions(vals, self_index, size, kind, per_distance)
+        elif per_distance:
+            raise InvalidInputError("with per_distance the memory rule builds its own regions "
+                                    "(give sizes, not regions)")
         region = self.certified(x, vals, self_index, regions)
         ids = list(range(len(vals))) if senders is None else [int(j) for j in senders]
-        return self._finish(memory, x, vals, self_index, region.vertices, ids, size, kind)
+        return self._finish(memory, x, vals, self_index, region.vertices, ids, size, kind,
+                            distance_regions=regions if per_distance else None)
 
     def target(self, own_state: FloatArray, values: FloatArray, self_index: int,
                regions: Sequence[Region] | None = None) -> FloatArray | None:
@@ -455,6 +547,69 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
             targets.append(t)
             kept.append(mem)
         return targets, kept
+
+
+def region_row(region: Region) -> FloatArray | None:
+    """A box region as one row ``(centre, half-widths)`` (a point: half-widths 0); ``None``
+    for any other region.
+
+    Examples
+    --------
+    >>> from cpih_net.geometry import Box, Point
+    >>> region_row(Box([1.0, 2.0], [0.5, 0.25])).tolist(), region_row(Point([3.0, 4.0])).tolist()
+    ([1.0, 2.0, 0.5, 0.25], [3.0, 4.0, 0.0, 0.0])
+    """
+    if isinstance(region, Box):
+        return np.concatenate([region.center, region.half_widths])
+    if isinstance(region, Point):
+        c = np.asarray(region.center, dtype=np.float64)
+        return np.concatenate([c, np.zeros_like(c)])
+    return None
+
+
+def keep_best_regions(rows: FloatArray, limit: int) -> FloatArray:
+    """At most ``limit`` of the box rows ``(cx, cy, hx, hy)``: for each of ``limit`` fixed
+    directions ``u`` the box whose support ``u.c + |u_x| h_x + |u_y| h_y`` is smallest (the
+    box that fits in the most halfplanes ``{u.y <= t}``), a subset of the rows, in their order.
+
+    A box lies in a halfplane ``{y : u.y <= t}`` exactly when its support in ``u`` is at most
+    ``t``, and the support is linear in the row: a subset only loses halfplanes, never certifies
+    more (safety needs nothing of which subset is kept).
+
+    Examples
+    --------
+    >>> rows = np.array([[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 2.0, 2.0],
+    ...                  [5.0, 0.0, 0.1, 0.1], [0.0, 5.0, 0.1, 0.1], [-5.0, 0.0, 0.1, 0.1]])
+    >>> keep_best_regions(rows, 4)[:, :2].tolist()  # the small box and the three far ones
+    [[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]
+    """
+    if len(rows) <= limit:
+        return rows
+    theta = 2.0 * np.pi * np.arange(limit) / limit
+    u = np.column_stack([np.cos(theta), np.sin(theta)])
+    support = rows[:, :2] @ u.T + rows[:, 2:] @ np.abs(u).T
+    return rows[np.unique(np.argmin(support, axis=0))]
+
+
+def honest_scale(regions: Sequence[Region], self_index: int, f: int) -> float:
+    """A size of this round's regions that ``f`` liars cannot raise: the largest half-width
+    of each neighbour's region, the ``f`` largest of them dropped (0 when none is left).
+
+    Examples
+    --------
+    >>> from cpih_net.geometry import Box, Point
+    >>> regs = [Point([0.0, 0.0]), Box([1.0, 0.0], [0.1, 0.2]), Box([9.0, 9.0], [1e9, 1e9])]
+    >>> honest_scale(regs, 0, 1)
+    0.2
+    """
+    sizes = []
+    for k, r in enumerate(regions):
+        if k == self_index:
+            continue
+        row = region_row(r)
+        sizes.append(0.0 if row is None else float(np.max(row[row.size // 2:])))
+    kept = np.sort(np.array(sizes))[:max(len(sizes) - f, 0)]
+    return float(kept[-1]) if kept.size else 0.0
 
 
 def _among_boxes(values: FloatArray, idx: NDArray[np.intp], size: FloatArray, kind: str) -> bool:

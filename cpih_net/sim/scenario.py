@@ -518,11 +518,6 @@ class Scenario:
                   f"(receiver, sender) pairs, more than the {MAX_LINKS} a run may have")
         if self.rule.level is not None and self.rule.level > n:
             _fail("rule.level", f"must be at most agents ({n}), got {self.rule.level}")
-        if self.rule.name in ("cpih_memory", "cpih_estimate") and self.imprecision.per_distance:
-            # its witnesses remember constant-size boxes: with regions that grow with distance
-            # they would certify too much (docs/agreement.md)
-            _fail("rule.name", f"{self.rule.name} does not support imprecision.per_distance "
-                  "(use cpih or cpih_self)")
         if self.network.topology == "knn" and self.network.k >= n:
             _fail("network.k", f"must be less than agents ({n}) for 'knn', got {self.network.k}")
         self.inject.validate_for(n)

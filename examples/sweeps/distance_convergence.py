@@ -39,6 +39,8 @@ ATTACKS: dict[str, tuple[str, dict[str, Any]]] = {
     "far_1e300": ("static", {"point": [1e300, -1e300]}),
     "distance_liar": ("cpih_net.sim.adversaries_distance:DistanceLiar", {"mode": "mixed"}),
     "evaluating": ("evaluating", {"budget": 8}),
+    "omniscient": ("omniscient", {}),
+    "hug": ("tests.sim.memory_attackers:Hug", {}),
 }
 
 

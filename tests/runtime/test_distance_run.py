@@ -47,6 +47,8 @@ strategy = "{strategy}"
     ("box", 0.0, 0.05, "cpih", "equivocate"),
     ("ball", 0.2, 0.1, "cpih_self", "hull_escape"),
     ("ball", 0.2, 0.0, "cpih_self", "evaluating"),
+    # the memory rule: its witnesses are the distance regions each process builds itself
+    ("box", 0.0, 0.1, "cpih_memory", "hull_escape"),
 ])
 def test_cpih_run_equals_simulate_bit_for_bit(tmp_path: Path, kind: str, a: float, b: float,
                                               rule: str, strategy: str) -> None:

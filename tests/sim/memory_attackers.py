@@ -64,3 +64,39 @@ class Starve:
 
     def value(self, ctx: AdversaryContext) -> np.ndarray:
         return np.array(ctx.states[ctx.receiver], dtype=np.float64)
+
+
+class Hug:
+    """Under the distance model: send each receiver a value right beside its own state, just
+    outside the normal agents' current hull, so that the receiver builds an almost point-like
+    region for it (``b`` times a tiny distance), one that fits in almost every halfplane
+    through points near the receiver. It must count as one witness, however small."""
+
+    def __init__(self, offset: float = 1e-6) -> None:
+        self.offset = float(offset)
+
+    def value(self, ctx: AdversaryContext) -> np.ndarray:
+        centre, spread = _centre_and_spread(ctx)
+        own = np.asarray(ctx.states[ctx.receiver], dtype=np.float64)
+        away = own - centre
+        norm = float(np.linalg.norm(away))
+        u = away / norm if norm > 0 else np.eye(ctx.dim)[0]
+        return np.asarray(own + self.offset * spread * u)
+
+
+class HugAround:
+    """:class:`Hug` circling the receiver at a tiny radius (one golden-angle step a round), so
+    that the liar's remembered regions surround the receiver on every side."""
+
+    def __init__(self, offset: float = 1e-3) -> None:
+        self.offset = float(offset)
+
+    def value(self, ctx: AdversaryContext) -> np.ndarray:
+        _centre, spread = _centre_and_spread(ctx)
+        own = np.asarray(ctx.states[ctx.receiver], dtype=np.float64)
+        angle = _GOLDEN * (ctx.round + 3 * ctx.receiver)
+        u = np.zeros(ctx.dim)
+        u[0] = math.cos(angle)
+        if ctx.dim > 1:
+            u[1] = math.sin(angle)
+        return np.asarray(own + self.offset * spread * u)
