@@ -580,8 +580,8 @@ def keep_best_regions(rows: FloatArray, limit: int) -> FloatArray:
     --------
     >>> rows = np.array([[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.5, 0.5], [0.0, 0.0, 2.0, 2.0],
     ...                  [5.0, 0.0, 0.1, 0.1], [0.0, 5.0, 0.1, 0.1], [-5.0, 0.0, 0.1, 0.1]])
-    >>> keep_best_regions(rows, 4)[:, :2].tolist()  # the small box and the three far ones
-    [[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]
+    >>> keep_best_regions(rows, 4)[:, :2].tolist()  # the far ones: each fits the most in some u
+    [[5.0, 0.0], [0.0, 5.0], [-5.0, 0.0]]
     """
     if len(rows) <= limit:
         return rows
