@@ -16,6 +16,7 @@ dimensions go through :class:`~cpih_net.geometry.ConvexPolytope`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -302,10 +303,13 @@ def witnessed_boxes(p: ArrayLike, hull: ArrayLike, centres: FloatArray, half_wid
     ...                                                                     c, w, who, 2)
     (True, False)
     """
-    arc = _arc(p, hull)
+    with np.errstate(over="ignore", invalid="ignore"):
+        arc = _arc(p, hull)
     if arc is None:
         return True
     q, k, origin, start, length = arc
+    if not (math.isfinite(start) and math.isfinite(length)):
+        return False  # a point too far for the angles (overflow): not witnessed, conservative
     if not len(centres) or np.unique(owner).size < level:
         return False
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 2) - origin

@@ -442,12 +442,12 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
                     if found is None or np.any(found != m):
                         # the witnessed set is convex (docs/agreement.md): when the estimate
                         # is out of reach, look along the rays towards every value received
-                        # too, and keep every point found (their hull is witnessed)
-                        for k in range(len(vals)):
-                            if k != self_index and np.any(vals[k] != start):
-                                more = self._reach_boxes(hull, start, vals[k], boxes, level)
-                                if more is not None:
-                                    points.append(more)
+                        # too (each clamped, per coordinate, into the range the trimming keeps,
+                        # so that no far value makes a far goal), and keep every point found
+                        for goal in _ray_goals(vals, self_index, self.f, start):
+                            more = self._reach_boxes(hull, start, goal, boxes, level)
+                            if more is not None:
+                                points.append(more)
                     if points:
                         hull = bounded_vertices(hull_vertices(np.vstack([hull, *points])),
                                                 self.max_vertices)
@@ -589,6 +589,27 @@ def keep_best_regions(rows: FloatArray, limit: int) -> FloatArray:
     u = np.column_stack([np.cos(theta), np.sin(theta)])
     support = rows[:, :2] @ u.T + rows[:, 2:] @ np.abs(u).T
     return rows[np.unique(np.argmin(support, axis=0))]
+
+
+def _ray_goals(vals: FloatArray, self_index: int, f: int, start: FloatArray
+               ) -> list[FloatArray]:
+    """The other values, each clamped per coordinate into ``[f-th smallest, f-th largest]`` of
+    the values (the range the trimmed mean keeps: within the honest values' range), distinct
+    and not ``start``."""
+    m = vals.shape[0]
+    if m > 2 * f:
+        ordered = np.sort(vals, axis=0)
+        lo, hi = ordered[f], ordered[m - 1 - f]
+    else:
+        lo, hi = vals[self_index], vals[self_index]
+    goals: list[FloatArray] = []
+    for k in range(m):
+        if k == self_index:
+            continue
+        g = np.minimum(np.maximum(vals[k], lo), hi)
+        if np.any(g != start) and not any(np.array_equal(g, h) for h in goals):
+            goals.append(g)
+    return goals
 
 
 def honest_scale(regions: Sequence[Region], self_index: int, f: int) -> float:

@@ -284,3 +284,66 @@ def test_campaigns_draw_the_memory_rules_with_the_distance_model() -> None:
         assert not outcome.failed, outcome.detail
         assert outcome.imprecision.endswith("+distance")
         assert outcome.safe or not outcome.within_bound
+
+
+@pytest.mark.slow
+def test_the_stalled_agent_could_be_outside_the_hull_wherever_it_moved(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Proposition 3 of docs/agreement.md on the stalled run (``hull_escape``, b = 0.1, seed 0):
+    after 30 rounds agent 0 has not moved, and for every probe point near it (36 directions)
+    there is a liar and a placement of the others' true states inside the regions agent 0
+    built, in every round it remembers, whose hull misses the point. So no rule that reasons
+    from those regions could have moved it there."""
+    seen: dict[str, object] = {}
+    original = MemoryRule._finish
+
+    def spy(self, memory, x, vals, si, rv, senders, sizes, kind,  # type: ignore[no-untyped-def]
+            distance_regions=None):
+        out = original(self, memory, x, vals, si, rv, senders, sizes, kind, distance_regions)
+        if list(senders)[si] == 0:
+            seen["x"], seen["memory"] = x.copy(), out[1]
+        return out
+
+    monkeypatch.setattr(MemoryRule, "_finish", spy)
+    result = simulate(scenario(rounds=30, adversary={"count": 1, "strategy": "hull_escape"}))
+    assert result.safety.held
+    x, memory = seen["x"], seen["memory"]
+    assert isinstance(memory, AgentMemory) and isinstance(x, np.ndarray)
+    np.testing.assert_array_equal(x, result.states[0, 0])  # it never moved
+    hull = memory.hull
+    rows = np.vstack([v for _j, v in memory.boxes])
+    owner = np.concatenate([np.full(len(v), n) for n, (_j, v) in enumerate(memory.boxes)])
+    theta = np.linspace(0.0, 2 * np.pi, 1440, endpoint=False)
+    dirs = np.column_stack([np.cos(theta), np.sin(theta)])
+    for phi in np.linspace(0.0, 2 * np.pi, 36, endpoint=False):
+        p = x + 0.5 * np.array([np.cos(phi), np.sin(phi)])
+        found = False
+        for u in dirs:
+            if np.any(hull @ u <= u @ p):
+                continue  # the halfplane {u.y <= u.p} holds a point of K
+            whole = rows[:, :2] @ u + rows[:, 2:] @ np.abs(u) <= u @ p
+            liars = np.unique(owner[whole])
+            if liars.size > 1:  # level 2: at most one liar
+                continue
+            keep = ~np.isin(owner, liars)
+            placed = rows[keep, :2] + np.sign(u) * rows[keep, 2:]  # each region's far corner
+            assert np.all(placed @ u > u @ p)
+            if not _inside(p, np.vstack([hull, placed])):
+                found = True
+                break
+        assert found, phi
+
+
+def test_a_point_near_the_float_limit_is_not_witnessed_and_does_not_raise() -> None:
+    """A far goal (a liar's value near 1e300) once made the angles NaN and the test raise."""
+    square = hull_vertices(np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]))
+    centres = np.array([[10.0, 10.0], [10.0, -10.0], [1e300, -1e300]])
+    half = np.array([[0.5, 0.5], [0.5, 0.5], [1e299, 1e299]])
+    for p in ([1e300, -1e300], [1.7e308, 1.7e308], [-1e308, 3.0]):
+        assert not witnessed_boxes(p, square, centres, half, np.arange(3), 2)
+    # the input that raised (a ray towards DistanceLiar's largest float, b = 0.1, seed 1)
+    hull = np.array([[33.64509991830857, 34.891598696787035],
+                     [36.626467066982975, 24.812884570812038],
+                     [36.210159146971314, 32.582569124225294]])
+    biggest = np.finfo(np.float64).max
+    assert not witnessed_boxes([biggest, biggest], hull, centres, half, np.arange(3), 2)
