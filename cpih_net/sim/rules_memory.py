@@ -204,6 +204,9 @@ class MemoryRule(Rule, variants={"cpih_memory": {"memory": True},
         Planar boxes with memory only: each round, also certify the farthest point towards
         the estimate that every halfplane through it holds a point of ``K`` or one earlier
         box of ``level`` distinct neighbours (:func:`~cpih_net.geometry.pointhull.witnessed`).
+        Under the distance model (``per_distance > 0``) the earlier boxes are the regions this
+        agent built for the neighbour's values, each from its own state of that round
+        (:func:`~cpih_net.geometry.pointhull.witnessed_boxes`, ``docs/agreement.md``).
 
     Attributes
     ----------
@@ -587,7 +590,8 @@ def keep_best_regions(rows: FloatArray, limit: int) -> FloatArray:
         return rows
     theta = 2.0 * np.pi * np.arange(limit) / limit
     u = np.column_stack([np.cos(theta), np.sin(theta)])
-    support = rows[:, :2] @ u.T + rows[:, 2:] @ np.abs(u).T
+    with np.errstate(over="ignore", invalid="ignore"):  # a liar's far rows: inf, dropped
+        support = rows[:, :2] @ u.T + rows[:, 2:] @ np.abs(u).T
     return rows[np.unique(np.argmin(support, axis=0))]
 
 

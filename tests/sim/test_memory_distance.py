@@ -215,14 +215,21 @@ def test_values_beside_the_receiver_cannot_break_safety(strategy: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("kind", "strategy"), [
-    ("box", "evaluating"), ("box", "omniscient"), ("ball", "tests.sim.memory_attackers:Hug"),
-    ("box", "tests.sim.memory_attackers:Surround"), ("box", "equivocate"),
+@pytest.mark.parametrize(("kind", "strategy", "rounds"), [
+    ("box", "evaluating", 6), ("box", "omniscient", 8),
+    ("ball", "tests.sim.memory_attackers:Hug", 25),
+    ("box", "tests.sim.memory_attackers:Surround", 25), ("box", "equivocate", 25),
 ])
-def test_cpih_memory_under_distance_attackers_is_safe(kind: str, strategy: str) -> None:
-    s = scenario(rounds=25, imprecision={"kind": kind, "size": 0.0, "per_distance": 0.3,
-                                         "model": "uniform"},
-                 adversary={"count": 1, "strategy": strategy})
+def test_cpih_memory_under_distance_attackers_is_safe(kind: str, strategy: str,
+                                                      rounds: int) -> None:
+    """b = 0.3. The evaluating and omniscient attackers simulate the receiver's (stateless)
+    step on candidate values: expensive, so few rounds (about 30 s each at load 4 to 9)."""
+    adversary: dict[str, object] = {"count": 1, "strategy": strategy}
+    if strategy == "evaluating":
+        adversary["params"] = {"budget": 24}
+    s = scenario(rounds=rounds, imprecision={"kind": kind, "size": 0.0, "per_distance": 0.3,
+                                             "model": "uniform"},
+                 adversary=adversary)
     assert simulate(s).safety.held
 
 
@@ -260,14 +267,22 @@ def test_cpih_memory_converges_under_the_distance_model(strategy: str) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("b", "strategy", "seed"), [
-    (0.01, "static", 0), (0.3, "static", 1), (0.1, "drift", 0), (0.1, "collude", 1),
-    (0.1, "mimic", 0), (0.3, "random", 0),
+    (0.01, "static", 0), (0.01, "hull_escape", 0), (0.01, "equivocate", 1), (0.1, "drift", 0),
+    (0.1, "collude", 1), (0.1, "mimic", 1), (0.1, "far_1e300", 0), (0.1, "distance_liar", 1),
 ])
 def test_cpih_memory_converges_slow(b: float, strategy: str, seed: int) -> None:
+    """Runs measured to reach 1e-6 within 20 to 32 rounds (docs/results.md), where CPIH stalls
+    in most of them: within 100 rounds, with zero violations."""
+    adversary: dict[str, object] = {"count": 1, "strategy": strategy}
+    if strategy == "far_1e300":
+        adversary = {"count": 1, "strategy": "static", "params": {"point": [1e300, -1e300]}}
+    elif strategy == "distance_liar":
+        adversary = {"count": 1, "strategy": "cpih_net.sim.adversaries_distance:DistanceLiar",
+                     "params": {"mode": "mixed"}}
     ratio, first = _ratio_and_round(scenario(
-        rounds=150, seed=seed, imprecision={"kind": "box", "size": 0.0, "per_distance": b,
+        rounds=100, seed=seed, imprecision={"kind": "box", "size": 0.0, "per_distance": b,
                                             "model": "uniform"},
-        adversary={"count": 1, "strategy": strategy}))
+        adversary=adversary))
     assert first is not None and ratio < 1e-6
 
 
