@@ -9,6 +9,8 @@ the problem is scale-invariant, so a stalled configuration stays stalled). It al
 diameter history (``.npz``) for the figure (``--plot``).
 
     python examples/sweeps/distance_convergence.py --out distance-convergence.csv --jobs 2
+    python examples/sweeps/distance_convergence.py --rules cpih_memory,cpih,cpih_self \
+        --b 0.01,0.1,0.3 --seeds 0,1 --attacks static,hull_escape,hug --out memory.csv
     python examples/sweeps/distance_convergence.py --plot distance-convergence.csv \\
         --figure docs/img/distance-diameter.png
 """
