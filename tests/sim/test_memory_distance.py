@@ -223,7 +223,7 @@ def test_values_beside_the_receiver_cannot_break_safety(strategy: str) -> None:
 def test_cpih_memory_under_distance_attackers_is_safe(kind: str, strategy: str,
                                                       rounds: int) -> None:
     """b = 0.3. The evaluating and omniscient attackers simulate the receiver's (stateless)
-    step on candidate values: expensive, so few rounds (about 30 s each at load 4 to 9)."""
+    step on candidate values: expensive, so few rounds (12 to 16 s each at load 3)."""
     adversary: dict[str, object] = {"count": 1, "strategy": strategy}
     if strategy == "evaluating":
         adversary["params"] = {"budget": 24}
