@@ -219,23 +219,41 @@ def _normalise_rows(A: FloatArray, b: FloatArray, tol: float) -> tuple[FloatArra
 
 _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
+#: scipy's statuses that are the problem's answer (solved, infeasible, unbounded); any other
+#: (1: iteration limit, 4: numerical difficulties) is a failure of the solver, not a verdict.
+_LP_ANSWERS = frozenset({0, 2, 3})
+
+#: What HiGHS is asked next, in order, while it fails: the interior-point method, then both
+#: methods without presolve (seen to succeed where presolve on far-apart offsets fails).
+_LP_RETRIES: tuple[tuple[str, dict[str, bool]], ...] = (
+    ("highs-ipm", {}), ("highs-ds", {"presolve": False}), ("highs-ipm", {"presolve": False}))
+
 
 def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[float | None, float | None]]
         ) -> object:
-    """HiGHS with feasibility tolerances well below the geometry's own; on a solver failure
-    (status 4, nearly degenerate input) once more with the interior-point method."""
+    """HiGHS with feasibility tolerances well below the geometry's own, asked again by the
+    methods of ``_LP_RETRIES`` while it fails.
+
+    The result may still be a failure (``status`` not in ``_LP_ANSWERS``); each caller then
+    does what can only shrink the region it computes, never enlarge it.
+    """
     from scipy.optimize import linprog
 
     res: Any = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
                        options=_LP_OPTIONS)
-    if res.status == 4:
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs-ipm",
-                      options=_LP_OPTIONS)
+    for method, extra in _LP_RETRIES:
+        if res.status in _LP_ANSWERS:
+            break
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method=method,
+                      options={**_LP_OPTIONS, **extra})
     return res
 
 
 def _chebyshev_lp(A: FloatArray, b: FloatArray, cap: float) -> tuple[FloatArray, float] | None:
-    """Largest inscribed ball of ``A x <= b`` (unit rows), radius capped; ``None`` if empty."""
+    """Largest inscribed ball of ``A x <= b`` (unit rows), radius capped; ``None`` if empty.
+
+    Raises :class:`NumericalError` when every solver fails.
+    """
     m, d = A.shape
     c = np.zeros(d + 1)
     c[-1] = -1.0
@@ -273,7 +291,12 @@ def _vertices_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: 
 
 def _vertices_in_unit_frame(A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
     d = A.shape[1]
-    found = _chebyshev_lp(A, b + tol, cap=4.0)
+    try:
+        found = _chebyshev_lp(A, b + tol, cap=4.0)
+    except NumericalError:
+        # every solver failed: a region that cannot be decided is taken as empty, which can
+        # only shrink what is computed (the caller's safe region or intersection)
+        return np.zeros((0, d))
     if found is None or found[1] < 0:
         return np.zeros((0, d))
     x0, radius = found
@@ -319,9 +342,8 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
                 return implicit
     res: Any = _lp(np.concatenate([np.zeros(d), -np.ones(m)]), np.hstack([A, np.eye(m)]), b + tol,
                    [(None, None)] * d + [(0.0, 1.0)] * m)
-    if res.status != 0:
-        raise NumericalError(f"affine-hull linear program failed: {res.message}")
-    tight = open_ & (res.x[d:] <= 1e3 * tol)
+    # every solver failed: no row is known to have slack, each open row is decided on its own
+    tight = open_ & (res.x[d:] <= 1e3 * tol) if res.status == 0 else open_
     undecided = _decide_tight_rows(A, b, tol, tight, implicit)
     implicit |= _max_slack_rows(A, b, tol, undecided)
     return implicit
@@ -471,14 +493,12 @@ def _max_slack_rows(A: FloatArray, b: FloatArray, tol: float, rows: NDArray[np.b
     decided = np.zeros(first.size, dtype=bool)
     for u, i in enumerate(asked[first]):
         row: Any = _lp(A[i], A, b + tol, [(None, None)] * d)
-        if row.status == 4:
-            # the solver gave up on a nearly degenerate row: taking it as tight can only
-            # shrink the result (a face of the polytope), never enlarge it
-            decided[u] = True
-            continue
-        if row.status != 0:
-            raise NumericalError(f"slack linear program failed: {row.message}")
-        decided[u] = b[i] + tol - row.fun <= 16 * tol
+        if row.status == 3:
+            continue  # the row's slack is unbounded: not an implicit equality
+        # the solvers gave up (or, after the Chebyshev LP found a point, call the polytope
+        # infeasible): taking the row as tight can only shrink the result (a face of the
+        # polytope), never enlarge it
+        decided[u] = row.status != 0 or b[i] + tol - row.fun <= 16 * tol
     implicit[asked] = decided[repeat.reshape(-1)]
     return implicit
 
@@ -797,9 +817,14 @@ class ConvexPolytope:
             return self._lift(_chebyshev_polygon(self._local_A, self._local_b))
         # in units of the polytope's own size: HiGHS' tolerances are absolute
         unit = max(float(np.max(np.abs(self._local_b))), 1e-300)
-        found = _chebyshev_lp(self._local_A, self._local_b / unit, cap=math.inf)
-        if found is None:  # pragma: no cover - a non-empty hull always has a centre
-            raise NumericalError("Chebyshev centre of a non-empty polytope not found")
+        try:
+            found = _chebyshev_lp(self._local_A, self._local_b / unit, cap=math.inf)
+        except NumericalError:
+            found = None
+        if found is None:
+            # every solver failed (or found a non-empty polytope empty): the vertices' mean is
+            # a point of the polytope too, only not the most central one
+            return np.asarray(self.vertices.mean(axis=0))
         return self._lift(unit * found[0])
 
     def centroid(self) -> FloatArray | None:
@@ -982,7 +1007,9 @@ def _bounding_box(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]
             if res.status == 2:
                 zero = np.zeros(d)
                 return zero, zero - 1.0  # infeasible: an empty box
-            if res.status != 0:
+            if res.status == 3:
                 raise InvalidInputError("the halfspaces do not bound a polytope")
+            if res.status != 0:
+                raise NumericalError(f"bounding-box linear program failed: {res.message}")
             target[j] = res.x[j]
     return lo, hi

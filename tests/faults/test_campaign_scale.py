@@ -178,3 +178,26 @@ def test_a_state_pushed_past_the_float_range_is_judged_not_a_traceback(tmp_path:
     assert "Traceback" not in done.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["safety"]["held"] is False and summary["safety"]["max_violation"] == "inf"
+
+
+UNJUDGED_2026 = json.loads((ROOT / "tests" / "faults" / "data" /
+                            "campaign-2026-unjudged.json").read_text())
+
+
+@pytest.mark.parametrize("index", [
+    pytest.param(274, id="274-vaidya_garg-chebyshev"),
+    pytest.param(552, id="552-vaidya_garg-chebyshev", marks=pytest.mark.slow),
+    pytest.param(1541, id="1541-cpih_memory-affine-hull", marks=pytest.mark.slow),
+])
+def test_the_runs_campaign_2026_could_not_judge_are_judged(index: int) -> None:
+    """Campaign seed 2026 (session 6) could not judge three 3-D runs: HiGHS failed with a status
+    other than 4 (15 on the Chebyshev LP of far-apart offsets, 0 "Not Set" on the affine-hull LP
+    of a flat region) and the geometry raised out of the attacker's evaluation. The scenarios
+    are kept as drawn then (the draw may change; these may not)."""
+    from orchestrator.campaign import run_in_process
+
+    outcome = run_in_process(index, UNJUDGED_2026[str(index)])
+    assert not outcome.failed, outcome.detail
+    assert outcome.safe is not None
+    if outcome.rule == "cpih_memory":  # a rule that promises safety: it must keep it
+        assert outcome.within_bound and outcome.safe

@@ -8,10 +8,14 @@ honest part of the input); the containment checks use the exact rational oracle 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import OptimizeResult
 
 from cpih_net.geometry import (
     ConvexPolytope,
@@ -241,3 +245,71 @@ def test_degenerate_lp_solver_failure_is_not_a_crash() -> None:
         honest = values[[0, 1, 3, 4]]
         assert np.all(out.state >= honest.min(axis=0) - 1e-12)
         assert np.all(out.state <= honest.max(axis=0) + 1e-12)
+
+
+def _failing_linprog(real: Any, fail: Callable[[str, dict[str, Any]], bool]) -> Any:
+    """``scipy.optimize.linprog`` that reports a solver failure (status 4) when ``fail`` says."""
+    def linprog(*args: Any, method: str = "highs", options: dict[str, Any] | None = None,
+                **kwargs: Any) -> Any:
+        if fail(method, options or {}):
+            return OptimizeResult(status=4, success=False, x=None, fun=None,
+                                  message="fake solver failure")
+        return real(*args, method=method, options=options, **kwargs)
+    return linprog
+
+
+def _thin_3d() -> tuple[np.ndarray, np.ndarray]:
+    """A flat 3-D polytope: the square ``[0, 1]^2`` at ``z = 0.5``, as halfspaces."""
+    A = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    b = np.array([1.0, 0, 1, 0, 0.5, -0.5])
+    return A, b
+
+
+def test_solver_failures_are_retried_with_other_methods(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A failure of the first method is asked again (interior point, then without presolve):
+    the answer is the one the solver gives when it does not fail."""
+    import scipy.optimize
+
+    from cpih_net.geometry.polytope import _vertices_from_halfspaces
+
+    A, b = _thin_3d()
+    lo, hi = np.full(3, -2.0), np.full(3, 2.0)
+    expected = _vertices_from_halfspaces(A, b, lo, hi, 1e-9)
+    calls: list[str] = []
+
+    def fail(method: str, options: dict[str, Any]) -> bool:
+        calls.append(method)
+        return options.get("presolve", True)  # only the presolve-free retry succeeds
+
+    monkeypatch.setattr(scipy.optimize, "linprog", _failing_linprog(scipy.optimize.linprog, fail))
+    got = _vertices_from_halfspaces(A, b, lo, hi, 1e-9)
+    assert "highs-ipm" in calls and "highs-ds" in calls
+    assert {tuple(v) for v in np.round(got, 9)} == {tuple(v) for v in np.round(expected, 9)}
+
+
+def test_a_solver_that_always_fails_only_shrinks_the_result(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """When every method fails, each LP's caller does what can only shrink its result: an
+    undecided region is empty, an undecided row is tight, and the Chebyshev centre of a known
+    polytope falls back to its vertices' mean (a point of it). No NumericalError escapes."""
+    import scipy.optimize
+
+    from cpih_net.geometry.polytope import (
+        _implicit_equalities,
+        _max_slack_rows,
+        _vertices_from_halfspaces,
+    )
+
+    square = ConvexPolytope.from_vertices([[0, 0, 0.5], [1, 0, 0.5], [1, 1, 0.5], [0, 1, 0.5]])
+    solid = ConvexPolytope.from_vertices(
+        [[0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 2], [2, 2, 2]])
+    A, b = _thin_3d()
+    monkeypatch.setattr(scipy.optimize, "linprog",
+                        _failing_linprog(scipy.optimize.linprog, lambda m, o: True))
+    assert _vertices_from_halfspaces(A, b, np.full(3, -2.0), np.full(3, 2.0), 1e-9).shape == (0, 3)
+    assert _max_slack_rows(A, b, 1e-9, np.ones(6, dtype=bool)).all()
+    assert _implicit_equalities(A, b, 1e-9).all()
+    for polytope in (square, solid):
+        centre = polytope.chebyshev_center()
+        assert centre is not None and polytope.contains(centre)
+        assert np.allclose(centre, polytope.vertices.mean(axis=0))
