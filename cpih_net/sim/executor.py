@@ -62,6 +62,7 @@ __all__ = [
     "LocalExecutor",
     "RunFailure",
     "add_arguments",
+    "die_with_parent",
     "environment_fingerprint",
     "from_arguments",
     "keep_freed_memory",
@@ -102,6 +103,39 @@ def keep_freed_memory() -> bool:
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, _KEEP_BYTES)
                 and mallopt(_M_TRIM_THRESHOLD, 2 * _KEEP_BYTES))
+
+
+#: Linux ``prctl`` option: the signal this process gets when its parent thread dies
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent: int) -> bool:
+    """Ask the kernel to kill this process (``SIGKILL``) when process ``parent`` ends.
+
+    A pool's workers otherwise outlive a parent killed with ``SIGKILL`` (or by the out-of-memory
+    killer) and finish every run already handed to them, holding the cores for nothing. If
+    ``parent`` has already gone by the time this is set, the process exits at once. Returns
+    whether it took effect (``False`` off Linux).
+    """
+    import signal
+
+    try:
+        import ctypes
+
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return False
+    if prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
+        return False
+    if os.getppid() != parent:  # the parent died before the request was in place
+        os._exit(1)
+    return True
+
+
+def _start_worker(parent: int) -> None:
+    """The local pool's worker initialiser."""
+    keep_freed_memory()
+    die_with_parent(parent)
 
 
 @dataclass(frozen=True)
@@ -190,7 +224,8 @@ class LocalExecutor(Executor):
     """Worker processes on this machine (``spawn``); ``jobs=1`` runs in this process.
 
     The processes start with the first map that needs them and stay until :meth:`close` (or
-    an interrupted map, which stops them).
+    an interrupted map, which stops them); they die with this process, however it ends
+    (:func:`die_with_parent`).
 
     Parameters
     ----------
@@ -217,7 +252,8 @@ class LocalExecutor(Executor):
             self.close()
             self._pool = ProcessPoolExecutor(max_workers=needed,
                                              mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=keep_freed_memory)
+                                             initializer=_start_worker,
+                                             initargs=(os.getpid(),))
             self._pool_size = needed
         return self._pool
 

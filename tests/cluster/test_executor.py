@@ -84,6 +84,67 @@ def test_a_dead_local_worker_is_a_clear_error() -> None:
         executor.map(plugins.die, [0, 1, 2, 3])
 
 
+#: a parent that starts a pool of two workers on hour-long runs and says when they are busy
+BUSY_PARENT = """\
+import sys, time
+from cpih_net.sim.executor import LocalExecutor
+pool = LocalExecutor(jobs=2)
+runs = pool.map_unordered(time.sleep, [3600.0] * 6)
+pool._processes(2).submit(print, "up", flush=True).result()
+print("busy", flush=True)
+for _ in runs:
+    pass
+"""
+
+
+def _descendants(pid: int) -> set[int]:
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
+        except OSError:
+            continue
+        out.update(map(int, kids))
+        todo.extend(map(int, kids))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_the_workers_die_with_a_parent_killed_by_sigkill() -> None:
+    """Killing ``cpih campaign`` or ``cpih sweep`` with SIGKILL used to leave its spawned workers
+    running their hour-long queue (seen in session 6: two workers at 160 % CPU beside CI)."""
+    import os
+    import signal
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", BUSY_PARENT], cwd=ROOT,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        for _ in range(2):
+            parent.stdout.readline()
+        workers = _descendants(parent.pid)
+        assert len(workers) >= 2  # the two workers (and the resource tracker)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(map(_alive, workers)), [w for w in workers if _alive(w)]
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
+
 def test_executor_arguments_are_checked() -> None:
     with pytest.raises(ExecutorError):
         LocalExecutor(jobs=0)
