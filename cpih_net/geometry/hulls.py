@@ -254,7 +254,12 @@ def _proxies(lower: FloatArray, upper: FloatArray, origin: FloatArray, scale: fl
         length = float(np.linalg.norm(unit))
         direction = unit / length
         distance = 4.0 * big * length  # may be inf: then theta is 0
-        radius = float(np.linalg.norm(0.25 * hi - 0.25 * lo)) * 2.0  # half-diagonal
+        half = 0.25 * hi - 0.25 * lo
+        with np.errstate(over="ignore"):
+            radius = float(np.linalg.norm(half)) * 2.0  # half-diagonal
+        if radius == math.inf:  # its squares pass the float range, not the half-diagonal
+            wide = float(np.max(half))
+            radius = 2.0 * wide * float(np.linalg.norm(half / wide))
         theta = (radius + root * reach * scale) / distance * (1 + 1e-9) + 1e-12
         if not theta < 1:
             continue

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from scipy.optimize import OptimizeResult
 
 from cpih_net.geometry import (
+    Box,
     ConvexPolytope,
     Point,
     Polytope,
@@ -313,3 +314,22 @@ def test_a_solver_that_always_fails_only_shrinks_the_result(
         centre = polytope.chebyshev_center()
         assert centre is not None and polytope.contains(centre)
         assert np.allclose(centre, polytope.vertices.mean(axis=0))
+
+
+def test_a_far_region_too_wide_to_square_counts_as_its_width_says() -> None:
+    """Found with ``-W error`` (session 6): under imprecision that grows with distance, the
+    evaluating attacker's value at 1e300 gets a box of half-width ~1e299 whose half-diagonal's
+    squares overflow; the proxy's radius became inf (with a RuntimeWarning, a PluginError under
+    ``-W error``) and the region was dropped. Its radius is now computed rescaled: the region
+    counts as the same box 1e150 times nearer does (the proxy depends on direction and the ratio
+    of radius to distance only)."""
+    import warnings
+
+    honest = [Box(c, 0.5) for c in ([0, 0], [4, 0], [5, 3], [2, 5], [-1, 3])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        far = cpih_region([*honest, Box([1e300, 2e300], 4e299)])
+    near = cpih_region([*honest, Box([1e150, 2e150], 4e149)])
+    assert far.dim == near.dim == 2
+    assert np.allclose(far.vertices[np.lexsort(far.vertices.T)],
+                       near.vertices[np.lexsort(near.vertices.T)], rtol=0, atol=1e-9)
