@@ -362,3 +362,45 @@ def test_a_point_near_the_float_limit_is_not_witnessed_and_does_not_raise() -> N
                      [36.210159146971314, 32.582569124225294]])
     biggest = np.finfo(np.float64).max
     assert not witnessed_boxes([biggest, biggest], hull, centres, half, np.arange(3), 2)
+
+
+# ----------------------------------------------------------- Theorem 2' (no rule guarantees it)
+
+
+@pytest.mark.parametrize("b", [0.01, 0.1, 0.3])
+def test_two_coincident_groups_under_exact_values_never_move(b: float) -> None:
+    """docs/agreement.md, Theorem 2': with ``a = 0`` and any ``b > 0`` in the plane, two groups
+    of agents each at one point, every value exact (the truth) and no liar at all. No safe rule
+    may move anyone; none of the CPIH rules does, round after round. And the proof's step from
+    the definition: for a point ``p`` off the group's point, some placement ``y`` of the other
+    group consistent with every value seen (``|y - q| <= b |y - x_i|``) has ``p`` outside the
+    segment ``[x_i, y]``, the whole initial hull of that execution."""
+    from cpih_net.sim.rules import make_rule
+    from cpih_net.sim.step import agent_step
+
+    here, there = np.array([3.0, 4.0]), np.array([13.0, 9.0])
+    x = np.array([here, here, here, there, there, there])
+    n = len(x)
+    memory_rule = MemoryRule(f=1)
+    memories: list[AgentMemory | None] = [None] * n
+    for _ in range(15):
+        for i in range(n):
+            for name in ("cpih", "cpih_self"):
+                out = agent_step(make_rule(name), x[i], x, i, sizes=np.zeros(n), kind="box",
+                                 alpha=0.5, per_distance=b)
+                np.testing.assert_array_equal(out.state, x[i])
+            goal, memories[i] = memory_rule.advance(memories[i], x[i], x, i, sizes=np.zeros(n),
+                                                    kind="box", per_distance=b)
+            np.testing.assert_array_equal(goal, x[i])
+    unsafe = agent_step(make_rule("mean"), x[0], x, 0, sizes=np.zeros(n), kind="box", alpha=0.5,
+                        per_distance=b)
+    assert not np.array_equal(unsafe.state, x[0])  # a rule without the guarantee moves here
+    rng = np.random.default_rng(0)
+    gap = float(np.max(np.abs(there - here)))
+    for _ in range(50):
+        p = here + rng.uniform(-1.0, 1.0, size=2) * gap * rng.uniform(1e-6, 1.0)
+        away = np.array([-(p - here)[1], (p - here)[0]])  # perpendicular to p - x_i,
+        away *= 1.0 if away @ (there - here) >= 0 else -1.0  # turning y further from p's line
+        y = there + away / np.max(np.abs(away)) * 0.5 * b * gap
+        assert distance_set_contains("box", here, there, 0.0, b, y)  # consistent with q
+        assert not _inside(p, np.array([here, y]))
