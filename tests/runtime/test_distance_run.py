@@ -46,7 +46,9 @@ strategy = "{strategy}"
 @pytest.mark.parametrize(("kind", "a", "b", "rule", "strategy"), [
     ("box", 0.0, 0.05, "cpih", "equivocate"),
     ("ball", 0.2, 0.1, "cpih_self", "hull_escape"),
-    ("ball", 0.2, 0.0, "cpih_self", "evaluating"),
+    # (slow: the attacker scores 96 plans per receiver and round on the general ball route,
+    # about 30 s in all on a quiet machine, 130 s at load 4)
+    pytest.param("ball", 0.2, 0.0, "cpih_self", "evaluating", marks=pytest.mark.slow),
     # the memory rule: its witnesses are the distance regions each process builds itself
     ("box", 0.0, 0.1, "cpih_memory", "hull_escape"),
 ])
@@ -55,7 +57,10 @@ def test_cpih_run_equals_simulate_bit_for_bit(tmp_path: Path, kind: str, a: floa
     text = DISTANCE.format(kind=kind, a=a, b=b, rule=rule, strategy=strategy)
     scenario = write_scenario(tmp_path / "distance.toml", text)
     out = tmp_path / "out"
-    done = cpih_run(scenario, out, new_run_id(f"runtest-distance-{kind}"), "--quiet")
+    # the evaluating attacker scores its plans with the receiver's rule inside the round: a
+    # round timeout with room for a loaded machine (it took 9 of the default 10 s at load 5)
+    done = cpih_run(scenario, out, new_run_id(f"runtest-distance-{kind}"), "--quiet",
+                    "--round-timeout", "40")
     assert done.returncode in (0, 2), done.stderr  # no agreement threshold: "unknown"
     expected = simulate(load_scenario(scenario))
     states, byzantine = read_trajectories(out / "trajectories.csv")
