@@ -270,6 +270,50 @@ def test_region_depth_without_zero_vectors_equals_the_old_recursion(seed: int, n
     assert _min_closed_count(sets, 3, 1e-9, weights) == old_min_closed_count(sets, 3, 1e-9, weights)
 
 
+def sampled_closed_count(wsets: list[np.ndarray], weights: np.ndarray, rng: np.random.Generator,
+                         tol: float) -> int:
+    """From the definition: the least weight of the sets with ``u.w >= 0`` for all their
+    vectors, over random unit ``u`` and ``u`` normal to pairs of vectors (an upper bound)."""
+    allw = np.vstack([w for w in wsets if w.size] + [np.eye(3)])
+    us = [rng.normal(size=(400, 3))]
+    i, j = np.triu_indices(allw.shape[0], 1)
+    cross = np.cross(allw[i], allw[j])
+    cross = cross[np.linalg.norm(cross, axis=1) > 1e-9]
+    for _ in range(3):  # next to each ray: where the arrangement's cells are
+        us.append(cross + 1e-3 * np.linalg.norm(cross, axis=1, keepdims=True)
+                  * rng.normal(size=cross.shape))
+    u = np.vstack(us)
+    u = np.vstack([u, -u])
+    inside = np.array([np.all(u @ w.T >= -tol * max(1.0, float(np.abs(w).max(initial=0))), axis=1)
+                       for w in wsets]).T
+    return int((inside.astype(np.int64) @ weights).min())
+
+
+@settings(max_examples=examples(30), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, n=st.integers(2, 4), copies=st.integers(2, 4), shape=st.sampled_from(
+    ["collinear", "lattice", "shared"]))
+def test_region_depth_of_repeated_vectors_equals_the_old_recursion(seed: int, n: int, copies: int,
+                                                                   shape: str) -> None:
+    """Campaign seed 2026 run 220: a Byzantine scale makes every box's 8 corners one point in
+    the frame (and its points lie on one line): the rays repeat bit for bit. Taking each
+    distinct ray once gives the old recursion's count, and no direction has fewer."""
+    rng = np.random.default_rng(seed)
+    line = rng.normal(size=3)
+    sets = []
+    for _ in range(n):
+        if shape == "collinear":  # every vector on one line through the point (run 220)
+            base = rng.choice([-5.0, -1.0, 1e-17, 1.0, 2.0])[None] * line[None]
+        elif shape == "lattice":
+            base = np.round(rng.normal(size=(int(rng.integers(1, 3)), 3)))
+        else:  # the same corner in several regions
+            base = np.vstack([line, rng.normal(size=3)])[: int(rng.integers(1, 3))]
+        sets.append(np.repeat(base, copies, axis=0))  # a box's corners, rounded to one
+    weights = rng.integers(1, 3, size=n)
+    count = _min_closed_count(sets, 3, 1e-9, weights)
+    assert count == old_min_closed_count(sets, 3, 1e-9, weights)
+    assert count <= sampled_closed_count(sets, weights, rng, 1e-9)
+
+
 def boxes(rng: np.random.Generator, n: int, kind: str, equal: bool) -> list[Region]:
     centres = cloud(rng, n, kind) * 3.0
     if equal:
@@ -371,3 +415,50 @@ def test_the_campaign_step_that_took_minutes() -> None:
     assert sum(calls) == 0
     assert math.isclose(float(old_route(regions, level=2, self_index=0).vertices[0][0]),
                         float(region.vertices[0][0]), abs_tol=1e-12)
+
+
+def test_the_campaign_step_with_boxes_rounded_to_points() -> None:
+    """Campaign seed 2026 run 220 (3-D ``cpih``, outside the bound: the states reach 1e300):
+    in the frame every box is narrower than its centre's ulp, so its 8 corners are one point,
+    and the points lie on one line. The flat region's vertex check took about a second per
+    step (its rays repeated up to 8 times at every level); each distinct ray is searched once
+    now (``test_region_depth_of_repeated_vectors_equals_the_old_recursion`` checks the counts
+    against the old recursion)."""
+    tiny = 7.795347832788988e-301
+    regions: list[Region] = [
+        Point([-0.03601777188106933, 0.3683051287496234, -0.02333159046258047]),
+        Box([0.07203554376213867, -0.7366102574992468, 0.04666318092516094], tiny),
+        Box([0.03601777188106933, -0.3683051287496234, 0.02333159046258047], tiny),
+        Box([-0.03601777188106933, 0.3683051287496234, -0.02333159046258047], tiny),
+        Box([-0.03601777188106933, 0.3683051287496234, -0.02333159046258047], tiny),
+    ]
+    import cpih_net.geometry.depth as depth
+
+    counts: list[int] = []
+    original = depth._min_closed_count
+
+    def spy(wsets: list[np.ndarray], k: int, tol: float, weights: object = None) -> int:
+        count = original(wsets, k, tol, weights)  # type: ignore[arg-type]
+        counts.append(count)
+        return count
+
+    depth._min_closed_count = spy  # type: ignore[assignment]
+    hulls._min_closed_count = spy  # type: ignore[assignment]
+    try:
+        region = cpih_region(regions)
+    finally:
+        depth._min_closed_count = hulls._min_closed_count = original
+    assert region.dim == 1 and len(region.vertices) == 2
+    assert 0 < len(counts) < 300, len(counts)  # was 7,652 calls
+    t = resolve_level(len(regions), 3, None)
+    sets = batch_of(regions).vertex_sets()
+    searched = 0
+    for v in region.vertices:
+        shifted = [s - v for s in sets]
+        if sum(float(np.abs(w).max()) <= 1e-9 for w in shifted) >= t:
+            continue  # passes without a search (regions at the vertex)
+        searched += 1
+        count = original(shifted, 3, 1e-9)
+        assert t <= count <= sampled_closed_count(shifted, np.ones(len(sets), dtype=np.int64),
+                                                  np.random.default_rng(0), 1e-9)
+    assert searched
