@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
+from cpih_net.geometry.rings import clip_rings
 
 __all__ = ["ConvexPolytope", "default_tolerance"]
 
@@ -130,68 +131,16 @@ def _merge_facets(normals: FloatArray, offsets: FloatArray, tol: float) -> tuple
 # halfspace intersection
 
 
-def _clip_polygon(poly: list[tuple[float, float]], a: FloatArray, b: float, tol: float
-                  ) -> list[tuple[float, float]]:
-    """Clip a convex polygon (vertices in cyclic order) by ``a.x <= b``.
-
-    Vertices within ``tol`` of the line count as inside and stay where they are, so a
-    polygon that has collapsed onto the line (a segment, a point) survives rounding; the
-    others are cut exactly at the line. Plain Python: the polygons are small and this is
-    many times faster than array operations on them.
-    """
-    ax, ay = float(a[0]), float(a[1])
-    side = [ax * x + ay * y - b for x, y in poly]
-    n = len(poly)
-    out: list[tuple[float, float]] = []
-    for i in range(n):
-        x0, y0 = poly[i]
-        s0 = side[i]
-        j = i + 1 if i + 1 < n else 0
-        s1 = side[j]
-        inside = s0 <= tol
-        if inside:
-            out.append((x0, y0))
-        if inside != (s1 <= tol):
-            x1, y1 = poly[j]
-            w = min(1.0, max(0.0, s0 / (s0 - s1)))
-            out.append((x0 + w * (x1 - x0), y0 + w * (y1 - y0)))
-    if len(out) > 1:  # drop consecutive duplicates (cuts through a vertex)
-        kept = [p for p, q in zip(out, out[1:] + out[:1], strict=True)
-                if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
-        out = kept or out[:1]
-    return out
-
-
 def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray,
                              tol: float) -> FloatArray:
-    """Intersect halfplanes (unit rows) within the box ``[lo, hi]``."""
+    """Intersect halfplanes (unit rows) within the box ``[lo, hi]``: the box's ring clipped by
+    the most violated halfplane again and again, near-duplicate vertices merged after every
+    cut (:func:`~cpih_net.geometry.rings.clip_rings` on a batch of one). Returns the
+    counter-clockwise ring, with zero rows when the intersection is empty."""
     x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-    return _clip_ring(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]), A, b, tol)
-
-
-def _clip_ring(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
-    """Cut a convex polygon (counter-clockwise ring) by the halfplanes ``A x <= b`` (unit rows).
-
-    The polygon is clipped by the most violated halfplane again and again. After each cut,
-    every constraint the polygon already satisfies is dropped for good (the polygon only
-    shrinks), so the number of cuts is close to the number of edges. Returns the ring, with
-    zero rows when the intersection is empty.
-
-    Not :func:`~cpih_net.geometry.rings.clip_rings` on a batch of one: that merges vertices
-    closer than ``tol`` once at the end, this after every cut, and the centerpoint examples
-    (``examples/paper/centerpoint-imprecise``) move in their last bits (``docs/geometry.md``).
-    """
-    poly = [(float(p[0]), float(p[1])) for p in ring]
-    while A.shape[0] and poly:
-        excess = (np.array(poly) @ A.T - b).max(axis=0)
-        j = int(np.argmax(excess))
-        if excess[j] <= tol:
-            break
-        poly = _clip_polygon(poly, A[j], float(b[j]), tol)
-        violated = excess > tol  # a satisfied constraint stays satisfied: the polygon shrinks
-        violated[j] = False
-        A, b = A[violated], b[violated]
-    return np.array(poly).reshape(-1, 2)
+    ring = np.array([[(x0, y0), (x1, y0), (x1, y1), (x0, y1)]])
+    return clip_rings(ring, np.array([4]), A[None, :, 0], A[None, :, 1], b[None],
+                      np.array([tol]), merge="each")[0]
 
 
 def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:

@@ -17,6 +17,7 @@ Examples
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,8 +29,8 @@ BoolArray = NDArray[np.bool_]
 
 
 def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], ux: FloatArray,
-               uy: FloatArray, g: FloatArray, tol: FloatArray,
-               active: BoolArray | None = None) -> list[FloatArray]:
+               uy: FloatArray, g: FloatArray, tol: FloatArray, active: BoolArray | None = None,
+               merge: Literal["end", "each"] = "end") -> list[FloatArray]:
     """Cut every agent's convex polygon by its halfplanes ``u.p <= g`` (unit ``u = (ux, uy)``).
 
     ``rings (B, V, 2)`` holds counter-clockwise polygons of ``counts[b]`` vertices (0: empty).
@@ -37,10 +38,33 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
     halfplanes its polygon satisfies are dropped for good (the polygon only shrinks). A vertex
     within ``tol`` of a line counts as inside and stays where it is, so polygons that collapse
     to a segment or a point survive rounding. Consecutive vertices closer than ``tol`` (per
-    coordinate) are merged at the end. ``active`` (default all) masks halfplanes out.
+    coordinate) are merged once at the end (``merge="end"``, the boxes route and ``klevel``)
+    or after every cut of a ring (``merge="each"``, the general route's 2D intersection,
+    :meth:`~cpih_net.geometry.polytope.ConvexPolytope.from_halfspaces`); the two give the
+    same polygon up to rounding, not the same bits. ``active`` (default all) masks halfplanes
+    out. Every value is computed elementwise (no matrix product: BLAS would round the
+    excesses by the shape of the matrix), so a ring's result does not depend on its batch.
+
+    Examples
+    --------
+    A cut through a vertex leaves two copies of it, merged in either mode:
+
+    >>> tri = np.array([[[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]]])
+    >>> args = (np.array([3]), np.array([[1.0]]), np.array([[0.0]]), np.array([[0.0]]),
+    ...         np.array([1e-9]))
+    >>> clip_rings(tri, *args, merge="each")[0].tolist()
+    [[0.0, 0.0], [0.0, 2.0]]
     """
+    if merge not in ("end", "each"):
+        raise ValueError(f"merge must be 'end' or 'each', not {merge!r}")
+    each = merge == "each"
     n = np.asarray(counts, dtype=np.intp).copy()
+    if rings.shape[0] == 1 and rings.shape[1] + g.shape[1] <= ONE_RING_AT_MOST:
+        return [_clip_one(rings[0, :n[0]], ux[0], uy[0], g[0], float(tol[0]),
+                          None if active is None else active[0], each)]
     if g.shape[1] == 0 or rings.shape[1] == 0:
+        if each:  # no cut, nothing merged
+            return _rings_of(rings[:, :, 0], rings[:, :, 1], n)
         return _merged_rings(rings[:, :, 0], rings[:, :, 1], n, tol)
     rows = np.arange(rings.shape[0])
     px, py = _pad_with_first(np.ascontiguousarray(rings[:, :, 0]),
@@ -68,6 +92,8 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
         b = g[rows, j]
         b[~cut] = 1e300  # agents that are done are "cut" by a halfplane that keeps everything
         px, py, n = _clip_once(px, py, n, ux[rows, j], uy[rows, j], b, tol_col)
+        if each:
+            px, py, n = _merged(px, py, n, tol_col, cut)
         active[n == 0] = False
         alive = active.any(axis=0)
         if alive.sum() < 0.7 * alive.size:  # drop the columns no agent needs any more
@@ -75,11 +101,72 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
                 break
             keep = np.nonzero(alive)[0]
             ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
-    return _merged_rings(px, py, n, tol)
+    return _rings_of(px, py, n) if each else _merged_rings(px, py, n, tol)
 
 
 #: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).
 SLOTS = np.arange(1 << 16)
+
+#: A batch of one with at most this many vertices plus halfplanes is clipped in plain Python
+#: (:func:`_clip_one`): the same operations in the same order, so the same bits, and several
+#: times faster than the array code on one small polygon (the general route's 2D intersection).
+ONE_RING_AT_MOST = 256
+
+
+def _clip_one(ring: FloatArray, ux: FloatArray, uy: FloatArray, g: FloatArray, tol: float,
+              active: BoolArray | None, each: bool) -> FloatArray:
+    """:func:`clip_rings` on one ring (``ring (n, 2)``, halfplanes ``(K,)``), in Python floats.
+
+    Every value is the batch code's, operation for operation: the excesses ``max_v (ux x +
+    uy y) - g`` elementwise, the sides ``ux x + uy y - g``, the weights ``min(1, max(0, s0 /
+    (s0 - s1)))`` and the crossings ``x0 + w (x1 - x0)``; the tests hold the two to the bit.
+    """
+    poly = [(float(x), float(y)) for x, y in ring]
+    if active is not None:
+        ux, uy, g = ux[active], uy[active], g[active]
+    while g.size and poly:
+        P = np.array(poly)
+        excess = (P[:, :1] * ux + P[:, 1:] * uy).max(axis=0) - g
+        j = int(np.argmax(excess))
+        if not excess[j] > tol:
+            break
+        ax, ay, b = float(ux[j]), float(uy[j]), float(g[j])
+        keep = excess > tol  # a satisfied halfplane stays satisfied: the polygon shrinks
+        keep[j] = False
+        ux, uy, g = ux[keep], uy[keep], g[keep]
+        poly = _cut_one(poly, ax, ay, b, tol)
+        if each:
+            poly = _merged_one(poly, tol)
+    if not each:
+        poly = _merged_one(poly, tol)
+    return np.array(poly).reshape(-1, 2)
+
+
+def _cut_one(poly: list[tuple[float, float]], ax: float, ay: float, b: float, tol: float
+             ) -> list[tuple[float, float]]:
+    """One Sutherland-Hodgman step on one ring, as :func:`_clip_once`."""
+    side = [ax * x + ay * y - b for x, y in poly]
+    n = len(poly)
+    out: list[tuple[float, float]] = []
+    for i in range(n):
+        x0, y0 = poly[i]
+        s0 = side[i]
+        k = i + 1 if i + 1 < n else 0
+        inside = s0 <= tol
+        if inside:
+            out.append((x0, y0))
+        if inside != (side[k] <= tol):
+            x1, y1 = poly[k]
+            w = min(1.0, max(0.0, s0 / (s0 - side[k])))
+            out.append((x0 + w * (x1 - x0), y0 + w * (y1 - y0)))
+    return out
+
+
+def _merged_one(poly: list[tuple[float, float]], tol: float) -> list[tuple[float, float]]:
+    """One ring merged as by :func:`_apart`."""
+    kept = [p for p, q in zip(poly, poly[1:] + poly[:1], strict=True)
+            if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
+    return kept or poly[:1]
 
 
 def _pad_with_first(px: FloatArray, py: FloatArray, n: NDArray[np.intp]
@@ -108,8 +195,8 @@ def _clip_once(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ax: FloatArr
     in0 = s0 <= tol_col
     cross = (in0 != in0[rows, nxt]) & valid
     w = np.divide(s0, s0 - s0[rows, nxt], out=np.zeros_like(s0), where=cross)
-    np.maximum(w, 0.0, out=w)
-    np.minimum(w, 1.0, out=w)
+    w = np.where(w > 0.0, w, 0.0)  # min(1, max(0, w)) as Python's: NaN (overflow) gives 0
+    w = np.where(w < 1.0, w, 1.0)
     emit = np.empty((batch, 2 * cap), dtype=bool)
     emit[:, 0::2] = in0 & valid
     emit[:, 1::2] = cross
@@ -127,22 +214,48 @@ def _clip_once(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ax: FloatArr
     return qx, qy, total
 
 
-def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: FloatArray
-                  ) -> list[FloatArray]:
-    """Each ring with vertices within ``tol`` (per coordinate) of their successor dropped;
-    a ring whose vertices all merge keeps its first."""
-    cap = px.shape[1]
-    if cap == 0:
-        return [np.zeros((0, 2)) for _ in range(px.shape[0])]
-    slots = SLOTS[None, :cap]
+def _apart(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol_col: FloatArray
+           ) -> BoolArray:
+    """The vertices that stay: farther than ``tol`` (per coordinate) from their successor;
+    of a ring whose vertices all merge, its first."""
+    slots = SLOTS[None, :px.shape[1]]
     nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
     rows = np.arange(px.shape[0])[:, None]
-    tol_col = tol[:, None]
     apart = (np.abs(px - px[rows, nxt]) > tol_col) | (np.abs(py - py[rows, nxt]) > tol_col)
     apart &= slots < n[:, None]
     none = ~apart.any(axis=1) & (n > 0)
     apart[none, 0] = True  # all merged: keep the first
-    both = np.empty((px.shape[0], cap, 2))
+    return apart
+
+
+def _merged(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol_col: FloatArray,
+            which: BoolArray) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
+    """The rings ``which`` merged as by :func:`_apart`, compacted and padded with their first
+    vertex again; the others unchanged."""
+    keep = _apart(px, py, n, tol_col)
+    keep[~which] = (SLOTS[None, :px.shape[1]] < n[:, None])[~which]
+    total = keep.sum(axis=1)
+    width = max(int(total.max()), 1)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    order = np.where(SLOTS[None, :width] < total[:, None], order, order[:, :1])
+    rows = np.arange(px.shape[0])[:, None]
+    return px[rows, order], py[rows, order], total
+
+
+def _rings_of(px: FloatArray, py: FloatArray, n: NDArray[np.intp]) -> list[FloatArray]:
+    """Each ring's first ``n[b]`` vertices as an ``(n[b], 2)`` array."""
+    return [np.column_stack([px[b, :n[b]], py[b, :n[b]]]).reshape(-1, 2)
+            for b in range(px.shape[0])]
+
+
+def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: FloatArray
+                  ) -> list[FloatArray]:
+    """Each ring with vertices within ``tol`` (per coordinate) of their successor dropped;
+    a ring whose vertices all merge keeps its first."""
+    if px.shape[1] == 0:
+        return [np.zeros((0, 2)) for _ in range(px.shape[0])]
+    apart = _apart(px, py, n, tol[:, None])
+    both = np.empty((px.shape[0], px.shape[1], 2))
     both[:, :, 0], both[:, :, 1] = px, py
     return [both[b][apart[b]] for b in range(px.shape[0])]
 

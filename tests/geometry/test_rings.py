@@ -1,14 +1,18 @@
 """The planar kernels (``geometry.rings``) and the general route's 2D intersection, against brute force.
 
-``clip_rings`` clips for the boxes route (a batch) and ``klevel`` (a batch of one); the general
-route's 2D intersection (``ConvexPolytope.from_halfspaces``) still has its own scalar clipper
-(``docs/geometry.md``, "How", says why). These tests check that route against the brute-force
-oracle (scipy's LP and qhull from the definitions), that a polygon has the same bits alone and in
-any batch of ``clip_rings``, and ``inscribed_centres`` (the boxes route's Chebyshev centres) on its
-degenerate inputs.
+``clip_rings`` clips for the boxes route (a batch, vertices merged once at the end), ``klevel``
+(a batch of one) and the general route's 2D intersection (``ConvexPolytope.from_halfspaces``: a
+batch of one, merged after every cut); ``inscribed_centres`` gives the boxes route's Chebyshev
+centres (Cramer's rule) and the general route's (LU). These tests check the general route
+against the brute-force oracle (scipy's LP and qhull from the definitions), both kernels bit
+for bit against plain references written here from the definitions (Sutherland-Hodgman in
+Python floats; every triple's 3x3 system solved on its own), that a polygon has the same bits
+alone and in any batch, and the kernels' degenerate inputs.
 """
 
 from __future__ import annotations
+
+from unittest.mock import patch
 
 import numpy as np
 import pytest
@@ -16,6 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cpih_net.geometry import ConvexPolytope
+from cpih_net.geometry import rings as kernels
+from cpih_net.geometry.polytope import _polygon_from_halfspaces
 from cpih_net.geometry.rings import clip_rings, inscribed_centres
 from tests.geometry import oracle
 from tests.geometry.conftest import examples
@@ -59,23 +65,32 @@ def test_from_halfspaces_in_2d_matches_brute_force(seed: int, m: int, spread: fl
 
 
 @settings(max_examples=examples(40), deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 6))
-def test_clip_rings_has_the_same_bits_alone_and_in_a_batch(seed: int, batch: int) -> None:
+@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 6),
+       merge=st.sampled_from(["end", "each"]), degenerate=st.booleans())
+def test_clip_rings_has_the_same_bits_alone_and_in_a_batch(seed: int, batch: int, merge: str,
+                                                           degenerate: bool) -> None:
     rng = np.random.default_rng(seed)
     k = int(rng.integers(1, 10))
     rings = np.empty((batch, 4, 2))
     for q in range(batch):
         lo, hi = rng.uniform(-5, 0, 2), rng.uniform(0.1, 5, 2)
+        if degenerate:  # corners on a grid, met by the cuts below
+            lo, hi = np.floor(4 * lo) / 4, np.ceil(4 * hi) / 4
         rings[q] = [(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1])]
-    angles = rng.uniform(0, 2 * np.pi, (batch, k))
+    if degenerate:  # normals on eighths of a turn, offsets on a grid: ties, cuts through corners
+        angles = rng.integers(0, 8, (batch, k)) * (np.pi / 4)
+        g = rng.integers(-4, 12, (batch, k)) * 0.25
+    else:
+        angles = rng.uniform(0, 2 * np.pi, (batch, k))
+        g = rng.uniform(-1.0, 3.0, (batch, k))
     ux, uy = np.cos(angles), np.sin(angles)
-    g = rng.uniform(-1.0, 3.0, (batch, k))
     tol = np.full(batch, 1e-9)
     counts = np.full(batch, 4)
-    together = clip_rings(rings, counts, ux, uy, g, tol)
+    # a batch of two or more takes the array path, a batch of one the plain-Python one
+    together = clip_rings(rings, counts, ux, uy, g, tol, merge=merge)
     for q in range(batch):
         alone = clip_rings(rings[q:q + 1], counts[q:q + 1], ux[q:q + 1], uy[q:q + 1],
-                           g[q:q + 1], tol[q:q + 1])[0]
+                           g[q:q + 1], tol[q:q + 1], merge=merge)[0]
         assert np.array_equal(alone, together[q])
         if alone.shape[0]:  # every vertex satisfies every halfplane (to tol) and the box
             assert np.all(alone @ np.vstack([ux[q], uy[q]]) <= g[q] + 1e-8)
@@ -97,3 +112,107 @@ def test_inscribed_centres_refuses_strips_and_masks_padding() -> None:
     px, py, found = inscribed_centres(axp, ayp, b, valid, np.array([1e-9]))
     assert found[0] and px[0] == pytest.approx(0.0, abs=1e-12)
     assert py[0] == pytest.approx(0.0, abs=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# the kernels bit for bit against plain references from the definitions
+
+
+def _reference_clip(ring: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float
+                    ) -> np.ndarray:
+    """Sutherland-Hodgman in Python floats: cut by the most violated halfplane (the first on
+    a tie) until none is violated by more than ``tol``, dropping the satisfied ones; a vertex
+    within ``tol`` of the line is inside; after every cut, each vertex within ``tol`` (per
+    coordinate) of its successor is dropped (all of them: the first stays)."""
+    poly = [(float(x), float(y)) for x, y in ring]
+    rows = [(float(a[0]), float(a[1]), float(c)) for a, c in zip(A, b, strict=True)]
+    while rows and poly:
+        excess = [max(ax * x + ay * y for x, y in poly) - c for ax, ay, c in rows]
+        j = max(range(len(rows)), key=lambda q: (excess[q], -q))
+        if excess[j] <= tol:
+            break
+        ax, ay, c = rows[j]
+        side = [ax * x + ay * y - c for x, y in poly]
+        out = []
+        for i, (x0, y0) in enumerate(poly):
+            k = (i + 1) % len(poly)
+            if side[i] <= tol:
+                out.append((x0, y0))
+            if (side[i] <= tol) != (side[k] <= tol):
+                w = min(1.0, max(0.0, side[i] / (side[i] - side[k])))
+                out.append((x0 + w * (poly[k][0] - x0), y0 + w * (poly[k][1] - y0)))
+        if len(out) > 1:
+            kept = [p for p, q in zip(out, out[1:] + out[:1], strict=True)
+                    if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
+            out = kept or out[:1]
+        poly = out
+        rows = [r for q, r in enumerate(rows) if q != j and excess[q] > tol]
+    return np.array(poly).reshape(-1, 2)
+
+
+def _degenerate_halfplanes(rng: np.random.Generator, m: int, spread: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Halfplanes that attack the clipper's ties: normals on a grid of eighths of a turn
+    (repeated and opposite ones), offsets on a grid (cuts through vertices, equal excesses)."""
+    angles = rng.integers(0, 8, m) * (np.pi / 4)
+    A = np.column_stack([np.cos(angles), np.sin(angles)])
+    b = rng.integers(-2, 4, m) * (0.25 * spread)
+    return A, b
+
+
+def _box_ring(spread: float) -> np.ndarray:
+    return np.array([[-spread, -spread], [spread, -spread], [spread, spread], [-spread, spread]])
+
+
+@settings(max_examples=examples(80), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 44),
+       spread=st.sampled_from([1e-3, 1.0, 40.0, 1e4]), degenerate=st.booleans())
+def test_clip_rings_merging_after_every_cut_is_the_reference_bit_for_bit(
+        seed: int, m: int, spread: float, degenerate: bool) -> None:
+    rng = np.random.default_rng(seed)
+    A, b = (_degenerate_halfplanes if degenerate else _halfplanes)(rng, m, spread)
+    ring, tol = _box_ring(2 * spread), 1e-9 * spread
+    expected = _reference_clip(ring, A, b, tol)
+    args = (ring[None], np.array([4]), A[None, :, 0], A[None, :, 1], b[None], np.array([tol]))
+    got = clip_rings(*args, merge="each")[0]  # a batch of one: the plain-Python path
+    with patch.object(kernels, "ONE_RING_AT_MOST", 0):  # the array path
+        arrays = clip_rings(*args, merge="each")[0]
+    for ours in (got, arrays):
+        assert ours.shape == expected.shape
+        assert np.array_equal(ours, expected)
+        assert np.array_equal(np.signbit(ours), np.signbit(expected))
+    # the general route's 2D intersection (the box's ring cut by the halfplanes) is the kernel
+    lo, hi = np.full(2, -2 * spread), np.full(2, 2 * spread)
+    assert np.array_equal(_polygon_from_halfspaces(A, b, lo, hi, tol), expected)
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 30), degenerate=st.booleans())
+def test_clip_rings_merge_modes_give_the_same_polygon_up_to_rounding(
+        seed: int, m: int, degenerate: bool) -> None:
+    rng = np.random.default_rng(seed)
+    A, b = (_degenerate_halfplanes if degenerate else _halfplanes)(rng, m, 1.0)
+    ring, tol = _box_ring(2.0), 1e-9
+    args = (ring[None], np.array([4]), A[None, :, 0], A[None, :, 1], b[None], np.array([tol]))
+    end, each = clip_rings(*args)[0], clip_rings(*args, merge="each")[0]
+    assert (end.shape[0] == 0) == (each.shape[0] == 0)
+    if end.shape[0]:  # every vertex of one lies on the other (within a few tol)
+        gaps = np.abs(end[:, None, :] - each[None, :, :]).max(axis=2)
+        assert gaps.min(axis=1).max() <= 4 * tol or ConvexPolytope.polygon(each, tol).contains(
+            end, tol=4 * tol).all()
+        assert gaps.min(axis=0).max() <= 4 * tol or ConvexPolytope.polygon(end, tol).contains(
+            each, tol=4 * tol).all()
+
+
+def test_clip_rings_refuses_unknown_modes_and_keeps_an_uncut_ring() -> None:
+    square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
+    one = np.array([[1.0]])
+    with pytest.raises(ValueError, match="merge"):
+        clip_rings(square, np.array([4]), one, one * 0, one, np.array([1e-9]),
+                   merge="never")
+    # no halfplane at all: the ring unchanged, not merged, in either mode
+    tiny = np.array([[[0.0, 0.0], [1e-12, 0.0], [1.0, 1.0]]])
+    none = np.zeros((1, 0))
+    assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]),
+                      merge="each")[0].shape == (3, 2)
+    assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]))[0].shape == (2, 2)
