@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 from itertools import combinations, product
 from typing import Any
 
@@ -29,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
-from cpih_net.geometry.rings import clip_rings
+from cpih_net.geometry.rings import clip_rings, inscribed_centres
 
 __all__ = ["ConvexPolytope", "default_tolerance"]
 
@@ -763,7 +762,15 @@ class ConvexPolytope:
         if self.dim == 1:
             return np.asarray(self.vertices.mean(axis=0))
         if self.dim == 2 and self._local_A.shape[0] <= 30:
-            return self._lift(_chebyshev_polygon(self._local_A, self._local_b))
+            # every triple of edges tried as the tight ones: cheaper than an LP for a dozen
+            A, b = self._local_A, self._local_b
+            px, py, solved = inscribed_centres(
+                A[None, :, 0], A[None, :, 1], b[None], np.ones((1, A.shape[0]), dtype=bool),
+                # relative to the polygon's own size (no absolute floor: the frame may be
+                # tiny or huge)
+                np.array([1e-9 * float(np.max(np.abs(b)))]), solver="lu")
+            if solved[0]:  # else (no feasible triple: rounding) the LP below
+                return self._lift(np.array([px[0], py[0]]))
         # in units of the polytope's own size: HiGHS' tolerances are absolute
         unit = max(float(np.max(np.abs(self._local_b))), 1e-300)
         try:
@@ -874,32 +881,6 @@ class ConvexPolytope:
     def __hash__(self) -> int:
         vertices = np.ascontiguousarray(self._vertex_set())
         return hash((self.ambient_dim, self.dim, vertices.shape, vertices.tobytes()))
-
-
-def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
-    """Chebyshev centre of a small polygon (unit rows ``A``), without an LP solver.
-
-    The optimum of ``max r : A x + r <= b`` is attained where three constraints are tight;
-    trying every triple is cheaper than calling a solver for a dozen edges. Not
-    :func:`~cpih_net.geometry.rings.inscribed_centres` on a batch of one (Cramer's rule in the
-    ring's own frame): the other rounding moves the centerpoint examples by an ulp.
-    """
-    i, j, k = _triples(A.shape[0])
-    system = np.stack([np.column_stack([A[idx], np.ones(len(idx))]) for idx in (i, j, k)], axis=1)
-    rhs = np.stack([b[i], b[j], b[k]], axis=1)
-    regular = np.abs(np.linalg.det(system)) > 1e-12
-    solutions = np.linalg.solve(system[regular], rhs[regular][..., None])[..., 0]  # (m, 3)
-    slack = b[None, :] - solutions[:, :2] @ A.T - solutions[:, 2:3]
-    # relative to the polygon's own size (no absolute floor: the frame may be tiny or huge)
-    feasible = np.all(slack >= -1e-9 * float(np.max(np.abs(b))), axis=1)
-    best = solutions[feasible][np.argmax(solutions[feasible, 2])]
-    return np.asarray(best[:2])
-
-
-@lru_cache(maxsize=64)
-def _triples(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    idx = np.array(list(combinations(range(k), 3)), dtype=np.intp).reshape(-1, 3)
-    return idx[:, 0], idx[:, 1], idx[:, 2]
 
 
 def _local_volume(y: FloatArray) -> float:

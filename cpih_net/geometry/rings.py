@@ -265,13 +265,19 @@ def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: Floa
 
 
 def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: BoolArray,
-                      bound: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+                      bound: FloatArray, solver: Literal["cramer", "lu"] = "cramer"
+                      ) -> tuple[FloatArray, FloatArray, BoolArray]:
     """The centre of the largest disc inside ``{p : ax p_x + ay p_y <= b}`` for every row.
 
     ``ax, ay, b`` are ``(B, K)`` (unit normals; ``valid`` masks the padding). The optimum of
-    ``max r : a.p + r <= b`` is attained where three constraints are tight: every triple is
-    solved by Cramer's rule and the feasible one (every slack ``>= -bound``) with the largest
-    radius is taken. Returns the centres' coordinates ``(B,)`` each and whether one was found.
+    ``max r : a.p + r <= b`` is attained where three constraints are tight: every triple's
+    3x3 system ``[a 1] (p, r) = b`` is solved (``|det| <= 1e-12``: skipped) and the feasible
+    solution (every slack ``>= -bound``) with the largest radius is taken, the first such
+    triple in lexicographic order on a tie. ``solver`` is the 3x3 arithmetic: ``"cramer"``
+    (the boxes route, in each ring's centred frame) or ``"lu"`` (LAPACK's LU with partial
+    pivoting, ``numpy.linalg.solve``: the general route's 2D Chebyshev centre, in the
+    polytope's SVD frame); the two agree up to rounding. Returns the centres' coordinates
+    ``(B,)`` each and whether one was found.
 
     Examples
     --------
@@ -280,10 +286,34 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     ...                                   np.ones((1, 4), dtype=bool), np.array([1e-9]))
     >>> float(py[0]), bool(found[0])
     (0.0, True)
+    >>> _, py, found = inscribed_centres(ax, ay, np.array([[3.0, 1.0, 1.0, 1.0]]),
+    ...                                  np.ones((1, 4), dtype=bool), np.array([1e-9]), "lu")
+    >>> float(py[0]), bool(found[0])
+    (0.0, True)
     """
+    if solver not in ("cramer", "lu"):
+        raise ValueError(f"solver must be 'cramer' or 'lu', not {solver!r}")
     i, j, k = _triples_of(ax.shape[1])
+    if i.size == 0:  # fewer than three constraints: no vertex of the (p, r) problem
+        nothing = np.zeros(ax.shape[0])
+        return nothing, nothing.copy(), np.zeros(ax.shape[0], dtype=bool)
     live = valid[:, i] & valid[:, j] & valid[:, k]
-    # Cramer's rule for [a 1] (p, r) = b over the three edges of every triple
+    if solver == "cramer":
+        px, py, r = _cramer(ax, ay, b, i, j, k, live)
+    else:
+        px, py, r = _lu(ax, ay, b, i, j, k, live)
+    slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
+             - r[:, :, None])
+    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
+    best = np.where(feasible, r, -np.inf).argmax(axis=1)
+    pick = np.arange(ax.shape[0])
+    return px[pick, best], py[pick, best], feasible[pick, best]
+
+
+def _cramer(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],
+            j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
+            ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every triple's ``(p_x, p_y, r)`` by Cramer's rule; ``live`` loses the singular ones."""
     a1x, a1y, b1 = ax[:, i], ay[:, i], b[:, i]
     a2x, a2y, b2 = ax[:, j], ay[:, j], b[:, j]
     a3x, a3y, b3 = ax[:, k], ay[:, k], b[:, k]
@@ -293,12 +323,23 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
     py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
     r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
-    slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
-             - r[:, :, None])
-    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
-    best = np.where(feasible, r, -np.inf).argmax(axis=1)
-    pick = np.arange(ax.shape[0])
-    return px[pick, best], py[pick, best], feasible[pick, best]
+    return px, py, r
+
+
+def _lu(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],
+        j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
+        ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every triple's ``(p_x, p_y, r)`` by LAPACK's LU (each 3x3 system on its own, so the
+    bits do not depend on the batch); ``live`` loses the singular ones (the LU's determinant)."""
+    system = np.stack([np.stack([ax[:, t], ay[:, t], np.ones(ax[:, t].shape)], axis=-1)
+                       for t in (i, j, k)], axis=-2)  # (B, T, 3, 3): a triple's rows [a 1]
+    rhs = np.stack([b[:, i], b[:, j], b[:, k]], axis=-1)
+    # the padding's systems are zeroed (singular), whatever it holds
+    live &= np.abs(np.linalg.det(np.where(live[..., None, None], system, 0.0))) > 1e-12
+    solution = np.zeros(rhs.shape)
+    if live.any():
+        solution[live] = np.linalg.solve(system[live], rhs[live][..., None])[..., 0]
+    return solution[..., 0], solution[..., 1], solution[..., 2]
 
 
 @lru_cache(maxsize=32)

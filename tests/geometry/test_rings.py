@@ -12,6 +12,7 @@ alone and in any batch, and the kernels' degenerate inputs.
 
 from __future__ import annotations
 
+from itertools import combinations
 from unittest.mock import patch
 
 import numpy as np
@@ -204,12 +205,82 @@ def test_clip_rings_merge_modes_give_the_same_polygon_up_to_rounding(
             each, tol=4 * tol).all()
 
 
-def test_clip_rings_refuses_unknown_modes_and_keeps_an_uncut_ring() -> None:
+def _reference_centre(A: np.ndarray, b: np.ndarray, bound: float) -> np.ndarray | None:
+    """Every triple of constraints tight, its 3x3 system solved on its own by LAPACK's LU (a
+    determinant within ``1e-12`` of zero: skipped); of the solutions with every slack
+    ``>= -bound`` (in Python floats) the first with the largest radius."""
+    best: tuple[float, np.ndarray] | None = None
+    for i, j, k in combinations(range(A.shape[0]), 3):
+        system = np.array([[A[q, 0], A[q, 1], 1.0] for q in (i, j, k)])
+        if not abs(float(np.linalg.det(system))) > 1e-12:
+            continue
+        x, y, r = (float(v) for v in np.linalg.solve(system, np.array([b[i], b[j], b[k]])))
+        slack = [float(c) - float(a[0]) * x - float(a[1]) * y - r
+                 for a, c in zip(A, b, strict=True)]
+        if all(s >= -bound for s in slack) and (best is None or r > best[0]):
+            best = (r, np.array([x, y]))
+    return None if best is None else best[1]
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(3, 12),
+       spread=st.sampled_from([1e-3, 1.0, 1e4]), degenerate=st.booleans())
+def test_inscribed_centres_by_lu_is_the_reference_bit_for_bit(
+        seed: int, m: int, spread: float, degenerate: bool) -> None:
+    rng = np.random.default_rng(seed)
+    A, b = (_degenerate_halfplanes if degenerate else _halfplanes)(rng, m, spread)
+    A, b = np.vstack([A, np.eye(2), -np.eye(2)]), np.concatenate([b, np.full(4, 2 * spread)])
+    bound = 1e-9 * float(np.max(np.abs(b)))
+    expected = _reference_centre(A, b, bound)
+    valid = np.ones((1, A.shape[0]), dtype=bool)
+    px, py, found = inscribed_centres(A[None, :, 0], A[None, :, 1], b[None], valid,
+                                      np.array([bound]), solver="lu")
+    assert bool(found[0]) == (expected is not None)
+    if expected is None:
+        return
+    assert px[0] == expected[0] and py[0] == expected[1]
+    # Cramer's rule finds the same centre up to rounding (or, on a tie, another one of the
+    # same radius)
+    cx, cy, found_c = inscribed_centres(A[None, :, 0], A[None, :, 1], b[None], valid,
+                                        np.array([bound]))
+    assert found_c[0]
+    def radius(x: float, y: float) -> float:
+        return float(np.min(b - A @ np.array([x, y])))
+
+    assert radius(cx[0], cy[0]) == pytest.approx(radius(px[0], py[0]), abs=1e-8 * spread)
+
+
+def test_inscribed_centres_lu_alone_and_in_a_padded_batch() -> None:
+    rng = np.random.default_rng(7)
+    sets = [_halfplanes(rng, m, 1.0) for m in (3, 5, 8)]
+    width = max(A.shape[0] for A, _ in sets)
+    ax, ay = np.full((3, width), np.nan), np.full((3, width), np.nan)  # padding: anything
+    b, valid = np.full((3, width), np.inf), np.zeros((3, width), dtype=bool)
+    for q, (A, c) in enumerate(sets):
+        m = A.shape[0]
+        ax[q, :m], ay[q, :m], b[q, :m], valid[q, :m] = A[:, 0], A[:, 1], c, True
+    bound = np.full(3, 1e-9)
+    px, py, found = inscribed_centres(ax, ay, b, valid, bound, solver="lu")
+    for q, (A, c) in enumerate(sets):
+        one = inscribed_centres(A[None, :, 0], A[None, :, 1], c[None],
+                                np.ones((1, A.shape[0]), dtype=bool), bound[:1], solver="lu")
+        assert (one[0][0], one[1][0], one[2][0]) == (px[q], py[q], found[q])
+
+
+def test_the_kernels_refuse_unknown_modes_and_too_few_constraints() -> None:
     square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
     one = np.array([[1.0]])
     with pytest.raises(ValueError, match="merge"):
         clip_rings(square, np.array([4]), one, one * 0, one, np.array([1e-9]),
                    merge="never")
+    with pytest.raises(ValueError, match="solver"):
+        inscribed_centres(one, one, one, np.ones((1, 1), dtype=bool), np.array([1e-9]),
+                          solver="qr")
+    # two constraints have no triple: nothing found (the polytope then asks its LP)
+    _, _, found = inscribed_centres(np.array([[1.0, -1.0]]), np.array([[0.0, 0.0]]),
+                                    np.array([[1.0, 1.0]]), np.ones((1, 2), dtype=bool),
+                                    np.array([1e-9]), solver="lu")
+    assert not found[0]
     # no halfplane at all: the ring unchanged, not merged, in either mode
     tiny = np.array([[[0.0, 0.0], [1e-12, 0.0], [1.0, 1.0]]])
     none = np.zeros((1, 0))
