@@ -139,7 +139,7 @@ def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: F
     x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
     ring = np.array([[(x0, y0), (x1, y0), (x1, y1), (x0, y1)]])
     return clip_rings(ring, np.array([4]), A[None, :, 0], A[None, :, 1], b[None],
-                      np.array([tol]), merge="each")[0]
+                      np.array([tol]), merge="each", excess="matmul")[0]
 
 
 def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:

@@ -4,7 +4,10 @@ A batch holds ``B`` counter-clockwise rings (or ``B`` sets of halfplanes), padde
 width; every value is computed elementwise along the batch, so a polygon's result does not
 depend on which others share its batch. The single case is a batch of one: the general
 route's 2D halfspace intersection (:class:`~cpih_net.geometry.polytope.ConvexPolytope`)
-and its Chebyshev centre call these kernels just as the boxes route does.
+and its Chebyshev centre call these kernels just as the boxes route does, each route in its
+own mode (``clip_rings(merge=...)``, ``inscribed_centres(solver=...)``) so that each keeps
+its bits. A small batch of one is clipped in plain Python, operation for operation the
+array code (faster on one polygon).
 
 Examples
 --------
@@ -30,7 +33,8 @@ BoolArray = NDArray[np.bool_]
 
 def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], ux: FloatArray,
                uy: FloatArray, g: FloatArray, tol: FloatArray, active: BoolArray | None = None,
-               merge: Literal["end", "each"] = "end") -> list[FloatArray]:
+               merge: Literal["end", "each"] = "end",
+               excess: Literal["elementwise", "matmul"] = "elementwise") -> list[FloatArray]:
     """Cut every agent's convex polygon by its halfplanes ``u.p <= g`` (unit ``u = (ux, uy)``).
 
     ``rings (B, V, 2)`` holds counter-clockwise polygons of ``counts[b]`` vertices (0: empty).
@@ -42,8 +46,12 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
     or after every cut of a ring (``merge="each"``, the general route's 2D intersection,
     :meth:`~cpih_net.geometry.polytope.ConvexPolytope.from_halfspaces`); the two give the
     same polygon up to rounding, not the same bits. ``active`` (default all) masks halfplanes
-    out. Every value is computed elementwise (no matrix product: BLAS would round the
-    excesses by the shape of the matrix), so a ring's result does not depend on its batch.
+    out. The excesses (which halfplane cuts next, which are dropped) are computed
+    elementwise (``excess="elementwise"``) or, as the general route always did, ring by ring
+    as the matrix product of the ring's vertices and its remaining halfplanes
+    (``excess="matmul"``: BLAS rounds with a fused multiply-add in an order that depends on
+    those shapes, and on a tie that picks the halfplane). Either way a ring's result does not
+    depend on its batch.
 
     Examples
     --------
@@ -57,11 +65,13 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
     """
     if merge not in ("end", "each"):
         raise ValueError(f"merge must be 'end' or 'each', not {merge!r}")
-    each = merge == "each"
+    if excess not in ("elementwise", "matmul"):
+        raise ValueError(f"excess must be 'elementwise' or 'matmul', not {excess!r}")
+    each, matmul = merge == "each", excess == "matmul"
     n = np.asarray(counts, dtype=np.intp).copy()
     if rings.shape[0] == 1 and rings.shape[1] + g.shape[1] <= ONE_RING_AT_MOST:
         return [_clip_one(rings[0, :n[0]], ux[0], uy[0], g[0], float(tol[0]),
-                          None if active is None else active[0], each)]
+                          None if active is None else active[0], each, matmul)]
     if g.shape[1] == 0 or rings.shape[1] == 0:
         if each:  # no cut, nothing merged
             return _rings_of(rings[:, :, 0], rings[:, :, 1], n)
@@ -76,18 +86,21 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
         ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
     tol_col = tol[:, None]
     while active.shape[1]:
-        # the padding repeats vertex 0, so the largest reach over all slots is the polygon's
-        reach = px[:, :, None] * ux[:, None, :]
-        reach += py[:, :, None] * uy[:, None, :]
-        excess = reach.max(axis=1)
-        excess -= g
-        excess[~active] = -np.inf
-        j = excess.argmax(axis=1)
-        worst = excess[rows, j]
+        if matmul:
+            over = _matmul_excess(px, py, n, ux, uy, g, active)
+        else:
+            # the padding repeats vertex 0, so the largest reach over all slots is the polygon's
+            reach = px[:, :, None] * ux[:, None, :]
+            reach += py[:, :, None] * uy[:, None, :]
+            over = reach.max(axis=1)
+            over -= g
+        over[~active] = -np.inf
+        j = over.argmax(axis=1)
+        worst = over[rows, j]
         cut = worst > tol
         if not cut.any():
             break
-        active &= excess > tol_col
+        active &= over > tol_col
         active[rows, j] = False
         b = g[rows, j]
         b[~cut] = 1e300  # agents that are done are "cut" by a halfplane that keeps everything
@@ -113,27 +126,44 @@ SLOTS = np.arange(1 << 16)
 ONE_RING_AT_MOST = 256
 
 
+def _matmul_excess(px: FloatArray, py: FloatArray, n: NDArray[np.intp], ux: FloatArray,
+                   uy: FloatArray, g: FloatArray, active: BoolArray) -> FloatArray:
+    """Every ring's excesses over its active halfplanes as ``(vertices @ normals.T - g).max``,
+    one ring at a time with its own shapes (BLAS rounds by them); ``-inf`` elsewhere."""
+    out = np.full(g.shape, -np.inf)
+    for r in np.nonzero(n > 0)[0]:
+        live = np.nonzero(active[r])[0]
+        if live.size:
+            P = np.column_stack([px[r, :n[r]], py[r, :n[r]]])
+            U = np.column_stack([ux[r, live], uy[r, live]])
+            out[r, live] = (P @ U.T - g[r, live]).max(axis=0)
+    return out
+
+
 def _clip_one(ring: FloatArray, ux: FloatArray, uy: FloatArray, g: FloatArray, tol: float,
-              active: BoolArray | None, each: bool) -> FloatArray:
+              active: BoolArray | None, each: bool, matmul: bool) -> FloatArray:
     """:func:`clip_rings` on one ring (``ring (n, 2)``, halfplanes ``(K,)``), in Python floats.
 
     Every value is the batch code's, operation for operation: the excesses ``max_v (ux x +
-    uy y) - g`` elementwise, the sides ``ux x + uy y - g``, the weights ``min(1, max(0, s0 /
-    (s0 - s1)))`` and the crossings ``x0 + w (x1 - x0)``; the tests hold the two to the bit.
+    uy y) - g`` (elementwise, or the same matrix product as :func:`_matmul_excess`), the
+    sides ``ux x + uy y - g``, the weights ``min(1, max(0, s0 / (s0 - s1)))`` and the
+    crossings ``x0 + w (x1 - x0)``; the tests hold the two to the bit.
     """
     poly = [(float(x), float(y)) for x, y in ring]
     if active is not None:
         ux, uy, g = ux[active], uy[active], g[active]
+    U = np.column_stack([ux, uy])
     while g.size and poly:
         P = np.array(poly)
-        excess = (P[:, :1] * ux + P[:, 1:] * uy).max(axis=0) - g
+        excess = ((P @ U.T - g).max(axis=0) if matmul
+                  else (P[:, :1] * ux + P[:, 1:] * uy).max(axis=0) - g)
         j = int(np.argmax(excess))
         if not excess[j] > tol:
             break
         ax, ay, b = float(ux[j]), float(uy[j]), float(g[j])
         keep = excess > tol  # a satisfied halfplane stays satisfied: the polygon shrinks
         keep[j] = False
-        ux, uy, g = ux[keep], uy[keep], g[keep]
+        ux, uy, g, U = ux[keep], uy[keep], g[keep], U[keep]
         poly = _cut_one(poly, ax, ay, b, tol)
         if each:
             poly = _merged_one(poly, tol)
@@ -276,7 +306,8 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     triple in lexicographic order on a tie. ``solver`` is the 3x3 arithmetic: ``"cramer"``
     (the boxes route, in each ring's centred frame) or ``"lu"`` (LAPACK's LU with partial
     pivoting, ``numpy.linalg.solve``: the general route's 2D Chebyshev centre, in the
-    polytope's SVD frame); the two agree up to rounding. Returns the centres' coordinates
+    polytope's SVD frame; its slacks, as that route always computed them, are a matrix
+    product per row); the two agree up to rounding. Returns the centres' coordinates
     ``(B,)`` each and whether one was found.
 
     Examples
@@ -300,11 +331,19 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     live = valid[:, i] & valid[:, j] & valid[:, k]
     if solver == "cramer":
         px, py, r = _cramer(ax, ay, b, i, j, k, live)
+        slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None]
+                 - ay[:, None, :] * py[:, :, None] - r[:, :, None])
+        feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
     else:
         px, py, r = _lu(ax, ay, b, i, j, k, live)
-    slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None] - ay[:, None, :] * py[:, :, None]
-             - r[:, :, None])
-    feasible = live & np.all((slack >= -bound[:, None, None]) | ~valid[:, None, :], axis=2)
+        feasible = np.zeros(live.shape, dtype=bool)
+        for row in np.nonzero(live.any(axis=1))[0]:
+            # as the general route always did: the slacks as a matrix product of the regular
+            # triples' solutions and the halfplanes (BLAS rounds by those shapes)
+            S = np.column_stack([px[row], py[row], r[row]])[live[row]]
+            U = np.column_stack([ax[row, valid[row]], ay[row, valid[row]]])
+            slack = b[row, valid[row]][None, :] - S[:, :2] @ U.T - S[:, 2:3]
+            feasible[row, live[row]] = np.all(slack >= -bound[row], axis=1)
     best = np.where(feasible, r, -np.inf).argmax(axis=1)
     pick = np.arange(ax.shape[0])
     return px[pick, best], py[pick, best], feasible[pick, best]

@@ -67,9 +67,10 @@ def test_from_halfspaces_in_2d_matches_brute_force(seed: int, m: int, spread: fl
 
 @settings(max_examples=examples(40), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 6),
-       merge=st.sampled_from(["end", "each"]), degenerate=st.booleans())
+       merge=st.sampled_from(["end", "each"]), degenerate=st.booleans(),
+       excess=st.sampled_from(["elementwise", "matmul"]))
 def test_clip_rings_has_the_same_bits_alone_and_in_a_batch(seed: int, batch: int, merge: str,
-                                                           degenerate: bool) -> None:
+                                                           degenerate: bool, excess: str) -> None:
     rng = np.random.default_rng(seed)
     k = int(rng.integers(1, 10))
     rings = np.empty((batch, 4, 2))
@@ -88,10 +89,10 @@ def test_clip_rings_has_the_same_bits_alone_and_in_a_batch(seed: int, batch: int
     tol = np.full(batch, 1e-9)
     counts = np.full(batch, 4)
     # a batch of two or more takes the array path, a batch of one the plain-Python one
-    together = clip_rings(rings, counts, ux, uy, g, tol, merge=merge)
+    together = clip_rings(rings, counts, ux, uy, g, tol, merge=merge, excess=excess)
     for q in range(batch):
         alone = clip_rings(rings[q:q + 1], counts[q:q + 1], ux[q:q + 1], uy[q:q + 1],
-                           g[q:q + 1], tol[q:q + 1], merge=merge)[0]
+                           g[q:q + 1], tol[q:q + 1], merge=merge, excess=excess)[0]
         assert np.array_equal(alone, together[q])
         if alone.shape[0]:  # every vertex satisfies every halfplane (to tol) and the box
             assert np.all(alone @ np.vstack([ux[q], uy[q]]) <= g[q] + 1e-8)
@@ -119,20 +120,26 @@ def test_inscribed_centres_refuses_strips_and_masks_padding() -> None:
 # the kernels bit for bit against plain references from the definitions
 
 
-def _reference_clip(ring: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float
-                    ) -> np.ndarray:
+def _reference_clip(ring: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float,
+                    matmul: bool = False) -> np.ndarray:
     """Sutherland-Hodgman in Python floats: cut by the most violated halfplane (the first on
     a tie) until none is violated by more than ``tol``, dropping the satisfied ones; a vertex
     within ``tol`` of the line is inside; after every cut, each vertex within ``tol`` (per
-    coordinate) of its successor is dropped (all of them: the first stays)."""
+    coordinate) of its successor is dropped (all of them: the first stays). The excesses in
+    Python floats, or (``matmul``, as the general route always computed them) as the matrix
+    product of the vertices and the remaining halfplanes."""
     poly = [(float(x), float(y)) for x, y in ring]
-    rows = [(float(a[0]), float(a[1]), float(c)) for a, c in zip(A, b, strict=True)]
-    while rows and poly:
-        excess = [max(ax * x + ay * y for x, y in poly) - c for ax, ay, c in rows]
-        j = max(range(len(rows)), key=lambda q: (excess[q], -q))
+    A, b = np.array(A), np.array(b)
+    while A.shape[0] and poly:
+        if matmul:
+            excess = [float(e) for e in (np.array(poly) @ A.T - b).max(axis=0)]
+        else:
+            excess = [max(float(a[0]) * x + float(a[1]) * y for x, y in poly) - float(c)
+                      for a, c in zip(A, b, strict=True)]
+        j = max(range(A.shape[0]), key=lambda q: (excess[q], -q))
         if excess[j] <= tol:
             break
-        ax, ay, c = rows[j]
+        ax, ay, c = float(A[j, 0]), float(A[j, 1]), float(b[j])
         side = [ax * x + ay * y - c for x, y in poly]
         out = []
         for i, (x0, y0) in enumerate(poly):
@@ -147,7 +154,8 @@ def _reference_clip(ring: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float
                     if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
             out = kept or out[:1]
         poly = out
-        rows = [r for q, r in enumerate(rows) if q != j and excess[q] > tol]
+        keep = np.array([q != j and excess[q] > tol for q in range(A.shape[0])], dtype=bool)
+        A, b = A[keep], b[keep]
     return np.array(poly).reshape(-1, 2)
 
 
@@ -167,24 +175,26 @@ def _box_ring(spread: float) -> np.ndarray:
 
 @settings(max_examples=examples(80), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), m=st.integers(1, 44),
-       spread=st.sampled_from([1e-3, 1.0, 40.0, 1e4]), degenerate=st.booleans())
+       spread=st.sampled_from([1e-3, 1.0, 40.0, 1e4]), degenerate=st.booleans(),
+       excess=st.sampled_from(["elementwise", "matmul"]))
 def test_clip_rings_merging_after_every_cut_is_the_reference_bit_for_bit(
-        seed: int, m: int, spread: float, degenerate: bool) -> None:
+        seed: int, m: int, spread: float, degenerate: bool, excess: str) -> None:
     rng = np.random.default_rng(seed)
     A, b = (_degenerate_halfplanes if degenerate else _halfplanes)(rng, m, spread)
     ring, tol = _box_ring(2 * spread), 1e-9 * spread
-    expected = _reference_clip(ring, A, b, tol)
+    expected = _reference_clip(ring, A, b, tol, matmul=excess == "matmul")
     args = (ring[None], np.array([4]), A[None, :, 0], A[None, :, 1], b[None], np.array([tol]))
-    got = clip_rings(*args, merge="each")[0]  # a batch of one: the plain-Python path
+    got = clip_rings(*args, merge="each", excess=excess)[0]  # a batch of one: Python
     with patch.object(kernels, "ONE_RING_AT_MOST", 0):  # the array path
-        arrays = clip_rings(*args, merge="each")[0]
+        arrays = clip_rings(*args, merge="each", excess=excess)[0]
     for ours in (got, arrays):
         assert ours.shape == expected.shape
         assert np.array_equal(ours, expected)
         assert np.array_equal(np.signbit(ours), np.signbit(expected))
-    # the general route's 2D intersection (the box's ring cut by the halfplanes) is the kernel
-    lo, hi = np.full(2, -2 * spread), np.full(2, 2 * spread)
-    assert np.array_equal(_polygon_from_halfspaces(A, b, lo, hi, tol), expected)
+    if excess == "matmul":
+        # the general route's 2D intersection (the box's ring cut by the halfplanes) is this
+        lo, hi = np.full(2, -2 * spread), np.full(2, 2 * spread)
+        assert np.array_equal(_polygon_from_halfspaces(A, b, lo, hi, tol), expected)
 
 
 @settings(max_examples=examples(40), deadline=None)
@@ -208,18 +218,22 @@ def test_clip_rings_merge_modes_give_the_same_polygon_up_to_rounding(
 def _reference_centre(A: np.ndarray, b: np.ndarray, bound: float) -> np.ndarray | None:
     """Every triple of constraints tight, its 3x3 system solved on its own by LAPACK's LU (a
     determinant within ``1e-12`` of zero: skipped); of the solutions with every slack
-    ``>= -bound`` (in Python floats) the first with the largest radius."""
-    best: tuple[float, np.ndarray] | None = None
+    ``>= -bound`` (the slacks, as the general route always computed them, a matrix product of
+    the stacked solutions and the constraints) the first with the largest radius."""
+    solutions = []
     for i, j, k in combinations(range(A.shape[0]), 3):
         system = np.array([[A[q, 0], A[q, 1], 1.0] for q in (i, j, k)])
-        if not abs(float(np.linalg.det(system))) > 1e-12:
-            continue
-        x, y, r = (float(v) for v in np.linalg.solve(system, np.array([b[i], b[j], b[k]])))
-        slack = [float(c) - float(a[0]) * x - float(a[1]) * y - r
-                 for a, c in zip(A, b, strict=True)]
-        if all(s >= -bound for s in slack) and (best is None or r > best[0]):
-            best = (r, np.array([x, y]))
-    return None if best is None else best[1]
+        if abs(float(np.linalg.det(system))) > 1e-12:
+            solutions.append(np.linalg.solve(system, np.array([b[i], b[j], b[k]])))
+    if not solutions:
+        return None
+    S = np.array(solutions)
+    slack = b[None, :] - S[:, :2] @ A.T - S[:, 2:3]
+    best = None
+    for q in range(S.shape[0]):
+        if np.all(slack[q] >= -bound) and (best is None or S[q, 2] > S[best, 2]):
+            best = q
+    return None if best is None else S[best, :2]
 
 
 @settings(max_examples=examples(40), deadline=None)
@@ -273,6 +287,9 @@ def test_the_kernels_refuse_unknown_modes_and_too_few_constraints() -> None:
     with pytest.raises(ValueError, match="merge"):
         clip_rings(square, np.array([4]), one, one * 0, one, np.array([1e-9]),
                    merge="never")
+    with pytest.raises(ValueError, match="excess"):
+        clip_rings(square, np.array([4]), one, one * 0, one, np.array([1e-9]),
+                   excess="fma")
     with pytest.raises(ValueError, match="solver"):
         inscribed_centres(one, one, one, np.ones((1, 1), dtype=bool), np.array([1e-9]),
                           solver="qr")
