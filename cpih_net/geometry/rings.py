@@ -5,8 +5,8 @@ width; every value is computed elementwise along the batch, so a polygon's resul
 depend on which others share its batch. The single case is a batch of one: the general
 route's 2D halfspace intersection (:class:`~cpih_net.geometry.polytope.ConvexPolytope`)
 and its Chebyshev centre call these kernels just as the boxes route does, each route in its
-own mode (``clip_rings(merge=...)``, ``inscribed_centres(solver=...)``) so that each keeps
-its bits. A small batch of one is clipped in plain Python, operation for operation the
+own mode (``clip_rings(merge=..., excess=...)``, ``inscribed_centres(solver=...)``) so that
+each keeps its bits. A small batch of one is clipped in plain Python, operation for operation the
 array code (faster on one polygon).
 
 Examples
