@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 from itertools import combinations, product
 from typing import Any
 
@@ -29,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
+from cpih_net.geometry.rings import clip_rings, inscribed_centres
 
 __all__ = ["ConvexPolytope", "default_tolerance"]
 
@@ -130,68 +130,16 @@ def _merge_facets(normals: FloatArray, offsets: FloatArray, tol: float) -> tuple
 # halfspace intersection
 
 
-def _clip_polygon(poly: list[tuple[float, float]], a: FloatArray, b: float, tol: float
-                  ) -> list[tuple[float, float]]:
-    """Clip a convex polygon (vertices in cyclic order) by ``a.x <= b``.
-
-    Vertices within ``tol`` of the line count as inside and stay where they are, so a
-    polygon that has collapsed onto the line (a segment, a point) survives rounding; the
-    others are cut exactly at the line. Plain Python: the polygons are small and this is
-    many times faster than array operations on them.
-    """
-    ax, ay = float(a[0]), float(a[1])
-    side = [ax * x + ay * y - b for x, y in poly]
-    n = len(poly)
-    out: list[tuple[float, float]] = []
-    for i in range(n):
-        x0, y0 = poly[i]
-        s0 = side[i]
-        j = i + 1 if i + 1 < n else 0
-        s1 = side[j]
-        inside = s0 <= tol
-        if inside:
-            out.append((x0, y0))
-        if inside != (s1 <= tol):
-            x1, y1 = poly[j]
-            w = min(1.0, max(0.0, s0 / (s0 - s1)))
-            out.append((x0 + w * (x1 - x0), y0 + w * (y1 - y0)))
-    if len(out) > 1:  # drop consecutive duplicates (cuts through a vertex)
-        kept = [p for p, q in zip(out, out[1:] + out[:1], strict=True)
-                if abs(p[0] - q[0]) > tol or abs(p[1] - q[1]) > tol]
-        out = kept or out[:1]
-    return out
-
-
 def _polygon_from_halfspaces(A: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray,
                              tol: float) -> FloatArray:
-    """Intersect halfplanes (unit rows) within the box ``[lo, hi]``."""
+    """Intersect halfplanes (unit rows) within the box ``[lo, hi]``: the box's ring clipped by
+    the most violated halfplane again and again, near-duplicate vertices merged after every
+    cut (:func:`~cpih_net.geometry.rings.clip_rings` on a batch of one). Returns the
+    counter-clockwise ring, with zero rows when the intersection is empty."""
     x0, y0, x1, y1 = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-    return _clip_ring(np.array([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]), A, b, tol)
-
-
-def _clip_ring(ring: FloatArray, A: FloatArray, b: FloatArray, tol: float) -> FloatArray:
-    """Cut a convex polygon (counter-clockwise ring) by the halfplanes ``A x <= b`` (unit rows).
-
-    The polygon is clipped by the most violated halfplane again and again. After each cut,
-    every constraint the polygon already satisfies is dropped for good (the polygon only
-    shrinks), so the number of cuts is close to the number of edges. Returns the ring, with
-    zero rows when the intersection is empty.
-
-    Not :func:`~cpih_net.geometry.rings.clip_rings` on a batch of one: that merges vertices
-    closer than ``tol`` once at the end, this after every cut, and the centerpoint examples
-    (``examples/paper/centerpoint-imprecise``) move in their last bits (``docs/geometry.md``).
-    """
-    poly = [(float(p[0]), float(p[1])) for p in ring]
-    while A.shape[0] and poly:
-        excess = (np.array(poly) @ A.T - b).max(axis=0)
-        j = int(np.argmax(excess))
-        if excess[j] <= tol:
-            break
-        poly = _clip_polygon(poly, A[j], float(b[j]), tol)
-        violated = excess > tol  # a satisfied constraint stays satisfied: the polygon shrinks
-        violated[j] = False
-        A, b = A[violated], b[violated]
-    return np.array(poly).reshape(-1, 2)
+    ring = np.array([[(x0, y0), (x1, y0), (x1, y1), (x0, y1)]])
+    return clip_rings(ring, np.array([4]), A[None, :, 0], A[None, :, 1], b[None],
+                      np.array([tol]), merge="each", excess="matmul")[0]
 
 
 def _interval_from_halfspaces(a: FloatArray, b: FloatArray, tol: float) -> FloatArray:
@@ -814,7 +762,15 @@ class ConvexPolytope:
         if self.dim == 1:
             return np.asarray(self.vertices.mean(axis=0))
         if self.dim == 2 and self._local_A.shape[0] <= 30:
-            return self._lift(_chebyshev_polygon(self._local_A, self._local_b))
+            # every triple of edges tried as the tight ones: cheaper than an LP for a dozen
+            A, b = self._local_A, self._local_b
+            px, py, solved = inscribed_centres(
+                A[None, :, 0], A[None, :, 1], b[None], np.ones((1, A.shape[0]), dtype=bool),
+                # relative to the polygon's own size (no absolute floor: the frame may be
+                # tiny or huge)
+                np.array([1e-9 * float(np.max(np.abs(b)))]), solver="lu")
+            if solved[0]:  # else (no feasible triple: rounding) the LP below
+                return self._lift(np.array([px[0], py[0]]))
         # in units of the polytope's own size: HiGHS' tolerances are absolute
         unit = max(float(np.max(np.abs(self._local_b))), 1e-300)
         try:
@@ -925,32 +881,6 @@ class ConvexPolytope:
     def __hash__(self) -> int:
         vertices = np.ascontiguousarray(self._vertex_set())
         return hash((self.ambient_dim, self.dim, vertices.shape, vertices.tobytes()))
-
-
-def _chebyshev_polygon(A: FloatArray, b: FloatArray) -> FloatArray:
-    """Chebyshev centre of a small polygon (unit rows ``A``), without an LP solver.
-
-    The optimum of ``max r : A x + r <= b`` is attained where three constraints are tight;
-    trying every triple is cheaper than calling a solver for a dozen edges. Not
-    :func:`~cpih_net.geometry.rings.inscribed_centres` on a batch of one (Cramer's rule in the
-    ring's own frame): the other rounding moves the centerpoint examples by an ulp.
-    """
-    i, j, k = _triples(A.shape[0])
-    system = np.stack([np.column_stack([A[idx], np.ones(len(idx))]) for idx in (i, j, k)], axis=1)
-    rhs = np.stack([b[i], b[j], b[k]], axis=1)
-    regular = np.abs(np.linalg.det(system)) > 1e-12
-    solutions = np.linalg.solve(system[regular], rhs[regular][..., None])[..., 0]  # (m, 3)
-    slack = b[None, :] - solutions[:, :2] @ A.T - solutions[:, 2:3]
-    # relative to the polygon's own size (no absolute floor: the frame may be tiny or huge)
-    feasible = np.all(slack >= -1e-9 * float(np.max(np.abs(b))), axis=1)
-    best = solutions[feasible][np.argmax(solutions[feasible, 2])]
-    return np.asarray(best[:2])
-
-
-@lru_cache(maxsize=64)
-def _triples(k: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    idx = np.array(list(combinations(range(k), 3)), dtype=np.intp).reshape(-1, 3)
-    return idx[:, 0], idx[:, 1], idx[:, 2]
 
 
 def _local_volume(y: FloatArray) -> float:
