@@ -135,15 +135,19 @@ def batch_of(regions: Sequence[Region]) -> RegionBatch:
             radii[i] = r.radius
         else:
             verts = r.vertices
-            if verts is None:  # pragma: no cover - user subclass without vertices
-                raise InvalidInputError(f"region {i} has no vertices and is not a Ball")
+            if verts is None:  # a curved region other than a ball: its circumscribed polytope
+                verts = r.circumscribed(default_ball_tolerance(d)).vertices
+            if verts is None:
+                raise InvalidInputError(f"region {i} ({type(r).__name__}) has no vertices and "
+                                        "its circumscribed region has none either")
             polys.append((i, np.asarray(verts)))
     return RegionBatch(centers, half, radii, tuple(polys))
 
 
 def polytope_regions(regions: Sequence[Region], ball_tolerance: float | None) -> list[Region]:
-    """Replace balls of positive radius by circumscribed polytopes (the safe side)."""
-    if not any(isinstance(r, Ball) and r.radius > 0 for r in regions):
+    """Replace balls of positive radius (and any region without vertices) by circumscribed
+    polytopes (the safe side)."""
+    if all(r.vertices is not None for r in regions):  # no ball of positive radius, no curve
         return list(regions)
     d = regions[0].dim
     tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)

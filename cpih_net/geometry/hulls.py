@@ -344,12 +344,15 @@ def _too_many_tuples(regions: list[Region], d: int, ball_tolerance: float | None
     count = 0
     polytopes = False
     for r in regions:
+        tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)
         if isinstance(r, Ball) and r.radius > 0:
-            tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)
             count += int(_unit_circumscribed_vertices(d, tol).shape[0])
             polytopes = True
             continue
         v = r.vertices
+        if v is None:  # another curved region: its circumscribed polytope stands in
+            v = r.circumscribed(tol).vertices
+            polytopes = True
         count += 1 if v is None else int(v.shape[0])
         polytopes = polytopes or isinstance(r, Polytope)
     return polytopes and math.comb(count, d) > MAX_TUPLES
@@ -361,8 +364,7 @@ def _bounding_box(region: Region) -> Region:
         return region
     if isinstance(region, Ball):
         return Box(region.center, region.radius)
-    verts = np.asarray(region.vertices)
-    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    lo, hi = region._bounds()
     return Box(0.5 * (lo + hi), 0.5 * (hi - lo))
 
 

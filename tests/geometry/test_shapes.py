@@ -10,13 +10,15 @@ names, and a hostile name is refused by each with a precise error.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cpih_net.errors import CpihError, InvalidInputError
-from cpih_net.geometry import Point
+from cpih_net.geometry import Box, Point, Region
 from cpih_net.geometry.distance import distance_region, distance_set_contains, norms
 from cpih_net.geometry.shapes import SHAPES, region_of_size, shape
 from tests.geometry.conftest import examples
@@ -176,3 +178,112 @@ def test_every_region_class_knows_its_bounds_and_its_frame(seed: int, d: int, po
         assert type(framed) is type(region)
         expected = (region.support(u) - u @ origin) / scale
         assert np.allclose(framed.support(u), expected, rtol=1e-9, atol=1e-9 / scale)
+
+
+#: A shape package of one module, as a user would add a shape: one file, nothing else edited.
+DIAMOND_MODULE = '''
+import numpy as np
+from cpih_net.geometry import Polytope
+from cpih_net.geometry.shapes.base import Shape
+from cpih_net.geometry.shapes.box import BOX  # imported shapes are not this module's
+
+
+class DiamondShape(Shape):
+    name = "diamond"
+    rank = 7
+    region_class = Polytope
+    description = "the l1 ball of radius size"
+
+    def region(self, center, size):
+        c = np.asarray(center, dtype=float)
+        eye = np.eye(c.size) * size
+        return Polytope.of_vertices(np.vstack([c + eye, c - eye]))
+
+    def norms(self, w):
+        return np.abs(w).sum(axis=1)
+
+    def distance_region(self, x, o, a, b):
+        raise NotImplementedError
+
+    def sample_uniform(self, rng, center, size):
+        raise NotImplementedError
+
+    def sample_boundary(self, center, size, away):
+        raise NotImplementedError
+
+    def sample_gaussian(self, rng, center, size, scale):
+        raise NotImplementedError
+
+
+DIAMOND = DiamondShape()
+'''
+
+
+def test_a_new_shape_is_one_module_the_registry_finds(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from cpih_net.geometry.shapes import discover
+
+    package = tmp_path / "more_shapes"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "diamond.py").write_text(DIAMOND_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    found = discover("more_shapes")
+    assert list(found) == ["diamond"]  # not the box its module imports
+    region = found["diamond"].region([1.0, 2.0], 0.5)
+    assert region.contains([1.25, 2.25]) and not region.contains([1.3, 2.3])
+    assert list(discover("cpih_net.geometry.shapes")) == list(SHAPES) == ["box", "ball"]
+    (package / "again.py").write_text(DIAMOND_MODULE.replace('"diamond"', '"kite"'))
+    with pytest.raises(InvalidInputError, match="clashes"):  # rank 7 twice
+        discover("more_shapes")
+
+
+class Lens(Region):
+    """A curved region without vertices, not a Ball: only its support and circumscribed box."""
+
+    def __init__(self, center: list[float], radius: float) -> None:
+        self._c, self._r = np.asarray(center, dtype=float), float(radius)
+
+    def _key(self) -> tuple[np.ndarray, ...]:
+        return (self._c, np.array([self._r]))
+
+    @property
+    def dim(self) -> int:
+        return int(self._c.size)
+
+    @property
+    def center(self) -> np.ndarray:
+        return self._c
+
+    @property
+    def vertices(self) -> None:
+        return None
+
+    def _support(self, u: np.ndarray) -> np.ndarray:
+        return np.asarray(u @ self._c + self._r * np.linalg.norm(u, axis=1))
+
+    def _contains(self, x: np.ndarray, tol: float) -> bool:
+        return bool(np.linalg.norm(x - self._c) <= self._r + tol)
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._c - self._r, self._c + self._r
+
+    def _in_frame(self, origin: np.ndarray, scale: float) -> Region:
+        return Lens(list((self._c - origin) / scale), self._r / scale)
+
+    def circumscribed(self, tolerance: float) -> Region:
+        return Box(self._c, self._r * (1 + tolerance))
+
+
+def test_a_curved_region_of_a_new_class_goes_through_its_circumscribed_polytope() -> None:
+    """The general route needs of a region only what docs/geometry.md lists: a curved class
+    that is not a Ball is replaced by its circumscribed polytope (the safe side), as balls are."""
+    from cpih_net.geometry import cpih_region
+    from cpih_net.geometry.depth import default_ball_tolerance
+
+    centres = [[0.0, 0.0], [4.0, 0.0], [5.0, 3.0], [2.0, 5.0], [-1.0, 3.0], [2.0, 2.0]]
+    radii = [0.5, 0.3, 0.6, 0.4, 0.5, 0.2]
+    tol = default_ball_tolerance(2)
+    lenses = cpih_region([Lens(c, r) for c, r in zip(centres, radii, strict=True)])
+    boxes = cpih_region([Box(c, r * (1 + tol)) for c, r in zip(centres, radii, strict=True)])
+    assert lenses.dim == 2 and lenses.equals_exact(boxes, 1e-9)

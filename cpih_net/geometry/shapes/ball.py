@@ -27,6 +27,7 @@ class BallShape(Shape):
     """Euclidean balls: :class:`~cpih_net.geometry.Ball`."""
 
     name = "ball"
+    rank = 1
     region_class = Ball
     description = "a Euclidean ball of radius size (the Euclidean norm)"
 

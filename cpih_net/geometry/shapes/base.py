@@ -3,10 +3,10 @@
 A shape is what an imprecision region looks like around an observation: its region class,
 its norm, the region of the distance-dependent model and how the observation models draw a
 point in it. One module per shape (:mod:`~cpih_net.geometry.shapes.box`,
-:mod:`~cpih_net.geometry.shapes.ball`) defines a :class:`Shape`; the registry
-:data:`cpih_net.geometry.shapes.SHAPES` names them, and the simulator's observation models,
-the scenario loader, the campaign draws and :mod:`~cpih_net.geometry.distance` look a shape
-up there by its name.
+:mod:`~cpih_net.geometry.shapes.ball`) defines a :class:`Shape` and its instance; the registry
+:data:`cpih_net.geometry.shapes.SHAPES` finds them in the package and names them, and the
+simulator's observation models, the scenario loader, the campaign draws and
+:mod:`~cpih_net.geometry.distance` look a shape up there by its name.
 """
 
 from __future__ import annotations
@@ -45,6 +45,10 @@ class Shape(ABC):
     region_class: ClassVar[type[Region]]
     #: One line for the docs: what ``size`` means for this shape.
     description: ClassVar[str]
+    #: Where the shape stands in :data:`~cpih_net.geometry.shapes.SHAPES`, the order in
+    #: which scenarios list the shapes and campaigns draw them: a new shape takes the next
+    #: number, so that the campaigns of earlier seeds draw what they drew.
+    rank: ClassVar[int]
 
     @abstractmethod
     def region(self, center: ArrayLike, size: float) -> Region:

@@ -25,6 +25,7 @@ class BoxShape(Shape):
     """Axis-aligned boxes (the paper's squares): :class:`~cpih_net.geometry.Box`."""
 
     name = "box"
+    rank = 0
     region_class = Box
     description = "an axis-aligned cube of half-width size (the max norm)"
     draws_uniforms = True
