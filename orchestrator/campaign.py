@@ -44,9 +44,11 @@ from cpih_net.sim.scenario import (
 
 __all__ = [
     "CPIH_RULES",
+    "EVALUATING_STRATEGIES",
     "CampaignReport",
     "RunOutcome",
     "draw_scenario",
+    "expected_cost",
     "minimise",
     "outcome_record",
     "read_results",
@@ -522,6 +524,31 @@ def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, A
     return done
 
 
+#: The strategies that run the receiver's rule on every candidate plan (up to 96 per receiver
+#: and round): they cost tens of plain runs' time, most in 3-D.
+EVALUATING_STRATEGIES = frozenset({"evaluating", "omniscient"})
+
+
+def expected_cost(scenario: Scenario) -> float:
+    """A rough relative cost of one in-process run, to order a campaign's runs cheapest first.
+
+    Agent-rounds, times a factor per dimension (the geometry of a step) and one for the
+    strategies that evaluate the receiver's rule (measured on campaign seed 2026:
+    docs/reliability.md, "Where a 10,000-run campaign's time goes"). Only the order of the runs
+    depends on it, never what they find.
+
+    Examples
+    --------
+    >>> a, b = draw_scenario(2026, 0), draw_scenario(2026, 1551)  # b: 3-D, evaluating
+    >>> expected_cost(a) < expected_cost(b)
+    True
+    """
+    evaluating = scenario.adversary.count > 0 and \
+        scenario.adversary.strategy in EVALUATING_STRATEGIES
+    per_dim = {1: 1.0, 2: 3.0}.get(scenario.dim, 10.0)
+    return scenario.agents * scenario.rounds * per_dim * (50.0 if evaluating else 1.0)
+
+
 def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None = None,
                  out: Path | None = None, progress: bool = True,
                  round_timeout: float = 2.0, strategies: Sequence[str] = STRATEGIES,
@@ -601,7 +628,11 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         i: _outcome_from_record(done[i], drawn[i]) for i in range(runs) if i in done}
     bar = tqdm(total=runs + distributed, initial=len(done), disable=not progress, unit="run",
                desc="campaign", smoothing=0.05)
-    todo = [(i, scenario_to_dict(drawn[i])) for i in range(runs) if i not in done]
+    # cheapest first, so that an interrupted campaign has judged as many runs as it could;
+    # the outcomes are keyed by index and do not depend on the order
+    todo = [(i, scenario_to_dict(drawn[i]))
+            for i in sorted((i for i in range(runs) if i not in done),
+                            key=lambda i: (expected_cost(drawn[i]), i))]
     try:
         if todo and not late():  # (a tiny --stop-after with --resume: just the report)
             local = LocalExecutor(jobs) if executor is None else None

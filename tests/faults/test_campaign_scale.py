@@ -201,3 +201,41 @@ def test_the_runs_campaign_2026_could_not_judge_are_judged(index: int) -> None:
     assert outcome.safe is not None
     if outcome.rule == "cpih_memory":  # a rule that promises safety: it must keep it
         assert outcome.within_bound and outcome.safe
+
+
+def test_a_campaign_runs_its_cheapest_runs_first_and_finds_the_same(tmp_path: Path) -> None:
+    """Session 7: a few 3-D runs with the attackers that evaluate the receiver's rule take
+    tens of minutes each (campaign 2026 runs 220, 1551); run in index order they held a
+    one-core campaign for an hour. The runs now go cheapest first (``expected_cost``), so an
+    interrupted campaign has judged what it could; what each run finds is keyed by its index."""
+    from collections.abc import Callable, Iterator, Sequence
+
+    from cpih_net.sim.executor import Executor, RunFailure, run_chunk
+    from orchestrator.campaign import expected_cost, outcome_record
+
+    class Recording(Executor):
+        description = "recording"
+
+        def __init__(self) -> None:
+            self.order: list[int] = []
+
+        def map_unordered(self, fn: Callable[[Any], Any], items: Sequence[Any]
+                          ) -> Iterator[tuple[int, Any | RunFailure]]:
+            for k, item in enumerate(items):
+                self.order.append(item[0])
+                yield from run_chunk(fn, [(k, item)])
+
+    strategies = ("static", "drift", "equivocate")
+    runs = 10
+    recording = Recording()
+    report = run_campaign(runs, 2026, strategies=strategies, executor=recording,
+                          out=tmp_path / "a", progress=False, dimensions=(1, 2))
+    costs = {i: expected_cost(draw_scenario(2026, i, strategies=strategies, dimensions=(1, 2)))
+             for i in range(runs)}
+    assert recording.order == sorted(range(runs), key=lambda i: (costs[i], i))
+    assert recording.order != list(range(runs))  # the draw does reorder them
+    assert [o.index for o in report.outcomes] == list(range(runs))
+    in_order = run_campaign(runs, 2026, strategies=strategies, jobs=1, out=tmp_path / "b",
+                            progress=False, dimensions=(1, 2))
+    strip = lambda o: {k: v for k, v in outcome_record(o).items() if k != "elapsed"}  # noqa: E731
+    assert [strip(o) for o in report.outcomes] == [strip(o) for o in in_order.outcomes]
