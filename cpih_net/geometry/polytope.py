@@ -328,7 +328,15 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
     a point where every other row has some slack, maybe little; the rows still open and within
     ``1e3 tol`` there are decided by :func:`_decide_tight_rows` (a few LPs with certificates),
     and whatever it leaves undecided gets an LP of its own (:func:`_max_slack_rows`).
+
+    Rows repeated exactly (the same bits of normal and offset: the halfspaces of several
+    subsets, often three copies of each in a flat 3-D region) are one constraint of the same
+    polytope, so they have one largest slack: it is decided once for all copies, on the
+    polytope of the distinct rows.
     """
+    first, copies = _distinct_rows(A, b)
+    if first.size < A.shape[0]:
+        return _implicit_equalities(A[first], b[first], tol, centre)[copies]
     m, d = A.shape
     implicit = np.zeros(m, dtype=bool)
     open_ = np.ones(m, dtype=bool)
@@ -347,6 +355,18 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
     undecided = _decide_tight_rows(A, b, tol, tight, implicit)
     implicit |= _max_slack_rows(A, b, tol, undecided)
     return implicit
+
+
+def _distinct_rows(A: FloatArray, b: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The first copy of every distinct row of ``[A | b]`` (by its bytes), in the rows' order,
+    and for every row the position of its copy among them."""
+    both = np.ascontiguousarray(np.column_stack([A, b]))
+    keys = both.view(np.dtype((np.void, both.dtype.itemsize * both.shape[1]))).ravel()
+    _, index, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(index, kind="stable")  # the distinct rows in the order they come
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return index[order], rank[inverse.reshape(-1)]
 
 
 def _vertex_slacks(A: FloatArray, bt: FloatArray, x0: FloatArray, radius: float, tol: float

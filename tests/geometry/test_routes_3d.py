@@ -177,6 +177,27 @@ def test_implicit_equalities_equal_the_row_by_row_lps(seed: int, kind: str, tol:
     assert np.array_equal(_implicit_equalities(A, b, tol), every)  # certificates + LPs
 
 
+@settings(max_examples=examples(12), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["point", "segment", "polygon"]),
+       copies=st.integers(2, 4))
+def test_implicit_equalities_of_repeated_rows_equal_the_row_by_row_lps(seed: int, kind: str,
+                                                                       copies: int) -> None:
+    # flat 3-D campaign regions hold each row about 3 times: decided once, on the distinct rows
+    rng = np.random.default_rng(seed)
+    A, b = thin_polytope(rng, kind)
+    if rng.random() < 0.5:  # a row differing from another in its last bit only: not a copy
+        A, b = np.vstack([A, A[:1]]), np.concatenate([b, np.nextafter(b[:1], np.inf)])
+    order = rng.permutation(copies * A.shape[0])
+    A2, b2 = np.vstack([A] * copies)[order], np.concatenate([b] * copies)[order]
+    every = _max_slack_rows(A2, b2, 1e-9, np.ones(A2.shape[0], dtype=bool))
+    found = _chebyshev_lp(A2, b2 + 1e-9, cap=4.0)
+    assert found is not None
+    assert np.array_equal(_implicit_equalities(A2, b2, 1e-9, found), every)
+    assert np.array_equal(_implicit_equalities(A2, b2, 1e-9), every)
+    distinct = _implicit_equalities(A, b, 1e-9)
+    assert np.array_equal(every, np.concatenate([distinct] * copies)[order])
+
+
 def one_lp_per_row(A: np.ndarray, b: np.ndarray, tol: float) -> np.ndarray:
     """The row-by-row method from its definition: one LP per row for its largest slack."""
     from cpih_net.geometry.polytope import _lp
