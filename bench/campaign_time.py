@@ -31,8 +31,9 @@ from orchestrator.campaign import draw_scenario, run_in_process, scenario_to_dic
 EVALUATING = ("evaluating", "omniscient")
 
 
-class _Capped(Exception):
-    pass
+class _Capped(BaseException):
+    """Not an ``Exception``: ``run_in_process`` turns those into a failed run, and a capped run
+    would then be counted as finished (run 220 of seed 2026 was, at about 30 s)."""
 
 
 def _alarm(*_args: Any) -> None:
