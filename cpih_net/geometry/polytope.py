@@ -258,13 +258,32 @@ def _vertices_in_unit_frame(A: FloatArray, b: FloatArray, tol: float) -> FloatAr
 
 
 def _qhull_vertices(A: FloatArray, b: FloatArray, interior: FloatArray) -> FloatArray:
+    """Vertices of ``{A x <= b}`` around a strict ``interior`` point (unit frame, unit rows).
+
+    An interior point close to the boundary puts qhull's dual points far out, and its check
+    for wide facets may refuse (campaign 2026 run 9459: slack ``3.6e-6``, a precision error
+    of 1,410 times qhull's own bound). The intersection is then asked again with wide facets
+    allowed (``Q12``) and its vertices are kept only if each satisfies every row: their hull
+    then lies in the polytope, so it can only be smaller. Otherwise the polytope is taken as
+    the ``interior`` point alone (in it, and again only smaller). Never raises for qhull.
+    """
     from scipy.spatial import HalfspaceIntersection, QhullError
 
+    halfspaces = np.hstack([A, -b[:, None]])
     try:
-        hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
-    except QhullError as exc:  # pragma: no cover - qhull failing on a strict interior point
-        raise NumericalError(f"halfspace intersection failed: {exc}") from exc
-    return np.asarray(hs.intersections)
+        return np.asarray(HalfspaceIntersection(halfspaces, interior).intersections)
+    except QhullError:
+        pass
+    try:
+        found = np.asarray(HalfspaceIntersection(halfspaces, interior,
+                                                 qhull_options="Q12").intersections)
+    except QhullError:
+        return interior.reshape(1, -1).copy()
+    scale = 1.0 + float(np.max(np.abs(b)))
+    if found.size and np.all(np.isfinite(found)) and \
+            float(np.max(A @ found.T - b[:, None])) <= 1e-12 * scale:
+        return found
+    return interior.reshape(1, -1).copy()
 
 
 def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,

@@ -188,12 +188,15 @@ UNJUDGED_2026 = json.loads((ROOT / "tests" / "faults" / "data" /
     pytest.param(274, id="274-vaidya_garg-chebyshev"),
     pytest.param(552, id="552-vaidya_garg-chebyshev", marks=pytest.mark.slow),
     pytest.param(1541, id="1541-cpih_memory-affine-hull", marks=pytest.mark.slow),
+    # session 7: qhull refused a halfspace intersection (a wide facet) in 3-D centerpoint
+    pytest.param(9459, id="9459-centerpoint-qhull-wide-facet"),
 ])
 def test_the_runs_campaign_2026_could_not_judge_are_judged(index: int) -> None:
     """Campaign seed 2026 (session 6) could not judge three 3-D runs: HiGHS failed with a status
     other than 4 (15 on the Chebyshev LP of far-apart offsets, 0 "Not Set" on the affine-hull LP
-    of a flat region) and the geometry raised out of the attacker's evaluation. The scenarios
-    are kept as drawn then (the draw may change; these may not)."""
+    of a flat region) and the geometry raised out of the attacker's evaluation; session 7's
+    resumed campaign one more (qhull's wide-facet check, run 9459). The scenarios are kept as
+    drawn then (the draw may change; these may not)."""
     from orchestrator.campaign import run_in_process
 
     outcome = run_in_process(index, UNJUDGED_2026[str(index)])

@@ -9,6 +9,7 @@ honest part of the input); the containment checks use the exact rational oracle 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -333,3 +334,35 @@ def test_a_far_region_too_wide_to_square_counts_as_its_width_says() -> None:
     assert far.dim == near.dim == 2
     assert np.allclose(far.vertices[np.lexsort(far.vertices.T)],
                        near.vertices[np.lexsort(near.vertices.T)], rtol=0, atol=1e-9)
+
+
+WIDE_FACET = Path(__file__).parent / "data" / "qhull-wide-facet-2026-9459.npz"
+
+
+def test_a_wide_facet_qhull_refuses_gives_checked_vertices_not_an_error() -> None:
+    """Campaign 2026 run 9459 (3-D `centerpoint`, balls with distance): the Chebyshev centre of
+    a 90-row polytope in the unit frame had slack 3.6e-6, qhull's dual points went far out and
+    its wide-facet check raised (QH6297); the run could not be judged. Now qhull is asked again
+    allowing wide facets, and the vertices are kept because each satisfies every row."""
+    from cpih_net.geometry.polytope import _qhull_vertices
+
+    data = np.load(WIDE_FACET)
+    A, b, interior = data["A"], data["b"], data["interior"]
+    vertices = _qhull_vertices(A, b, interior)
+    assert vertices.shape[0] >= 4  # a solid, not the one-point fallback
+    assert float(np.max(A @ vertices.T - b[:, None])) <= 1e-12
+
+
+def test_when_qhull_fails_twice_the_polytope_shrinks_to_its_interior_point(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import scipy.spatial
+
+    from cpih_net.geometry.polytope import _qhull_vertices
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise scipy.spatial.QhullError("refused on purpose")
+
+    monkeypatch.setattr(scipy.spatial, "HalfspaceIntersection", refuse)
+    data = np.load(WIDE_FACET)
+    got = _qhull_vertices(data["A"], data["b"], data["interior"])
+    np.testing.assert_array_equal(got, data["interior"].reshape(1, -1))
