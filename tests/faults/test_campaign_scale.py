@@ -17,7 +17,7 @@ import pytest
 from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
 from cpih_net.sim.faults import FAULT_KINDS, OS_LINK_KINDS, link_fate, make_fault, resolve_schedule
 from cpih_net.sim.rules import RULES
-from orchestrator.campaign import draw_scenario, run_campaign
+from orchestrator.campaign import CPIH_RULES, draw_scenario, run_campaign
 from orchestrator.report import render_campaign_report, write_campaign_report
 from tests.browser import Tree, chromium, dump_dom
 
@@ -190,6 +190,7 @@ UNJUDGED_2026 = json.loads((ROOT / "tests" / "faults" / "data" /
     pytest.param(1541, id="1541-cpih_memory-affine-hull", marks=pytest.mark.slow),
     # session 7: qhull refused a halfspace intersection (a wide facet) in 3-D centerpoint
     pytest.param(9459, id="9459-centerpoint-qhull-wide-facet"),
+    pytest.param(8357, id="8357-cpih_self-qhull-wide-facet"),
 ])
 def test_the_runs_campaign_2026_could_not_judge_are_judged(index: int) -> None:
     """Campaign seed 2026 (session 6) could not judge three 3-D runs: HiGHS failed with a status
@@ -204,6 +205,8 @@ def test_the_runs_campaign_2026_could_not_judge_are_judged(index: int) -> None:
     assert outcome.safe is not None
     if outcome.rule == "cpih_memory":  # a rule that promises safety: it must keep it
         assert outcome.within_bound and outcome.safe
+    if outcome.rule in CPIH_RULES and outcome.within_bound:
+        assert outcome.safe
 
 
 def test_a_campaign_runs_its_cheapest_runs_first_and_finds_the_same(tmp_path: Path) -> None:
