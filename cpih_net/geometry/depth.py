@@ -36,6 +36,7 @@ from cpih_net.geometry.regions import (
     as_finite_vector,
     common_dimension,
 )
+from cpih_net.geometry.rows import distinct_rows
 
 __all__ = ["region_depth"]
 
@@ -641,7 +642,8 @@ def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
     always = (~has_neg & ~has_tie).astype(np.int64) @ weight
     undecided = ~has_neg & has_tie
     best = int(weight.sum())
-    first = _first_copies(rays)
+    first = np.zeros(rays.shape[0], dtype=bool)
+    first[distinct_rows(rays)[0]] = True
     for qi in np.argsort(always, kind="stable"):
         if not first[qi]:
             continue  # the same bits as a ray already taken: the same sub-problem, same count
@@ -656,21 +658,6 @@ def _min_closed_count(wsets: list[FloatArray], k: int, tol: float,
         sub = [wsets[i][tie[qi, owners == i]] @ basis for i in cand]
         best = min(best, int(always[qi]) + _min_closed_count(sub, k - 1, tol, weight[cand]))
     return best
-
-
-def _first_copies(rows: FloatArray) -> NDArray[np.bool_]:
-    """Per row, whether no earlier row has the same bytes (``-0.0`` and ``0.0`` differ).
-
-    Repeated vectors (a box's corners that round to one point, the same corner in several
-    regions) give rays with identical bits, whose signs, ties and sub-problems are then
-    identical too: one of them decides for all.
-    """
-    flat = np.ascontiguousarray(rows)
-    keys = flat.view(np.dtype((np.void, flat.dtype.itemsize * flat.shape[1]))).ravel()
-    _, index = np.unique(keys, return_index=True)
-    out = np.zeros(rows.shape[0], dtype=bool)
-    out[index] = True
-    return out
 
 
 def tuple_normals_of_directions(normals: FloatArray, k: int) -> FloatArray:

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
 from cpih_net.geometry.rings import clip_rings, inscribed_centres
+from cpih_net.geometry.rows import distinct_rows
 
 __all__ = ["ConvexPolytope", "default_tolerance"]
 
@@ -301,7 +302,7 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
     polytope, so they have one largest slack: it is decided once for all copies, on the
     polytope of the distinct rows.
     """
-    first, copies = _distinct_rows(A, b)
+    first, copies = distinct_rows(np.column_stack([A, b]))
     if first.size < A.shape[0]:
         return _implicit_equalities(A[first], b[first], tol, centre)[copies]
     m, d = A.shape
@@ -322,18 +323,6 @@ def _implicit_equalities(A: FloatArray, b: FloatArray, tol: float,
     undecided = _decide_tight_rows(A, b, tol, tight, implicit)
     implicit |= _max_slack_rows(A, b, tol, undecided)
     return implicit
-
-
-def _distinct_rows(A: FloatArray, b: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """The first copy of every distinct row of ``[A | b]`` (by its bytes), in the rows' order,
-    and for every row the position of its copy among them."""
-    both = np.ascontiguousarray(np.column_stack([A, b]))
-    keys = both.view(np.dtype((np.void, both.dtype.itemsize * both.shape[1]))).ravel()
-    _, index, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    order = np.argsort(index, kind="stable")  # the distinct rows in the order they come
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return index[order], rank[inverse.reshape(-1)]
 
 
 def _vertex_slacks(A: FloatArray, bt: FloatArray, x0: FloatArray, radius: float, tol: float
