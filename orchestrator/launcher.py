@@ -173,7 +173,9 @@ def start_router(group: ProcessGroup, *, host: str = "127.0.0.1", port: int | No
     """Start ``python -m cpih_net.net.router`` and wait for its ``READY`` line.
 
     ``config`` is a Zenoh router configuration to start from (e.g. access control,
-    :mod:`orchestrator.acl`); its listen endpoints are replaced by the one chosen here.
+    :mod:`orchestrator.acl`); its listen endpoints are replaced by the one chosen here. The
+    router is told this process's id (``--parent``) and exits when this process is gone, even
+    if it was killed without running :meth:`ProcessGroup.stop`.
 
     Returns
     -------
@@ -191,7 +193,8 @@ def start_router(group: ProcessGroup, *, host: str = "127.0.0.1", port: int | No
         endpoint = f"tcp/{host}:{port if port is not None else free_port(host)}"
         extra = ["--config", str(config)] if config is not None else []
         child = group.start("router", python_command("-m", "cpih_net.net.router",
-                                                     "--listen", endpoint, *extra),
+                                                     "--listen", endpoint, *extra,
+                                                     "--parent", str(os.getpid())),
                             log_path=log_path, stdout=subprocess.PIPE, prefix=prefix)
         assert child.process.stdout is not None
         line = _readline_with_timeout(child.process.stdout, timeout)

@@ -5,11 +5,18 @@ closes the session. Once the session is open the process prints one line ``READY
 on stdout (and flushes), which is what launchers wait for. Exit code 0 after a signal, 3 when
 the endpoint cannot be bound (for example the port is taken), 2 on bad arguments or an
 unreadable configuration. ``cpih router`` is the same program.
+
+``--parent PID`` ties the router to the process that started it: once that process is gone
+(``cpih run`` killed with SIGKILL, which leaves it no chance to stop its children), the router
+sees itself adopted by another process within half a second and exits with code 0, instead of
+holding its port for ever. Deployments that start routers on their own (compose, systemd) do
+not pass it.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -31,6 +38,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE",
                         help="a Zenoh json5 config to start from (a deployment bundle's "
                              "zenoh/router.json5: access control, TLS, router links)")
+    parser.add_argument("--parent", type=int, default=None, metavar="PID",
+                        help="exit once the process PID (the launcher) is no longer this "
+                             "router's parent")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(f"READY {' '.join(args.listen) if args.listen else args.config}", flush=True)
         while not stop.wait(0.5):
-            pass
+            if args.parent is not None and os.getppid() != args.parent:
+                break  # the launcher is gone: this router serves nobody now
     finally:
         session.close()
     return 0

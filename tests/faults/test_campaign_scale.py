@@ -72,8 +72,11 @@ def _comparable(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def _campaign(out: Path, *extra: str) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, "-m", "cpih_net.cli", "campaign", "--runs", "16",
-                             "--seed", "4", "--dim", "1", "--jobs", "1", "--quiet",
+    # Strategies that do not evaluate the receiver's rule: resuming does not depend on them, and
+    # ten such runs take a second or two where the built-ins' evaluating ones take many.
+    cheap = ("--strategy", "static_far", "--strategy", "equivocate", "--strategy", "hull_escape")
+    return subprocess.Popen([sys.executable, "-m", "cpih_net.cli", "campaign", "--runs", "10",
+                             "--seed", "4", "--dim", "1", "--jobs", "1", "--quiet", *cheap,
                              "--out", str(out), *extra], cwd=ROOT, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -95,14 +98,14 @@ def test_a_campaign_killed_midway_resumes_to_the_same_verdicts(tmp_path: Path) -
     with results.open("a") as fh:
         fh.write('{"index": 9, "transp')  # a torn last line, as a kill mid-write leaves
     done_before = len(results.read_text().splitlines()) - 2
-    assert 4 <= done_before < 16 or proc.returncode in (0, 1)
+    assert 4 <= done_before < 10 or proc.returncode in (0, 1)
     assert _campaign(part, "--resume").wait(600) in (0, 1)
     a = json.loads((whole / "campaign.json").read_text())
     b = json.loads((part / "campaign.json").read_text())
     assert b["complete"] and b["resumed_runs"] >= 1
     assert _comparable(a) == _comparable(b)
     indices = [json.loads(line)["index"] for line in results.read_text().splitlines()[1:]]
-    assert sorted(indices) == list(range(16))  # each run once, the torn line dropped
+    assert sorted(indices) == list(range(10))  # each run once, the torn line dropped
 
 
 def test_resume_refuses_another_campaigns_results(tmp_path: Path) -> None:

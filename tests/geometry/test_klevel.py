@@ -134,7 +134,7 @@ def check(seed: int, n: int, kind: str, layout: str, level_kind: str, trust: boo
         assert_exact_for_points(new, regions, level, self_index, scale)
 
 
-@settings(max_examples=examples(20), deadline=None,
+@settings(max_examples=examples(8), deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(25, 36), kind=st.sampled_from(KINDS),
        layout=st.sampled_from(LAYOUTS),

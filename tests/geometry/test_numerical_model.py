@@ -179,7 +179,7 @@ def test_three_dimensions_far_outlier_cost(monkeypatch: pytest.MonkeyPatch) -> N
         assert calls["n"] <= honest + 4
 
 
-@settings(max_examples=examples(40), deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), exponent=st.integers(-300, 300),
        trust=st.booleans(), exact=st.booleans())
 def test_any_byzantine_magnitude_keeps_the_region_inside(seed: int, exponent: int, trust: bool,

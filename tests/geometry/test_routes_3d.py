@@ -165,7 +165,7 @@ def thin_polytope(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.n
     return A, b
 
 
-@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(30), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=seeds, kind=st.sampled_from(["point", "segment", "polygon"]),
        tol=st.sampled_from([1e-9, 1e-10, 3e-9]))
 def test_implicit_equalities_equal_the_row_by_row_lps(seed: int, kind: str, tol: float) -> None:

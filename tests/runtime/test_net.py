@@ -172,6 +172,39 @@ def test_router_exits_cleanly_on_sigterm(group: ProcessGroup, tmp_path: Path) ->
     assert child.process.wait(30) == 0
 
 
+def test_a_router_outlives_no_launcher_killed_with_sigkill(tmp_path: Path) -> None:
+    """``cpih run`` killed with SIGKILL cannot stop its children: the router it started must
+    notice that its launcher is gone and exit, not hold its port for ever."""
+    script = ("import sys; from pathlib import Path; "
+              "from orchestrator.launcher import ProcessGroup, start_router; "
+              "child, endpoint = start_router(ProcessGroup(), log_path=Path(sys.argv[1])); "
+              "print(child.process.pid, endpoint, flush=True); "
+              "import time; time.sleep(600)")
+    launcher = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "r.log")],
+                                stdout=subprocess.PIPE, start_new_session=True,
+                                cwd=Path(__file__).resolve().parents[2])
+    try:
+        assert launcher.stdout is not None
+        pid_text, endpoint = launcher.stdout.readline().split()
+        router = int(pid_text)
+        s = open_session(SessionSettings(connect=(endpoint.decode(),)))  # it is serving
+        s.close()
+        assert _live({router}) == {router}
+    finally:
+        launcher.kill()
+        launcher.wait(30)
+    deadline = time.monotonic() + 30
+    while _live({router}) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _live({router}), "the router outlived its launcher"
+    # a router started with --parent of a live process keeps serving
+    with ProcessGroup() as group:
+        child, endpoint2 = start_router(group, log_path=tmp_path / "r2.log")
+        time.sleep(1.2)  # more than two of the router's checks
+        assert child.process.poll() is None
+        open_session(SessionSettings(connect=(endpoint2,))).close()
+
+
 def test_router_reports_a_taken_port(group: ProcessGroup, tmp_path: Path) -> None:
     _, endpoint = start_router(group, log_path=tmp_path / "r1.log")
     port = int(endpoint.rsplit(":", 1)[1])

@@ -59,6 +59,7 @@ SEED_15_RUN_16 = {
 }
 
 
+@pytest.mark.slow  # 25-55 s: the default suite keeps the cheaper far-float regressions above
 def test_campaign_seed_15_run_16_is_judged() -> None:
     """Four evaluating attackers in a ring of ten (beyond the bound): once every hostile
     candidate overflowed (the attacker raised on an empty choice), a memory agent went to NaN
