@@ -71,6 +71,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import CpihError, InvalidInputError, PluginError
+from cpih_net.geometry.rows import distinct_rows
 from cpih_net.sim.random import StreamKind, random_batch, stream
 from cpih_net.sim.registry import Registry
 from cpih_net.sim.rules import UpdateRule
@@ -965,16 +966,24 @@ def _next_states(rule: UpdateRule, own: FloatArray, observed: FloatArray, own_ro
                  sizes: FloatArray, kind: str, alpha: float, per_distance: float) -> FloatArray:
     """The receiver's next state for each plan (row ``p``: its Byzantine rows send
     ``cands[plans[p]]``), all in one batch of the receiver's own step: each row is exactly
-    :func:`~cpih_net.sim.step.agent_step` on those values (:func:`agent_steps`' contract)."""
+    :func:`~cpih_net.sim.step.agent_step` on those values (:func:`agent_steps`' contract).
+
+    Plans that put the same bits in front of the receiver (a pool holds exact copies: the
+    support points pushed out by ``0`` sizes, the pool itself; two Byzantine rows swapping
+    equal values) are stepped once and the state copied: each row depends only on its own
+    values, so every row keeps its bits.
+    """
     count = len(plans)
     values = np.repeat(np.asarray(observed, dtype=np.float64)[None], count, axis=0)
     if len(byz_rows):
         values[:, list(byz_rows)] = cands[np.asarray(plans, dtype=np.intp).reshape(count, -1)]
-    states, _empty = agent_steps(rule, np.repeat(np.asarray(own)[None], count, axis=0), values,
-                                 np.full(count, own_row, dtype=np.intp),
-                                 sizes=np.repeat(np.asarray(sizes)[None], count, axis=0),
+    first, copy = distinct_rows(values.reshape(count, values.shape[1] * values.shape[2]))
+    unique = len(first)
+    states, _empty = agent_steps(rule, np.repeat(np.asarray(own)[None], unique, axis=0),
+                                 values[first], np.full(unique, own_row, dtype=np.intp),
+                                 sizes=np.repeat(np.asarray(sizes)[None], unique, axis=0),
                                  kind=kind, alpha=alpha, per_distance=per_distance)
-    return states
+    return states[copy]
 
 
 def _outside_hull(points: FloatArray, hull_points: FloatArray) -> FloatArray:

@@ -395,3 +395,50 @@ def test_the_attackers_batched_evaluation_is_the_receivers_own_step(
     # where the hostile values move the receiver's step, the plans really differ (in the
     # other cases the certified point does not depend on them here: CPIH's promise)
     assert (len({row.tobytes() for row in batch}) > 1) == moved
+
+
+@pytest.mark.parametrize(("rule", "dim", "kind", "size"), [
+    ("cpih", 2, "box", 0.05),     # the among-boxes fast route, batched
+    ("cpih_self", 3, "box", 0.2),  # the general route
+    ("cpih_memory", 3, "ball", 0.3),
+])
+def test_plans_that_send_the_same_bits_are_stepped_once(
+        rule: str, dim: int, kind: str, size: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    # plans that put the same values in front of the receiver (a pool's exact copies, two
+    # Byzantine rows swapping equal values) are stepped once; every row keeps the bits of the
+    # receiver's own agent_step, signed zeros (other bits: other plans), ties and far values
+    from cpih_net.sim import adversaries
+    from cpih_net.sim.step import agent_step
+
+    rng = np.random.default_rng(dim + len(rule))
+    states = rng.uniform(0, 10, (7, dim))
+    states[0] = states[1:5].mean(axis=0)
+    observed = states + rng.uniform(-size, size, states.shape)
+    observed[0] = states[0]
+    zero = np.zeros(dim)
+    cands = np.vstack([observed[1], observed[1], observed[2], zero, -zero,
+                       np.full(dim, 1e300), np.full(dim, 1e300), states[3],
+                       np.nextafter(observed[1], np.inf)])
+    plans = np.array([[0, 2], [1, 2], [2, 0], [2, 1], [3, 3], [4, 4], [3, 4], [5, 6], [6, 5],
+                      [7, 7], [8, 0], [0, 2]])
+    batches: list[int] = []
+    real = adversaries.agent_steps
+
+    def counted(*args: object, **kwargs: object) -> object:
+        batches.append(len(args[1]))  # type: ignore[arg-type]
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(adversaries, "agent_steps", counted)
+    sizes = np.full(7, size)
+    the_rule = make_rule(rule, f=1) if rule == "cpih_memory" else make_rule(rule)
+    with np.errstate(over="ignore", invalid="ignore"):
+        batch = adversaries._next_states(the_rule, states[0], observed, 0, [5, 6], cands, plans,
+                                         sizes=sizes, kind=kind, alpha=0.5, per_distance=0.0)
+        for p, plan in enumerate(plans):
+            values = observed.copy()
+            values[[5, 6]] = cands[plan]
+            one = agent_step(the_rule, states[0], values, 0, sizes=sizes, kind=kind,
+                             alpha=0.5).state
+            assert batch[p].tobytes() == one.tobytes(), p
+    # 12 plans, 8 distinct: [0, 2] = [1, 2] = the last, [2, 0] = [2, 1], [5, 6] = [6, 5]
+    assert batches == [8]
