@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, NumericalError
+from cpih_net.geometry import highs
 from cpih_net.geometry.rings import clip_rings, inscribed_centres
 from cpih_net.geometry.rows import distinct_rows
 
@@ -179,22 +180,20 @@ _LP_RETRIES: tuple[tuple[str, dict[str, bool]], ...] = (
 
 
 def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[float | None, float | None]]
-        ) -> object:
+        ) -> highs.LPResult:
     """HiGHS with feasibility tolerances well below the geometry's own, asked again by the
     methods of ``_LP_RETRIES`` while it fails.
 
     The result may still be a failure (``status`` not in ``_LP_ANSWERS``); each caller then
-    does what can only shrink the region it computes, never enlarge it.
+    does what can only shrink the region it computes, never enlarge it. Each program is
+    solved by :func:`~cpih_net.geometry.highs.solve`: ``linprog``'s answer, bit for bit, at
+    about half the cost.
     """
-    from scipy.optimize import linprog
-
-    res: Any = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs",
-                       options=_LP_OPTIONS)
+    res = highs.solve(c, A_ub, b_ub, bounds, "highs", _LP_OPTIONS)
     for method, extra in _LP_RETRIES:
         if res.status in _LP_ANSWERS:
             break
-        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method=method,
-                      options={**_LP_OPTIONS, **extra})
+        res = highs.solve(c, A_ub, b_ub, bounds, method, {**_LP_OPTIONS, **extra})
     return res
 
 
@@ -400,7 +399,7 @@ def _decide_tight_rows(A: FloatArray, b: FloatArray, tol: float, tight: NDArray[
         if slack.min() >= -1e-12:  # the point is in the polytope (to rounding)
             free = open_ & (slack > limit)
             decided |= free
-        y = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
+        y = np.clip(-np.asarray(res.marginals, dtype=np.float64), 0.0, None)
         total = float(y @ bt) + float(np.abs(A.T @ y).sum()) * reach + 1e-15 * float(
             np.abs(y).sum() * (np.abs(bt).max() + reach))
         with np.errstate(divide="ignore", invalid="ignore"):

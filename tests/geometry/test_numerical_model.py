@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.optimize import OptimizeResult
 
 from cpih_net.geometry import (
     Box,
@@ -30,6 +29,7 @@ from cpih_net.geometry import (
     region_depth,
 )
 from cpih_net.geometry.boxes import frames_of_boxes, rings_of_boxes
+from cpih_net.geometry.highs import LPResult
 from cpih_net.sim.rules import make_rule
 from cpih_net.sim.step import agent_step
 from tests.geometry.conftest import examples
@@ -249,15 +249,16 @@ def test_degenerate_lp_solver_failure_is_not_a_crash() -> None:
         assert np.all(out.state <= honest.max(axis=0) + 1e-12)
 
 
-def _failing_linprog(real: Any, fail: Callable[[str, dict[str, Any]], bool]) -> Any:
-    """``scipy.optimize.linprog`` that reports a solver failure (status 4) when ``fail`` says."""
-    def linprog(*args: Any, method: str = "highs", options: dict[str, Any] | None = None,
-                **kwargs: Any) -> Any:
-        if fail(method, options or {}):
-            return OptimizeResult(status=4, success=False, x=None, fun=None,
-                                  message="fake solver failure")
-        return real(*args, method=method, options=options, **kwargs)
-    return linprog
+def _failing_solve(real: Any, fail: Callable[[str, dict[str, Any]], bool]) -> Any:
+    """``geometry.highs.solve`` (the geometry's ``linprog``) that reports a solver failure
+    (status 4) when ``fail`` says."""
+    def solve(c: Any, A_ub: Any, b_ub: Any, bounds: Any, method: str = "highs",
+              options: dict[str, Any] | None = None) -> Any:
+        if fail(method, dict(options or {})):
+            return LPResult(status=4, message="fake solver failure", x=None, fun=None,
+                            marginals=None)
+        return real(c, A_ub, b_ub, bounds, method, options)
+    return solve
 
 
 def _thin_3d() -> tuple[np.ndarray, np.ndarray]:
@@ -270,8 +271,7 @@ def _thin_3d() -> tuple[np.ndarray, np.ndarray]:
 def test_solver_failures_are_retried_with_other_methods(monkeypatch: pytest.MonkeyPatch) -> None:
     """A failure of the first method is asked again (interior point, then without presolve):
     the answer is the one the solver gives when it does not fail."""
-    import scipy.optimize
-
+    from cpih_net.geometry import highs
     from cpih_net.geometry.polytope import _vertices_from_halfspaces
 
     A, b = _thin_3d()
@@ -283,7 +283,7 @@ def test_solver_failures_are_retried_with_other_methods(monkeypatch: pytest.Monk
         calls.append(method)
         return options.get("presolve", True)  # only the presolve-free retry succeeds
 
-    monkeypatch.setattr(scipy.optimize, "linprog", _failing_linprog(scipy.optimize.linprog, fail))
+    monkeypatch.setattr(highs, "solve", _failing_solve(highs.solve, fail))
     got = _vertices_from_halfspaces(A, b, lo, hi, 1e-9)
     assert "highs-ipm" in calls and "highs-ds" in calls
     assert {tuple(v) for v in np.round(got, 9)} == {tuple(v) for v in np.round(expected, 9)}
@@ -294,8 +294,7 @@ def test_a_solver_that_always_fails_only_shrinks_the_result(
     """When every method fails, each LP's caller does what can only shrink its result: an
     undecided region is empty, an undecided row is tight, and the Chebyshev centre of a known
     polytope falls back to its vertices' mean (a point of it). No NumericalError escapes."""
-    import scipy.optimize
-
+    from cpih_net.geometry import highs
     from cpih_net.geometry.polytope import (
         _implicit_equalities,
         _max_slack_rows,
@@ -306,8 +305,7 @@ def test_a_solver_that_always_fails_only_shrinks_the_result(
     solid = ConvexPolytope.from_vertices(
         [[0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 2], [2, 2, 2]])
     A, b = _thin_3d()
-    monkeypatch.setattr(scipy.optimize, "linprog",
-                        _failing_linprog(scipy.optimize.linprog, lambda m, o: True))
+    monkeypatch.setattr(highs, "solve", _failing_solve(highs.solve, lambda m, o: True))
     assert _vertices_from_halfspaces(A, b, np.full(3, -2.0), np.full(3, 2.0), 1e-9).shape == (0, 3)
     assert _max_slack_rows(A, b, 1e-9, np.ones(6, dtype=bool)).all()
     assert _implicit_equalities(A, b, 1e-9).all()

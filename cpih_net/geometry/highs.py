@@ -1,0 +1,246 @@
+"""The geometry's linear programs, solved by HiGHS exactly as ``scipy.optimize.linprog`` solves
+them, without its per-call set-up.
+
+``linprog(method="highs")`` on the small dense programs of the geometry (a Chebyshev centre
+over a few hundred rows in 3-D) spends about twice the solve itself on what surrounds it: it
+parses and validates the inputs, checks each option against a new HiGHS options manager, builds
+a sparse matrix and packs the answer (campaign 2026's 3-D runs: 3.2 times the solve). :func:`solve`
+hands HiGHS the same model with the same options (set once per method, by the rules of scipy's
+own wrapper) and reads back the same fields, so every answer has the same bits: the same
+status, the same ``x``, the same marginals. It needs scipy's HiGHS binding
+(``scipy.optimize._highspy``, scipy >= 1.15) and calls ``linprog`` itself without it, or for
+options it does not know. ``tests/geometry/test_highs.py`` holds the two to the same bits on
+ties, infeasible, unbounded, degenerate and far-apart programs.
+
+Examples
+--------
+>>> res = solve(np.array([-1.0, -1.0]), np.array([[1.0, 2.0], [3.0, 1.0]]), np.array([4.0, 6.0]),
+...             [(0.0, None), (0.0, None)])
+>>> res.status, res.x.round(6).tolist()
+(0, [1.6, 1.2])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["LPResult", "solve"]
+
+FloatArray = NDArray[np.float64]
+Bounds = Sequence[tuple[float | None, float | None]]
+
+#: ``linprog``'s HiGHS methods and the solver each asks for (``None``: HiGHS chooses).
+_SOLVERS: dict[str, str | None] = {"highs": None, "highs-ds": "simplex", "highs-ipm": "ipm"}
+
+#: The options :func:`solve` passes on itself; any other goes to ``linprog``.
+_KNOWN = frozenset({"presolve", "dual_feasibility_tolerance", "primal_feasibility_tolerance"})
+
+#: ``linprog``'s default ``tol``, from which its final feasibility check derives its own.
+_CHECK_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LPResult:
+    """What the geometry reads of a linear program's answer (``linprog``'s fields)."""
+
+    #: 0 solved, 1 iteration or time limit, 2 infeasible, 3 unbounded, 4 numerical trouble
+    status: int
+    message: str
+    #: the solution (``None`` unless HiGHS found an optimum)
+    x: FloatArray | None
+    #: the objective's value at ``x`` (``None`` with ``x``)
+    fun: float | None
+    #: the marginals of the inequality rows (``None`` with ``x``)
+    marginals: FloatArray | None
+
+
+def solve(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds,
+          method: str = "highs", options: Mapping[str, Any] | None = None) -> LPResult:
+    """``min c x`` subject to ``A_ub x <= b_ub`` and the ``bounds`` (``(lo, hi)`` per variable,
+    ``None`` unbounded), as ``scipy.optimize.linprog(..., method=method, options=options)``.
+
+    Parameters
+    ----------
+    c : ndarray, shape (n,)
+    A_ub : ndarray, shape (m, n)
+        Dense, finite.
+    b_ub : ndarray, shape (m,)
+    bounds : sequence of (float or None, float or None)
+    method : {"highs", "highs-ds", "highs-ipm"}
+    options : mapping, optional
+        ``presolve`` and the two feasibility tolerances; any other option goes to ``linprog``.
+
+    Returns
+    -------
+    LPResult
+        The same bits as ``linprog``'s ``status``, ``x`` and ``ineqlin.marginals``.
+    """
+    opts = dict(options or {})
+    core = _binding()
+    if core is None or method not in _SOLVERS or not set(opts) <= _KNOWN:
+        return _by_linprog(c, A_ub, b_ub, bounds, method, opts)
+    return _by_highs(core, np.array(c, dtype=np.float64).reshape(-1),
+                     np.array(A_ub, dtype=np.float64), np.array(b_ub, dtype=np.float64).reshape(-1),
+                     bounds, _options(method, tuple(sorted(opts.items()))))
+
+
+def _by_linprog(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds, method: str,
+                options: dict[str, Any]) -> LPResult:
+    from scipy.optimize import linprog
+
+    res: Any = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=list(bounds), method=method,
+                       options=options)
+    marginals = res.get("ineqlin", {}).get("marginals") if res.x is not None else None
+    return LPResult(int(res.status), str(res.message), res.x,
+                    None if res.x is None else float(res.fun),
+                    None if marginals is None else np.asarray(marginals))
+
+
+@lru_cache(maxsize=1)
+def _binding() -> Any:
+    """scipy's HiGHS binding and the helpers ``linprog`` judges its answer with, or ``None``."""
+    try:
+        import scipy.optimize._highspy._core as core
+        from scipy.optimize._highspy import _highs_options
+        from scipy.optimize._highspy._highs_wrapper import check_option
+        from scipy.optimize._linprog_highs import _highs_to_scipy_status_message
+        from scipy.optimize._linprog_util import _check_result
+    except ImportError:
+        return None
+    needed = ("HighsLp", "_Highs", "HighsOptions", "HighsOptionType", "HighsStatus",
+              "HighsModelStatus", "HighsDebugLevel", "MatrixFormat", "kHighsInf",
+              "simplex_constants")
+    if not all(hasattr(core, name) for name in needed):
+        return None
+    return _Binding(core, _highs_options, check_option, _highs_to_scipy_status_message,
+                    _check_result)
+
+
+@dataclass(frozen=True)
+class _Binding:
+    core: Any
+    options_module: Any
+    check_option: Any
+    to_scipy_status: Any
+    check_result: Any
+
+
+@lru_cache(maxsize=16)
+def _options(method: str, given: tuple[tuple[str, Any], ...]) -> Any:
+    """The HiGHS options ``linprog`` sets for ``method`` and ``given``, by its wrapper's rules
+    (an option HiGHS refuses is left at its default), once per method and options."""
+    b = _binding()
+    core = b.core
+    opts = dict(given)
+    # linprog's _linprog_highs: every option it names, in its order, ``None`` where unset
+    wanted: dict[str, Any] = {
+        "presolve": opts.get("presolve", True),
+        "solver": _SOLVERS[method],
+        "time_limit": None,
+        "highs_debug_level": core.HighsDebugLevel.kHighsDebugLevelNone,
+        "dual_feasibility_tolerance": opts.get("dual_feasibility_tolerance"),
+        "ipm_optimality_tolerance": None,
+        "log_to_console": False,
+        "mip_max_nodes": None,
+        "output_flag": False,
+        "primal_feasibility_tolerance": opts.get("primal_feasibility_tolerance"),
+        "simplex_dual_edge_weight_strategy": None,
+        "simplex_strategy": core.simplex_constants.SimplexStrategy.kSimplexStrategyDual,
+        "ipm_iteration_limit": None,
+        "simplex_iteration_limit": None,
+        "mip_rel_gap": None,
+    }
+    highs = core._Highs()
+    out = core.HighsOptions()
+    manager = b.options_module.HighsOptionsManager()
+    for key, val in wanted.items():
+        if val is None:
+            continue
+        kind = manager.get_option_type(key)
+        if kind == -1:
+            continue
+        if key == "presolve":
+            val = "on" if val else "off"
+        kind = core.HighsOptionType(kind)
+        status, _msg = b.check_option(highs, key, val)
+        if kind == core.HighsOptionType.kBool and not isinstance(val, bool):
+            continue
+        if status == 0:
+            setattr(out, key, val)
+    return out
+
+
+def _by_highs(b: _Binding, c: FloatArray, A: FloatArray, rhs: FloatArray, bounds: Bounds,
+              options: Any) -> LPResult:
+    """One program through the binding, as scipy's ``_highs_wrapper`` and ``linprog`` do it."""
+    core = b.core
+    m, n = A.shape
+    limits = np.array([[-np.inf if lo is None else lo, np.inf if hi is None else hi]
+                       for lo, hi in bounds], dtype=np.float64).reshape(n, 2)
+    lb, ub = _finite(limits[:, 0].copy(), core), _finite(limits[:, 1].copy(), core)
+    rhs = _finite(rhs, core)
+    # column by column, the nonzeros (as scipy.sparse.csc_array of the dense matrix)
+    cols, rows = np.nonzero(A.T)
+    start = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(cols, minlength=n), out=start[1:])
+    lp = core.HighsLp()
+    lp.num_col_ = n
+    lp.num_row_ = m
+    lp.a_matrix_.num_col_ = n
+    lp.a_matrix_.num_row_ = m
+    lp.a_matrix_.format_ = core.MatrixFormat.kColwise
+    lp.col_cost_ = c
+    lp.col_lower_ = lb
+    lp.col_upper_ = ub
+    lp.row_lower_ = np.full(m, -core.kHighsInf)
+    lp.row_upper_ = rhs
+    lp.a_matrix_.start_ = start
+    lp.a_matrix_.index_ = rows.astype(np.int32)
+    lp.a_matrix_.value_ = A.T[cols, rows]
+    highs = core._Highs()
+    failed = core.HighsStatus.kError
+    if highs.passOptions(options) == failed:
+        return _judged(b, highs.getModelStatus(),
+                       highs.modelStatusToString(highs.getModelStatus()))
+    if highs.passModel(lp) == failed:
+        error = core.HighsModelStatus.kModelError
+        return _judged(b, error, highs.modelStatusToString(error))
+    if highs.run() == failed:
+        return _judged(b, highs.getModelStatus(),
+                       highs.modelStatusToString(highs.getModelStatus()))
+    model = highs.getModelStatus()
+    info = highs.getInfo()
+    if model != core.HighsModelStatus.kOptimal:
+        return _judged(b, model, f"model_status is {highs.modelStatusToString(model)}; "
+                       f"primal_status is "
+                       f"{highs.solutionStatusToString(info.primal_solution_status)}")
+    solution = highs.getSolution()
+    x = np.array(solution.col_value)
+    slack = rhs - solution.row_value
+    fun = info.objective_function_value
+    status, message = b.to_scipy_status(model, highs.modelStatusToString(model))
+    status, message = b.check_result(x, fun, status, slack, np.array(slack[m:]), limits,
+                                     _CHECK_TOL, message, None)
+    return LPResult(int(status), str(message), x, float(fun), np.array(solution.row_dual)[:m])
+
+
+def _judged(b: _Binding, model: Any, text: str) -> LPResult:
+    """A program HiGHS did not solve: ``linprog``'s status and message, no solution."""
+    status, message = b.to_scipy_status(model, text)
+    status, message = b.check_result(None, None, status, None, None, None, _CHECK_TOL, message,
+                                     None)
+    return LPResult(int(status), str(message), None, None, None)
+
+
+def _finite(x: FloatArray, core: Any) -> FloatArray:
+    """``x`` with its infinities replaced by HiGHS' infinity (scipy's ``_replace_inf``)."""
+    infs = np.isinf(x)
+    with np.errstate(invalid="ignore"):
+        x[infs] = np.sign(x[infs]) * core.kHighsInf
+    return x

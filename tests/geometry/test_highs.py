@@ -1,0 +1,122 @@
+"""``geometry.highs.solve`` is ``scipy.optimize.linprog`` bit for bit (status, message, ``x``,
+objective, marginals) on the programs the geometry poses and on hostile ones: ties, many rows
+through one vertex, repeated rows, signed zeros, infeasible, unbounded, far-apart offsets, all
+three methods with and without presolve. Without scipy's binding it is ``linprog`` itself."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from cpih_net.geometry import highs
+from cpih_net.geometry.polytope import _LP_OPTIONS
+
+Program = tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float | None, float | None]]]
+
+METHODS = [("highs", {}), ("highs-ipm", {}), ("highs-ds", {"presolve": False}),
+           ("highs-ipm", {"presolve": False}), ("highs", {"presolve": False})]
+
+
+def _chebyshev(A: np.ndarray, b: np.ndarray, cap: float | None = 4.0) -> Program:
+    """The Chebyshev-centre program of ``A x <= b`` as the geometry poses it."""
+    A = A / np.linalg.norm(A, axis=1, keepdims=True)
+    m, d = A.shape
+    c = np.zeros(d + 1)
+    c[-1] = -1.0
+    return c, np.hstack([A, np.ones((m, 1))]), b, [(None, None)] * d + [(None, cap)]
+
+
+def _programs() -> list[tuple[str, Program]]:
+    rng = np.random.default_rng(2026)
+    out: list[tuple[str, Program]] = []
+    for d in (2, 3):
+        u = rng.standard_normal((60, d))
+        out.append((f"random {d}-D", _chebyshev(u, rng.uniform(0.5, 2.0, 60))))
+        # every row through one vertex: a degenerate optimum, ties among the bases
+        out.append((f"all tight {d}-D", _chebyshev(u, np.zeros(60), cap=None)))
+        # each row three times over (the halfspaces of several subsets)
+        rep = np.repeat(u[:20], 3, axis=0)
+        out.append((f"repeated {d}-D", _chebyshev(rep, np.repeat(rng.uniform(1, 2, 20), 3))))
+        # a flat polytope: two opposite rows with touching offsets
+        flat = np.vstack([u[:30], np.eye(d)[:1], -np.eye(d)[:1]])
+        offsets = np.concatenate([rng.uniform(1, 2, 30), [0.25, -0.25]])
+        out.append((f"flat {d}-D", _chebyshev(flat, offsets)))
+        # offsets far apart: 1e-8 next to 1e8
+        out.append((f"far {d}-D", _chebyshev(u[:40], 10.0 ** rng.uniform(-8, 8, 40))))
+        # empty: x_0 <= -1 and -x_0 <= -1
+        empty = np.vstack([np.eye(d)[:1], -np.eye(d)[:1], u[:10]])
+        c, A, b, bounds = _chebyshev(empty, np.concatenate([[-1.0, -1.0], np.ones(10)]))
+        out.append((f"negative radius {d}-D", (c, A, b, bounds)))
+        out.append((f"infeasible {d}-D", (c, A, b, [*bounds[:-1], (0.0, 4.0)])))
+    # signed zeros, an exactly zero row and column, integer-valued ties
+    A = np.array([[1.0, -0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, -1.0, 0.0], [0.0, 0.0, 0.0],
+                  [1.0, 1.0, -0.0]])
+    out.append(("zeros", (np.array([-1.0, -1.0, 0.0]), A, np.array([1.0, 1.0, 0.0, 0.0, 1.0]),
+                          [(0.0, None), (0.0, None), (-1.0, 1.0)])))
+    # unbounded: minimise -x_0 with nothing above it
+    out.append(("unbounded", (np.array([-1.0, 0.0]), np.array([[-1.0, 0.0], [0.0, 1.0]]),
+                              np.array([0.0, 1.0]), [(None, None), (None, None)])))
+    # the slack-maximising program of the implicit-equality test (a box of slacks)
+    m = 12
+    u = rng.standard_normal((m, 3))
+    out.append(("slacks", (np.concatenate([np.zeros(3), -np.ones(m)]), np.hstack([u, np.eye(m)]),
+                           rng.uniform(0, 1e-9, m), [(None, None)] * 3 + [(0.0, 1.0)] * m)))
+    return out
+
+
+def _same(expected: Any, got: highs.LPResult) -> None:
+    assert got.status == expected.status
+    assert got.message == expected.message
+    assert (got.x is None) == (expected.x is None)
+    if expected.x is not None:
+        assert got.x is not None and got.marginals is not None
+        assert got.x.tobytes() == np.asarray(expected.x).tobytes()
+        assert got.fun == expected.fun
+        assert got.marginals.tobytes() == np.asarray(expected.ineqlin.marginals).tobytes()
+
+
+@pytest.mark.parametrize(("name", "program"), _programs(), ids=lambda v: v if isinstance(v, str) else "")
+@pytest.mark.parametrize(("method", "extra"), METHODS, ids=lambda v: str(v))
+def test_solve_is_linprog_bit_for_bit(name: str, program: Program, method: str,
+                                      extra: dict[str, bool]) -> None:
+    c, A, b, bounds = program
+    options = {**_LP_OPTIONS, **extra}
+    expected = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method=method, options=options)
+    got = highs.solve(c, A, b, bounds, method, options)
+    _same(expected, got)
+
+
+def test_the_programs_reach_every_answer() -> None:
+    """The corpus is hostile enough to matter: solved, infeasible and unbounded all occur."""
+    seen = {highs.solve(*program, "highs", _LP_OPTIONS).status for _, program in _programs()}
+    assert {0, 2, 3} <= seen
+
+
+def test_the_binding_is_used_and_cheaper() -> None:
+    """This scipy has the binding (else the speed-up is gone without a test failing)."""
+    assert highs._binding() is not None
+
+
+@pytest.mark.parametrize("route", ["no binding", "unknown option"])
+def test_without_the_binding_it_is_linprog(route: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = {"n": 0}
+    real = linprog
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    import scipy.optimize
+    monkeypatch.setattr(scipy.optimize, "linprog", counted)
+    options: dict[str, Any] = dict(_LP_OPTIONS)
+    if route == "no binding":
+        monkeypatch.setattr(highs, "_binding", lambda: None)
+    else:
+        options["time_limit"] = 100.0
+    for _, (c, A, b, bounds) in _programs()[:4]:
+        _same(real(c, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=options),
+              highs.solve(c, A, b, bounds, "highs", options))
+    assert calls["n"] == 4
