@@ -120,3 +120,23 @@ def test_without_the_binding_it_is_linprog(route: str, monkeypatch: pytest.Monke
         _same(real(c, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=options),
               highs.solve(c, A, b, bounds, "highs", options))
     assert calls["n"] == 4
+
+
+def test_a_program_highs_fails_on_fails_the_same_way() -> None:
+    """A Chebyshev-centre program of campaign 2026 run 274 (3-D ``vaidya_garg``, offsets far
+    apart in the unit frame) on which HiGHS gives up with presolve: the failure (status 4,
+    its message) and what the retries answer are linprog's, bit for bit."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "highs-fails-2026-274.npz")
+    bounds = [(None if np.isnan(lo) else float(lo), None if np.isnan(hi) else float(hi))
+              for lo, hi in zip(data["lo"], data["hi"], strict=True)]
+    statuses = []
+    for method, extra in METHODS:
+        options = {**_LP_OPTIONS, **extra}
+        expected = linprog(data["c"], A_ub=data["A"], b_ub=data["b"], bounds=bounds,
+                           method=method, options=options)
+        got = highs.solve(data["c"], data["A"], data["b"], bounds, method, options)
+        _same(expected, got)
+        statuses.append(got.status)
+    assert statuses[0] == 4  # the failure path is exercised
