@@ -8,8 +8,9 @@ a sparse matrix and packs the answer (campaign 2026's 3-D runs: 3.2 times the so
 hands HiGHS the same model with the same options (set once per method, by the rules of scipy's
 own wrapper) and reads back the same fields, so every answer has the same bits: the same
 status, the same ``x``, the same marginals. It needs scipy's HiGHS binding
-(``scipy.optimize._highspy``, scipy >= 1.15) and calls ``linprog`` itself without it, or for
-options it does not know. ``tests/geometry/test_highs.py`` holds the two to the same bits on
+(``scipy.optimize._highspy``, scipy >= 1.15) and calls ``linprog`` itself without it, for
+options it does not know, or when the binding answers a few probe programs otherwise than
+``linprog`` (checked once, on first use: internals of another shape stand down). ``tests/geometry/test_highs.py`` holds the two to the same bits on
 ties, infeasible, unbounded, degenerate and far-apart programs.
 
 Examples
@@ -104,6 +105,45 @@ def _by_linprog(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bound
 
 @lru_cache(maxsize=1)
 def _binding() -> Any:
+    """scipy's HiGHS binding, or ``None`` without it or when it does not answer a few programs
+    exactly as ``linprog`` does (another scipy's internals: the fast path stands down)."""
+    b = _load()
+    if b is None:
+        return None
+    try:
+        agrees = all(_agree(_by_highs(b, *program, _options(method, given)),
+                            _by_linprog(*program, method, dict(given)))
+                     for program in _PROBES for method, given in _PROBE_METHODS)
+    except Exception:  # internals of another shape: linprog does the work
+        return None
+    return b if agrees else None
+
+
+#: What :func:`_binding` asks both ways: a Chebyshev-centre program (solved) and one with no
+#: feasible point.
+_PROBES: tuple[tuple[FloatArray, FloatArray, FloatArray, Bounds], ...] = (
+    (np.array([0.0, 0.0, -1.0]),
+     np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [-0.6, -0.8, 1.0]]),
+     np.array([1.0, 1.0, 2.0, 1.0]), [(None, None), (None, None), (None, 4.0)]),
+    (np.array([1.0, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([-1.0, -1.0]),
+     [(None, None), (0.0, 1.0)]),
+)
+_PROBE_METHODS: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = (
+    ("highs", (("dual_feasibility_tolerance", 1e-10), ("primal_feasibility_tolerance", 1e-10))),
+    ("highs-ds", (("presolve", False),)),
+)
+
+
+def _agree(a: LPResult, b: LPResult) -> bool:
+    """The same answer, bit for bit."""
+    def bits(v: FloatArray | None) -> bytes | None:
+        return None if v is None else np.asarray(v, dtype=np.float64).tobytes()
+    return (a.status, a.message, bits(a.x), a.fun, bits(a.marginals)) == \
+        (b.status, b.message, bits(b.x), b.fun, bits(b.marginals))
+
+
+@lru_cache(maxsize=1)
+def _load() -> Any:
     """scipy's HiGHS binding and the helpers ``linprog`` judges its answer with, or ``None``."""
     try:
         import scipy.optimize._highspy._core as core
@@ -135,7 +175,7 @@ class _Binding:
 def _options(method: str, given: tuple[tuple[str, Any], ...]) -> Any:
     """The HiGHS options ``linprog`` sets for ``method`` and ``given``, by its wrapper's rules
     (an option HiGHS refuses is left at its default), once per method and options."""
-    b = _binding()
+    b = _load()
     core = b.core
     opts = dict(given)
     # linprog's _linprog_highs: every option it names, in its order, ``None`` where unset
@@ -184,7 +224,7 @@ def _by_highs(b: _Binding, c: FloatArray, A: FloatArray, rhs: FloatArray, bounds
     limits = np.array([[-np.inf if lo is None else lo, np.inf if hi is None else hi]
                        for lo, hi in bounds], dtype=np.float64).reshape(n, 2)
     lb, ub = _finite(limits[:, 0].copy(), core), _finite(limits[:, 1].copy(), core)
-    rhs = _finite(rhs, core)
+    rhs = _finite(rhs.copy(), core)
     # column by column, the nonzeros (as scipy.sparse.csc_array of the dense matrix)
     cols, rows = np.nonzero(A.T)
     start = np.zeros(n + 1, dtype=np.int32)

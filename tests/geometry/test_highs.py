@@ -140,3 +140,25 @@ def test_a_program_highs_fails_on_fails_the_same_way() -> None:
         _same(expected, got)
         statuses.append(got.status)
     assert statuses[0] == 4  # the failure path is exercised
+
+
+def test_a_binding_that_answers_otherwise_stands_down(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Another scipy whose internals answer differently (here: one ulp off) fails the
+    self-check on first use: ``solve`` is then ``linprog`` itself."""
+    import dataclasses
+
+    real = highs._by_highs
+
+    def off(*args: Any) -> highs.LPResult:
+        res = real(*args)
+        return res if res.x is None else dataclasses.replace(res, x=np.nextafter(res.x, np.inf))
+
+    monkeypatch.setattr(highs, "_by_highs", off)
+    highs._binding.cache_clear()
+    try:
+        assert highs._binding() is None
+        c, A, b, bounds = _programs()[0][1]
+        _same(linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=_LP_OPTIONS),
+              highs.solve(c, A, b, bounds, "highs", _LP_OPTIONS))
+    finally:
+        highs._binding.cache_clear()
