@@ -10,8 +10,9 @@ own wrapper) and reads back the same fields, so every answer has the same bits: 
 status, the same ``x``, the same marginals. It needs scipy's HiGHS binding
 (``scipy.optimize._highspy``, scipy >= 1.15) and calls ``linprog`` itself without it, for
 options it does not know, or when the binding answers a few probe programs otherwise than
-``linprog`` (checked once, on first use: internals of another shape stand down). ``tests/geometry/test_highs.py`` holds the two to the same bits on
-ties, infeasible, unbounded, degenerate and far-apart programs.
+``linprog`` (checked once, on first use: internals of another shape stand down).
+``tests/geometry/test_highs.py`` holds the two to the same bits on ties, infeasible, unbounded,
+degenerate and far-apart programs.
 
 Examples
 --------
