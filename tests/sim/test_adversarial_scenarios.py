@@ -358,6 +358,28 @@ def test_evaluating_sweep_has_no_cpih_violation_full(tmp_path: Path, dims: str,
     assert_no_violation(rows)
 
 
+def _batch_equals_each_step_alone(rule: str, states: np.ndarray, observed: np.ndarray,
+                                  cands: np.ndarray, plans: np.ndarray, size: float,
+                                  kind: str) -> np.ndarray:
+    """The attackers' batched scoring of ``plans`` (Byzantine rows 5 and 6 of receiver 0), each
+    row checked bit for bit against the receiver's own ``agent_step`` on those values."""
+    from cpih_net.sim.adversaries import _next_states
+    from cpih_net.sim.step import agent_step
+
+    sizes = np.full(7, size)
+    the_rule = make_rule(rule, f=1) if rule == "cpih_memory" else make_rule(rule)
+    with np.errstate(over="ignore", invalid="ignore"):
+        batch = _next_states(the_rule, states[0], observed, 0, [5, 6], cands, plans,
+                             sizes=sizes, kind=kind, alpha=0.5, per_distance=0.0)
+        for p, plan in enumerate(plans):
+            values = observed.copy()
+            values[[5, 6]] = cands[plan]
+            one = agent_step(the_rule, states[0], values, 0, sizes=sizes, kind=kind,
+                             alpha=0.5).state
+            assert batch[p].tobytes() == one.tobytes(), p
+    return batch
+
+
 @pytest.mark.parametrize(("rule", "dim", "kind", "size", "moved"), [
     ("cpih", 2, "box", 0.05, False),        # the among-boxes fast route, batched
     ("cpih_self", 2, "box", 0.0, True),     # the general route
@@ -370,8 +392,6 @@ def test_the_attackers_batched_evaluation_is_the_receivers_own_step(
     # the omniscient and evaluating attackers score every plan with one batch of the
     # receiver's step; each row must be exactly the receiver's agent_step on those values,
     # the hostile candidates (far, tied, one ulp off) included
-    from cpih_net.sim.adversaries import _next_states
-    from cpih_net.sim.step import agent_step
 
     rng = np.random.default_rng(dim * 10 + len(rule))
     states = rng.uniform(0, 10, (7, dim))
@@ -381,17 +401,7 @@ def test_the_attackers_batched_evaluation_is_the_receivers_own_step(
     ctx = _ctx(0, 5, observed, states)
     cands = Evaluating().candidates(ctx, observed, np.random.default_rng(1))[:40]
     plans = np.column_stack([np.arange(40), rng.integers(0, 40, 40)])
-    sizes = np.full(7, size)
-    the_rule = make_rule(rule, f=1) if rule == "cpih_memory" else make_rule(rule)
-    with np.errstate(over="ignore", invalid="ignore"):
-        batch = _next_states(the_rule, states[0], observed, 0, [5, 6], cands, plans,
-                             sizes=sizes, kind=kind, alpha=0.5, per_distance=0.0)
-        for p, plan in enumerate(plans):
-            values = observed.copy()
-            values[[5, 6]] = cands[plan]
-            one = agent_step(the_rule, states[0], values, 0, sizes=sizes, kind=kind,
-                             alpha=0.5).state
-            np.testing.assert_array_equal(batch[p], one)
+    batch = _batch_equals_each_step_alone(rule, states, observed, cands, plans, size, kind)
     # where the hostile values move the receiver's step, the plans really differ (in the
     # other cases the certified point does not depend on them here: CPIH's promise)
     assert (len({row.tobytes() for row in batch}) > 1) == moved
@@ -408,7 +418,6 @@ def test_plans_that_send_the_same_bits_are_stepped_once(
     # Byzantine rows swapping equal values) are stepped once; every row keeps the bits of the
     # receiver's own agent_step, signed zeros (other bits: other plans), ties and far values
     from cpih_net.sim import adversaries
-    from cpih_net.sim.step import agent_step
 
     rng = np.random.default_rng(dim + len(rule))
     states = rng.uniform(0, 10, (7, dim))
@@ -429,16 +438,6 @@ def test_plans_that_send_the_same_bits_are_stepped_once(
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(adversaries, "agent_steps", counted)
-    sizes = np.full(7, size)
-    the_rule = make_rule(rule, f=1) if rule == "cpih_memory" else make_rule(rule)
-    with np.errstate(over="ignore", invalid="ignore"):
-        batch = adversaries._next_states(the_rule, states[0], observed, 0, [5, 6], cands, plans,
-                                         sizes=sizes, kind=kind, alpha=0.5, per_distance=0.0)
-        for p, plan in enumerate(plans):
-            values = observed.copy()
-            values[[5, 6]] = cands[plan]
-            one = agent_step(the_rule, states[0], values, 0, sizes=sizes, kind=kind,
-                             alpha=0.5).state
-            assert batch[p].tobytes() == one.tobytes(), p
+    _batch_equals_each_step_alone(rule, states, observed, cands, plans, size, kind)
     # 12 plans, 8 distinct: [0, 2] = [1, 2] = the last, [2, 0] = [2, 1], [5, 6] = [6, 5]
     assert batches == [8]
