@@ -85,11 +85,15 @@ def solve(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds,
     """
     opts = dict(options or {})
     core = _binding()
-    if core is None or method not in _SOLVERS or not set(opts) <= _KNOWN:
+    cost = np.array(c, dtype=np.float64).reshape(-1)
+    A = np.array(A_ub, dtype=np.float64)
+    rhs = np.array(b_ub, dtype=np.float64).reshape(-1)
+    if core is None or method not in _SOLVERS or not set(opts) <= _KNOWN or \
+            not (np.isfinite(cost).all() and np.isfinite(A).all() and np.isfinite(rhs).all()):
+        # linprog also checks its input: a program with a value that is not finite (coordinates
+        # near the largest floats overflow) gets its ValueError, not the binding's answer
         return _by_linprog(c, A_ub, b_ub, bounds, method, opts)
-    return _by_highs(core, np.array(c, dtype=np.float64).reshape(-1),
-                     np.array(A_ub, dtype=np.float64), np.array(b_ub, dtype=np.float64).reshape(-1),
-                     bounds, _options(method, tuple(sorted(opts.items()))))
+    return _by_highs(core, cost, A, rhs, bounds, _options(method, tuple(sorted(opts.items()))))
 
 
 def _by_linprog(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds, method: str,

@@ -97,6 +97,30 @@ def safety_tolerance(initial_states: ArrayLike, relative: float) -> float:
     return float(relative) * diameter(x) + ROUNDING_SLACK * magnitude
 
 
+#: Beyond this magnitude (2^64) coordinates are measured in a frame scaled by a power of two
+#: (into [-1, 1]), where neither the squares of their differences nor qhull's determinants can
+#: overflow: without it, normal states near 1e200 had an infinite diameter, hence an infinite
+#: safety slack, and every check passed; in 3-D, states near 1e90 made qhull fail. Below it
+#: nothing is scaled, so every figure keeps its bits.
+FAR_SCALE = 2.0 ** 64
+
+
+def frame_scale(x: FloatArray) -> float:
+    """1, or the power of two at least the largest ``|x|`` when that is beyond
+    :data:`FAR_SCALE` (scaling by it is exact, so distances computed on ``x / scale`` and
+    multiplied back are the unscaled ones wherever those do not overflow).
+
+    Examples
+    --------
+    >>> frame_scale(np.array([[3.0, -40.0]])), frame_scale(np.array([[1e300, 0.0]])) >= 1e300
+    (1.0, True)
+    """
+    m = float(np.max(np.abs(x), initial=0.0))
+    if not (m > FAR_SCALE and np.isfinite(m)):
+        return 1.0
+    return float(np.ldexp(1.0, int(np.frexp(m)[1])))
+
+
 def _is_matrix(x: object) -> TypeGuard[FloatArray]:
     """Whether ``x`` is already what ``np.atleast_2d(np.asarray(x, float64))`` would give."""
     return type(x) is np.ndarray and x.ndim == 2 and x.dtype is _F64
@@ -125,12 +149,15 @@ def diameter(points: ArrayLike) -> float:
         x = x.reshape(-1, 1)
     if len(x) < 2:
         return 0.0
+    scale = frame_scale(x)
+    if scale != 1.0:
+        x = x / scale
     if len(x) > 64 and x.shape[1] > 1:
         from scipy.spatial import ConvexHull, QhullError
 
         with contextlib.suppress(QhullError, ValueError):  # attained at hull vertices
             x = x[ConvexHull(x).vertices]
-    return float(_pdist(x).max())
+    return float(_pdist(x).max()) * scale
 
 
 class HullDistance:
@@ -140,6 +167,13 @@ class HullDistance:
     ----------
     points : array_like, shape (n, d)
         The points spanning the hull (any affine dimension).
+
+    Notes
+    -----
+    The hull lives in the points' own frame: a point ``p`` is measured as
+    ``p / scale - origin``, with ``scale`` a power of two (1 unless the coordinates are beyond
+    :data:`FAR_SCALE`) and ``origin`` the scaled points' centroid; distances are multiplied
+    back by ``scale``.
     """
 
     def __init__(self, points: ArrayLike) -> None:
@@ -148,11 +182,14 @@ class HullDistance:
         # their diameter (10^3 times below the checks' default relative slack), not to the size
         # of their coordinates, which would flatten or shrink the hull of a small set far from
         # the origin (and report honest states as violations)
-        self.origin = pts.mean(axis=0) if pts.size else np.zeros(pts.shape[1])
-        local = pts - self.origin
+        self.scale = frame_scale(pts)
+        scaled = pts / self.scale if self.scale != 1.0 else pts
+        self.origin = scaled.mean(axis=0) if pts.size else np.zeros(pts.shape[1])
+        local = scaled - self.origin
         self.size = diameter(pts)
+        local_size = self.size / self.scale
         self.hull = ConvexPolytope.from_vertices(
-            local, tol=HULL_TOLERANCE * self.size if self.size > 0 else 1e-300)
+            local, tol=HULL_TOLERANCE * local_size if local_size > 0 else 1e-300)
         # A full-dimensional polygon: the distance from outside is the distance to the nearest
         # edge, computed for all points and edges at once.
         self._edges: tuple[FloatArray, FloatArray] | None = None
@@ -164,12 +201,16 @@ class HullDistance:
 
     def __call__(self, states: ArrayLike) -> FloatArray:
         """Distance of each row of ``states`` outside the hull (0 inside or on it)."""
-        x = np.atleast_2d(np.asarray(states, dtype=np.float64)) - self.origin
+        x = self._local(np.atleast_2d(np.asarray(states, dtype=np.float64)))
         out = np.zeros(len(x))
         outside = self._outside(x)
         if outside is not None:
-            out[outside] = self._exact(x, outside)
+            out[outside] = self._exact(x, outside) * self.scale
         return out
+
+    def _local(self, x: FloatArray) -> FloatArray:
+        """``x`` in the hull's frame."""
+        return (x / self.scale if self.scale != 1.0 else x) - self.origin
 
     def _outside(self, x: FloatArray) -> NDArray[np.intp] | None:
         """The rows that may be outside (``None`` when none is)."""
@@ -213,9 +254,10 @@ class HullDistance:
         x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
         if not len(x):
             return 0.0
-        x = x - self.origin
+        x = self._local(x)
         outside = self._outside(x)
-        return 0.0 if outside is None else max(float(self._exact(x, outside).max()), 0.0)
+        return 0.0 if outside is None else \
+            max(float(self._exact(x, outside).max()) * self.scale, 0.0)
 
     def one(self, state: ArrayLike) -> float:
         """Distance of a single state outside the hull."""
@@ -379,9 +421,10 @@ class RunMonitor:
     def agreement(self) -> AgreementReport:
         """The agreement report so far."""
         final = self._diameters[-1]
-        centre = self._last.mean(axis=0)
-        gaps = np.linalg.norm(self._last - centre, axis=1)
-        radius = float(gaps.max()) if len(gaps) else 0.0
+        scale = frame_scale(self._last)
+        last = self._last / scale if scale != 1.0 else self._last
+        gaps = np.linalg.norm(last - last.mean(axis=0), axis=1)
+        radius = float(gaps.max()) * scale if len(gaps) else 0.0
         threshold = self.max_final_diameter
         return AgreementReport(
             initial_diameter=self._diameters[0],

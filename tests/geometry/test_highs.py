@@ -162,3 +162,24 @@ def test_a_binding_that_answers_otherwise_stands_down(monkeypatch: pytest.Monkey
               highs.solve(c, A, b, bounds, "highs", _LP_OPTIONS))
     finally:
         highs._binding.cache_clear()
+
+
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("where", ["c", "A_ub", "b_ub"])
+def test_a_program_with_a_value_that_is_not_finite_is_refused_as_by_linprog(
+        bad: float, where: str) -> None:
+    # coordinates near the largest floats overflow into the program; linprog refuses it with a
+    # ValueError (which the geometry's fallbacks catch) and so must solve, not answer it
+    program = {"c": np.array([0.0, 0.0, -1.0]),
+               "A_ub": np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [0.0, 1.0, 1.0],
+                                 [0.0, -1.0, 1.0]]),
+               "b_ub": np.array([1.0, 1.0, 1.0, 1.0])}
+    program[where] = program[where].copy()
+    program[where].flat[1] = bad
+    bounds = [(None, None)] * 3
+    with pytest.raises(ValueError) as by_linprog:
+        linprog(program["c"], A_ub=program["A_ub"], b_ub=program["b_ub"], bounds=bounds,
+                method="highs")
+    with pytest.raises(ValueError) as by_solve:
+        highs.solve(program["c"], program["A_ub"], program["b_ub"], bounds)
+    assert str(by_solve.value) == str(by_linprog.value)

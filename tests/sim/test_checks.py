@@ -87,3 +87,29 @@ def test_polygon_shortcut_agrees_with_the_nearest_point() -> None:
         x = rng.uniform(-10, 20, (200, 2))
         exact = np.array([np.linalg.norm(d.hull.nearest(p - d.origin) + d.origin - p) for p in x])
         np.testing.assert_allclose(d(x), exact, atol=1e-9)
+
+
+@pytest.mark.parametrize("exponent", [0, 300, 600, 900])
+def test_the_checks_scale_exactly_and_are_never_vacuous(exponent: int) -> None:
+    """Normal states near 1e200 had an infinite diameter (the squares of their differences
+    overflowed), hence an infinite safety slack: a state far outside the hull passed. Every
+    figure is now the unscaled one times the power of two, bit for bit."""
+    rng = np.random.default_rng(exponent)
+    base = rng.uniform(-1.0, 1.0, (7, 2))
+    outside = np.array([[3.0, 0.0], [0.0, 0.0]])
+    k = 2.0 ** exponent
+    assert diameter(base * k) == diameter(base) * k
+    assert np.array_equal(HullDistance(base * k)(outside * k), HullDistance(base)(outside) * k)
+    for dim in (1, 2, 3):
+        x0 = rng.uniform(-1.0, 1.0, (6, dim))
+        monitor = RunMonitor(x0 * k)
+        monitor.record(1, x0 * k)  # still at the start: safe
+        far = x0.copy()
+        far[0] = x0.max(axis=0) + 0.5  # half a unit outside in every coordinate
+        monitor.record(2, far * k)
+        safety = monitor.safety()
+        assert safety.first_violation_round == 2 and np.isfinite(safety.tol)
+        assert safety.max_violation == HullDistance(x0)(far)[0] * k > safety.tol
+        agreement = monitor.agreement()
+        assert agreement.initial_diameter == diameter(x0) * k
+        assert np.isfinite(agreement.final_radius) and agreement.final_radius > 0
