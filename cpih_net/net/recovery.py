@@ -232,9 +232,12 @@ class StateCache:
             return  # not a question this cache answers (a wildcard, no round): no reply
         data = self._offered.get((receiver, round_))
         if data is not None and data in self._emitted:
-            with contextlib.suppress(zenoh.ZError):
+            # counted before the reply goes out: whoever has the reply sees the count
+            self.served += 1
+            try:
                 query.reply(state_key(self._run_id, self._agent, receiver), data)
-                self.served += 1
+            except zenoh.ZError:
+                self.served -= 1
 
     def close(self) -> None:
         """Undeclare the queryable (idempotent)."""

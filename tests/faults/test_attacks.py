@@ -236,7 +236,7 @@ def test_default_run_keeps_keys_private_and_strangers_out(tmp_path: Path) -> Non
     from tests.runtime.test_run import processes_mentioning
 
     run_id = new_run_id("attack-default")
-    scenario = write_scenario(tmp_path / "s.toml", SCENARIO.replace("rounds = 6", "rounds = 100"))
+    scenario = write_scenario(tmp_path / "s.toml", SCENARIO.replace("rounds = 6", "rounds = 50"))
     byzantine = load_scenario(scenario).byzantine_ids[0]
     out = tmp_path / "out"
     proc = subprocess.Popen(

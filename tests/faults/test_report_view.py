@@ -273,13 +273,24 @@ def test_reports_render_in_headless_chromium(tmp_path: Path) -> None:
     camp = campaign_dir(tmp_path)
     main(["report", str(camp)])
     assert Tree(dump_dom(camp / "report.html")).find("table", id="failures")
+    table = tmp_path / "strategies.csv"
+    table.write_text((ROOT / "examples" / "sweeps" / "strategies.csv").read_text())
+    main(["report", str(table)])
+    sweep = tmp_path / "strategies-report" / "report.html"
+    assert len(Tree(dump_dom(sweep)).find("img")) == 1
+
+
+@pytest.mark.slow
+def test_the_campaign_and_sweep_reports_paint_in_headless_chromium(tmp_path: Path) -> None:
+    """The pixels, not only the DOM (the default suite checks the run report's)."""
+    camp = campaign_dir(tmp_path)
+    main(["report", str(camp)])
     not_blank(screenshot(camp / "report.html", tmp_path / "camp.png", 1000, 900), 1000, 900,
               colour=False)
     table = tmp_path / "strategies.csv"
     table.write_text((ROOT / "examples" / "sweeps" / "strategies.csv").read_text())
     main(["report", str(table)])
     sweep = tmp_path / "strategies-report" / "report.html"
-    assert len(Tree(dump_dom(sweep)).find("img")) == 1
     not_blank(screenshot(sweep, tmp_path / "sweep.png", 1200, 900), 1200, 900)
 
 

@@ -157,7 +157,7 @@ ATTACKS = ["static", "drift", "hull_escape", "equivocate", "collude", "mimic", "
            pytest.param("evaluating", marks=pytest.mark.slow)]  # 96 plans per receiver: ~30 s
 
 
-@pytest.mark.parametrize("model", ["worst_case", "uniform"])
+@pytest.mark.parametrize("model", ["worst_case", pytest.param("uniform", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("strategy", ATTACKS)
 def test_a_run_reaches_a_millionth_by_the_predicted_round(model: str, strategy: str) -> None:
     b, alpha = 0.1, 0.5
