@@ -121,6 +121,12 @@ def frame_scale(x: FloatArray) -> float:
     return float(np.ldexp(1.0, int(np.frexp(m)[1])))
 
 
+def _scaled(x: FloatArray) -> tuple[FloatArray, float]:
+    """``(x / scale, scale)`` with :func:`frame_scale`'s ``scale`` (``x`` itself when it is 1)."""
+    scale = frame_scale(x)
+    return (x / scale if scale != 1.0 else x), scale
+
+
 def _is_matrix(x: object) -> TypeGuard[FloatArray]:
     """Whether ``x`` is already what ``np.atleast_2d(np.asarray(x, float64))`` would give."""
     return type(x) is np.ndarray and x.ndim == 2 and x.dtype is _F64
@@ -149,9 +155,7 @@ def diameter(points: ArrayLike) -> float:
         x = x.reshape(-1, 1)
     if len(x) < 2:
         return 0.0
-    scale = frame_scale(x)
-    if scale != 1.0:
-        x = x / scale
+    x, scale = _scaled(x)
     if len(x) > 64 and x.shape[1] > 1:
         from scipy.spatial import ConvexHull, QhullError
 
@@ -182,8 +186,7 @@ class HullDistance:
         # their diameter (10^3 times below the checks' default relative slack), not to the size
         # of their coordinates, which would flatten or shrink the hull of a small set far from
         # the origin (and report honest states as violations)
-        self.scale = frame_scale(pts)
-        scaled = pts / self.scale if self.scale != 1.0 else pts
+        scaled, self.scale = _scaled(pts)
         self.origin = scaled.mean(axis=0) if pts.size else np.zeros(pts.shape[1])
         local = scaled - self.origin
         self.size = diameter(pts)
@@ -421,8 +424,7 @@ class RunMonitor:
     def agreement(self) -> AgreementReport:
         """The agreement report so far."""
         final = self._diameters[-1]
-        scale = frame_scale(self._last)
-        last = self._last / scale if scale != 1.0 else self._last
+        last, scale = _scaled(self._last)
         gaps = np.linalg.norm(last - last.mean(axis=0), axis=1)
         radius = float(gaps.max()) * scale if len(gaps) else 0.0
         threshold = self.max_final_diameter
