@@ -72,6 +72,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import CpihError, InvalidInputError, PluginError
 from cpih_net.geometry.rows import distinct_rows
+from cpih_net.sim.checks import frame_scale
 from cpih_net.sim.random import StreamKind, random_batch, stream
 from cpih_net.sim.registry import Registry
 from cpih_net.sim.rules import UpdateRule
@@ -130,9 +131,16 @@ class InitialSummary:
         normal = np.array(
             [i for i in range(len(initial_states)) if i not in byzantine], dtype=np.intp
         )
-        anchor = np.asarray(initial_states[normal].mean(axis=0))
-        gaps = np.linalg.norm(initial_states[normal] - anchor, axis=1)
-        return cls(normal=normal, anchor=anchor, spread=max(float(gaps.max()), 1e-9))
+        # far-out states are summarised in a frame scaled by a power of two (exact): the
+        # squares of the norms overflowed beyond ~1e154, and a sum of states near the float
+        # limit overflowed, so every derived strategy value was infinite
+        states = initial_states[normal]
+        scale = frame_scale(states)
+        scaled = states / scale if scale != 1.0 else states
+        anchor = np.asarray(scaled.mean(axis=0))
+        gaps = np.linalg.norm(scaled - anchor, axis=1)
+        spread = min(float(gaps.max()) * scale, _LIMIT)
+        return cls(normal=normal, anchor=anchor * scale, spread=max(spread, 1e-9))
 
 
 class _RunFacts:
@@ -437,6 +445,16 @@ def _direction(dim: int, direction: FloatArray | None) -> FloatArray:
 #: the largest coordinate the hostile strategies place (finite whatever is added to it)
 _HUGE = 1e300
 
+#: the largest coordinate a strategy derived from far-out normal states places: half the
+#: largest float, so a sum of two stays finite
+_LIMIT = float(np.finfo(np.float64).max) / 2
+
+
+def _finite(point: FloatArray) -> FloatArray:
+    """``point`` with its coordinates clipped to ``+-_LIMIT`` (a point derived from states
+    near the float limit must stay a value, not ``inf``)."""
+    return np.asarray(np.clip(point, -_LIMIT, _LIMIT))
+
 
 def _rows(row: FloatArray, count: int) -> FloatArray:
     """``count`` copies of ``row``, shape ``(count, d)``."""
@@ -508,7 +526,7 @@ class StaticOutlier(Adversary, name="static"):
         if self._derived is None or self._derived[0] is not summary:  # once per run
             u = _direction(dim, self._direction)
             if self.magnitude is None:
-                point = summary.anchor + (1.0 + self.distance) * summary.spread * u
+                point = _finite(summary.anchor + (1.0 + self.distance) * summary.spread * u)
             else:
                 point = np.clip(summary.anchor + self.magnitude * u, -_HUGE, _HUGE)
             _set(self, "_derived", (summary, np.asarray(point)))
@@ -609,7 +627,7 @@ class Equivocate(Adversary, name="equivocate"):
         if dim > 1:
             fallback[1] = math.sin(angle)
         u = _unit(x - c, _unit(fallback))
-        return np.asarray(x + self.distance * spread * u)
+        return _finite(x + self.distance * spread * u)
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
         c = batch.states[batch.normal].mean(axis=0)

@@ -106,8 +106,8 @@ FAR_SCALE = 2.0 ** 64
 
 
 def frame_scale(x: FloatArray) -> float:
-    """1, or the power of two at least the largest ``|x|`` when that is beyond
-    :data:`FAR_SCALE` (scaling by it is exact, so distances computed on ``x / scale`` and
+    """1, or the power of two at least the largest ``|x|`` (at most ``2^1023``) when that is
+    beyond :data:`FAR_SCALE` (scaling by it is exact, so distances computed on ``x / scale`` and
     multiplied back are the unscaled ones wherever those do not overflow).
 
     Examples
@@ -118,7 +118,12 @@ def frame_scale(x: FloatArray) -> float:
     m = float(np.max(np.abs(x), initial=0.0))
     if not (m > FAR_SCALE and np.isfinite(m)):
         return 1.0
-    return float(np.ldexp(1.0, int(np.frexp(m)[1])))
+    # 2^1024 is not a float: beyond 2^1023 the scaled coordinates lie in [-2, 2]
+    return float(np.ldexp(1.0, min(int(np.frexp(m)[1]), _LARGEST_EXPONENT)))
+
+
+#: The exponent of the largest power of two that is a float.
+_LARGEST_EXPONENT = 1023
 
 
 def _scaled(x: FloatArray) -> tuple[FloatArray, float]:
@@ -254,13 +259,17 @@ class HullDistance:
 
     def worst(self, states: ArrayLike) -> float:
         """``float(self(states).max())``, computed without the array of zeros (0 for none)."""
+        return self.worst_in_frame(states) * self.scale
+
+    def worst_in_frame(self, states: ArrayLike) -> float:
+        """:meth:`worst` divided by :attr:`scale`, computed in the hull's frame: finite even
+        where the distance itself is beyond the largest float."""
         x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
         if not len(x):
             return 0.0
         x = self._local(x)
         outside = self._outside(x)
-        return 0.0 if outside is None else \
-            max(float(self._exact(x, outside).max()) * self.scale, 0.0)
+        return 0.0 if outside is None else max(float(self._exact(x, outside).max()), 0.0)
 
     def one(self, state: ArrayLike) -> float:
         """Distance of a single state outside the hull."""
@@ -384,6 +393,12 @@ class RunMonitor:
         self.safety_tol = float(safety_tol)
         #: the absolute slack, fixed by the normal initial states alone
         self.tolerance = safety_tolerance(x0, self.safety_tol)
+        # the same slack in the hull's frame, where a violation is decided: normal states
+        # spread over more than the largest float have an infinite diameter, so an infinite
+        # slack, which no distance would exceed
+        scale = self.distance.scale
+        self._tolerance_in_frame = self.tolerance if scale == 1.0 else safety_tolerance(
+            x0 / scale, self.safety_tol)
         self.max_final_diameter = max_final_diameter
         # compact per-round figures (8 bytes a round, no Python object per round)
         self._violations: array[float] = array("d", [0.0])
@@ -395,10 +410,10 @@ class RunMonitor:
     def record(self, round: int, states: ArrayLike, empty: int = 0) -> None:
         """Check the normal states after ``round``; ``empty`` counts agents with no safe point."""
         x = states if _is_matrix(states) else np.atleast_2d(np.asarray(states, dtype=np.float64))
-        worst = self.distance.worst(x)
-        if not worst <= self.tolerance and self._first is None:  # NaN is a violation too
+        worst = self.distance.worst_in_frame(x)
+        if not worst <= self._tolerance_in_frame and self._first is None:  # NaN is one too
             self._first = round
-        self._violations.append(worst)
+        self._violations.append(worst * self.distance.scale)
         self._diameters.append(diameter(x))
         self._last = x
         self.empty_count += int(empty)

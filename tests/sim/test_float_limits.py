@@ -72,3 +72,46 @@ def test_campaign_seed_15_run_16_is_judged() -> None:
     assert np.all(np.isfinite(run.states))
     assert run.verdict in ("pass", "fail")
     assert max(run.safety.violation_history) > 1e100  # the attackers did reach the far floats
+
+
+@pytest.mark.parametrize("magnitude", [8e307, 1.7e308])
+def test_the_checks_judge_normal_states_spread_beyond_the_largest_float(magnitude: float) -> None:
+    """Normal states spread over more than the largest float: their diameter is infinite, so
+    the slack was infinite and a state far outside passed (near 8e307); beyond 2^1023 the
+    frame's power of two was 2^1024 = inf, every scaled coordinate 0 and every figure NaN (a
+    state inside was a violation). Both are decided in the hull's frame now."""
+    rng = np.random.default_rng(7)
+    for dim in (1, 2, 3):
+        x0 = rng.uniform(-1.0, 1.0, (6, dim))
+        x0[0], x0[1] = -1.0, 1.0  # a diameter of at least 2 * magnitude: not a float
+        start = x0 * magnitude
+        inside = x0.mean(axis=0, keepdims=True) * magnitude
+        monitor = RunMonitor(start)
+        monitor.record(1, np.repeat(inside, 6, axis=0))
+        assert monitor.safety().held, dim
+        far = start.copy()
+        far[2] = 0.05 * magnitude
+        far[2, 0] = 1.02 * magnitude if magnitude < 1.7e308 else np.finfo(float).max
+        monitor.record(2, far)
+        safety = monitor.safety()
+        assert safety.first_violation_round == 2, dim
+        assert safety.max_violation > 0.01 * magnitude
+
+
+@pytest.mark.parametrize("scale", [1e200, 1e307, 1.7e308])
+def test_the_attackers_placed_from_far_normal_states_send_finite_values(scale: float) -> None:
+    """The hull's radius of normal states near 1e200 overflowed (its squares), so the
+    ``static`` and ``drift`` attackers sent ``inf``: no value at all, a weaker attacker than
+    the one the scenario asks for."""
+    from cpih_net.sim.adversaries import InitialSummary, make_strategy
+
+    rng = np.random.default_rng(3)
+    states = rng.uniform(-1.0, 1.0, (7, 2)) * scale
+    summary = InitialSummary.of(states, frozenset({6}))
+    assert np.all(np.isfinite(summary.anchor)) and np.isfinite(summary.spread)
+    assert summary.spread >= 0.4 * scale
+    static = make_strategy("static")._target(2, summary)
+    assert np.all(np.isfinite(static))
+    # beyond the normal states in the direction (1, 1), as at any scale
+    assert (static.sum() > states[:6].sum(axis=1).max()) or np.all(
+        np.abs(static) >= np.finfo(float).max / 2)
