@@ -148,7 +148,8 @@ def batch_of(regions: Sequence[Region]) -> RegionBatch:
 def polytope_regions(regions: Sequence[Region], ball_tolerance: float | None) -> list[Region]:
     """Replace balls of positive radius (and any region without vertices) by circumscribed
     polytopes (the safe side)."""
-    if all(r.vertices is not None for r in regions):  # no ball of positive radius, no curve
+    if all(type(r) in (Point, Box) or r.vertices is not None  # (a box's corners: no need)
+           for r in regions):  # no ball of positive radius, no curve
         return list(regions)
     d = regions[0].dim
     tol = default_ball_tolerance(d) if ball_tolerance is None else float(ball_tolerance)

@@ -63,6 +63,7 @@ from cpih_net.geometry.regions import (
     Region,
     _unit_circumscribed_vertices,
     common_dimension,
+    in_frame,
 )
 
 __all__ = ["cpih_region", "invariant_hull"]
@@ -185,7 +186,7 @@ def _framed_region(regions: list[Region], d: int, t: int, own: int | None,
                  for i in range(len(regions))]
         return _depth_region(local, d, t, own, ball_tolerance, RELATIVE_TOLERANCE).mapped(o, s)
     index = np.nonzero(kept)[0].tolist()
-    local = [regions[i]._in_frame(o, s) for i in index]
+    local = in_frame([regions[i] for i in index], o, s)
     own_local = None if own is None else index.index(own)
     clip = None
     if len(index) < len(regions):

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, InvalidRegionError
 
-__all__ = ["Ball", "Box", "Point", "Polytope", "Region", "common_dimension"]
+__all__ = ["Ball", "Box", "Point", "Polytope", "Region", "common_dimension", "in_frame"]
 
 FloatArray = NDArray[np.float64]
 
@@ -249,6 +249,13 @@ class Point(Region):
     def __init__(self, x: ArrayLike) -> None:
         self._x = as_finite_vector(x, "Point coordinates")
 
+    @classmethod
+    def _trusted(cls, x: FloatArray) -> Point:
+        """A point of the read-only, finite coordinates ``x``, not checked again."""
+        out = cls.__new__(cls)
+        out._x = x
+        return out
+
     def _key(self) -> tuple[FloatArray, ...]:
         return (self._x,)
 
@@ -318,6 +325,14 @@ class Box(Region):
         self._h = h
         self._v: FloatArray | None = None
 
+    @classmethod
+    def _trusted(cls, c: FloatArray, h: FloatArray) -> Box:
+        """A box of the read-only, finite centre ``c`` and half-widths ``h >= 0`` (same
+        shape), not checked again."""
+        out = cls.__new__(cls)
+        out._c, out._h, out._v = c, h, None
+        return out
+
     def _key(self) -> tuple[FloatArray, ...]:
         return (self._c, self._h)
 
@@ -356,6 +371,38 @@ class Box(Region):
 
     def _contains(self, x: FloatArray, tol: float) -> bool:
         return bool(np.all(np.abs(x - self._c) <= self._h + tol))
+
+
+def in_frame(regions: Sequence[Region], origin: FloatArray, scale: float) -> list[Region]:
+    """Every region's ``(region - origin) / scale`` (:meth:`Region._in_frame`), the points
+    and the boxes in one numpy pass each: the same floats as one by one.
+
+    >>> moved = in_frame([Point([3.0, 1.0]), Box([1.0, 1.0], 2.0)], np.array([1.0, 1.0]), 2.0)
+    >>> moved[0] == Point([1.0, 0.0]), moved[1] == Box([0.0, 0.0], 1.0)
+    (True, True)
+    """
+    out: list[Region | None] = [None] * len(regions)
+    points = [i for i, r in enumerate(regions) if type(r) is Point]
+    boxes = [i for i, r in enumerate(regions) if type(r) is Box]
+    if not scale > 0:  # the frame's scale is positive; anything else: one by one
+        points = boxes = []
+    with np.errstate(over="ignore"):
+        if len(points) > 1 and len({regions[i].dim for i in points}) == 1:
+            x = (np.array([regions[i].center for i in points]) - origin) / scale
+            if np.all(np.isfinite(x)):  # else the regions' own constructors say why
+                x.flags.writeable = False
+                for i, xi in zip(points, x, strict=True):
+                    out[i] = Point._trusted(xi)
+        typed = [r for r in regions if isinstance(r, Box) and type(r) is Box]
+        if len(typed) > 1 and len({r.dim for r in typed}) == 1:
+            c = (np.array([r.center for r in typed]) - origin) / scale
+            h = np.array([r.half_widths for r in typed]) / scale
+            if np.all(np.isfinite(c)) and np.all(np.isfinite(h)):
+                c.flags.writeable = h.flags.writeable = False
+                for i, ci, hi in zip(boxes, c, h, strict=True):
+                    out[i] = Box._trusted(ci, hi)
+    return [r._in_frame(origin, scale) if o is None else o
+            for r, o in zip(regions, out, strict=True)]
 
 
 class Ball(Region):
