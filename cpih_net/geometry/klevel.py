@@ -149,6 +149,27 @@ def _decode(key: NDArray[np.int64]) -> FloatArray:
     return np.asarray(((key >> 2) + _ONE_BITS).view(np.float64) - 2.0)
 
 
+#: The smallest key of a coordinate above 0, and the smallest of a coordinate at or past the
+#: window's end (1 for a quadrant, 4 for the whole circle): ``coord > 0`` and ``coord < end``
+#: compared on the keys (``coord + 2`` is exact from the key, so these are the same tests).
+_KEY_ABOVE_ZERO = int(_encode(np.array([0.0]), 3)[0]) + 1
+_KEY_END = {1.0: int(_encode(np.array([1.0]), 0)[0]), 4.0: int(_encode(np.array([4.0]), 0)[0])}
+
+
+def _pseudo_angle_into(x: FloatArray, y: FloatArray, out: FloatArray) -> FloatArray:
+    """:func:`_pseudo_angle` of ``(x, y)`` written into ``out``: the same floats, no
+    temporaries of the array's size but the sign mask."""
+    np.abs(x, out=out)
+    out += np.abs(y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        np.divide(x, out, out=out)
+    upper = y >= 0
+    np.negative(out, out=out, where=upper)  # 1 - r is 1 + (-r), bit for bit
+    np.add(out, 1.0, out=out, where=upper)
+    np.add(out, 3.0, out=out, where=~upper)
+    return out
+
+
 def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t: int,
            tau: float) -> tuple[BoolArray, FloatArray]:
     """:func:`violations` in quadrant ``q`` (``corners``: the lowest corners there), or over
@@ -162,55 +183,76 @@ def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t
     arcs' ends are sorted as integer keys (closings before openings at equal angles: the arcs
     are open); the count starts at the weight of the arcs that wrap past the start.
     Candidates: the window's start and every opening inside the window.
+
+    The arrays are ``(V, 2 n)`` and worked in place (int32 counts): memory traffic, not
+    arithmetic, is most of the cost.
     """
+    nv, n = v.shape[0], corners.shape[0]
     wx = corners[None, :, 0] - v[:, None, 0]
     wy = corners[None, :, 1] - v[:, None, 1]
-    r = np.sqrt(wx * wx + wy * wy)
-    far = r > tau
-    sin = tau / np.where(far, r, np.inf)
-    cos = np.sqrt(1.0 - sin * sin)
-    cwy, cwx, swx, swy = cos * wy, cos * wx, sin * wx, sin * wy
-    opening = _pseudo_angle(-cwy - swx, cwx - swy)
-    closing = _pseudo_angle(cwy - swx, -cwx - swy)
+    sin = wx * wx
+    sin += wy * wy
+    np.sqrt(sin, out=sin)  # |w|
+    far = sin > tau
+    near = ~far
+    np.copyto(sin, np.inf, where=near)
+    np.divide(tau, sin, out=sin)
+    cos = sin * sin
+    np.subtract(1.0, cos, out=cos)
+    np.sqrt(cos, out=cos)
+    cwx, cwy = cos * wx, cos * wy
+    swx, swy = np.multiply(sin, wx, out=wx), np.multiply(sin, wy, out=wy)
+    ends = np.empty((nv, 2 * n))  # closings, then openings
+    closing, opening = ends[:, :n], ends[:, n:]
+    x = np.negative(cwy)
+    x -= swx
+    y = cwx - swy
+    _pseudo_angle_into(x, y, opening)  # of (-cwy - swx, cwx - swy)
+    np.subtract(cwy, swx, out=x)
+    np.negative(cwx, out=y)
+    y -= swy
+    _pseudo_angle_into(x, y, closing)  # of (cwy - swx, -cwx - swy)
     if q:
-        opening -= q
-        opening += np.where(opening < 0, 4.0, 0.0)
-        closing -= q
-        closing += np.where(closing < 0, 4.0, 0.0)
-    n = corners.shape[0]
-    weight = np.ones(n, dtype=np.int64)
+        ends -= q
+        np.add(ends, 4.0, out=ends, where=ends < 0)
+    wrapped = closing < opening
+    wrapped &= far
+    initial = wrapped.sum(axis=1, dtype=np.int32)
     if own is not None:
-        weight[own] = t
-    wrapped = far & (closing < opening)
-    initial = (wrapped * weight[None, :]).sum(axis=1)
-    opening = np.where(far, opening, 5.0)  # no arc: both ends after everything, no step
-    closing = np.where(far, closing, 5.0)
-    open_key, close_key = _encode(opening, 2), _encode(closing, 1)
+        initial += (t - 1) * wrapped[:, own]
+    np.copyto(opening, 5.0, where=near)  # no arc: both ends after everything, no step
+    np.copyto(closing, 5.0, where=near)
+    ends += 2.0  # the keys of _encode, in place
+    keys = ends.view(np.int64)
+    keys -= _ONE_BITS
+    keys <<= 2
+    keys[:, :n] += 1
+    keys[:, n:] += 2
     if own is not None:
-        open_key[:, own] += 1  # tag 3: the own box opens after the others
-        close_key[:, own] -= 1  # tag 0: and closes before them
-    keys = np.sort(np.concatenate([close_key, open_key], axis=1), axis=1)
+        keys[:, n + own] += 1  # tag 3: the own box opens after the others
+        keys[:, own] -= 1  # tag 0: and closes before them
+    keys.sort(axis=1)
     tags = keys & 3
-    steps = np.array([-t, -1, 1, t], dtype=np.int64)[tags]
-    running = np.cumsum(steps, axis=1)
+    running = np.take(np.array([-t, -1, 1, t], dtype=np.int32), tags)
+    np.cumsum(running, axis=1, out=running)
     running += initial[:, None]
-    coords = _decode(keys)
     width = 4.0 if q is None else 1.0
-    candidate = (tags >= 2) & (coords < width)
-    scores = np.where(candidate, running, -1)
-    best = scores.argmax(axis=1)
-    rows = np.arange(v.shape[0])
-    peak = scores[rows, best]
+    candidate = tags >= 2
+    candidate &= keys < _KEY_END[width]
+    np.copyto(running, -1, where=~candidate)  # the scores
+    best = running.argmax(axis=1)
+    rows = np.arange(nv)
+    peak = running[rows, best]
     at_start = initial >= peak
     peak = np.maximum(peak, initial)
     limit = n - 1 if own is not None else n - t
     failed = peak > limit
-    here = np.where(at_start, 0.0, np.clip(coords[rows, best], 0.0, width))
+    here = np.where(at_start, 0.0, np.clip(_decode(keys[rows, best]), 0.0, width))
     # the next event after the candidate (the first event above 0 for the start)
-    first_above = np.argmax(coords > 0.0, axis=1)
+    first_above = np.argmax(keys >= _KEY_ABOVE_ZERO, axis=1)
     nxt = np.where(at_start, first_above, best + 1)
     has_next = nxt < keys.shape[1]
-    after = np.clip(coords[rows, np.minimum(nxt, keys.shape[1] - 1)], 0.0, width)
+    after = np.clip(_decode(keys[rows, np.minimum(nxt, keys.shape[1] - 1)]), 0.0, width)
     after = np.where(has_next & (after > here), after, width)
     return failed, (0 if q is None else q) + 0.5 * (here + after)
 
