@@ -180,6 +180,40 @@ def test_every_region_class_knows_its_bounds_and_its_frame(seed: int, d: int, po
         assert np.allclose(framed.support(u), expected, rtol=1e-9, atol=1e-9 / scale)
 
 
+@settings(max_examples=examples(30), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), d=st.integers(1, 3), power=st.integers(-8, 8),
+       m=st.integers(0, 12))
+def test_regions_moved_into_the_frame_at_once_are_the_regions_moved_one_by_one(
+        seed: int, d: int, power: int, m: int) -> None:
+    """``in_frame`` (points and boxes in one numpy pass) gives, region by region, the type and
+    the very floats of ``_in_frame``; near the float range's end (a centre that overflows in
+    the frame) it refuses like the one-by-one route."""
+    from cpih_net.errors import InvalidRegionError
+    from cpih_net.geometry import Ball, Polytope
+    from cpih_net.geometry.regions import in_frame
+
+    rng = np.random.default_rng(seed)
+    makers = [lambda c: Point(c), lambda c: Box(c, rng.uniform(0, 2, d)),
+              lambda c: Box(c, 0.0), lambda c: Ball(c, float(rng.uniform(0, 2))),
+              lambda c: Polytope(c + rng.uniform(-1, 1, (d + 2, d)))]
+    regions = [makers[int(rng.integers(0, len(makers)))](rng.uniform(-10, 10, d))
+               for _ in range(m)]
+    origin, scale = rng.uniform(-5, 5, d), 2.0 ** power
+    moved = in_frame(regions, origin, scale)
+    assert len(moved) == len(regions)
+    for region, got in zip(regions, moved, strict=True):
+        want = region._in_frame(origin, scale)
+        assert type(got) is type(want) and got == want, (region, got, want)
+        assert all(a.tobytes() == b.tobytes() for a, b in zip(got._key(), want._key(),
+                                                                 strict=True))
+    huge = [Point(np.full(d, 1.5e308)), Point(np.full(d, -1.0))]
+    with np.errstate(over="ignore"):
+        with pytest.raises(InvalidRegionError):
+            huge[0]._in_frame(np.full(d, -1.5e308), 1.0)
+        with pytest.raises(InvalidRegionError):
+            in_frame(huge, np.full(d, -1.5e308), 1.0)
+
+
 #: A shape package of one module, as a user would add a shape: one file, nothing else edited.
 DIAMOND_MODULE = '''
 import numpy as np
