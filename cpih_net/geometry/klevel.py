@@ -65,33 +65,46 @@ FAN = 32
 #: Refinement rounds before giving up (the caller then takes its general route).
 MAX_ROUNDS = 200
 
-#: Vertices (or directions) against ``n`` corners at once: memory ``O(16 n)`` values.
-_VERTEX_BLOCK = 16
+#: Vertices (or directions) against ``n`` corners at once: at most 16, and about
+#: ``_BLOCK_CELLS / n`` but at least 4 (memory ``O(16 n)`` values). The passes are bound by
+#: memory traffic, so arrays that stay in the cache are faster than fewer, larger ones.
+_BLOCK_CELLS = 8192
 
 
-def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
-    """``m_i(u) = u.c_i - |u|.h_i`` for directions ``(K,)`` and boxes ``(n, 2)``: ``(K, n)``."""
+def _block(n: int) -> int:
+    """How many vertices or directions go against ``n`` corners at once."""
+    return max(4, min(16, _BLOCK_CELLS // max(n, 1)))
+
+
+def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray,
+                  h: FloatArray | None) -> FloatArray:
+    """``m_i(u) = u.c_i - |u|.h_i`` for directions ``(K,)`` and boxes ``(n, 2)`` (``h`` None:
+    points): ``(K, n)``."""
     out = ux[:, None] * c[None, :, 0]
     out += uy[:, None] * c[None, :, 1]
-    out -= np.abs(ux)[:, None] * h[None, :, 0] + np.abs(uy)[:, None] * h[None, :, 1]
+    if h is not None:
+        out -= np.abs(ux)[:, None] * h[None, :, 0] + np.abs(uy)[:, None] * h[None, :, 1]
     return out
 
 
-def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray, t: int,
+def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray | None, t: int,
           own: int | None) -> FloatArray:
-    """``g(u)`` for every direction ``(K,)``, ``_VERTEX_BLOCK`` directions at a time."""
-    if ux.shape[0] > _VERTEX_BLOCK:
-        return np.concatenate([level(ux[k:k + _VERTEX_BLOCK], uy[k:k + _VERTEX_BLOCK], c, h, t,
-                                     own) for k in range(0, ux.shape[0], _VERTEX_BLOCK)])
+    """``g(u)`` for every direction ``(K,)``, :func:`_block` directions at a time."""
+    size = _block(c.shape[0])
+    if ux.shape[0] > size:
+        return np.concatenate([level(ux[k:k + size], uy[k:k + size], c, h, t, own)
+                               for k in range(0, ux.shape[0], size)])
     m = lowest_values(ux, uy, c, h)
     n = c.shape[0]
     if own is None:
-        return np.asarray(np.partition(m, n - t, axis=1)[:, n - t])
+        m.partition(n - t, axis=1)
+        return np.asarray(m[:, n - t])
     mine = m[:, own].copy()
     if t > n - 1:
         return mine
     m[:, own] = -np.inf
-    return np.asarray(np.maximum(mine, np.partition(m, n - t, axis=1)[:, n - t]))
+    m.partition(n - t, axis=1)
+    return np.asarray(np.maximum(mine, m[:, n - t]))
 
 
 def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: int | None,
@@ -108,8 +121,9 @@ def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: 
     windows: list[int | None] = [None] if h is None else [0, 1, 2, 3]
     failed = np.zeros((nv, len(windows)), dtype=bool)
     angle = np.zeros((nv, len(windows)))
-    for start in range(0, nv, _VERTEX_BLOCK):
-        block = v[start:start + _VERTEX_BLOCK]
+    size = _block(c.shape[0])
+    for start in range(0, nv, size):
+        block = v[start:start + size]
         rows = slice(start, start + block.shape[0])
         for k, q in enumerate(windows):
             corners = c if q is None or h is None else c - QUADRANTS[q] * h
@@ -268,10 +282,11 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     its line, at the turn where the direction is normal to ``L_k - L_j``; the first such
     turn either way (or the quadrant's border, an axis) is the bend.
     """
-    if theta.shape[0] > _VERTEX_BLOCK:  # bounded memory: blocks of directions
-        parts = [_bends(theta[k:k + _VERTEX_BLOCK],
-                        None if quadrant is None else quadrant[k:k + _VERTEX_BLOCK], c, h, t, own)
-                 for k in range(0, theta.shape[0], _VERTEX_BLOCK)]
+    size = _block(c.shape[0])
+    if theta.shape[0] > size:  # bounded memory: blocks of directions
+        parts = [_bends(theta[k:k + size], None if quadrant is None else quadrant[k:k + size],
+                        c, h, t, own)
+                 for k in range(0, theta.shape[0], size)]
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     count = theta.shape[0]
     rows = np.arange(count)
@@ -283,10 +298,11 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
         lx = c[None, :, 0] - s[:, 0, None] * h[None, :, 0]
         ly = c[None, :, 1] - s[:, 1, None] * h[None, :, 1]
     ux, uy = np.cos(theta), np.sin(theta)
-    values = ux[:, None] * lx + uy[:, None] * ly
+    values = ux[:, None] * lx
+    values += uy[:, None] * ly
     n = c.shape[0]
     if own is None:
-        holder = np.argpartition(-values, t - 1, axis=1)[:, t - 1]
+        holder = np.argpartition(np.negative(values, out=values), t - 1, axis=1)[:, t - 1]
     elif t > n - 1:
         holder = np.full(count, own)
     else:
@@ -299,14 +315,22 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     # In the frame of u, d = L_k - L_j is (a, b) (along u, along u turned a quarter); the
     # direction turned by phi is normal to d when tan(phi) = -a / b: the first such turn
     # counter-clockwise has the smallest b / a, clockwise the largest (a = 0: a tie now).
-    a = dx * ux[:, None] + dy * uy[:, None]
-    b = dy * ux[:, None] - dx * uy[:, None]
-    apart = (dx != 0) | (dy != 0)
+    a = dx * ux[:, None]
+    a += dy * uy[:, None]
+    b = dy * ux[:, None]
+    b -= dx * uy[:, None]
+    apart = dx != 0
+    apart |= dy != 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = b / a
-    tie = apart & (a == 0)
-    ratio_ccw = np.where(tie, -np.inf, np.where(apart, ratio, np.inf))
-    ratio_cw = np.where(tie, np.inf, np.where(apart, ratio, -np.inf))
+        ratio_ccw = b / a
+    tie = a == 0
+    tie &= apart
+    ratio_cw = ratio_ccw.copy()
+    together = ~apart
+    np.copyto(ratio_ccw, np.inf, where=together)
+    np.copyto(ratio_ccw, -np.inf, where=tie)
+    np.copyto(ratio_cw, -np.inf, where=together)
+    np.copyto(ratio_cw, np.inf, where=tie)
     k1, k2 = ratio_ccw.argmin(axis=1), ratio_cw.argmax(axis=1)
     none1 = ~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf)
     none2 = ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)
@@ -362,12 +386,11 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
     >>> depth_ring(pts, None, 3, None, 1e-9)
     array([[1., 1.]])
     """
-    zero = np.zeros_like(c) if h is None else h
     axes = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
     fan = np.asarray((np.arange(FAN) + 0.5) * (2.0 * math.pi / FAN), dtype=np.float64)
     ux = np.concatenate([axes[:, 0], np.cos(fan)])
     uy = np.concatenate([axes[:, 1], np.sin(fan)])
-    g = level(ux, uy, c, zero, t, own)
+    g = level(ux, uy, c, h, t, own)
     hi_x, hi_y, lo_x, lo_y = g[0], g[1], -g[2], -g[3]
     if clip is not None:
         lo_x, lo_y = max(lo_x, float(clip[0][0])), max(lo_y, float(clip[0][1]))
@@ -380,7 +403,7 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
     # the fan's own constraints and the bends on either side of each fan direction
     quadrant0: IntArray | None = None if h is None else np.floor(fan / HALF_PI).astype(np.intp)
     fx, fy = _bends(fan, quadrant0, c, h, t, own)
-    fg = level(fx, fy, c, zero, t, own)
+    fg = level(fx, fy, c, h, t, own)
     ring = _clip(ring, np.concatenate([ux[4:], fx]), np.concatenate([uy[4:], fy]),
                  np.concatenate([g[4:], fg]), tols)
     passed = np.zeros((0, 2))
@@ -406,7 +429,7 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
             theta = np.asarray(np.clip(theta, window * HALF_PI, (window + 1) * HALF_PI),
                                dtype=np.float64)
         bx, by = _bends(theta, quadrant, c, h, t, own)
-        gb = level(bx, by, c, zero, t, own)
+        gb = level(bx, by, c, h, t, own)
         clipped = _clip(ring, bx, by, gb, tols)
         # A failed vertex that its own bends leave in place satisfies them within tol, so
         # its violation is at most (a + b) tol <= 2 tol < tau there: a failure in the
