@@ -170,20 +170,6 @@ _KEY_ABOVE_ZERO = int(_encode(np.array([0.0]), 3)[0]) + 1
 _KEY_END = {1.0: int(_encode(np.array([1.0]), 0)[0]), 4.0: int(_encode(np.array([4.0]), 0)[0])}
 
 
-def _pseudo_angle_into(x: FloatArray, y: FloatArray, out: FloatArray) -> FloatArray:
-    """:func:`_pseudo_angle` of ``(x, y)`` written into ``out``: the same floats, no
-    temporaries of the array's size but the sign mask."""
-    np.abs(x, out=out)
-    out += np.abs(y)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        np.divide(x, out, out=out)
-    upper = y >= 0
-    np.negative(out, out=out, where=upper)  # 1 - r is 1 + (-r), bit for bit
-    np.add(out, 1.0, out=out, where=upper)
-    np.add(out, 3.0, out=out, where=~upper)
-    return out
-
-
 def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t: int,
            tau: float) -> tuple[BoolArray, FloatArray]:
     """:func:`violations` in quadrant ``q`` (``corners``: the lowest corners there), or over
@@ -198,45 +184,43 @@ def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t
     are open); the count starts at the weight of the arcs that wrap past the start.
     Candidates: the window's start and every opening inside the window.
 
-    The arrays are ``(V, 2 n)`` and worked in place (int32 counts): memory traffic, not
-    arithmetic, is most of the cost.
+    Memory traffic, not arithmetic, is most of the cost: in place where numpy is fast in place
+    (not for masked ufuncs, ten times slower than ``np.where``), int32 counts.
     """
     nv, n = v.shape[0], corners.shape[0]
     wx = corners[None, :, 0] - v[:, None, 0]
     wy = corners[None, :, 1] - v[:, None, 1]
-    sin = wx * wx
-    sin += wy * wy
-    np.sqrt(sin, out=sin)  # |w|
-    far = sin > tau
-    near = ~far
-    np.copyto(sin, np.inf, where=near)
-    np.divide(tau, sin, out=sin)
+    r = wx * wx
+    r += wy * wy
+    np.sqrt(r, out=r)  # |w|
+    far = r > tau
+    sin = np.divide(tau, np.where(far, r, np.inf), out=r)
     cos = sin * sin
     np.subtract(1.0, cos, out=cos)
     np.sqrt(cos, out=cos)
     cwx, cwy = cos * wx, cos * wy
     swx, swy = np.multiply(sin, wx, out=wx), np.multiply(sin, wy, out=wy)
-    ends = np.empty((nv, 2 * n))  # closings, then openings
-    closing, opening = ends[:, :n], ends[:, n:]
     x = np.negative(cwy)
     x -= swx
     y = cwx - swy
-    _pseudo_angle_into(x, y, opening)  # of (-cwy - swx, cwx - swy)
+    opening = _pseudo_angle(x, y)  # of (-cwy - swx, cwx - swy)
     np.subtract(cwy, swx, out=x)
     np.negative(cwx, out=y)
     y -= swy
-    _pseudo_angle_into(x, y, closing)  # of (cwy - swx, -cwx - swy)
+    closing = _pseudo_angle(x, y)  # of (cwy - swx, -cwx - swy)
     if q:
-        ends -= q
-        np.add(ends, 4.0, out=ends, where=ends < 0)
+        opening -= q
+        opening += np.where(opening < 0, 4.0, 0.0)
+        closing -= q
+        closing += np.where(closing < 0, 4.0, 0.0)
     wrapped = closing < opening
     wrapped &= far
     initial = wrapped.sum(axis=1, dtype=np.int32)
     if own is not None:
         initial += (t - 1) * wrapped[:, own]
-    np.copyto(opening, 5.0, where=near)  # no arc: both ends after everything, no step
-    np.copyto(closing, 5.0, where=near)
-    ends += 2.0  # the keys of _encode, in place
+    # no arc: both ends after everything, no step (masked ufuncs are slow: np.where)
+    ends = np.concatenate([np.where(far, closing, 5.0), np.where(far, opening, 5.0)], axis=1)
+    ends += 2.0  # the keys of _encode, in place: closings then openings
     keys = ends.view(np.int64)
     keys -= _ONE_BITS
     keys <<= 2
@@ -253,10 +237,10 @@ def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t
     width = 4.0 if q is None else 1.0
     candidate = tags >= 2
     candidate &= keys < _KEY_END[width]
-    np.copyto(running, -1, where=~candidate)  # the scores
-    best = running.argmax(axis=1)
+    scores = np.where(candidate, running, np.int32(-1))
+    best = scores.argmax(axis=1)
     rows = np.arange(nv)
-    peak = running[rows, best]
+    peak = scores[rows, best]
     at_start = initial >= peak
     peak = np.maximum(peak, initial)
     limit = n - 1 if own is not None else n - t
@@ -327,10 +311,10 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     tie &= apart
     ratio_cw = ratio_ccw.copy()
     together = ~apart
-    np.copyto(ratio_ccw, np.inf, where=together)
-    np.copyto(ratio_ccw, -np.inf, where=tie)
-    np.copyto(ratio_cw, -np.inf, where=together)
-    np.copyto(ratio_cw, np.inf, where=tie)
+    np.putmask(ratio_ccw, together, np.inf)
+    np.putmask(ratio_ccw, tie, -np.inf)
+    np.putmask(ratio_cw, together, -np.inf)
+    np.putmask(ratio_cw, tie, np.inf)
     k1, k2 = ratio_ccw.argmin(axis=1), ratio_cw.argmax(axis=1)
     none1 = ~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf)
     none2 = ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)
