@@ -255,24 +255,83 @@ def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t
     return failed, (0 if q is None else q) + 0.5 * (here + after)
 
 
+#: The bends go to the clip in blocks of this many directions (each block's counter-clockwise
+#: bends, its clockwise ones, its wide directions): the order of the first version, whose
+#: rings this keeps bit for bit (a clip's rounding depends on the order of its lines).
+_BEND_ORDER_BLOCK = 16
+
+
 def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: FloatArray | None,
            t: int, own: int | None) -> tuple[FloatArray, FloatArray]:
     """The bends of ``g`` on either side of each direction ``theta`` (radians, in
-    ``quadrant``; ``None``: points, no quadrants): unit directions, counter-clockwise ones
-    then clockwise ones, then ``theta`` itself where the cone between them is wider than
-    ``2 pi / 3``.
+    ``quadrant``; ``None``: points, no quadrants): unit directions, per block of
+    ``_BEND_ORDER_BLOCK`` directions the counter-clockwise ones, then the clockwise ones, then
+    ``theta`` itself where the cone between them is wider than ``2 pi / 3``.
 
     The holder ``j`` of the t-th place at ``theta`` keeps it until another corner crosses
     its line, at the turn where the direction is normal to ``L_k - L_j``; the first such
     turn either way (or the quadrant's border, an axis) is the bend.
     """
-    size = _block(c.shape[0])
-    if theta.shape[0] > size:  # bounded memory: blocks of directions
-        parts = [_bends(theta[k:k + size], None if quadrant is None else quadrant[k:k + size],
-                        c, h, t, own)
-                 for k in range(0, theta.shape[0], size)]
-        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     count = theta.shape[0]
+    ux, uy = np.cos(theta), np.sin(theta)
+    # per direction and side: the first crossing corner's d = L_k - L_j and (a, b), and
+    # whether there is none (the arrays against all corners, in blocks: bounded memory)
+    found = np.empty((2, 4, count))
+    none = np.empty((2, count), dtype=bool)
+    size = _block(c.shape[0])
+    for start in range(0, count, size):
+        rows = slice(start, start + size)
+        found[:, :, rows], none[:, rows] = _crossings(
+            ux[rows], uy[rows], None if quadrant is None else quadrant[rows], c, h, t, own)
+    (ex1, ey1, a1, b1), (ex2, ey2, a2, b2) = found
+
+    def turn(ak: FloatArray, bk: FloatArray) -> FloatArray:
+        """The counter-clockwise turn to the normal of ``d_k``: the angle of ``(-b, a)``
+        taken in the upper half-plane."""
+        return np.where(ak == 0, 0.0, np.arctan2(np.abs(ak), -bk * np.sign(ak)))
+
+    phi1 = np.where(none[0], np.inf, turn(a1, b1))
+    phi2 = np.where(none[1], np.inf, np.where(a2 == 0, 0.0, math.pi - turn(a2, b2)))
+    if quadrant is None:
+        border_ccw = border_cw = np.full(count, math.pi)
+    else:
+        low = quadrant * HALF_PI
+        border_ccw, border_cw = low + HALF_PI - theta, theta - low
+    sides = []
+    for phi, ex, ey, border, sign in ((phi1, ex1, ey1, border_ccw, 1.0),
+                                      (phi2, ex2, ey2, border_cw, -1.0)):
+        axis = phi >= border
+        target = theta + sign * np.minimum(phi, border)
+        length = np.hypot(ex, ey)
+        safe = np.where(length > 0, length, 1.0)
+        nx, ny = -ey / safe, ex / safe  # the pair's normal, turned towards the target angle
+        flip = nx * np.cos(target) + ny * np.sin(target) < 0
+        nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
+        if quadrant is None:
+            axis_x, axis_y = ux, uy  # no crossing at all: every point on the holder
+        else:
+            edge = np.where(sign > 0, quadrant + 1, quadrant) % 4
+            axis_x = np.array([1.0, 0.0, -1.0, 0.0])[edge]
+            axis_y = np.array([0.0, 1.0, 0.0, -1.0])[edge]
+        sides.append(np.column_stack([np.where(axis, axis_x, nx), np.where(axis, axis_y, ny)]))
+    wide = np.minimum(phi1, border_ccw) + np.minimum(phi2, border_cw) > 2.0 * math.pi / 3.0
+    itself = np.column_stack([ux, uy])
+    out = []
+    for start in range(0, count, _BEND_ORDER_BLOCK):
+        rows = slice(start, start + _BEND_ORDER_BLOCK)
+        out += [sides[0][rows], sides[1][rows], itself[rows][wide[rows]]]
+    both = np.vstack(out) if out else np.zeros((0, 2))
+    return both[:, 0].copy(), both[:, 1].copy()
+
+
+def _crossings(ux: FloatArray, uy: FloatArray, quadrant: IntArray | None, c: FloatArray,
+               h: FloatArray | None, t: int, own: int | None
+               ) -> tuple[FloatArray, BoolArray]:
+    """For :func:`_bends`, directions ``(F,)`` against all corners: the holder ``j`` of the
+    t-th place and the first corner ``k`` to cross its line either way, as ``(2, 4, F)``
+    (per side: ``d = L_k - L_j`` and its coordinates ``(a, b)`` in the frame of ``u``) and
+    ``(2, F)``: whether no corner crosses that way."""
+    count = ux.shape[0]
     rows = np.arange(count)
     if quadrant is None or h is None:
         lx, ly = np.broadcast_to(c[None, :, 0], (count, c.shape[0])), \
@@ -281,7 +340,6 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
         s = QUADRANTS[quadrant]  # (F, 2)
         lx = c[None, :, 0] - s[:, 0, None] * h[None, :, 0]
         ly = c[None, :, 1] - s[:, 1, None] * h[None, :, 1]
-    ux, uy = np.cos(theta), np.sin(theta)
     values = ux[:, None] * lx
     values += uy[:, None] * ly
     n = c.shape[0]
@@ -316,43 +374,10 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     np.putmask(ratio_cw, together, -np.inf)
     np.putmask(ratio_cw, tie, np.inf)
     k1, k2 = ratio_ccw.argmin(axis=1), ratio_cw.argmax(axis=1)
-    none1 = ~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf)
-    none2 = ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)
-
-    def turn(k: IntArray) -> FloatArray:
-        """The counter-clockwise turn to the normal of ``d_k``: the angle of ``(-b, a)``
-        taken in the upper half-plane."""
-        ak, bk = a[rows, k], b[rows, k]
-        return np.where(ak == 0, 0.0, np.arctan2(np.abs(ak), -bk * np.sign(ak)))
-
-    phi1 = np.where(none1, np.inf, turn(k1))
-    phi2 = np.where(none2, np.inf, np.where(a[rows, k2] == 0, 0.0, math.pi - turn(k2)))
-    if quadrant is None:
-        border_ccw = border_cw = np.full(count, math.pi)
-    else:
-        low = quadrant * HALF_PI
-        border_ccw, border_cw = low + HALF_PI - theta, theta - low
-    out = []
-    for phi, k, border, sign in ((phi1, k1, border_ccw, 1.0), (phi2, k2, border_cw, -1.0)):
-        axis = phi >= border
-        target = theta + sign * np.minimum(phi, border)
-        ex, ey = dx[rows, k], dy[rows, k]
-        length = np.hypot(ex, ey)
-        safe = np.where(length > 0, length, 1.0)
-        nx, ny = -ey / safe, ex / safe  # the pair's normal, turned towards the target angle
-        flip = nx * np.cos(target) + ny * np.sin(target) < 0
-        nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
-        if quadrant is None:
-            axis_x, axis_y = ux, uy  # no crossing at all: every point on the holder
-        else:
-            edge = np.where(sign > 0, quadrant + 1, quadrant) % 4
-            axis_x = np.array([1.0, 0.0, -1.0, 0.0])[edge]
-            axis_y = np.array([0.0, 1.0, 0.0, -1.0])[edge]
-        out.append(np.column_stack([np.where(axis, axis_x, nx), np.where(axis, axis_y, ny)]))
-    wide = np.minimum(phi1, border_ccw) + np.minimum(phi2, border_cw) > 2.0 * math.pi / 3.0
-    out.append(np.column_stack([ux[wide], uy[wide]]))
-    both = np.vstack(out)
-    return both[:, 0].copy(), both[:, 1].copy()
+    none = np.array([~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf),
+                     ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)])
+    found = np.array([[dx[rows, k], dy[rows, k], a[rows, k], b[rows, k]] for k in (k1, k2)])
+    return found, none
 
 
 def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol: float,
