@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, boxes, cpih_region, hulls
+from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, boxes, cpih_region, hulls, klevel
 from cpih_net.geometry.boxes import rings_of_boxes
 from cpih_net.geometry.klevel import depth_ring, eroded_ring, violations
 from tests.geometry import exact
@@ -182,6 +182,122 @@ def test_the_oracle_flags_outside_points_and_passes_inside_ones() -> None:
     boxes, _ = violations(np.array([[1.0, 1.0], [1.0, 1.0 + 1e-6]]), pts, np.zeros_like(pts), 3,
                           None, 4e-9)
     assert not boxes[0].any() and boxes[1].any()
+
+
+def plain_sweep(v: np.ndarray, corners: np.ndarray, q: int | None, own: int | None, t: int,
+                tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """The depth oracle of one window written plainly, one numpy expression a step (the
+    first version of ``klevel._sweep``): the reference for the in-place one."""
+    wx = corners[None, :, 0] - v[:, None, 0]
+    wy = corners[None, :, 1] - v[:, None, 1]
+    r = np.sqrt(wx * wx + wy * wy)
+    far = r > tau
+    sin = tau / np.where(far, r, np.inf)
+    cos = np.sqrt(1.0 - sin * sin)
+    cwy, cwx, swx, swy = cos * wy, cos * wx, sin * wx, sin * wy
+    opening = klevel._pseudo_angle(-cwy - swx, cwx - swy)
+    closing = klevel._pseudo_angle(cwy - swx, -cwx - swy)
+    if q:
+        opening -= q
+        opening += np.where(opening < 0, 4.0, 0.0)
+        closing -= q
+        closing += np.where(closing < 0, 4.0, 0.0)
+    n = corners.shape[0]
+    weight = np.ones(n, dtype=np.int64)
+    if own is not None:
+        weight[own] = t
+    initial = ((far & (closing < opening)) * weight[None, :]).sum(axis=1)
+    opening = np.where(far, opening, 5.0)
+    closing = np.where(far, closing, 5.0)
+    open_key, close_key = klevel._encode(opening, 2), klevel._encode(closing, 1)
+    if own is not None:
+        open_key[:, own] += 1
+        close_key[:, own] -= 1
+    keys = np.sort(np.concatenate([close_key, open_key], axis=1), axis=1)
+    tags = keys & 3
+    running = np.cumsum(np.array([-t, -1, 1, t], dtype=np.int64)[tags], axis=1) + initial[:, None]
+    coords = klevel._decode(keys)
+    width = 4.0 if q is None else 1.0
+    scores = np.where((tags >= 2) & (coords < width), running, -1)
+    best = scores.argmax(axis=1)
+    rows = np.arange(v.shape[0])
+    peak = scores[rows, best]
+    at_start = initial >= peak
+    failed = np.maximum(peak, initial) > (n - 1 if own is not None else n - t)
+    here = np.where(at_start, 0.0, np.clip(coords[rows, best], 0.0, width))
+    nxt = np.where(at_start, np.argmax(coords > 0.0, axis=1), best + 1)
+    has_next = nxt < keys.shape[1]
+    after = np.clip(coords[rows, np.minimum(nxt, keys.shape[1] - 1)], 0.0, width)
+    after = np.where(has_next & (after > here), after, width)
+    return failed, (0 if q is None else q) + 0.5 * (here + after)
+
+
+def check_oracle(seed: int, n: int, layout: str, sizes: str, trust: bool, tau: float) -> None:
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(0, 1, (n, 2))
+    if layout == "grid":
+        c = np.round(c * 3) / 3  # ties, collinear triples
+    elif layout == "stacked":
+        c[: n // 2] = c[0]
+    elif layout == "collinear":
+        c[:, 1] = 0.5 * c[:, 0]
+    elif layout == "far":
+        c[: max(1, n // 5)] *= 1e9
+    h = {"points": None, "equal": np.full((n, 2), 0.1),
+         "unequal": rng.uniform(0, 0.3, (n, 2))}[sizes]
+    t = int(rng.integers(1, n + 1))
+    own = int(rng.integers(0, n)) if trust else None
+    picks = rng.integers(0, n, (6, 2))
+    v = np.vstack([rng.uniform(-0.2, 1.2, (6, 2)), c[picks[:, 0]],  # on corners, between them
+                   0.5 * (c[picks[:, 0]] + c[picks[:, 1]])])
+    what = f"seed={seed} n={n} {layout} {sizes} t={t} own={own} tau={tau}"
+    for q in [None] if h is None else [0, 1, 2, 3]:
+        corners = c if h is None or q is None else c - klevel.QUADRANTS[q] * h
+        got, want = klevel._sweep(v, corners, q, own, t, tau), plain_sweep(v, corners, q, own, t,
+                                                                            tau)
+        assert np.array_equal(got[0], want[0]), what
+        assert got[1].tobytes() == want[1].tobytes(), what
+    # the blocks (sized to the cache) change neither the verdicts nor the bends, nor their order
+    theta = rng.uniform(0, 2 * np.pi, 21)
+    quadrant = None if h is None else np.floor(theta / klevel.HALF_PI).astype(np.intp)
+    results = []
+    for cells in (1, 10**9):
+        with mock.patch.object(klevel, "_BLOCK_CELLS", cells):
+            bx, by = klevel._bends(theta, quadrant, c, h, t, own)
+            results.append((violations(v, c, h, t, own, tau), bx, by,
+                            klevel.level(bx, by, c, h, t, own)))
+    (va, ba, bya, ga), (vb, bb, byb, gb) = results
+    assert np.array_equal(va[0], vb[0]) and va[1].tobytes() == vb[1].tobytes(), what
+    assert ba.tobytes() == bb.tobytes() and bya.tobytes() == byb.tobytes(), what
+    assert ga.tobytes() == gb.tobytes(), what
+
+
+ORACLE_LAYOUTS = ("uniform", "grid", "stacked", "collinear", "far")
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 60), layout=st.sampled_from(ORACLE_LAYOUTS),
+       sizes=st.sampled_from(["points", "equal", "unequal"]), trust=st.booleans(),
+       tau=st.sampled_from([0.0, 4e-12, 1e-3]))
+def test_the_in_place_oracle_is_the_plain_one_bit_for_bit(seed: int, n: int, layout: str,
+                                                          sizes: str, trust: bool,
+                                                          tau: float) -> None:
+    """``klevel._sweep`` (in place, int32 counts, keys compared instead of decoded) gives the
+    verdicts and least-covered angles of the plain formulas, bit for bit, on ties, stacked
+    duplicates, collinear sets and far outliers, with vertices on the corners themselves; and
+    the cache-sized blocks change no verdict, bend or level."""
+    check_oracle(seed, n, layout, sizes, trust, tau)
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(400), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 400), layout=st.sampled_from(ORACLE_LAYOUTS),
+       sizes=st.sampled_from(["points", "equal", "unequal"]), trust=st.booleans(),
+       tau=st.sampled_from([0.0, 4e-12, 1e-3]))
+def test_the_in_place_oracle_is_the_plain_one_bit_for_bit_many(seed: int, n: int, layout: str,
+                                                               sizes: str, trust: bool,
+                                                               tau: float) -> None:
+    check_oracle(seed, n, layout, sizes, trust, tau)
 
 
 def test_erosion_of_a_flat_region_is_empty() -> None:
