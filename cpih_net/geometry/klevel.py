@@ -65,33 +65,46 @@ FAN = 32
 #: Refinement rounds before giving up (the caller then takes its general route).
 MAX_ROUNDS = 200
 
-#: Vertices (or directions) against ``n`` corners at once: memory ``O(16 n)`` values.
-_VERTEX_BLOCK = 16
+#: Vertices (or directions) against ``n`` corners at once: at most 16, and about
+#: ``_BLOCK_CELLS / n`` but at least 4 (memory ``O(16 n)`` values). The passes are bound by
+#: memory traffic, so arrays that stay in the cache are faster than fewer, larger ones.
+_BLOCK_CELLS = 8192
 
 
-def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray) -> FloatArray:
-    """``m_i(u) = u.c_i - |u|.h_i`` for directions ``(K,)`` and boxes ``(n, 2)``: ``(K, n)``."""
+def _block(n: int) -> int:
+    """How many vertices or directions go against ``n`` corners at once."""
+    return max(4, min(16, _BLOCK_CELLS // max(n, 1)))
+
+
+def lowest_values(ux: FloatArray, uy: FloatArray, c: FloatArray,
+                  h: FloatArray | None) -> FloatArray:
+    """``m_i(u) = u.c_i - |u|.h_i`` for directions ``(K,)`` and boxes ``(n, 2)`` (``h`` None:
+    points): ``(K, n)``."""
     out = ux[:, None] * c[None, :, 0]
     out += uy[:, None] * c[None, :, 1]
-    out -= np.abs(ux)[:, None] * h[None, :, 0] + np.abs(uy)[:, None] * h[None, :, 1]
+    if h is not None:
+        out -= np.abs(ux)[:, None] * h[None, :, 0] + np.abs(uy)[:, None] * h[None, :, 1]
     return out
 
 
-def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray, t: int,
+def level(ux: FloatArray, uy: FloatArray, c: FloatArray, h: FloatArray | None, t: int,
           own: int | None) -> FloatArray:
-    """``g(u)`` for every direction ``(K,)``, ``_VERTEX_BLOCK`` directions at a time."""
-    if ux.shape[0] > _VERTEX_BLOCK:
-        return np.concatenate([level(ux[k:k + _VERTEX_BLOCK], uy[k:k + _VERTEX_BLOCK], c, h, t,
-                                     own) for k in range(0, ux.shape[0], _VERTEX_BLOCK)])
+    """``g(u)`` for every direction ``(K,)``, :func:`_block` directions at a time."""
+    size = _block(c.shape[0])
+    if ux.shape[0] > size:
+        return np.concatenate([level(ux[k:k + size], uy[k:k + size], c, h, t, own)
+                               for k in range(0, ux.shape[0], size)])
     m = lowest_values(ux, uy, c, h)
     n = c.shape[0]
     if own is None:
-        return np.asarray(np.partition(m, n - t, axis=1)[:, n - t])
+        m.partition(n - t, axis=1)
+        return np.asarray(m[:, n - t])
     mine = m[:, own].copy()
     if t > n - 1:
         return mine
     m[:, own] = -np.inf
-    return np.asarray(np.maximum(mine, np.partition(m, n - t, axis=1)[:, n - t]))
+    m.partition(n - t, axis=1)
+    return np.asarray(np.maximum(mine, m[:, n - t]))
 
 
 def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: int | None,
@@ -108,8 +121,9 @@ def violations(v: FloatArray, c: FloatArray, h: FloatArray | None, t: int, own: 
     windows: list[int | None] = [None] if h is None else [0, 1, 2, 3]
     failed = np.zeros((nv, len(windows)), dtype=bool)
     angle = np.zeros((nv, len(windows)))
-    for start in range(0, nv, _VERTEX_BLOCK):
-        block = v[start:start + _VERTEX_BLOCK]
+    size = _block(c.shape[0])
+    for start in range(0, nv, size):
+        block = v[start:start + size]
         rows = slice(start, start + block.shape[0])
         for k, q in enumerate(windows):
             corners = c if q is None or h is None else c - QUADRANTS[q] * h
@@ -149,6 +163,13 @@ def _decode(key: NDArray[np.int64]) -> FloatArray:
     return np.asarray(((key >> 2) + _ONE_BITS).view(np.float64) - 2.0)
 
 
+#: The smallest key of a coordinate above 0, and the smallest of a coordinate at or past the
+#: window's end (1 for a quadrant, 4 for the whole circle): ``coord > 0`` and ``coord < end``
+#: compared on the keys (``coord + 2`` is exact from the key, so these are the same tests).
+_KEY_ABOVE_ZERO = int(_encode(np.array([0.0]), 3)[0]) + 1
+_KEY_END = {1.0: int(_encode(np.array([1.0]), 0)[0]), 4.0: int(_encode(np.array([4.0]), 0)[0])}
+
+
 def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t: int,
            tau: float) -> tuple[BoolArray, FloatArray]:
     """:func:`violations` in quadrant ``q`` (``corners``: the lowest corners there), or over
@@ -162,76 +183,155 @@ def _sweep(v: FloatArray, corners: FloatArray, q: int | None, own: int | None, t
     arcs' ends are sorted as integer keys (closings before openings at equal angles: the arcs
     are open); the count starts at the weight of the arcs that wrap past the start.
     Candidates: the window's start and every opening inside the window.
+
+    Memory traffic, not arithmetic, is most of the cost: in place where numpy is fast in place
+    (not for masked ufuncs, ten times slower than ``np.where``), int32 counts.
     """
+    nv, n = v.shape[0], corners.shape[0]
     wx = corners[None, :, 0] - v[:, None, 0]
     wy = corners[None, :, 1] - v[:, None, 1]
-    r = np.sqrt(wx * wx + wy * wy)
+    r = wx * wx
+    r += wy * wy
+    np.sqrt(r, out=r)  # |w|
     far = r > tau
-    sin = tau / np.where(far, r, np.inf)
-    cos = np.sqrt(1.0 - sin * sin)
-    cwy, cwx, swx, swy = cos * wy, cos * wx, sin * wx, sin * wy
-    opening = _pseudo_angle(-cwy - swx, cwx - swy)
-    closing = _pseudo_angle(cwy - swx, -cwx - swy)
+    sin = np.divide(tau, np.where(far, r, np.inf), out=r)
+    cos = sin * sin
+    np.subtract(1.0, cos, out=cos)
+    np.sqrt(cos, out=cos)
+    cwx, cwy = cos * wx, cos * wy
+    swx, swy = np.multiply(sin, wx, out=wx), np.multiply(sin, wy, out=wy)
+    x = np.negative(cwy)
+    x -= swx
+    y = cwx - swy
+    opening = _pseudo_angle(x, y)  # of (-cwy - swx, cwx - swy)
+    np.subtract(cwy, swx, out=x)
+    np.negative(cwx, out=y)
+    y -= swy
+    closing = _pseudo_angle(x, y)  # of (cwy - swx, -cwx - swy)
     if q:
         opening -= q
         opening += np.where(opening < 0, 4.0, 0.0)
         closing -= q
         closing += np.where(closing < 0, 4.0, 0.0)
-    n = corners.shape[0]
-    weight = np.ones(n, dtype=np.int64)
+    wrapped = closing < opening
+    wrapped &= far
+    initial = wrapped.sum(axis=1, dtype=np.int32)
     if own is not None:
-        weight[own] = t
-    wrapped = far & (closing < opening)
-    initial = (wrapped * weight[None, :]).sum(axis=1)
-    opening = np.where(far, opening, 5.0)  # no arc: both ends after everything, no step
-    closing = np.where(far, closing, 5.0)
-    open_key, close_key = _encode(opening, 2), _encode(closing, 1)
+        initial += (t - 1) * wrapped[:, own]
+    # no arc: both ends after everything, no step (masked ufuncs are slow: np.where)
+    ends = np.concatenate([np.where(far, closing, 5.0), np.where(far, opening, 5.0)], axis=1)
+    ends += 2.0  # the keys of _encode, in place: closings then openings
+    keys = ends.view(np.int64)
+    keys -= _ONE_BITS
+    keys <<= 2
+    keys[:, :n] += 1
+    keys[:, n:] += 2
     if own is not None:
-        open_key[:, own] += 1  # tag 3: the own box opens after the others
-        close_key[:, own] -= 1  # tag 0: and closes before them
-    keys = np.sort(np.concatenate([close_key, open_key], axis=1), axis=1)
+        keys[:, n + own] += 1  # tag 3: the own box opens after the others
+        keys[:, own] -= 1  # tag 0: and closes before them
+    keys.sort(axis=1)
     tags = keys & 3
-    steps = np.array([-t, -1, 1, t], dtype=np.int64)[tags]
-    running = np.cumsum(steps, axis=1)
+    running = np.take(np.array([-t, -1, 1, t], dtype=np.int32), tags)
+    np.cumsum(running, axis=1, out=running)
     running += initial[:, None]
-    coords = _decode(keys)
     width = 4.0 if q is None else 1.0
-    candidate = (tags >= 2) & (coords < width)
-    scores = np.where(candidate, running, -1)
+    candidate = tags >= 2
+    candidate &= keys < _KEY_END[width]
+    scores = np.where(candidate, running, np.int32(-1))
     best = scores.argmax(axis=1)
-    rows = np.arange(v.shape[0])
+    rows = np.arange(nv)
     peak = scores[rows, best]
     at_start = initial >= peak
     peak = np.maximum(peak, initial)
     limit = n - 1 if own is not None else n - t
     failed = peak > limit
-    here = np.where(at_start, 0.0, np.clip(coords[rows, best], 0.0, width))
+    here = np.where(at_start, 0.0, np.clip(_decode(keys[rows, best]), 0.0, width))
     # the next event after the candidate (the first event above 0 for the start)
-    first_above = np.argmax(coords > 0.0, axis=1)
+    first_above = np.argmax(keys >= _KEY_ABOVE_ZERO, axis=1)
     nxt = np.where(at_start, first_above, best + 1)
     has_next = nxt < keys.shape[1]
-    after = np.clip(coords[rows, np.minimum(nxt, keys.shape[1] - 1)], 0.0, width)
+    after = np.clip(_decode(keys[rows, np.minimum(nxt, keys.shape[1] - 1)]), 0.0, width)
     after = np.where(has_next & (after > here), after, width)
     return failed, (0 if q is None else q) + 0.5 * (here + after)
+
+
+#: The bends go to the clip in blocks of this many directions (each block's counter-clockwise
+#: bends, its clockwise ones, its wide directions): the order of the first version, whose
+#: rings this keeps bit for bit (a clip's rounding depends on the order of its lines).
+_BEND_ORDER_BLOCK = 16
 
 
 def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: FloatArray | None,
            t: int, own: int | None) -> tuple[FloatArray, FloatArray]:
     """The bends of ``g`` on either side of each direction ``theta`` (radians, in
-    ``quadrant``; ``None``: points, no quadrants): unit directions, counter-clockwise ones
-    then clockwise ones, then ``theta`` itself where the cone between them is wider than
-    ``2 pi / 3``.
+    ``quadrant``; ``None``: points, no quadrants): unit directions, per block of
+    ``_BEND_ORDER_BLOCK`` directions the counter-clockwise ones, then the clockwise ones, then
+    ``theta`` itself where the cone between them is wider than ``2 pi / 3``.
 
     The holder ``j`` of the t-th place at ``theta`` keeps it until another corner crosses
     its line, at the turn where the direction is normal to ``L_k - L_j``; the first such
     turn either way (or the quadrant's border, an axis) is the bend.
     """
-    if theta.shape[0] > _VERTEX_BLOCK:  # bounded memory: blocks of directions
-        parts = [_bends(theta[k:k + _VERTEX_BLOCK],
-                        None if quadrant is None else quadrant[k:k + _VERTEX_BLOCK], c, h, t, own)
-                 for k in range(0, theta.shape[0], _VERTEX_BLOCK)]
-        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     count = theta.shape[0]
+    ux, uy = np.cos(theta), np.sin(theta)
+    # per direction and side: the first crossing corner's d = L_k - L_j and (a, b), and
+    # whether there is none (the arrays against all corners, in blocks: bounded memory)
+    found = np.empty((2, 4, count))
+    none = np.empty((2, count), dtype=bool)
+    size = _block(c.shape[0])
+    for start in range(0, count, size):
+        rows = slice(start, start + size)
+        found[:, :, rows], none[:, rows] = _crossings(
+            ux[rows], uy[rows], None if quadrant is None else quadrant[rows], c, h, t, own)
+    (ex1, ey1, a1, b1), (ex2, ey2, a2, b2) = found
+
+    def turn(ak: FloatArray, bk: FloatArray) -> FloatArray:
+        """The counter-clockwise turn to the normal of ``d_k``: the angle of ``(-b, a)``
+        taken in the upper half-plane."""
+        return np.where(ak == 0, 0.0, np.arctan2(np.abs(ak), -bk * np.sign(ak)))
+
+    phi1 = np.where(none[0], np.inf, turn(a1, b1))
+    phi2 = np.where(none[1], np.inf, np.where(a2 == 0, 0.0, math.pi - turn(a2, b2)))
+    if quadrant is None:
+        border_ccw = border_cw = np.full(count, math.pi)
+    else:
+        low = quadrant * HALF_PI
+        border_ccw, border_cw = low + HALF_PI - theta, theta - low
+    sides = []
+    for phi, ex, ey, border, sign in ((phi1, ex1, ey1, border_ccw, 1.0),
+                                      (phi2, ex2, ey2, border_cw, -1.0)):
+        axis = phi >= border
+        target = theta + sign * np.minimum(phi, border)
+        length = np.hypot(ex, ey)
+        safe = np.where(length > 0, length, 1.0)
+        nx, ny = -ey / safe, ex / safe  # the pair's normal, turned towards the target angle
+        flip = nx * np.cos(target) + ny * np.sin(target) < 0
+        nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
+        if quadrant is None:
+            axis_x, axis_y = ux, uy  # no crossing at all: every point on the holder
+        else:
+            edge = np.where(sign > 0, quadrant + 1, quadrant) % 4
+            axis_x = np.array([1.0, 0.0, -1.0, 0.0])[edge]
+            axis_y = np.array([0.0, 1.0, 0.0, -1.0])[edge]
+        sides.append(np.column_stack([np.where(axis, axis_x, nx), np.where(axis, axis_y, ny)]))
+    wide = np.minimum(phi1, border_ccw) + np.minimum(phi2, border_cw) > 2.0 * math.pi / 3.0
+    itself = np.column_stack([ux, uy])
+    out = []
+    for start in range(0, count, _BEND_ORDER_BLOCK):
+        rows = slice(start, start + _BEND_ORDER_BLOCK)
+        out += [sides[0][rows], sides[1][rows], itself[rows][wide[rows]]]
+    both = np.vstack(out) if out else np.zeros((0, 2))
+    return both[:, 0].copy(), both[:, 1].copy()
+
+
+def _crossings(ux: FloatArray, uy: FloatArray, quadrant: IntArray | None, c: FloatArray,
+               h: FloatArray | None, t: int, own: int | None
+               ) -> tuple[FloatArray, BoolArray]:
+    """For :func:`_bends`, directions ``(F,)`` against all corners: the holder ``j`` of the
+    t-th place and the first corner ``k`` to cross its line either way, as ``(2, 4, F)``
+    (per side: ``d = L_k - L_j`` and its coordinates ``(a, b)`` in the frame of ``u``) and
+    ``(2, F)``: whether no corner crosses that way."""
+    count = ux.shape[0]
     rows = np.arange(count)
     if quadrant is None or h is None:
         lx, ly = np.broadcast_to(c[None, :, 0], (count, c.shape[0])), \
@@ -240,11 +340,11 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
         s = QUADRANTS[quadrant]  # (F, 2)
         lx = c[None, :, 0] - s[:, 0, None] * h[None, :, 0]
         ly = c[None, :, 1] - s[:, 1, None] * h[None, :, 1]
-    ux, uy = np.cos(theta), np.sin(theta)
-    values = ux[:, None] * lx + uy[:, None] * ly
+    values = ux[:, None] * lx
+    values += uy[:, None] * ly
     n = c.shape[0]
     if own is None:
-        holder = np.argpartition(-values, t - 1, axis=1)[:, t - 1]
+        holder = np.argpartition(np.negative(values, out=values), t - 1, axis=1)[:, t - 1]
     elif t > n - 1:
         holder = np.full(count, own)
     else:
@@ -257,52 +357,27 @@ def _bends(theta: FloatArray, quadrant: IntArray | None, c: FloatArray, h: Float
     # In the frame of u, d = L_k - L_j is (a, b) (along u, along u turned a quarter); the
     # direction turned by phi is normal to d when tan(phi) = -a / b: the first such turn
     # counter-clockwise has the smallest b / a, clockwise the largest (a = 0: a tie now).
-    a = dx * ux[:, None] + dy * uy[:, None]
-    b = dy * ux[:, None] - dx * uy[:, None]
-    apart = (dx != 0) | (dy != 0)
+    a = dx * ux[:, None]
+    a += dy * uy[:, None]
+    b = dy * ux[:, None]
+    b -= dx * uy[:, None]
+    apart = dx != 0
+    apart |= dy != 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = b / a
-    tie = apart & (a == 0)
-    ratio_ccw = np.where(tie, -np.inf, np.where(apart, ratio, np.inf))
-    ratio_cw = np.where(tie, np.inf, np.where(apart, ratio, -np.inf))
+        ratio_ccw = b / a
+    tie = a == 0
+    tie &= apart
+    ratio_cw = ratio_ccw.copy()
+    together = ~apart
+    np.putmask(ratio_ccw, together, np.inf)
+    np.putmask(ratio_ccw, tie, -np.inf)
+    np.putmask(ratio_cw, together, -np.inf)
+    np.putmask(ratio_cw, tie, np.inf)
     k1, k2 = ratio_ccw.argmin(axis=1), ratio_cw.argmax(axis=1)
-    none1 = ~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf)
-    none2 = ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)
-
-    def turn(k: IntArray) -> FloatArray:
-        """The counter-clockwise turn to the normal of ``d_k``: the angle of ``(-b, a)``
-        taken in the upper half-plane."""
-        ak, bk = a[rows, k], b[rows, k]
-        return np.where(ak == 0, 0.0, np.arctan2(np.abs(ak), -bk * np.sign(ak)))
-
-    phi1 = np.where(none1, np.inf, turn(k1))
-    phi2 = np.where(none2, np.inf, np.where(a[rows, k2] == 0, 0.0, math.pi - turn(k2)))
-    if quadrant is None:
-        border_ccw = border_cw = np.full(count, math.pi)
-    else:
-        low = quadrant * HALF_PI
-        border_ccw, border_cw = low + HALF_PI - theta, theta - low
-    out = []
-    for phi, k, border, sign in ((phi1, k1, border_ccw, 1.0), (phi2, k2, border_cw, -1.0)):
-        axis = phi >= border
-        target = theta + sign * np.minimum(phi, border)
-        ex, ey = dx[rows, k], dy[rows, k]
-        length = np.hypot(ex, ey)
-        safe = np.where(length > 0, length, 1.0)
-        nx, ny = -ey / safe, ex / safe  # the pair's normal, turned towards the target angle
-        flip = nx * np.cos(target) + ny * np.sin(target) < 0
-        nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
-        if quadrant is None:
-            axis_x, axis_y = ux, uy  # no crossing at all: every point on the holder
-        else:
-            edge = np.where(sign > 0, quadrant + 1, quadrant) % 4
-            axis_x = np.array([1.0, 0.0, -1.0, 0.0])[edge]
-            axis_y = np.array([0.0, 1.0, 0.0, -1.0])[edge]
-        out.append(np.column_stack([np.where(axis, axis_x, nx), np.where(axis, axis_y, ny)]))
-    wide = np.minimum(phi1, border_ccw) + np.minimum(phi2, border_cw) > 2.0 * math.pi / 3.0
-    out.append(np.column_stack([ux[wide], uy[wide]]))
-    both = np.vstack(out)
-    return both[:, 0].copy(), both[:, 1].copy()
+    none = np.array([~apart[rows, k1] | (ratio_ccw[rows, k1] == np.inf),
+                     ~apart[rows, k2] | (ratio_cw[rows, k2] == -np.inf)])
+    found = np.array([[dx[rows, k], dy[rows, k], a[rows, k], b[rows, k]] for k in (k1, k2)])
+    return found, none
 
 
 def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol: float,
@@ -320,12 +395,11 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
     >>> depth_ring(pts, None, 3, None, 1e-9)
     array([[1., 1.]])
     """
-    zero = np.zeros_like(c) if h is None else h
     axes = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
     fan = np.asarray((np.arange(FAN) + 0.5) * (2.0 * math.pi / FAN), dtype=np.float64)
     ux = np.concatenate([axes[:, 0], np.cos(fan)])
     uy = np.concatenate([axes[:, 1], np.sin(fan)])
-    g = level(ux, uy, c, zero, t, own)
+    g = level(ux, uy, c, h, t, own)
     hi_x, hi_y, lo_x, lo_y = g[0], g[1], -g[2], -g[3]
     if clip is not None:
         lo_x, lo_y = max(lo_x, float(clip[0][0])), max(lo_y, float(clip[0][1]))
@@ -338,7 +412,7 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
     # the fan's own constraints and the bends on either side of each fan direction
     quadrant0: IntArray | None = None if h is None else np.floor(fan / HALF_PI).astype(np.intp)
     fx, fy = _bends(fan, quadrant0, c, h, t, own)
-    fg = level(fx, fy, c, zero, t, own)
+    fg = level(fx, fy, c, h, t, own)
     ring = _clip(ring, np.concatenate([ux[4:], fx]), np.concatenate([uy[4:], fy]),
                  np.concatenate([g[4:], fg]), tols)
     passed = np.zeros((0, 2))
@@ -364,7 +438,7 @@ def depth_ring(c: FloatArray, h: FloatArray | None, t: int, own: int | None, tol
             theta = np.asarray(np.clip(theta, window * HALF_PI, (window + 1) * HALF_PI),
                                dtype=np.float64)
         bx, by = _bends(theta, quadrant, c, h, t, own)
-        gb = level(bx, by, c, zero, t, own)
+        gb = level(bx, by, c, h, t, own)
         clipped = _clip(ring, bx, by, gb, tols)
         # A failed vertex that its own bends leave in place satisfies them within tol, so
         # its violation is at most (a + b) tol <= 2 tol < tau there: a failure in the
