@@ -434,12 +434,8 @@ def _sweep(points: FloatArray, pairs: NDArray[np.intp], counted: NDArray[np.bool
         e1 = np.cross(e, helper)
         e1 /= np.linalg.norm(e1, axis=1)[:, None]
         e2 = np.cross(e, e1)
-        rel = points[None, :, :] - points[a][:, None, :]  # (m, n, 3)
-        x = np.einsum("mnk,mk->mn", rel, e1)
-        y = np.einsum("mnk,mk->mn", rel, e2)
-        r = np.hypot(x, y)
-        dist = np.linalg.norm(rel, axis=2)
-        near = (r <= 1e-6 * dist) | (dist <= 1e-9)
+        x, y, dist = _around_axes(points, a, e1, e2)
+        near = _near_lines(x, y, dist)
         theta = np.arctan2(y, x)
         theta += TWO_PI * (theta < 0)
         live = counted[None, :] & ~near
@@ -451,16 +447,12 @@ def _sweep(points: FloatArray, pairs: NDArray[np.intp], counted: NDArray[np.bool
         offs = 8.0 * math.pi * np.arange(m)
         flat = (values + offs[:, None]).ravel()
         # queries: the live third points (index above the pair's second), in sorted order
-        # within each row (cache-friendly searches)
-        third_sorted = (order > b[:, None]) & np.take_along_axis(live, order, axis=1)
+        # within each row (cache-friendly searches); padding is what is not live
+        third_sorted = (order > b[:, None]) & (values < 7.0 * math.pi)
         rq, pos = np.nonzero(third_sorted)
         th = values[rq, pos]
         start, cnt, off = rq * n, valid[rq], offs[rq]
-
-        s1 = _count_below(flat, start, cnt, off, th + eps, False)
-        s2 = _count_below(flat, start, cnt, off, th + (math.pi - eps), True)
-        s3 = _count_below(flat, start, cnt, off, th + (math.pi + eps), False)
-        s4 = _count_below(flat, start, cnt, off, th - eps, True)
+        s1, s2, s3, s4 = _side_counts(flat, start + pos, start, cnt, off, th, eps)
         # + (normal at theta_c + pi/2): strictly above = angles in (th, th + pi), loosened
         keep_plus = s2 - s1 <= t - 1
         keep_minus = s4 + cnt - s3 <= t - 1
@@ -475,29 +467,108 @@ def _sweep(points: FloatArray, pairs: NDArray[np.intp], counted: NDArray[np.bool
                     o_near | (np.mod(o_th - th - math.pi + eps, TWO_PI) <= span))
             keep_plus &= up_plus >= lowest
             keep_minus &= up_minus >= lowest
-        cq = order[rq, pos]
-        plus_sure = np.zeros((m, n), dtype=bool)
-        minus_sure = np.zeros((m, n), dtype=bool)
         ok_rows = ~coincident[rq]
-        plus_sure[rq[keep_plus & ok_rows], cq[keep_plus & ok_rows]] = True
-        minus_sure[rq[keep_minus & ok_rows], cq[keep_minus & ok_rows]] = True
+        keep_plus &= ok_rows
+        keep_minus &= ok_rows
+        sure = keep_plus | keep_minus
+        # nearly degenerate (never a query: those are live, in rows that are not coincident):
+        # keep both normals
         third = counted[None, :] & (index[None, :] > b[:, None])
-        loose = third & (near | coincident[:, None])  # nearly degenerate: keep both
-        plus = plus_sure | loose
-        minus = minus_sure | loose
-        rows, cols = np.nonzero(plus | minus)
+        loose_r, loose_c = np.nonzero(third & (near | coincident[:, None]))
+        rows = np.concatenate([rq[sure], loose_r])
         if rows.size == 0:
             continue
+        cols = np.concatenate([order[rq[sure], pos[sure]], loose_c])
+        loose = np.ones(loose_r.size, dtype=bool)
+        plus = np.concatenate([keep_plus[sure], loose])
+        minus = np.concatenate([keep_minus[sure], loose])
         tri = np.sort(np.column_stack([a[rows], b[rows], cols]), axis=1)
         normals, ok = _triple_normals(points, tri)
         # orient: + is the normal at angle theta_c + pi/2 in the (e1, e2) plane
         ang = theta[rows, cols]
         v_plus = -np.sin(ang)[:, None] * e1[rows] + np.cos(ang)[:, None] * e2[rows]
         sign = np.where(np.einsum("ij,ij->i", normals, v_plus) >= 0, 1.0, -1.0)
-        want_p = plus[rows, cols] & ok  # near-degenerate triples are in both
-        want_m = minus[rows, cols] & ok
+        want_p = plus & ok  # near-degenerate triples are in both
+        want_m = minus & ok
         out_tri.append(np.vstack([tri[want_p], tri[want_m]]))
         out_flipped.append(np.concatenate([sign[want_p] < 0, sign[want_m] > 0]))
+
+
+def _around_axes(points: FloatArray, a: NDArray[np.intp], e1: FloatArray, e2: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per pair (its first point ``a`` and unit vectors ``e1``, ``e2`` across its line) and per
+    point ``c``: the coordinates of ``c - a`` along ``e1`` and ``e2``, and ``|c - a|``, each
+    ``(m, n)``.
+
+    The bits of ``einsum("mnk,mk->mn", c - a, e)`` (which adds its terms in the order 0, 2, 1)
+    and of ``norm(c - a, axis=2)``, without the ``(m, n, 3)`` array of differences; the
+    distances once per distinct ``a``.
+    """
+    rx = points[None, :, 0] - points[a, 0][:, None]
+    ry = points[None, :, 1] - points[a, 1][:, None]
+    rz = points[None, :, 2] - points[a, 2][:, None]
+    x = rx * e1[:, 0:1]
+    x += rz * e1[:, 2:3]
+    x += ry * e1[:, 1:2]
+    y = rx * e2[:, 0:1]
+    y += rz * e2[:, 2:3]
+    y += ry * e2[:, 1:2]
+    firsts, which = np.unique(a, return_inverse=True)
+    dist = np.linalg.norm(points[None, :, :] - points[firsts][:, None, :], axis=2)[which]
+    return x, y, dist
+
+
+def _near_lines(x: FloatArray, y: FloatArray, dist: FloatArray) -> NDArray[np.bool_]:
+    """``(hypot(x, y) <= 1e-6 * dist) | (dist <= 1e-9)``: the points within ``1e-6`` radians of
+    their pair's line (seen from its first point), or on that point.
+
+    ``hypot`` only where the squares say a point may be that near (a superset: the squares
+    cannot overflow where ``dist`` is finite, and their underflow only adds candidates).
+    """
+    near = dist <= 1e-9
+    limit = 1e-6 * dist
+    square = x * x
+    square += y * y
+    maybe = np.nonzero((square <= limit * limit * 1.0002) & ~near)
+    near[maybe] = np.hypot(x[maybe], y[maybe]) <= limit[maybe]
+    return near
+
+
+def _side_counts(flat: np.ndarray, at: np.ndarray, start: np.ndarray,
+                 cnt: np.ndarray, off: np.ndarray, th: np.ndarray, eps: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sweep's four counts of :func:`_count_below` for queries that are the sorted angles
+    themselves (``th`` is the angle stored at ``flat[at]``), with one binary search instead of four.
+
+    Around its own angle a query's counts follow from its position unless a neighbour lies within
+    ``eps``; the two counts near ``th + pi`` differ only if an angle lies in the window between
+    them. Every query for which that is not certain (a near-tie, a window across a full turn)
+    gets the searches of :func:`_count_below`: the counts are the same, bit for bit.
+    """
+    size = flat.size
+    # s1: angles <= th + eps; s4: angles < th - eps
+    x1, x4 = th + eps, th - eps
+    nxt = flat[np.minimum(at + 1, size - 1)]
+    prv = flat[np.maximum(at - 1, 0)]
+    s1 = at + 1 - start
+    s4 = at - start
+    slow1 = (x1 >= TWO_PI) | ((at + 1 < size) & (nxt <= off + x1))
+    slow4 = (x4 < 0.0) | ((at > 0) & (prv >= off + x4))
+    if slow1.any():
+        s1[slow1] = _count_below(flat, start[slow1], cnt[slow1], off[slow1], x1[slow1], False)
+    if slow4.any():
+        s4[slow4] = _count_below(flat, start[slow4], cnt[slow4], off[slow4], x4[slow4], True)
+    # s2: angles < th + pi - eps (searched); s3: angles <= th + pi + eps
+    x2, x3 = th + (math.pi - eps), th + (math.pi + eps)
+    over2, over3 = x2 >= TWO_PI, x3 >= TWO_PI
+    found = np.searchsorted(flat, off + (x2 - TWO_PI * over2), side="left")
+    s2 = found - start + over2 * cnt
+    s3 = s2.copy()
+    past = flat[np.minimum(found, size - 1)]
+    slow3 = (over2 != over3) | ((found < size) & (past <= off + (x3 - TWO_PI * over3)))
+    if slow3.any():
+        s3[slow3] = _count_below(flat, start[slow3], cnt[slow3], off[slow3], x3[slow3], False)
+    return s1, s2, s3, s4
 
 
 def _triple_normals(points: FloatArray, tri: NDArray[np.intp]) -> tuple[FloatArray, NDArray[np.bool_]]:

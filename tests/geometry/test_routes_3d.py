@@ -23,8 +23,14 @@ from hypothesis import strategies as st
 import cpih_net.geometry.hulls as hulls
 from cpih_net.geometry import Box, Point, Region, cpih_region, region_depth
 from cpih_net.geometry.depth import (
+    _SWEEP_ANGLE,
+    TWO_PI,
+    _around_axes,
+    _count_below,
     _min_closed_count,
+    _near_lines,
     _orthonormal_complement,
+    _side_counts,
     batch_of,
     level_values,
     plane_kink_normals,
@@ -132,6 +138,81 @@ def test_plane_sweep_finds_every_exact_level_plane(seed: int, n: int, span: int)
                 unit = sign * normal / np.linalg.norm(normal)
                 assert found.size and np.min(np.abs(found - unit).max(axis=1)) < 1e-12, (
                     f"level plane through {i, j, k} (sign {sign}) missing")
+
+
+def angle_rows(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
+    """Sorted rows of angles in ``[0, 2 pi]`` padded with ``7 pi`` as the sweep makes them, full
+    of the near-ties its shortcut must hand back to the searches: angles within ``eps`` of one
+    another, of ``0``, ``pi`` and ``2 pi``, of another plus ``pi``, repeated angles, ``2 pi``."""
+    eps = _SWEEP_ANGLE
+    base = rng.uniform(0.0, TWO_PI, size=(m, n))
+    pick = rng.integers(0, 8, size=(m, n))
+    partner = np.take_along_axis(base, rng.integers(0, n, size=(m, n)), axis=1)
+    jitter = eps * rng.choice([0.0, 0.5, 1.0, 1.5, -0.5, -1.0, 2.0], size=(m, n))
+    near = [base, partner + jitter, np.mod(partner + math.pi + jitter, TWO_PI),
+            np.abs(jitter), TWO_PI - np.abs(jitter), partner, np.full((m, n), TWO_PI),
+            math.pi + jitter]
+    theta = np.choose(pick, near)
+    if rng.random() < 0.5:  # exactly eps or exactly pi +- eps apart, in floating point
+        theta[:, 1::2] = np.minimum(theta[:, ::2][:, :theta[:, 1::2].shape[1]] + eps, TWO_PI)
+    theta[rng.random((m, n)) < 0.2] = 7.0 * math.pi  # padding
+    return np.sort(theta, axis=1)
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=seeds, m=st.integers(1, 6), n=st.integers(1, 40))
+def test_side_counts_equal_four_binary_searches(seed: int, m: int, n: int) -> None:
+    """The sweep's shortcut (one search, positions and neighbour checks) gives the counts of
+    the four searches of :func:`_count_below`, bit for bit, on rows full of near-ties."""
+    rng = np.random.default_rng(seed)
+    values = angle_rows(rng, m, n)
+    valid = (values < 7.0 * math.pi).sum(axis=1)
+    offs = 8.0 * math.pi * np.arange(m)
+    flat = (values + offs[:, None]).ravel()
+    rq, pos = np.nonzero(values < 7.0 * math.pi)
+    th = values[rq, pos]
+    start, cnt, off = rq * n, valid[rq], offs[rq]
+    eps = _SWEEP_ANGLE
+    got = _side_counts(flat, start + pos, start, cnt, off, th, eps)
+    want = (_count_below(flat, start, cnt, off, th + eps, False),
+            _count_below(flat, start, cnt, off, th + (math.pi - eps), True),
+            _count_below(flat, start, cnt, off, th + (math.pi + eps), False),
+            _count_below(flat, start, cnt, off, th - eps, True))
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=seeds, kind=st.sampled_from(KINDS), m=st.integers(1, 30),
+       exponent=st.integers(-200, 160))
+def test_sweep_coordinates_and_near_points_have_the_bits_of_the_plain_formulas(
+        seed: int, kind: str, m: int, exponent: int) -> None:
+    """:func:`_around_axes` and :func:`_near_lines` against ``einsum``, ``norm`` and ``hypot``
+    on the whole array, at magnitudes from underflow to overflow of the squares, with points
+    at exactly the nearness limit."""
+    rng = np.random.default_rng(seed)
+    points = cloud(rng, int(rng.integers(3, 30)), kind) * 10.0 ** exponent
+    a = rng.integers(0, points.shape[0], size=m)
+    e1 = rng.normal(size=(m, 3))
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    e2 = np.cross(e1, rng.normal(size=3))
+    e2 /= np.maximum(np.linalg.norm(e2, axis=1), 1e-300)[:, None]
+    rel = points[None, :, :] - points[a][:, None, :]
+    with np.errstate(over="ignore"):
+        x, y, dist = _around_axes(points, a, e1, e2)
+        assert np.array_equal(x, np.einsum("mnk,mk->mn", rel, e1))
+        assert np.array_equal(y, np.einsum("mnk,mk->mn", rel, e2))
+        assert np.array_equal(dist, np.linalg.norm(rel, axis=2))
+    with np.errstate(over="ignore", under="ignore"):
+        limit = 1e-6 * dist
+        y[:, ::3] = limit[:, ::3]  # exactly at the limit, one ulp above, one below
+        y[:, 1::3] = np.nextafter(limit[:, 1::3], np.inf)
+        y[:, 2::3] = np.nextafter(limit[:, 2::3], 0.0)
+        x[:, rng.random(x.shape[1]) < 0.7] = 0.0
+        y[:, ::5] *= 1e-300  # squares that underflow, points on the line
+        y[:, ::7] = 0.0
+        want = (np.hypot(x, y) <= 1e-6 * dist) | (dist <= 1e-9)
+        assert np.array_equal(_near_lines(x, y, dist), want)
 
 
 def thin_polytope(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
