@@ -486,6 +486,10 @@ def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
     to within ``tol``: it is the full intersection, with the contract of
     :meth:`ConvexPolytope.from_halfspaces`. Most level directions of a large neighbourhood
     are redundant; this keeps the linear program and qhull to the few hundred that are not.
+
+    Each result lies in the one before, so a row that every vertex satisfies with room to
+    spare (``_ROOM``) stays satisfied: later rounds look at the other rows only, and the last
+    result is checked against every row (a row that still fails goes back into the rounds).
     """
     d = u.shape[1]
     centre = 0.5 * (bounds[0] + bounds[1])
@@ -493,23 +497,38 @@ def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
     chosen = np.zeros(u.shape[0], dtype=bool)
     chosen[:2 * d] = True
     chosen[np.argsort(margin, kind="stable")[:256]] = True
+    every = np.arange(u.shape[0])
+    live = every
+    room = _ROOM * max(1.0, float(np.max(np.abs(np.concatenate(bounds)))))
     while True:
         rows = np.nonzero(chosen)[0]
         region = ConvexPolytope.from_halfspaces(u[rows], values[rows], tol=tol, bounds=bounds)
         if region.is_empty:
             return region
-        worst, most = _most_violated(region.vertices, u, values)
-        cut = worst[most > tol]
+        worst, most, closest = _most_violated(region.vertices, u[live], values[live])
+        cut = live[worst[most > tol]]
+        if cut.size == 0 and live.size < every.size:  # the last result: every row
+            worst, most, closest = _most_violated(region.vertices, u, values)
+            live = every
+            cut = worst[most > tol]
         if cut.size == 0:
             return region
         chosen[cut] = True
+        live = live[closest > -room]
+
+
+#: A row of :func:`_intersect_by_rounds` that every vertex satisfies by more than this (frame
+#: units, times the largest bound when above 1) is left out of the following rounds.
+_ROOM = 1e-3
 
 
 def _most_violated(points: FloatArray, u: FloatArray, values: FloatArray
-                   ) -> tuple[NDArray[np.intp], FloatArray]:
-    """Per point, the row of ``u x <= values`` it violates most and by how much (chunked)."""
+                   ) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+    """Per point, the row of ``u x <= values`` it violates most and by how much; per row, the
+    largest excess over the points (chunked)."""
     worst = np.zeros(points.shape[0], dtype=np.intp)
     most = np.full(points.shape[0], -np.inf)
+    closest = np.empty(u.shape[0])
     step = max(1, 1_000_000 // max(points.shape[0], 1))
     for start in range(0, u.shape[0], step):
         excess = points @ u[start:start + step].T - values[start:start + step]
@@ -517,7 +536,8 @@ def _most_violated(points: FloatArray, u: FloatArray, values: FloatArray
         best = excess[np.arange(arg.size), arg]
         better = best > most
         worst[better], most[better] = arg[better] + start, best[better]
-    return worst, most
+        closest[start:start + step] = np.max(excess, axis=0)
+    return worst, most, closest
 
 
 def _equal_shape_directions_2d(centres: FloatArray, t: int, own: int | None,

@@ -465,6 +465,64 @@ def test_3d_safe_regions_equal_the_old_route(kind: str, equal: bool, n: int, tru
         assert region_depth(v + 1e-7 * (new.vertices.mean(axis=0) - v), regions) >= t
 
 
+def many_halfspaces(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rows (the axes first) and offsets of a polytope in the unit frame with a thousand or so
+    rows, most redundant, of one kind: near-facets (a shallow cap of many rows almost on one
+    plane), exact copies, a thin slab, or rows tangent to a ball."""
+    m = int(rng.integers(400, 1500))
+    u = rng.normal(size=(m, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    centre = rng.uniform(-0.3, 0.3, size=3)
+    values = u @ centre + rng.uniform(0.05, 1.0, size=m)
+    if kind == "caps":  # many rows within 1e-7 of touching one vertex
+        apex = centre + 0.01 * u[0]
+        cone = u[0] + 0.3 * u[: m // 2]
+        u[: m // 2] = cone / np.linalg.norm(cone, axis=1)[:, None]
+        values[: m // 2] = u[: m // 2] @ apex + rng.choice([0.0, 1e-12, 1e-9, 1e-7], size=m // 2)
+    elif kind == "copies":
+        u[m // 2:], values[m // 2:] = u[: m - m // 2], values[: m - m // 2]
+    elif kind == "slab":  # two facets 1e-6 apart and many rows nearly parallel to them
+        u[:8] = [[0.0, 0.0, 1.0]] * 4 + [[0.0, 0.0, -1.0]] * 4
+        values[:8] = 5e-7 + np.array([1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0]) * centre[2]
+        tilt = u[8:m // 2] * 1e-4
+        tilt[:, 2] = np.sign(tilt[:, 2]) + (tilt[:, 2] == 0)
+        u[8:m // 2] = tilt / np.linalg.norm(tilt, axis=1)[:, None]
+        values[8:m // 2] = u[8:m // 2] @ centre + 5e-7 + rng.uniform(0, 1e-6, size=m // 2 - 8)
+    else:  # 150 rows tangent to a ball (all facets), the rest redundant
+        values[:150] = u[:150] @ centre + 0.4
+        values[150:] = u[150:] @ centre + rng.uniform(0.45, 1.0, size=m - 150)
+    axes = np.vstack([np.eye(3), -np.eye(3)])
+    u, values = np.vstack([axes, u]), np.concatenate([np.abs(centre) + 2.0, np.abs(centre) + 2.0,
+                                                        values])
+    return u, values
+
+
+@settings(max_examples=examples(12), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["caps", "copies", "slab", "ball"]),
+       room=st.sampled_from([None, -1e9]))
+def test_rounds_of_halfspaces_equal_one_intersection(seed: int, kind: str,
+                                                     room: float | None) -> None:
+    """:func:`hulls._intersect_by_rounds` (rows left out once every vertex clears them) against
+    all rows at once; with ``room = -1e9`` every row is left out after each round and only the
+    final check over every row brings the violated ones back."""
+    u, values = many_halfspaces(np.random.default_rng(seed), kind)
+    bounds = (-values[3:6], values[:3])
+    tol = 1e-9
+    saved = hulls._ROOM
+    hulls._ROOM = hulls._ROOM if room is None else room
+    try:
+        rounds = hulls._intersect_by_rounds(u, values, tol, bounds)
+    finally:
+        hulls._ROOM = saved
+    once = ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=bounds)
+    assert rounds.is_empty == once.is_empty
+    if not once.is_empty:
+        assert rounds.dim == once.dim
+        # every vertex meets every row: within tol of the intersection, which it contains
+        assert np.max(rounds.vertices @ u.T - values) <= tol
+        assert rounds.volume == pytest.approx(once.volume, rel=1e-6, abs=1e-12)
+
+
 @pytest.mark.slow
 def test_equal_boxes_at_scale_through_rounds_of_halfspaces() -> None:
     """Enough centres for the rounds of :func:`hulls._intersect_by_rounds`; vertices checked."""
