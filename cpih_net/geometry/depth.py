@@ -195,6 +195,19 @@ def level_values(u: FloatArray, batch: RegionBatch, t: int, self_index: int | No
     return out
 
 
+def level_shifts(u: FloatArray, batch: RegionBatch) -> FloatArray:
+    """For translates of one box or ball (``batch.half[0]``, ``batch.radii[0]``): how far their
+    level lies below the centres' level, ``|u| . half + radius |u|``, with the bits of
+    :func:`level_values` (the same chunks)."""
+    out = np.empty(u.shape[0])
+    step = max(1, _CHUNK // max(batch.n, 1))
+    for start in range(0, u.shape[0], step):
+        chunk = u[start:start + step]
+        out[start:start + step] = (np.abs(chunk) @ batch.half[0]
+                                   + np.linalg.norm(chunk, axis=1) * batch.radii[0])
+    return out
+
+
 def _level(m: FloatArray, t: int, self_index: int | None) -> FloatArray:
     """Per row, the t-th largest entry (with self-trust: ``max(own, t-th of the others)``)."""
     n = m.shape[1]

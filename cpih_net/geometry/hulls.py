@@ -44,6 +44,7 @@ from cpih_net.geometry.depth import (
     axis_directions,
     batch_of,
     default_ball_tolerance,
+    level_shifts,
     level_values,
     pair_kink_directions,
     plane_kink_normals,
@@ -315,6 +316,11 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
             directions = _equal_shape_directions_2d(centres, t, own, scale)
         elif d == 1:
             directions = axis_directions(1)
+        elif _sweepable(centres):
+            directions, values = _equal_shape_directions_3d(centres, batch, t, own, tol)
+            if values is not None:
+                return _finished(_intersect(directions, batch, t, own, tol, clip, values),
+                                 approx, ball_tolerance, t, own, tol)
         else:
             directions = _tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, tol)
     elif not batch.polytopes:
@@ -326,6 +332,13 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
         else:
             directions = _tuple_directions(vertices, batch, t, own, tol)
     region = _intersect(directions, batch, t, own, tol, clip)
+    return _finished(region, approx, ball_tolerance, t, own, tol)
+
+
+def _finished(region: ConvexPolytope, approx: list[Region], ball_tolerance: float | None, t: int,
+              own: int | None, tol: float) -> ConvexPolytope:
+    """A lower-dimensional result in d >= 3 checked by :func:`_verified`."""
+    d = region.ambient_dim
     if d >= 3 and 0 <= region.dim < d:
         sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()
         region = _verified(region, sets, t, own, tol)
@@ -455,11 +468,15 @@ def _common_shape(regions: list[Region]) -> str | None:
 
 
 def _intersect(directions: FloatArray, batch: RegionBatch, t: int, own: int | None,
-               tol: float, clip: tuple[FloatArray, FloatArray] | None = None) -> ConvexPolytope:
+               tol: float, clip: tuple[FloatArray, FloatArray] | None = None,
+               values: FloatArray | None = None) -> ConvexPolytope:
+    """The halfspaces of the axes and ``directions`` at the level (``values``: already
+    computed, ``level_values`` of the axes followed by the directions)."""
     d = batch.d
     axes = axis_directions(d)
     u = np.vstack([axes, directions]) if directions.size else axes
-    values = level_values(u, batch, t, own)
+    if values is None:
+        values = level_values(u, batch, t, own)
     if clip is not None:
         values[:d] = np.minimum(values[:d], clip[1])
         values[d:2 * d] = np.minimum(values[d:2 * d], -clip[0])
@@ -581,6 +598,28 @@ def _inward_normal_angles(verts: FloatArray) -> list[float]:
     edges = np.roll(ring, -1, axis=0) - ring
     # Counter-clockwise ring: the inward normal of edge e is (-e_y, e_x).
     return list(np.arctan2(edges[:, 0], -edges[:, 1]))
+
+
+def _equal_shape_directions_3d(centres: FloatArray, batch: RegionBatch, t: int, own: int | None,
+                               tol: float) -> tuple[FloatArray, FloatArray | None]:
+    """:func:`_tuple_directions` of the centres by the plane sweep, and with them, when the level
+    filter keeps every normal (as it nearly always does), the values of :func:`_intersect`.
+
+    The level of the translates is the centres' level shifted (:func:`level_values`), and the
+    centres' level is what the filter computes: computed once, on the axes and the normals in
+    the order and chunks of :func:`_intersect`, it has the same bits.
+    """
+    u, first = plane_kink_normals(centres, t, own)
+    if u.size == 0:
+        return u, None
+    d = centres.shape[1]
+    rows = np.vstack([axis_directions(d), u])
+    level = level_values(rows, batch_of([Point(c) for c in centres]), t, own)
+    gap = np.abs(np.einsum("ij,ij->i", u, centres[first]) - level[2 * d:])
+    keep = gap <= 1e3 * tol
+    if not keep.all():
+        return u[keep], None
+    return u, level - level_shifts(rows, batch)
 
 
 def _tuple_directions(generators: FloatArray, probe: RegionBatch, t: int, own: int | None,

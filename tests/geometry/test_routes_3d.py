@@ -140,6 +140,34 @@ def test_plane_sweep_finds_every_exact_level_plane(seed: int, n: int, span: int)
                     f"level plane through {i, j, k} (sign {sign}) missing")
 
 
+@settings(max_examples=examples(10), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(KINDS), shape=st.sampled_from(["box", "ball", "point"]),
+       trust=st.booleans())
+def test_equal_shapes_reuse_the_level_of_the_centres_bit_for_bit(seed: int, kind: str, shape: str,
+                                                                 trust: bool) -> None:
+    """The equal-shape sweep route takes the values of its halfspaces from the level filter's
+    computation: they are the bits :func:`hulls._intersect` computes from scratch, and the
+    directions are those of :func:`hulls._tuple_directions`."""
+    from cpih_net.geometry.depth import axis_directions
+    from cpih_net.geometry.regions import Ball
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(hulls.SWEEP_FROM, 34))
+    centres = cloud(rng, n, kind)
+    radius = float(rng.uniform(0.01, 0.3))
+    regions: list[Region] = [Box(c, radius) if shape == "box" else Ball(c, radius)
+                             if shape == "ball" else Point(c) for c in centres]
+    batch = batch_of(regions)
+    t = resolve_level(n, 3, None)
+    own = n - 1 if trust else None
+    directions, values = hulls._equal_shape_directions_3d(centres, batch, t, own, 1e-9)
+    old = hulls._tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, 1e-9)
+    assert np.array_equal(directions, old)
+    if values is not None:
+        rows = np.vstack([axis_directions(3), directions])
+        assert np.array_equal(values, level_values(rows, batch, t, own))
+
+
 def angle_rows(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
     """Sorted rows of angles in ``[0, 2 pi]`` padded with ``7 pi`` as the sweep makes them, full
     of the near-ties its shortcut must hand back to the searches: angles within ``eps`` of one
