@@ -650,3 +650,30 @@ def test_the_campaign_step_with_boxes_rounded_to_points() -> None:
         assert t <= count <= sampled_closed_count(shifted, np.ones(len(sets), dtype=np.int64),
                                                   np.random.default_rng(0), 1e-9)
     assert searched
+
+
+# heavier twins of the property tests above (CI's slow phase)
+@pytest.mark.slow
+@settings(max_examples=examples(600), deadline=None)
+@given(seed=seeds, m=st.integers(1, 12), n=st.integers(1, 120))
+def test_side_counts_equal_four_binary_searches_many(seed: int, m: int, n: int) -> None:
+    test_side_counts_equal_four_binary_searches.hypothesis.inner_test(seed, m, n)  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["caps", "copies", "slab", "ball"]),
+       room=st.sampled_from([None, -1e9]))
+def test_rounds_of_halfspaces_equal_one_intersection_many(seed: int, kind: str,
+                                                          room: float | None) -> None:
+    test_rounds_of_halfspaces_equal_one_intersection.hypothesis.inner_test(seed, kind, room)  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(KINDS), shape=st.sampled_from(["box", "ball", "point"]),
+       trust=st.booleans())
+def test_equal_shapes_reuse_the_level_of_the_centres_many(seed: int, kind: str, shape: str,
+                                                          trust: bool) -> None:
+    test_equal_shapes_reuse_the_level_of_the_centres_bit_for_bit.hypothesis.inner_test(  # type: ignore[attr-defined]
+        seed, kind, shape, trust)
