@@ -517,9 +517,10 @@ def _around_axes(points: FloatArray, a: NDArray[np.intp], e1: FloatArray, e2: Fl
     and of ``norm(c - a, axis=2)``, without the ``(m, n, 3)`` array of differences; the
     distances once per distinct ``a``.
     """
-    rx = points[None, :, 0] - points[a, 0][:, None]
-    ry = points[None, :, 1] - points[a, 1][:, None]
-    rz = points[None, :, 2] - points[a, 2][:, None]
+    px, py, pz = np.ascontiguousarray(points.T)  # contiguous rows broadcast much faster
+    rx = px[None, :] - px[a][:, None]
+    ry = py[None, :] - py[a][:, None]
+    rz = pz[None, :] - pz[a][:, None]
     x = rx * e1[:, 0:1]
     x += rz * e1[:, 2:3]
     x += ry * e1[:, 1:2]
