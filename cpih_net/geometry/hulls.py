@@ -44,6 +44,7 @@ from cpih_net.geometry.depth import (
     axis_directions,
     batch_of,
     default_ball_tolerance,
+    level_shifts,
     level_values,
     pair_kink_directions,
     plane_kink_normals,
@@ -316,6 +317,11 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
             directions = _equal_shape_directions_2d(centres, t, own, scale)
         elif d == 1:
             directions = axis_directions(1)
+        elif _sweepable(centres):
+            directions, values = _equal_shape_directions_3d(centres, batch, t, own, tol)
+            if values is not None:
+                return _finished(_intersect(directions, batch, t, own, tol, clip, values),
+                                 approx, ball_tolerance, t, own, tol)
         else:
             directions = _tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, tol)
     elif not batch.polytopes:
@@ -327,6 +333,13 @@ def _depth_region(regions: list[Region], d: int, t: int, own: int | None,
         else:
             directions = _tuple_directions(vertices, batch, t, own, tol)
     region = _intersect(directions, batch, t, own, tol, clip)
+    return _finished(region, approx, ball_tolerance, t, own, tol)
+
+
+def _finished(region: ConvexPolytope, approx: list[Region], ball_tolerance: float | None, t: int,
+              own: int | None, tol: float) -> ConvexPolytope:
+    """A lower-dimensional result in d >= 3 checked by :func:`_verified`."""
+    d = region.ambient_dim
     if d >= 3 and 0 <= region.dim < d:
         sets = batch_of(polytope_regions(approx, ball_tolerance)).vertex_sets()
         region = _verified(region, sets, t, own, tol)
@@ -456,11 +469,15 @@ def _common_shape(regions: list[Region]) -> str | None:
 
 
 def _intersect(directions: FloatArray, batch: RegionBatch, t: int, own: int | None,
-               tol: float, clip: tuple[FloatArray, FloatArray] | None = None) -> ConvexPolytope:
+               tol: float, clip: tuple[FloatArray, FloatArray] | None = None,
+               values: FloatArray | None = None) -> ConvexPolytope:
+    """The halfspaces of the axes and ``directions`` at the level (``values``: already
+    computed, ``level_values`` of the axes followed by the directions)."""
     d = batch.d
     axes = axis_directions(d)
     u = np.vstack([axes, directions]) if directions.size else axes
-    values = level_values(u, batch, t, own)
+    if values is None:
+        values = level_values(u, batch, t, own)
     if clip is not None:
         values[:d] = np.minimum(values[:d], clip[1])
         values[d:2 * d] = np.minimum(values[d:2 * d], -clip[0])
@@ -487,6 +504,10 @@ def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
     to within ``tol``: it is the full intersection, with the contract of
     :meth:`ConvexPolytope.from_halfspaces`. Most level directions of a large neighbourhood
     are redundant; this keeps the linear program and qhull to the few hundred that are not.
+
+    Each result lies in the one before, so a row that every vertex satisfies with room to
+    spare (``_ROOM``) stays satisfied: later rounds look at the other rows only, and the last
+    result is checked against every row (a row that still fails goes back into the rounds).
     """
     d = u.shape[1]
     centre = 0.5 * (bounds[0] + bounds[1])
@@ -494,23 +515,38 @@ def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
     chosen = np.zeros(u.shape[0], dtype=bool)
     chosen[:2 * d] = True
     chosen[np.argsort(margin, kind="stable")[:256]] = True
+    every = np.arange(u.shape[0])
+    live = every
+    room = _ROOM * max(1.0, float(np.max(np.abs(np.concatenate(bounds)))))
     while True:
         rows = np.nonzero(chosen)[0]
         region = ConvexPolytope.from_halfspaces(u[rows], values[rows], tol=tol, bounds=bounds)
         if region.is_empty:
             return region
-        worst, most = _most_violated(region.vertices, u, values)
-        cut = worst[most > tol]
+        worst, most, closest = _most_violated(region.vertices, u[live], values[live])
+        cut = live[worst[most > tol]]
+        if cut.size == 0 and live.size < every.size:  # the last result: every row
+            worst, most, closest = _most_violated(region.vertices, u, values)
+            live = every
+            cut = worst[most > tol]
         if cut.size == 0:
             return region
         chosen[cut] = True
+        live = live[closest > -room]
+
+
+#: A row of :func:`_intersect_by_rounds` that every vertex satisfies by more than this (frame
+#: units, times the largest bound when above 1) is left out of the following rounds.
+_ROOM = 1e-3
 
 
 def _most_violated(points: FloatArray, u: FloatArray, values: FloatArray
-                   ) -> tuple[NDArray[np.intp], FloatArray]:
-    """Per point, the row of ``u x <= values`` it violates most and by how much (chunked)."""
+                   ) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+    """Per point, the row of ``u x <= values`` it violates most and by how much; per row, the
+    largest excess over the points (chunked)."""
     worst = np.zeros(points.shape[0], dtype=np.intp)
     most = np.full(points.shape[0], -np.inf)
+    closest = np.empty(u.shape[0])
     step = max(1, 1_000_000 // max(points.shape[0], 1))
     for start in range(0, u.shape[0], step):
         excess = points @ u[start:start + step].T - values[start:start + step]
@@ -518,7 +554,8 @@ def _most_violated(points: FloatArray, u: FloatArray, values: FloatArray
         best = excess[np.arange(arg.size), arg]
         better = best > most
         worst[better], most[better] = arg[better] + start, best[better]
-    return worst, most
+        closest[start:start + step] = np.max(excess, axis=0)
+    return worst, most, closest
 
 
 def _equal_shape_directions_2d(centres: FloatArray, t: int, own: int | None,
@@ -562,6 +599,28 @@ def _inward_normal_angles(verts: FloatArray) -> list[float]:
     edges = np.roll(ring, -1, axis=0) - ring
     # Counter-clockwise ring: the inward normal of edge e is (-e_y, e_x).
     return list(np.arctan2(edges[:, 0], -edges[:, 1]))
+
+
+def _equal_shape_directions_3d(centres: FloatArray, batch: RegionBatch, t: int, own: int | None,
+                               tol: float) -> tuple[FloatArray, FloatArray | None]:
+    """:func:`_tuple_directions` of the centres by the plane sweep, and with them, when the level
+    filter keeps every normal (as it nearly always does), the values of :func:`_intersect`.
+
+    The level of the translates is the centres' level shifted (:func:`level_values`), and the
+    centres' level is what the filter computes: computed once, on the axes and the normals in
+    the order and chunks of :func:`_intersect`, it has the same bits.
+    """
+    u, first = plane_kink_normals(centres, t, own)
+    if u.size == 0:
+        return u, None
+    d = centres.shape[1]
+    rows = np.vstack([axis_directions(d), u])
+    level = level_values(rows, batch_of([Point(c) for c in centres]), t, own)
+    gap = np.abs(np.einsum("ij,ij->i", u, centres[first]) - level[2 * d:])
+    keep = gap <= 1e3 * tol
+    if not keep.all():
+        return u[keep], None
+    return u, level - level_shifts(rows, batch)
 
 
 def _tuple_directions(generators: FloatArray, probe: RegionBatch, t: int, own: int | None,

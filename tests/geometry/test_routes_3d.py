@@ -23,8 +23,14 @@ from hypothesis import strategies as st
 import cpih_net.geometry.hulls as hulls
 from cpih_net.geometry import Box, Point, Region, cpih_region, region_depth
 from cpih_net.geometry.depth import (
+    _SWEEP_ANGLE,
+    TWO_PI,
+    _around_axes,
+    _count_below,
     _min_closed_count,
+    _near_lines,
     _orthonormal_complement,
+    _side_counts,
     batch_of,
     level_values,
     plane_kink_normals,
@@ -132,6 +138,109 @@ def test_plane_sweep_finds_every_exact_level_plane(seed: int, n: int, span: int)
                 unit = sign * normal / np.linalg.norm(normal)
                 assert found.size and np.min(np.abs(found - unit).max(axis=1)) < 1e-12, (
                     f"level plane through {i, j, k} (sign {sign}) missing")
+
+
+@settings(max_examples=examples(10), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(KINDS), shape=st.sampled_from(["box", "ball", "point"]),
+       trust=st.booleans())
+def test_equal_shapes_reuse_the_level_of_the_centres_bit_for_bit(seed: int, kind: str, shape: str,
+                                                                 trust: bool) -> None:
+    """The equal-shape sweep route takes the values of its halfspaces from the level filter's
+    computation: they are the bits :func:`hulls._intersect` computes from scratch, and the
+    directions are those of :func:`hulls._tuple_directions`."""
+    from cpih_net.geometry.depth import axis_directions
+    from cpih_net.geometry.regions import Ball
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(hulls.SWEEP_FROM, 34))
+    centres = cloud(rng, n, kind)
+    radius = float(rng.uniform(0.01, 0.3))
+    regions: list[Region] = [Box(c, radius) if shape == "box" else Ball(c, radius)
+                             if shape == "ball" else Point(c) for c in centres]
+    batch = batch_of(regions)
+    t = resolve_level(n, 3, None)
+    own = n - 1 if trust else None
+    directions, values = hulls._equal_shape_directions_3d(centres, batch, t, own, 1e-9)
+    old = hulls._tuple_directions(centres, batch_of([Point(c) for c in centres]), t, own, 1e-9)
+    assert np.array_equal(directions, old)
+    if values is not None:
+        rows = np.vstack([axis_directions(3), directions])
+        assert np.array_equal(values, level_values(rows, batch, t, own))
+
+
+def angle_rows(rng: np.random.Generator, m: int, n: int) -> np.ndarray:
+    """Sorted rows of angles in ``[0, 2 pi]`` padded with ``7 pi`` as the sweep makes them, full
+    of the near-ties its shortcut must hand back to the searches: angles within ``eps`` of one
+    another, of ``0``, ``pi`` and ``2 pi``, of another plus ``pi``, repeated angles, ``2 pi``."""
+    eps = _SWEEP_ANGLE
+    base = rng.uniform(0.0, TWO_PI, size=(m, n))
+    pick = rng.integers(0, 8, size=(m, n))
+    partner = np.take_along_axis(base, rng.integers(0, n, size=(m, n)), axis=1)
+    jitter = eps * rng.choice([0.0, 0.5, 1.0, 1.5, -0.5, -1.0, 2.0], size=(m, n))
+    near = [base, partner + jitter, np.mod(partner + math.pi + jitter, TWO_PI),
+            np.abs(jitter), TWO_PI - np.abs(jitter), partner, np.full((m, n), TWO_PI),
+            math.pi + jitter]
+    theta = np.choose(pick, near)
+    if rng.random() < 0.5:  # exactly eps or exactly pi +- eps apart, in floating point
+        theta[:, 1::2] = np.minimum(theta[:, ::2][:, :theta[:, 1::2].shape[1]] + eps, TWO_PI)
+    theta[rng.random((m, n)) < 0.2] = 7.0 * math.pi  # padding
+    return np.sort(theta, axis=1)
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=seeds, m=st.integers(1, 6), n=st.integers(1, 40))
+def test_side_counts_equal_four_binary_searches(seed: int, m: int, n: int) -> None:
+    """The sweep's shortcut (one search, positions and neighbour checks) gives the counts of
+    the four searches of :func:`_count_below`, bit for bit, on rows full of near-ties."""
+    rng = np.random.default_rng(seed)
+    values = angle_rows(rng, m, n)
+    valid = (values < 7.0 * math.pi).sum(axis=1)
+    offs = 8.0 * math.pi * np.arange(m)
+    flat = (values + offs[:, None]).ravel()
+    rq, pos = np.nonzero(values < 7.0 * math.pi)
+    th = values[rq, pos]
+    start, cnt, off = rq * n, valid[rq], offs[rq]
+    eps = _SWEEP_ANGLE
+    got = _side_counts(flat, start + pos, start, cnt, off, th, eps)
+    want = (_count_below(flat, start, cnt, off, th + eps, False),
+            _count_below(flat, start, cnt, off, th + (math.pi - eps), True),
+            _count_below(flat, start, cnt, off, th + (math.pi + eps), False),
+            _count_below(flat, start, cnt, off, th - eps, True))
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=seeds, kind=st.sampled_from(KINDS), m=st.integers(1, 30),
+       exponent=st.integers(-200, 160))
+def test_sweep_coordinates_and_near_points_have_the_bits_of_the_plain_formulas(
+        seed: int, kind: str, m: int, exponent: int) -> None:
+    """:func:`_around_axes` and :func:`_near_lines` against ``einsum``, ``norm`` and ``hypot``
+    on the whole array, at magnitudes from underflow to overflow of the squares, with points
+    at exactly the nearness limit."""
+    rng = np.random.default_rng(seed)
+    points = cloud(rng, int(rng.integers(3, 30)), kind) * 10.0 ** exponent
+    a = rng.integers(0, points.shape[0], size=m)
+    e1 = rng.normal(size=(m, 3))
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    e2 = np.cross(e1, rng.normal(size=3))
+    e2 /= np.maximum(np.linalg.norm(e2, axis=1), 1e-300)[:, None]
+    rel = points[None, :, :] - points[a][:, None, :]
+    with np.errstate(over="ignore"):
+        x, y, dist = _around_axes(points, a, e1, e2)
+        assert np.array_equal(x, np.einsum("mnk,mk->mn", rel, e1))
+        assert np.array_equal(y, np.einsum("mnk,mk->mn", rel, e2))
+        assert np.array_equal(dist, np.linalg.norm(rel, axis=2))
+    with np.errstate(over="ignore", under="ignore"):
+        limit = 1e-6 * dist
+        y[:, ::3] = limit[:, ::3]  # exactly at the limit, one ulp above, one below
+        y[:, 1::3] = np.nextafter(limit[:, 1::3], np.inf)
+        y[:, 2::3] = np.nextafter(limit[:, 2::3], 0.0)
+        x[:, rng.random(x.shape[1]) < 0.7] = 0.0
+        y[:, ::5] *= 1e-300  # squares that underflow, points on the line
+        y[:, ::7] = 0.0
+        want = (np.hypot(x, y) <= 1e-6 * dist) | (dist <= 1e-9)
+        assert np.array_equal(_near_lines(x, y, dist), want)
 
 
 def thin_polytope(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -384,6 +493,64 @@ def test_3d_safe_regions_equal_the_old_route(kind: str, equal: bool, n: int, tru
         assert region_depth(v + 1e-7 * (new.vertices.mean(axis=0) - v), regions) >= t
 
 
+def many_halfspaces(rng: np.random.Generator, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Unit rows (the axes first) and offsets of a polytope in the unit frame with a thousand or so
+    rows, most redundant, of one kind: near-facets (a shallow cap of many rows almost on one
+    plane), exact copies, a thin slab, or rows tangent to a ball."""
+    m = int(rng.integers(400, 1500))
+    u = rng.normal(size=(m, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    centre = rng.uniform(-0.3, 0.3, size=3)
+    values = u @ centre + rng.uniform(0.05, 1.0, size=m)
+    if kind == "caps":  # many rows within 1e-7 of touching one vertex
+        apex = centre + 0.01 * u[0]
+        cone = u[0] + 0.3 * u[: m // 2]
+        u[: m // 2] = cone / np.linalg.norm(cone, axis=1)[:, None]
+        values[: m // 2] = u[: m // 2] @ apex + rng.choice([0.0, 1e-12, 1e-9, 1e-7], size=m // 2)
+    elif kind == "copies":
+        u[m // 2:], values[m // 2:] = u[: m - m // 2], values[: m - m // 2]
+    elif kind == "slab":  # two facets 1e-6 apart and many rows nearly parallel to them
+        u[:8] = [[0.0, 0.0, 1.0]] * 4 + [[0.0, 0.0, -1.0]] * 4
+        values[:8] = 5e-7 + np.array([1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0]) * centre[2]
+        tilt = u[8:m // 2] * 1e-4
+        tilt[:, 2] = np.sign(tilt[:, 2]) + (tilt[:, 2] == 0)
+        u[8:m // 2] = tilt / np.linalg.norm(tilt, axis=1)[:, None]
+        values[8:m // 2] = u[8:m // 2] @ centre + 5e-7 + rng.uniform(0, 1e-6, size=m // 2 - 8)
+    else:  # 150 rows tangent to a ball (all facets), the rest redundant
+        values[:150] = u[:150] @ centre + 0.4
+        values[150:] = u[150:] @ centre + rng.uniform(0.45, 1.0, size=m - 150)
+    axes = np.vstack([np.eye(3), -np.eye(3)])
+    u, values = np.vstack([axes, u]), np.concatenate([np.abs(centre) + 2.0, np.abs(centre) + 2.0,
+                                                        values])
+    return u, values
+
+
+@settings(max_examples=examples(12), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["caps", "copies", "slab", "ball"]),
+       room=st.sampled_from([None, -1e9]))
+def test_rounds_of_halfspaces_equal_one_intersection(seed: int, kind: str,
+                                                     room: float | None) -> None:
+    """:func:`hulls._intersect_by_rounds` (rows left out once every vertex clears them) against
+    all rows at once; with ``room = -1e9`` every row is left out after each round and only the
+    final check over every row brings the violated ones back."""
+    u, values = many_halfspaces(np.random.default_rng(seed), kind)
+    bounds = (-values[3:6], values[:3])
+    tol = 1e-9
+    saved = hulls._ROOM
+    hulls._ROOM = hulls._ROOM if room is None else room
+    try:
+        rounds = hulls._intersect_by_rounds(u, values, tol, bounds)
+    finally:
+        hulls._ROOM = saved
+    once = ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=bounds)
+    assert rounds.is_empty == once.is_empty
+    if not once.is_empty:
+        assert rounds.dim == once.dim
+        # every vertex meets every row: within tol of the intersection, which it contains
+        assert np.max(rounds.vertices @ u.T - values) <= tol
+        assert rounds.volume == pytest.approx(once.volume, rel=1e-6, abs=1e-12)
+
+
 @pytest.mark.slow
 def test_equal_boxes_at_scale_through_rounds_of_halfspaces() -> None:
     """Enough centres for the rounds of :func:`hulls._intersect_by_rounds`; vertices checked."""
@@ -483,3 +650,30 @@ def test_the_campaign_step_with_boxes_rounded_to_points() -> None:
         assert t <= count <= sampled_closed_count(shifted, np.ones(len(sets), dtype=np.int64),
                                                   np.random.default_rng(0), 1e-9)
     assert searched
+
+
+# heavier twins of the property tests above (CI's slow phase)
+@pytest.mark.slow
+@settings(max_examples=examples(600), deadline=None)
+@given(seed=seeds, m=st.integers(1, 12), n=st.integers(1, 120))
+def test_side_counts_equal_four_binary_searches_many(seed: int, m: int, n: int) -> None:
+    test_side_counts_equal_four_binary_searches.hypothesis.inner_test(seed, m, n)  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(["caps", "copies", "slab", "ball"]),
+       room=st.sampled_from([None, -1e9]))
+def test_rounds_of_halfspaces_equal_one_intersection_many(seed: int, kind: str,
+                                                          room: float | None) -> None:
+    test_rounds_of_halfspaces_equal_one_intersection.hypothesis.inner_test(seed, kind, room)  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=seeds, kind=st.sampled_from(KINDS), shape=st.sampled_from(["box", "ball", "point"]),
+       trust=st.booleans())
+def test_equal_shapes_reuse_the_level_of_the_centres_many(seed: int, kind: str, shape: str,
+                                                          trust: bool) -> None:
+    test_equal_shapes_reuse_the_level_of_the_centres_bit_for_bit.hypothesis.inner_test(  # type: ignore[attr-defined]
+        seed, kind, shape, trust)
