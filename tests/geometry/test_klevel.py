@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 
 from cpih_net.geometry import Ball, Box, ConvexPolytope, Point, Region, boxes, cpih_region, hulls, klevel
 from cpih_net.geometry.boxes import rings_of_boxes
+from cpih_net.geometry.frame import robust_frames
 from cpih_net.geometry.klevel import depth_ring, eroded_ring, violations
 from tests.geometry import exact
 from tests.geometry.conftest import examples
@@ -115,9 +116,15 @@ def check(seed: int, n: int, kind: str, layout: str, level_kind: str, trust: boo
     what = f"seed={seed} n={n} kind={kind} layout={layout} level={level} self={self_index}"
     new = cpih_region(regions, level=level, self_index=self_index)
     old = old_route(regions, level, self_index)
-    # the regions' own scale: at level 1 the far values are part of the hull
-    scale = max([spread] + [float(np.ptp(r.vertices, axis=0).max()) for r in (new, old)
-                            if not r.is_empty])
+    # the regions' own scale: at level 1 the far values are part of the hull; and the frame's,
+    # the resolution both routes promise (docs/geometry.md, "Numerical model"): with fewer
+    # than `level` far regions beside a cluster, the far ones set it (seed 195, n 28, level 4:
+    # six regions at 1e100, so the frame's scale is ~1e100 and the cluster is one point at
+    # the origin to within 1e-9 of it; the two routes' single points lay 1.9e84 apart)
+    lower, upper = hulls._extents(regions)
+    frame = float(robust_frames(lower[None], upper[None], level, self_index)[1][0])
+    scale = max([spread, frame] + [float(np.ptp(r.vertices, axis=0).max()) for r in (new, old)
+                                   if not r.is_empty])
     own = regions[self_index] if self_index is not None else None
     centre = None if own is None else getattr(own, "center", None)
     if own is not None and centre is None:
@@ -392,3 +399,13 @@ def test_filtered_pairs_drop_most_pairs() -> None:
     ux, _, _ = boxes._level_pair_normals(x, c, np.full((50, 2), 0.3), 7, False,
                                          np.full(50, 1e-9))
     assert ux.shape[1] < 0.25 * m * (m - 1)
+
+
+@pytest.mark.parametrize("trust", [False, True])
+def test_a_cluster_beside_fewer_far_regions_than_the_level_is_one_point_of_the_frame(
+        trust: bool) -> None:
+    """Found by the slow fuzzer (seed 195): six points at 1e100 beside 22 near ones, level 4:
+    at least three far points are honest, so the frame's scale is ~1e100 and both routes return
+    the cluster as one point near the origin, the two 1.9e84 apart: equal within the frame's
+    resolution, which the comparison now uses."""
+    check(195, 28, "point", "far", "random", trust)
