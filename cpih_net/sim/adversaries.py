@@ -414,6 +414,9 @@ def batch_values(strategy: Strategy, batch: AdversaryBatch) -> list[object] | Fl
 
 def _unit(v: FloatArray, fallback: FloatArray | None = None) -> FloatArray:
     norm = float(np.linalg.norm(v))
+    if norm == math.inf and np.all(np.isfinite(v)):  # its squares overflowed (beyond ~1e154)
+        v = v / float(np.max(np.abs(v)))
+        norm = float(np.linalg.norm(v))
     if norm > 1e-12:
         return np.asarray(v / norm)
     if fallback is not None:

@@ -101,8 +101,9 @@ def test_the_checks_judge_normal_states_spread_beyond_the_largest_float(magnitud
 @pytest.mark.parametrize("scale", [1e200, 1e307, 1.7e308])
 def test_the_attackers_placed_from_far_normal_states_send_finite_values(scale: float) -> None:
     """The hull's radius of normal states near 1e200 overflowed (its squares), so the
-    ``static`` and ``drift`` attackers sent ``inf``: no value at all, a weaker attacker than
-    the one the scenario asks for."""
+    ``static`` attacker sent ``inf``, and ``equivocate``'s unit direction was the zero vector
+    (a norm of ``inf``), so it sent the receiver's own state: weaker attackers than the ones
+    the scenario asks for."""
     from cpih_net.sim.adversaries import InitialSummary, make_strategy
 
     rng = np.random.default_rng(3)
@@ -115,3 +116,10 @@ def test_the_attackers_placed_from_far_normal_states_send_finite_values(scale: f
     # beyond the normal states in the direction (1, 1), as at any scale
     assert (static.sum() > states[:6].sum(axis=1).max()) or np.all(
         np.abs(static) >= np.finfo(float).max / 2)
+    equivocate = make_strategy("equivocate")
+    for receiver in range(6):
+        pushed = equivocate._push(states, summary.anchor, receiver, summary.spread)
+        assert np.all(np.isfinite(pushed)), receiver
+        # pushed away from the centroid, beyond the receiver (unless clipped at max / 2)
+        away = np.dot((pushed - states[receiver]) / scale, (states[receiver] - summary.anchor) / scale)
+        assert away > 0 or np.any(np.abs(pushed) >= np.finfo(float).max / 2), receiver
