@@ -41,7 +41,8 @@ Bounds = Sequence[tuple[float | None, float | None]]
 _SOLVERS: dict[str, str | None] = {"highs": None, "highs-ds": "simplex", "highs-ipm": "ipm"}
 
 #: The options :func:`solve` passes on itself; any other goes to ``linprog``.
-_KNOWN = frozenset({"presolve", "dual_feasibility_tolerance", "primal_feasibility_tolerance"})
+_KNOWN = frozenset({"presolve", "dual_feasibility_tolerance", "primal_feasibility_tolerance",
+                    "maxiter"})
 
 #: ``linprog``'s default ``tol``, from which its final feasibility check derives its own.
 _CHECK_TOL = 1e-9
@@ -76,7 +77,8 @@ def solve(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds,
     bounds : sequence of (float or None, float or None)
     method : {"highs", "highs-ds", "highs-ipm"}
     options : mapping, optional
-        ``presolve`` and the two feasibility tolerances; any other option goes to ``linprog``.
+        ``presolve``, the two feasibility tolerances and ``maxiter`` (``linprog``'s: the limit
+        of both simplex and interior-point iterations); any other option goes to ``linprog``.
 
     Returns
     -------
@@ -197,8 +199,8 @@ def _options(method: str, given: tuple[tuple[str, Any], ...]) -> Any:
         "primal_feasibility_tolerance": opts.get("primal_feasibility_tolerance"),
         "simplex_dual_edge_weight_strategy": None,
         "simplex_strategy": core.simplex_constants.SimplexStrategy.kSimplexStrategyDual,
-        "ipm_iteration_limit": None,
-        "simplex_iteration_limit": None,
+        "ipm_iteration_limit": opts.get("maxiter"),
+        "simplex_iteration_limit": opts.get("maxiter"),
         "mip_rel_gap": None,
     }
     highs = core._Highs()

@@ -173,10 +173,18 @@ _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_toleranc
 #: (1: iteration limit, 4: numerical difficulties) is a failure of the solver, not a verdict.
 _LP_ANSWERS = frozenset({0, 2, 3})
 
+#: Iterations of the interior-point retries. HiGHS sets no limit of its own, and on some
+#: ill-conditioned programs it never converges: campaign 2026 run 4220 (3-D, two `evaluating`
+#: attackers, round 15) met a 258 x 261 slack program on which it ran for over an hour, at
+#: about 0.6 ms an iteration. Converging solves take tens of iterations; one stopped at the
+#: limit is a failure like any other (status 1), which each caller meets by shrinking.
+_IPM_ITERATIONS = 1000
+
 #: What HiGHS is asked next, in order, while it fails: the interior-point method, then both
 #: methods without presolve (seen to succeed where presolve on far-apart offsets fails).
-_LP_RETRIES: tuple[tuple[str, dict[str, bool]], ...] = (
-    ("highs-ipm", {}), ("highs-ds", {"presolve": False}), ("highs-ipm", {"presolve": False}))
+_LP_RETRIES: tuple[tuple[str, dict[str, bool | int]], ...] = (
+    ("highs-ipm", {"maxiter": _IPM_ITERATIONS}), ("highs-ds", {"presolve": False}),
+    ("highs-ipm", {"presolve": False, "maxiter": _IPM_ITERATIONS}))
 
 
 def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[float | None, float | None]]

@@ -12,12 +12,15 @@ import pytest
 from scipy.optimize import linprog
 
 from cpih_net.geometry import highs
-from cpih_net.geometry.polytope import _LP_OPTIONS
+from cpih_net.geometry.polytope import _IPM_ITERATIONS, _LP_OPTIONS, _LP_RETRIES
 
 Program = tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float | None, float | None]]]
 
-METHODS = [("highs", {}), ("highs-ipm", {}), ("highs-ds", {"presolve": False}),
-           ("highs-ipm", {"presolve": False}), ("highs", {"presolve": False})]
+# the geometry's own calls (``polytope._lp``: the first ask, then its retries), the retries
+# without their iteration limit, and limits small enough to be reached
+METHODS: list[tuple[str, dict[str, Any]]] = [
+    ("highs", {}), *_LP_RETRIES, ("highs-ipm", {}), ("highs-ipm", {"presolve": False}),
+    ("highs", {"presolve": False}), ("highs-ds", {"maxiter": 1}), ("highs-ipm", {"maxiter": 2})]
 
 
 def _chebyshev(A: np.ndarray, b: np.ndarray, cap: float | None = 4.0) -> Program:
@@ -183,3 +186,71 @@ def test_a_program_with_a_value_that_is_not_finite_is_refused_as_by_linprog(
     with pytest.raises(ValueError) as by_solve:
         highs.solve(program["c"], program["A_ub"], program["b_ub"], bounds)
     assert str(by_solve.value) == str(by_linprog.value)
+
+
+def _stalling_region() -> tuple[np.ndarray, np.ndarray, float, tuple[np.ndarray, float]]:
+    """The thin region of campaign 2026 run 4220 (3-D ``cpih_self``, two ``evaluating``
+    attackers, round 15) whose implicit equalities ``polytope._implicit_equalities`` decides:
+    258 distinct unit rows ``A x <= b + tol`` in the unit frame, with its Chebyshev centre."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "highs-ipm-stalls-2026-4220.npz")
+    return data["A"], data["b"], float(data["tol"]), (data["x0"], float(data["radius"]))
+
+
+def _stalling_program() -> Program:
+    """Its slack program (maximise the capped slacks of every row). Every method fails on it,
+    and HiGHS' interior-point method, which sets no iteration limit of its own, never
+    converges: the run went on for over an hour at about 0.6 ms an iteration."""
+    A, b, tol, _ = _stalling_region()
+    m, d = A.shape
+    return (np.concatenate([np.zeros(d), -np.ones(m)]), np.hstack([A, np.eye(m)]), b + tol,
+            [(None, None)] * d + [(0.0, 1.0)] * m)
+
+
+def test_the_interior_point_retries_stop_at_their_limit_as_linprog_does() -> None:
+    c, A, b, bounds = _stalling_program()
+    options = {**_LP_OPTIONS, "maxiter": _IPM_ITERATIONS}
+    expected = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs-ipm", options=options)
+    got = highs.solve(c, A, b, bounds, "highs-ipm", options)
+    _same(expected, got)
+    assert got.status == 1  # stopped by the limit (without it: no answer within an hour)
+
+
+def test_every_interior_point_retry_has_an_iteration_limit() -> None:
+    assert all(0 < extra.get("maxiter", 0) <= 10_000
+               for method, extra in _LP_RETRIES if method == "highs-ipm")
+
+
+def test_the_geometry_gives_up_on_the_stalling_program_instead_of_hanging() -> None:
+    """``polytope._lp`` asks every method in turn and returns the last failure, which each
+    caller meets by shrinking. In a child process with a deadline far above its cost (about
+    a second), so that an unbounded retry fails this test instead of hanging the suite."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, tests.geometry.test_highs as t\n"
+        "from cpih_net.geometry.polytope import _lp\n"
+        "c, A, b, bounds = t._stalling_program()\n"
+        "print(_lp(c, A, b, bounds).status)\n")
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["4"]  # the last retry's failure: no answer, no hang
+
+
+def test_the_stalling_region_gets_the_row_by_row_answer() -> None:
+    """Past the failed slack program, the certificates and the rows' own LPs decide every row
+    as the definition does: one LP per row for its largest slack (``_max_slack_rows`` over all
+    rows, the reference)."""
+    from cpih_net.geometry import polytope
+
+    A, b, tol, centre = _stalling_region()
+    got = polytope._implicit_equalities(A, b, tol, centre)
+    reference = polytope._max_slack_rows(A, b, tol, np.ones(A.shape[0], dtype=bool))
+    assert got.tolist() == reference.tolist()
+    assert 0 < int(got.sum()) < A.shape[0]  # a flat region: some rows tight, not all
