@@ -401,8 +401,80 @@ FEW_PAIRS = 8
 _PAIR_BAND = 2e3
 
 
+#: Opposite pairs of fixed directions whose levels may certify an empty region before the
+#: pair filter (:func:`_certified_empty`).
+EMPTY_FAN = 8
+
+#: The certificate's margin: ``g(w) + g(-w)`` must lie below ``-(EMPTY_MARGIN tol + 1e-9 R)``,
+#: ``R`` the agent's largest coordinate in its frame (far above the clip's few tolerances and
+#: every rounding).
+EMPTY_MARGIN = 1e4
+
+#: Whether :func:`_rings_of_some_boxes` first drops the agents it can certify empty (off:
+#: every agent through the full route; the tests compare the two bit for bit).
+EARLY_EMPTY = True
+
+
 def _rings_of_some_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
                          tol: FloatArray, snap: bool) -> tuple[list[FloatArray], BoolArray]:
+    """:func:`_rings_of_some_boxes_in_full` for the agents whose region is not certified empty
+    by a few directions first (:func:`_certified_empty`); the others get the empty ring that
+    route would give them, without its pair filter (most of its cost). Each agent's result is
+    computed from its own row only, so it has the same bits either way."""
+    batch = x.shape[0]
+    if not EARLY_EMPTY:
+        return _rings_of_some_boxes_in_full(x, c, h, t, self_trust, tol, snap)
+    live = np.nonzero(~_certified_empty(x, c, h, t, self_trust, tol))[0]
+    if live.size == batch:
+        return _rings_of_some_boxes_in_full(x, c, h, t, self_trust, tol, snap)
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    settled = np.zeros(batch, bool)
+    if live.size:
+        part, part_settled = _rings_of_some_boxes_in_full(x[live], c[live], h[live], t,
+                                                          self_trust, tol[live], snap)
+        for b, ring in zip(live.tolist(), part, strict=True):
+            rings[b] = ring
+        settled[live] = part_settled
+    return rings, settled
+
+
+@lru_cache(maxsize=16)
+def _empty_fan_of(batch: int) -> Directions:
+    """The four axes, then ``EMPTY_FAN`` directions of the upper half plane and their negatives."""
+    angles = (np.arange(EMPTY_FAN) + 0.5) * (math.pi / EMPTY_FAN)
+    ux = np.concatenate([_AXES[:, 0], np.cos(angles), -np.cos(angles)])
+    uy = np.concatenate([_AXES[:, 1], np.sin(angles), -np.sin(angles)])
+    return np.broadcast_to(ux, (batch, ux.size)), np.broadcast_to(uy, (batch, uy.size))
+
+
+def _certified_empty(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                     tol: FloatArray) -> BoolArray:
+    """The agents to which :func:`_rings_of_some_boxes_in_full` gives an empty ring (and no
+    snap), found from the axes and a fan of fixed directions alone.
+
+    On the axes, its own test: ``g(e) + g(-e) < -4 tol`` (its first four directions, the same
+    values elementwise). On a fan direction ``w``: ``g(w) + g(-w) < -(EMPTY_MARGIN tol + 1e-9
+    R)``. Why that route is then empty too: its candidates hold every bend of ``g`` and the
+    axes, so consecutive candidates are at most a right angle apart and ``g`` is linear
+    between them; its clip stops with every vertex within ``tol`` (plus rounding) of every
+    candidate's halfplane, its start box within ``4 tol`` of the axes' (its snap test asks
+    ``4 tol`` of the own state). A point ``v`` it returned would so have ``w.v <= g(w) +
+    4 sqrt(2) tol`` plus rounding for every direction ``w``, both ``w`` and ``-w``: ``g(w) +
+    g(-w) >= -12 tol`` minus rounding of the order of ``1e-15 R``. The margin is far above
+    both.
+    """
+    ux, uy = _empty_fan_of(x.shape[0])
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+    reach = np.maximum(np.abs(c).max(axis=(1, 2)), np.abs(x).max(axis=1)) + h.max(axis=1)
+    margin = EMPTY_MARGIN * tol + 1e-9 * reach
+    gap = (g[:, 4:4 + EMPTY_FAN] + g[:, 4 + EMPTY_FAN:]).min(axis=1)
+    return np.asarray(empty | (gap < -margin))
+
+
+def _rings_of_some_boxes_in_full(x: FloatArray, c: FloatArray, h: FloatArray, t: int,
+                                 self_trust: bool, tol: FloatArray, snap: bool
+                                 ) -> tuple[list[FloatArray], BoolArray]:
     """A dozen to two dozen neighbours: the axes, the point's lines through the corners in
     their own quadrants, and the pair normals that can be bends (at the level), all at once.
 

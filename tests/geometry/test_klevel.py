@@ -401,6 +401,95 @@ def test_filtered_pairs_drop_most_pairs() -> None:
     assert ux.shape[1] < 0.25 * m * (m - 1)
 
 
+def full_route_rings(x: np.ndarray, c: np.ndarray, h: np.ndarray, t: int, trust: bool,
+                     snap: bool) -> list[np.ndarray]:
+    """The same batch with no agent certified empty first (every one through the full route)."""
+    with mock.patch.object(boxes, "EARLY_EMPTY", False):
+        return rings_of_boxes(x, c, h, t, trust, snap=snap)
+
+
+def assert_same_bits(new: list[np.ndarray], old: list[np.ndarray], what: str) -> None:
+    assert len(new) == len(old), what
+    for b, (p, q) in enumerate(zip(new, old, strict=True)):
+        assert p.shape == q.shape and np.array_equal(p, q), f"{what}, agent {b}"
+
+
+def early_empty_instance(seed: int, layout: str) -> tuple[np.ndarray, ...]:
+    """:func:`some_boxes_instance` and the layouts an attacker adds: far outliers (within the
+    frame's reach and near 1e300, beyond it), all centres on one point, the point on them."""
+    x, c, h = some_boxes_instance(seed, "grid" if layout in ("grid", "stacked") else "uniform")
+    rng = np.random.default_rng(seed + 1)
+    if layout == "far":  # a few boxes 1e4 to 1e6 spreads away: still this route
+        far = rng.choice(c.shape[1], size=3, replace=False)
+        c[:, far] = x[:, None, :] + rng.choice([-1.0, 1.0], (x.shape[0], 3, 2)) * 10.0 ** rng.uniform(
+            4, 6, (x.shape[0], 3, 1))
+    elif layout == "outlier":  # near the largest floats: those agents take the general route
+        c[::2, 0] = 1e300
+        c[1::3, 1] = -1e300
+    elif layout == "stacked":  # duplicates: every centre on one of two points, some on x
+        c[:] = np.where(rng.random(c.shape[:2])[:, :, None] < 0.5, x[:, None, :],
+                        x[:, None, :] + 1.0)
+    elif layout == "huge":
+        x, c = x + 1e12, c + 1e12
+    return x, c, h
+
+
+@settings(max_examples=examples(30), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1),
+       layout=st.sampled_from(["uniform", "grid", "far", "outlier", "stacked", "huge"]),
+       trust=st.booleans(), snap=st.booleans(), level=st.sampled_from(["default", "random"]),
+       grow=st.sampled_from([1.0, 3.0, 10.0]))
+def test_agents_certified_empty_first_get_the_full_routes_bits(
+        seed: int, layout: str, trust: bool, snap: bool, level: str, grow: float) -> None:
+    """``boxes._rings_of_some_boxes`` drops the agents that the axes and a fan certify empty
+    before its pair filter: every agent's ring is the full route's, bit for bit (larger boxes,
+    ``grow``, empty more regions)."""
+    x, c, h = early_empty_instance(seed, layout)
+    h = h * grow
+    m = c.shape[1]
+    t = -(-(m + 1) // 3) if level == "default" else int(np.random.default_rng(seed).integers(1, m))
+    new = rings_of_boxes(x, c, h, t, trust, snap=snap)
+    old = full_route_rings(x, c, h, t, trust, snap)
+    assert_same_bits(new, old, f"m={m}, t={t}, trust={trust}, snap={snap}, layout={layout}")
+
+
+@pytest.mark.parametrize("trust", [False, True])
+@pytest.mark.parametrize("seed", range(6))
+def test_early_empty_at_the_edge_of_emptiness_is_the_full_route(trust: bool, seed: int) -> None:
+    """Regions on the edge of being empty: each agent's box size is bisected to where the full
+    route's region vanishes, then both routes are compared bit for bit just below, at and just
+    above it (relative steps down to 1e-12); the certificate must not fire on a region the
+    full route keeps, and fires on the clearly empty ones. With self-trust no region is ever
+    empty (the own state is in it), and none is certified."""
+    x, c, _ = some_boxes_instance(seed, "grid" if seed % 3 == 0 else "uniform")
+    m = c.shape[1]
+    t = -(-(m + 1) // 3) + (seed % 2)
+    lo, hi = np.full(x.shape[0], 1e-6), np.full(x.shape[0], 20.0)
+    for _ in range(45):  # per agent: the largest box size with a region left
+        mid = 0.5 * (lo + hi)
+        rings = full_route_rings(x, c, np.column_stack([mid, mid]), t, trust, False)
+        kept = np.array([r.shape[0] > 0 for r in rings])
+        lo, hi = np.where(kept, mid, lo), np.where(kept, hi, mid)
+    certified = 0
+    for step in (-1e-3, -1e-6, -1e-9, -1e-12, 0.0, 1e-12, 1e-9, 1e-6, 1e-3, 0.5, 3.0):
+        size = hi * (1.0 + step)
+        size = np.column_stack([size, size])
+        for snap in (False, True):
+            new = rings_of_boxes(x, c, size, t, trust, snap=snap)
+            old = full_route_rings(x, c, size, t, trust, snap)
+            assert_same_bits(new, old, f"seed {seed}, step {step}, snap {snap}")
+        frames = boxes.frames_of_boxes(x, c, size, t)
+        s = frames.scale[:, None]
+        local = boxes._certified_empty(np.zeros_like(x), (c - x[:, None, :]) / s[:, :, None],
+                                       size / s, t, trust, np.full(x.shape[0], 1e-9))
+        certified += int(local.sum())
+    if trust:  # the own state is in every region (g(u) >= u.x): never certified
+        assert certified == 0
+    else:  # the clearly empty sizes (step 3, four times the edge) were
+        assert certified > 0
+
+
 @pytest.mark.parametrize("trust", [False, True])
 def test_a_cluster_beside_fewer_far_regions_than_the_level_is_one_point_of_the_frame(
         trust: bool) -> None:
