@@ -633,9 +633,23 @@ class Equivocate(Adversary, name="equivocate"):
         return _finite(x + self.distance * spread * u)
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
+        """:meth:`_push` for every receiver, the same bits: the receivers whose ``x - c`` has
+        a finite norm above ``1e-12`` (its square as ``np.linalg.norm`` takes it, ``v.dot(v)``
+        per row) together, elementwise; the others (the fallback direction, or squares that
+        overflow) one by one."""
         c = batch.states[batch.normal].mean(axis=0)
         spread = batch.spread
-        return _per_receiver(batch, lambda i, _k: self._push(batch.states, c, i, spread))
+        uniq, _first, inverse = batch.by_receiver()
+        x = batch.states[uniq]
+        v = x - c
+        with np.errstate(over="ignore"):  # squares beyond the floats: one by one below
+            norm = np.sqrt(np.array([row.dot(row) for row in v], dtype=np.float64))
+        plain = (norm > 1e-12) & (norm < math.inf)
+        table = np.empty_like(v)
+        table[plain] = _finite(x[plain] + self.distance * spread * (v[plain] / norm[plain, None]))
+        for t in np.nonzero(~plain)[0].tolist():
+            table[t] = self._push(batch.states, c, int(uniq[t]), spread)
+        return np.asarray(table[inverse.reshape(-1)])
 
 
 @dataclass(frozen=True, eq=False)

@@ -416,3 +416,63 @@ def test_a_complete_graph_round_runs_in_bounded_memory() -> None:
         tracemalloc.stop()
     assert result.states.shape == (2, 300, 2)
     assert peak < 256 << 20, f"peak {peak / 2**20:.0f} MiB"
+
+
+# ---- the equivocating attacker's receivers together against its one-receiver push
+
+
+def _equivocation_states(layout: str, d: int, seed: int) -> tuple[np.ndarray, frozenset[int]]:
+    """48 agents, the last 8 Byzantine, the 40 normal ones placed as an attacker would like."""
+    rng = np.random.default_rng(seed)
+    n, bad = 48, frozenset(range(40, 48))
+    if layout == "grid":  # integer states: duplicates, ties, and an exact centroid of 40
+        half = rng.integers(-3, 4, (20, d)).astype(float)
+        half[::4] = 0.0  # ten receivers on the centroid, which is exactly 0 (symmetric sums)
+        states = np.vstack([half, -half, rng.integers(-3, 4, (8, d)).astype(float)])
+    elif layout == "near_centroid":  # receivers within 1e-12 of the centroid: the fallback
+        states = rng.uniform(-1.0, 1.0, (n, d))
+        offsets = rng.uniform(-1e-13, 1e-13, (14, d))
+        for _ in range(60):  # the centroid moves with them: to its fixed point
+            states[:40:3] = states[:40].mean(axis=0) + offsets
+    elif layout in ("far", "overflow", "limit"):  # squares beyond the float range, mixed in
+        scale = {"far": 1e150, "overflow": 1e200, "limit": 1e300}[layout]
+        states = rng.uniform(-1.0, 1.0, (n, d))
+        states[rng.choice(40, 12, replace=False)] *= scale
+    else:
+        states = rng.uniform(-50.0, 50.0, (n, d))
+    return states, bad
+
+
+@pytest.mark.parametrize("layout", ["uniform", "grid", "near_centroid", "far", "overflow",
+                                    "limit"])
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_equivocate_together_is_its_one_receiver_push_bit_for_bit(layout: str, d: int) -> None:
+    """``Equivocate.values`` pushes every plain receiver at once: the same bits as its
+    one-receiver ``_push`` (the route it replaced), with receivers on or within ``1e-12`` of
+    the centroid (the fallback direction), duplicates, and directions whose squares overflow
+    (``1e200``, ``1e300``) among them."""
+    for seed in range(4):
+        states, bad = _equivocation_states(layout, d, seed)
+        rng = np.random.default_rng(seed + 100)
+        x0 = states + rng.uniform(-1.0, 1.0, states.shape)
+        receivers = np.concatenate([rng.permutation(40), rng.integers(0, 40, 30)])
+        senders = rng.choice(sorted(bad), receivers.size)
+        batch = AdversaryBatch(
+            round=3, seed=seed, states=states, initial_states=x0, byzantine=bad,
+            senders=senders, receivers=receivers,
+            neighbours=[(int(i), int(j)) for i, j in zip(receivers, senders, strict=True)],
+            sizes=np.full(48, 0.3), kind="box")
+        for distance in (1.0, 0.7, 3.0):
+            strategy = make_strategy("equivocate", distance=distance)
+            c = states[batch.normal].mean(axis=0)
+            want = np.array([strategy._push(states, c, int(i), batch.spread) for i in receivers])
+            got = strategy.values(batch)
+            assert got.shape == want.shape
+            assert np.array_equal(got, want), (layout, d, seed, distance)
+            assert np.all(np.isfinite(got))
+        if layout in ("grid", "near_centroid"):  # the fallback was taken
+            norms = np.linalg.norm(states[:40] - states[:40].mean(axis=0), axis=1)
+            assert (norms <= 1e-12).sum() >= 6
+        if layout in ("overflow", "limit"):  # and the squares overflowed
+            with np.errstate(over="ignore"):
+                assert np.any(np.isinf(np.sum((states[:40] - c) ** 2, axis=1)))
