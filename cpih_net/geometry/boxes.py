@@ -32,8 +32,11 @@ For a few neighbours (up to 8) every pair's normals and every line through the p
 box corner are candidates; a candidate whose generating pair does not sit at the level there is
 not a bend and is dropped before clipping. From 9 to 24 neighbours only the pairs that can sit
 at the level are evaluated (a count against a band twice the tie filter's: the same region),
-with the point's lines kept in their own quadrants. Two opposite candidates whose constraints leave no
-room between them certify an empty region at once, with no clipping. For the update rule (and
+with the point's lines kept in their own quadrants; before that filter, an agent whose region
+the axes or a fan of fixed opposite directions already certify empty (``g(w) + g(-w)`` far below
+the clip's tolerances, :func:`_certified_empty`) gets the empty ring the filtered route would
+give it. Two opposite candidates whose constraints leave no room between them certify an
+empty region at once, with no clipping. For the update rule (and
 only there, ``snap=True``), a region that contains the own state and whose constraints tight
 there surround it (no angular gap of ``pi - 0.01``) lies within ``SNAP`` tolerances of it and
 is taken as that point: the agent stays, as it would up to ``1e-6`` of the coordinates' scale.
@@ -422,7 +425,7 @@ def _rings_of_some_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, se
     route would give them, without its pair filter (most of its cost). Each agent's result is
     computed from its own row only, so it has the same bits either way."""
     batch = x.shape[0]
-    if not EARLY_EMPTY:
+    if not EARLY_EMPTY or self_trust:  # trusted, the own state is in every region
         return _rings_of_some_boxes_in_full(x, c, h, t, self_trust, tol, snap)
     live = np.nonzero(~_certified_empty(x, c, h, t, self_trust, tol))[0]
     if live.size == batch:
