@@ -443,10 +443,10 @@ def _rings_of_some_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, se
 
 @lru_cache(maxsize=16)
 def _empty_fan_of(batch: int) -> Directions:
-    """The four axes, then ``EMPTY_FAN`` directions of the upper half plane and their negatives."""
+    """``EMPTY_FAN`` directions of the upper half plane, then their negatives."""
     angles = (np.arange(EMPTY_FAN) + 0.5) * (math.pi / EMPTY_FAN)
-    ux = np.concatenate([_AXES[:, 0], np.cos(angles), -np.cos(angles)])
-    uy = np.concatenate([_AXES[:, 1], np.sin(angles), -np.sin(angles)])
+    ux = np.concatenate([np.cos(angles), -np.cos(angles)])
+    uy = np.concatenate([np.sin(angles), -np.sin(angles)])
     return np.broadcast_to(ux, (batch, ux.size)), np.broadcast_to(uy, (batch, uy.size))
 
 
@@ -456,7 +456,7 @@ def _certified_empty(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_t
     snap), found from the axes and a fan of fixed directions alone.
 
     On the axes, its own test: ``g(e) + g(-e) < -4 tol`` (its first four directions, the same
-    values elementwise). On a fan direction ``w``: ``g(w) + g(-w) < -(EMPTY_MARGIN tol + 1e-9
+    values elementwise); for the others, on a fan direction ``w``: ``g(w) + g(-w) < -(EMPTY_MARGIN tol + 1e-9
     R)``. Why that route is then empty too: its candidates hold every bend of ``g`` and the
     axes, so consecutive candidates are at most a right angle apart and ``g`` is linear
     between them; its clip stops with every vertex within ``tol`` (plus rounding) of every
@@ -466,13 +466,19 @@ def _certified_empty(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_t
     g(-w) >= -12 tol`` minus rounding of the order of ``1e-15 R``. The margin is far above
     both.
     """
-    ux, uy = _empty_fan_of(x.shape[0])
-    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    ax, ay = _axes_of(x.shape[0])
+    g = level_of_boxes(ax, ay, x, c, h, t, self_trust)
     empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+    rest = np.nonzero(~empty)[0]
+    if rest.size == 0:
+        return np.asarray(empty)
+    x, c, h, tol = x[rest], c[rest], h[rest], tol[rest]
+    ux, uy = _empty_fan_of(rest.size)
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
     reach = np.maximum(np.abs(c).max(axis=(1, 2)), np.abs(x).max(axis=1)) + h.max(axis=1)
     margin = EMPTY_MARGIN * tol + 1e-9 * reach
-    gap = (g[:, 4:4 + EMPTY_FAN] + g[:, 4 + EMPTY_FAN:]).min(axis=1)
-    return np.asarray(empty | (gap < -margin))
+    empty[rest] = (g[:, :EMPTY_FAN] + g[:, EMPTY_FAN:]).min(axis=1) < -margin
+    return np.asarray(empty)
 
 
 def _rings_of_some_boxes_in_full(x: FloatArray, c: FloatArray, h: FloatArray, t: int,
