@@ -456,15 +456,16 @@ def _certified_empty(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_t
     snap), found from the axes and a fan of fixed directions alone.
 
     On the axes, its own test: ``g(e) + g(-e) < -4 tol`` (its first four directions, the same
-    values elementwise); for the others, on a fan direction ``w``: ``g(w) + g(-w) < -(EMPTY_MARGIN tol + 1e-9
-    R)``. Why that route is then empty too: its candidates hold every bend of ``g`` and the
-    axes, so consecutive candidates are at most a right angle apart and ``g`` is linear
-    between them; its clip stops with every vertex within ``tol`` (plus rounding) of every
-    candidate's halfplane, its start box within ``4 tol`` of the axes' (its snap test asks
-    ``4 tol`` of the own state). A point ``v`` it returned would so have ``w.v <= g(w) +
-    4 sqrt(2) tol`` plus rounding for every direction ``w``, both ``w`` and ``-w``: ``g(w) +
-    g(-w) >= -12 tol`` minus rounding of the order of ``1e-15 R``. The margin is far above
-    both.
+    values elementwise); for the agents the axes leave, on a fan direction ``w``: ``g(w) +
+    g(-w) < -(EMPTY_MARGIN tol + 1e-9 R)``. Why that route is then empty too: its candidates
+    hold every bend of ``g`` and the axes, so consecutive candidates are at most a right angle
+    apart and ``g`` is linear between them; its clip stops with every vertex within ``tol``
+    (plus rounding) of every candidate's halfplane, its start box within ``4 tol`` of the
+    axes' (its snap test asks ``4 tol`` of the own state). A point ``v`` it returned would so
+    have ``w.v <= g(w) + 4 sqrt(2) tol`` plus rounding for every direction ``w``, both ``w``
+    and ``-w``: ``g(w) + g(-w) >= -12 tol`` minus rounding of the order of ``1e-15 R``. The
+    margin is far above both (``tests/geometry/test_klevel.py`` holds the two routes to the
+    bit, at the edge of emptiness too).
     """
     ax, ay = _axes_of(x.shape[0])
     g = level_of_boxes(ax, ay, x, c, h, t, self_trust)
