@@ -32,8 +32,11 @@ For a few neighbours (up to 8) every pair's normals and every line through the p
 box corner are candidates; a candidate whose generating pair does not sit at the level there is
 not a bend and is dropped before clipping. From 9 to 24 neighbours only the pairs that can sit
 at the level are evaluated (a count against a band twice the tie filter's: the same region),
-with the point's lines kept in their own quadrants. Two opposite candidates whose constraints leave no
-room between them certify an empty region at once, with no clipping. For the update rule (and
+with the point's lines kept in their own quadrants; before that filter, an agent whose region
+the axes or a fan of fixed opposite directions already certify empty (``g(w) + g(-w)`` far below
+the clip's tolerances, :func:`_certified_empty`) gets the empty ring the filtered route would
+give it. Two opposite candidates whose constraints leave no room between them certify an
+empty region at once, with no clipping. For the update rule (and
 only there, ``snap=True``), a region that contains the own state and whose constraints tight
 there surround it (no angular gap of ``pi - 0.01``) lies within ``SNAP`` tolerances of it and
 is taken as that point: the agent stays, as it would up to ``1e-6`` of the coordinates' scale.
@@ -401,8 +404,87 @@ FEW_PAIRS = 8
 _PAIR_BAND = 2e3
 
 
+#: Opposite pairs of fixed directions whose levels may certify an empty region before the
+#: pair filter (:func:`_certified_empty`).
+EMPTY_FAN = 8
+
+#: The certificate's margin: ``g(w) + g(-w)`` must lie below ``-(EMPTY_MARGIN tol + 1e-9 R)``,
+#: ``R`` the agent's largest coordinate in its frame (far above the clip's few tolerances and
+#: every rounding).
+EMPTY_MARGIN = 1e4
+
+#: Whether :func:`_rings_of_some_boxes` first drops the agents it can certify empty (off:
+#: every agent through the full route; the tests compare the two bit for bit).
+EARLY_EMPTY = True
+
+
 def _rings_of_some_boxes(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
                          tol: FloatArray, snap: bool) -> tuple[list[FloatArray], BoolArray]:
+    """:func:`_rings_of_some_boxes_in_full` for the agents whose region is not certified empty
+    by a few directions first (:func:`_certified_empty`); the others get the empty ring that
+    route would give them, without its pair filter (most of its cost). Each agent's result is
+    computed from its own row only, so it has the same bits either way."""
+    batch = x.shape[0]
+    if not EARLY_EMPTY or self_trust:  # trusted, the own state is in every region
+        return _rings_of_some_boxes_in_full(x, c, h, t, self_trust, tol, snap)
+    live = np.nonzero(~_certified_empty(x, c, h, t, self_trust, tol))[0]
+    if live.size == batch:
+        return _rings_of_some_boxes_in_full(x, c, h, t, self_trust, tol, snap)
+    rings: list[FloatArray] = [np.zeros((0, 2))] * batch
+    settled = np.zeros(batch, bool)
+    if live.size:
+        part, part_settled = _rings_of_some_boxes_in_full(x[live], c[live], h[live], t,
+                                                          self_trust, tol[live], snap)
+        for b, ring in zip(live.tolist(), part, strict=True):
+            rings[b] = ring
+        settled[live] = part_settled
+    return rings, settled
+
+
+@lru_cache(maxsize=16)
+def _empty_fan_of(batch: int) -> Directions:
+    """``EMPTY_FAN`` directions of the upper half plane, then their negatives."""
+    angles = (np.arange(EMPTY_FAN) + 0.5) * (math.pi / EMPTY_FAN)
+    ux = np.concatenate([np.cos(angles), -np.cos(angles)])
+    uy = np.concatenate([np.sin(angles), -np.sin(angles)])
+    return np.broadcast_to(ux, (batch, ux.size)), np.broadcast_to(uy, (batch, uy.size))
+
+
+def _certified_empty(x: FloatArray, c: FloatArray, h: FloatArray, t: int, self_trust: bool,
+                     tol: FloatArray) -> BoolArray:
+    """The agents to which :func:`_rings_of_some_boxes_in_full` gives an empty ring (and no
+    snap), found from the axes and a fan of fixed directions alone.
+
+    On the axes, its own test: ``g(e) + g(-e) < -4 tol`` (its first four directions, the same
+    values elementwise); for the agents the axes leave, on a fan direction ``w``: ``g(w) +
+    g(-w) < -(EMPTY_MARGIN tol + 1e-9 R)``. Why that route is then empty too: its candidates
+    hold every bend of ``g`` and the axes, so consecutive candidates are at most a right angle
+    apart and ``g`` is linear between them; its clip stops with every vertex within ``tol``
+    (plus rounding) of every candidate's halfplane, its start box within ``4 tol`` of the
+    axes' (its snap test asks ``4 tol`` of the own state). A point ``v`` it returned would so
+    have ``w.v <= g(w) + 4 sqrt(2) tol`` plus rounding for every direction ``w``, both ``w``
+    and ``-w``: ``g(w) + g(-w) >= -12 tol`` minus rounding of the order of ``1e-15 R``. The
+    margin is far above both (``tests/geometry/test_klevel.py`` holds the two routes to the
+    bit, at the edge of emptiness too).
+    """
+    ax, ay = _axes_of(x.shape[0])
+    g = level_of_boxes(ax, ay, x, c, h, t, self_trust)
+    empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
+    rest = np.nonzero(~empty)[0]
+    if rest.size == 0:
+        return np.asarray(empty)
+    x, c, h, tol = x[rest], c[rest], h[rest], tol[rest]
+    ux, uy = _empty_fan_of(rest.size)
+    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    reach = np.maximum(np.abs(c).max(axis=(1, 2)), np.abs(x).max(axis=1)) + h.max(axis=1)
+    margin = EMPTY_MARGIN * tol + 1e-9 * reach
+    empty[rest] = (g[:, :EMPTY_FAN] + g[:, EMPTY_FAN:]).min(axis=1) < -margin
+    return np.asarray(empty)
+
+
+def _rings_of_some_boxes_in_full(x: FloatArray, c: FloatArray, h: FloatArray, t: int,
+                                 self_trust: bool, tol: FloatArray, snap: bool
+                                 ) -> tuple[list[FloatArray], BoolArray]:
     """A dozen to two dozen neighbours: the axes, the point's lines through the corners in
     their own quadrants, and the pair normals that can be bends (at the level), all at once.
 
