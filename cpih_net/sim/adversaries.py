@@ -413,7 +413,8 @@ def batch_values(strategy: Strategy, batch: AdversaryBatch) -> list[object] | Fl
 
 
 def _unit(v: FloatArray, fallback: FloatArray | None = None) -> FloatArray:
-    norm = float(np.linalg.norm(v))
+    with np.errstate(over="ignore"):  # an overflowing square is handled right below
+        norm = float(np.linalg.norm(v))
     if norm == math.inf and np.all(np.isfinite(v)):  # its squares overflowed (beyond ~1e154)
         v = v / float(np.max(np.abs(v)))
         norm = float(np.linalg.norm(v))
