@@ -34,6 +34,10 @@ __all__ = ["Acceptor", "ControlAcceptor", "SigningPolicy"]
 
 SigningPolicy = Literal["ed25519", "none"]
 
+#: most key expressions an :class:`Acceptor` remembers as parsed (one per sender in a run;
+#: more only from someone publishing on many keys, and then it parses again)
+MAX_KEYS = 4096
+
 
 @dataclass
 class Acceptor:
@@ -89,6 +93,8 @@ class Acceptor:
     _failed: dict[tuple[int, int], tuple[int, float]] = field(default_factory=dict,
                                                                repr=False)
     _convicted: set[tuple[int, int]] = field(default_factory=set, repr=False)
+    #: key expressions already parsed and allowed -> the sender they name (bounded)
+    _keys: dict[str, int] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.policy == "ed25519" and self.keyring is None:
@@ -107,10 +113,15 @@ class Acceptor:
         """
         if len(payload) > MAX_MESSAGE_BYTES:
             raise ProtocolError("too-large", f"{len(payload)} bytes > {MAX_MESSAGE_BYTES}")
-        section = "state" if self.kind == Kind.STATE else "report"
-        key_sender = parse_sender_key(key, self.run_id, section)
-        if key_sender not in self.senders:
-            raise ProtocolError("sender", f"{key_sender} may not send to {self.receiver}")
+        key_sender = self._keys.get(key)
+        if key_sender is None:  # a key not seen before: parse it (and remember it if it is good)
+            section = "state" if self.kind == Kind.STATE else "report"
+            key_sender = parse_sender_key(key, self.run_id, section)
+            if key_sender not in self.senders:
+                raise ProtocolError("sender", f"{key_sender} may not send to {self.receiver}")
+            if len(self._keys) >= MAX_KEYS:
+                self._keys.clear()
+            self._keys[key] = key_sender
         env: Envelope = decode(payload)
         msg = env.message
         if msg.kind != self.kind:

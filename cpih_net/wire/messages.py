@@ -131,9 +131,21 @@ def check_run_id(run_id: object) -> str:
     ...
     cpih_net.errors.ProtocolError: run-id: run id must match [A-Za-z0-9_-]{1,64}, got 'a/b'
     """
+    if type(run_id) is str and run_id in _VALID_RUN_IDS:  # seen valid before: still valid
+        return run_id
     if not isinstance(run_id, str) or RUN_ID_PATTERN.fullmatch(run_id) is None:
         raise ProtocolError("run-id", f"run id must match {RUN_ID_PATTERN.pattern}, got {run_id!r}")
+    if type(run_id) is str:
+        if len(_VALID_RUN_IDS) >= _VALID_RUN_IDS_MAX:  # bounded: a flood of fresh ids
+            _VALID_RUN_IDS.clear()
+        _VALID_RUN_IDS.add(run_id)
     return run_id
+
+
+#: run ids that matched :data:`RUN_ID_PATTERN` (a process sees a handful; every message of a
+#: run carries its id, so the regular expression runs once per id, not once per message)
+_VALID_RUN_IDS: set[str] = set()
+_VALID_RUN_IDS_MAX: Final = 256
 
 
 def _check_int(value: object, lo: int, hi: int, reason: str, name: str) -> int:
@@ -160,16 +172,18 @@ def _check_vector(value: object, name: str) -> Vector:
 def _check_ids(value: object, name: str) -> tuple[int, ...]:
     if not isinstance(value, list) or len(value) > MAX_AGENTS:
         raise ProtocolError("body", f"{name} must be an array of agent ids")
+    if all(type(v) is int and 0 <= v < MAX_AGENTS for v in value):  # the usual case, at once
+        return tuple(value)
     return tuple(_check_int(v, 0, MAX_AGENTS - 1, "body", f"{name}[{k}]")
                  for k, v in enumerate(value))
 
 
 def _finite_vector(value: Sequence[float], name: str) -> Vector:
     """Validate a vector at construction time (so that invalid messages cannot be built)."""
-    vec = tuple(float(x) for x in value)
+    vec = tuple(map(float, value))
     if not 1 <= len(vec) <= MAX_DIM:
         raise ProtocolError("dimension", f"{name} has {len(vec)} coordinates, allowed 1..{MAX_DIM}")
-    if not all(math.isfinite(x) for x in vec):
+    if not all(map(math.isfinite, vec)):
         raise ProtocolError("non-finite", f"{name} has NaN or infinite coordinates: {vec}")
     return vec
 
@@ -290,6 +304,42 @@ class ControlMessage(_Header):
 
 Message: TypeAlias = StateMessage | ReportMessage | ControlMessage
 
+_set = object.__setattr__
+
+
+def _decoded_state(run_id: str, rnd: int, sender: int, receiver: int,
+                   value: Vector) -> StateMessage:
+    """A :class:`StateMessage` from fields :func:`decode` has already checked, exactly as the
+    checks of ``__post_init__`` would leave them (``value`` a tuple of finite floats of
+    1 .. MAX_DIM coordinates, ids and round in range, a valid run id), without checking them a
+    second time (one STATE message per neighbour and round is decoded)."""
+    msg: StateMessage = object.__new__(StateMessage)
+    _set(msg, "run_id", run_id)
+    _set(msg, "round", rnd)
+    _set(msg, "sender", sender)
+    _set(msg, "receiver", receiver)
+    _set(msg, "value", value)
+    _set(msg, "kind", Kind.STATE)
+    return msg
+
+
+def _decoded_report(run_id: str, rnd: int, sender: int, state: Vector,
+                    heard: tuple[int, ...], rejected: tuple[tuple[str, int], ...],
+                    empty: bool) -> ReportMessage:
+    """A :class:`ReportMessage` from checked fields, normalised as ``__post_init__`` does
+    (``heard`` and ``rejected`` sorted), without checking them a second time."""
+    msg: ReportMessage = object.__new__(ReportMessage)
+    _set(msg, "run_id", run_id)
+    _set(msg, "round", rnd)
+    _set(msg, "sender", sender)
+    _set(msg, "receiver", ORCHESTRATOR)
+    _set(msg, "state", state)
+    _set(msg, "heard", tuple(sorted(heard)))
+    _set(msg, "rejected", tuple(sorted(rejected)))
+    _set(msg, "empty", empty)
+    _set(msg, "kind", Kind.REPORT)
+    return msg
+
 
 @dataclass(frozen=True, slots=True)
 class Envelope:
@@ -409,7 +459,7 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     sender = _check_int(sender, 0, MAX_AGENTS - 1, "sender", "sender")
     if kind == Kind.STATE:
         receiver = _check_int(receiver, 0, MAX_AGENTS - 1, "receiver", "receiver")
-        message = StateMessage(run_id, rnd, sender, receiver, _check_vector(body, "value"))
+        message = _decoded_state(run_id, rnd, sender, receiver, _check_vector(body, "value"))
     else:
         receiver = _check_int(receiver, ORCHESTRATOR, ORCHESTRATOR, "receiver", "receiver")
         message = _decode_report(run_id, rnd, sender, body)
@@ -432,5 +482,4 @@ def _decode_report(run_id: str, rnd: int, sender: int, body: object) -> ReportMe
         if reason not in REASONS:
             raise ProtocolError("body", f"unknown rejection reason {reason!r}")
         counts.append((reason, _check_int(count, 0, 2**63 - 1, "body", f"rejected[{reason}]")))
-    return ReportMessage(run_id, rnd, sender, ORCHESTRATOR, state=state, heard=heard,
-                         rejected=tuple(counts), empty=body["empty"])
+    return _decoded_report(run_id, rnd, sender, state, heard, tuple(counts), body["empty"])

@@ -393,3 +393,88 @@ def test_libsodium_and_openssl_agree(monkeypatch: pytest.MonkeyPatch) -> None:
     assert signer.sign(data) == fast
     with pytest.raises(ProtocolError):
         ring.verify(1, data + b"x", fast)
+
+
+# --------------------------------------------------------------------------- fast paths
+# decode builds messages without running the constructors' checks a second time, remembers
+# valid run ids, and an acceptor remembers the keys it parsed: each is checked here against
+# the slow route it replaces, and against someone trying to use the shortcut
+
+run_ids = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(run_ids, st.integers(0, 2**31 - 1), st.integers(0, 65_534), st.integers(0, 65_534),
+       st.lists(finite, min_size=1, max_size=8))
+def test_decoded_state_equals_the_constructed_one(run: str, rnd: int, sender: int,
+                                                  receiver: int, value: list[float]) -> None:
+    data = raw([PROTOCOL_VERSION, 1, run, rnd, sender, receiver, value])
+    got = decode(data).message
+    built = StateMessage(run, rnd, sender, receiver, tuple(value))
+    assert got == built and hash(got) == hash(built)
+    assert type(got) is StateMessage and got.kind is Kind.STATE
+    assert [x.hex() for x in got.value] == [x.hex() for x in built.value]
+
+
+@settings(max_examples=200, deadline=None)
+@given(run_ids, st.integers(0, 2**31 - 1), st.integers(0, 65_534),
+       st.lists(finite, min_size=1, max_size=4),
+       st.lists(st.integers(0, 65_534), max_size=30),
+       st.dictionaries(st.sampled_from(sorted(REASONS)), st.integers(0, 2**63 - 1)),
+       st.booleans())
+def test_decoded_report_equals_the_constructed_one(run: str, rnd: int, sender: int,
+                                                   state: list[float], heard: list[int],
+                                                   rejected: dict[str, int],
+                                                   empty: bool) -> None:
+    # the wire may carry ``heard`` unsorted: the decoded message is normalised as built ones
+    body = {"state": state, "heard": heard, "rejected": rejected, "empty": empty}
+    got = decode(raw([PROTOCOL_VERSION, 2, run, rnd, sender, -1, body])).message
+    built = ReportMessage(run, rnd, sender, ORCHESTRATOR, state=tuple(state),
+                          heard=tuple(heard), rejected=tuple(rejected.items()), empty=empty)
+    assert got == built and hash(got) == hash(built)
+    assert type(got) is ReportMessage and got.kind is Kind.REPORT
+    assert got.heard == tuple(sorted(heard))
+
+
+@pytest.mark.parametrize("heard", [[1, True], [1, 2.0], [65_535], [-1], [1, "2"]])
+def test_report_ids_of_the_wrong_type_or_range_are_rejected(heard: list[object]) -> None:
+    body = {"state": [1.0], "heard": heard, "rejected": {}, "empty": False}
+    assert reason_of(raw([PROTOCOL_VERSION, 2, RUN, 1, 0, -1, body])) == "body"
+
+
+def test_a_flood_of_run_ids_never_makes_an_invalid_one_valid() -> None:
+    from cpih_net.wire import messages
+
+    for k in range(3 * messages._VALID_RUN_IDS_MAX):  # more valid ids than are remembered
+        assert decode(raw(state_inner(run=f"r{k}"))).message.run_id == f"r{k}"
+        assert len(messages._VALID_RUN_IDS) <= messages._VALID_RUN_IDS_MAX
+    for bad in ["a/b", "", "x" * 65, "r1 ", "r1\n"]:
+        assert reason_of(raw(state_inner(run=bad))) == "run-id"
+    assert decode(raw(state_inner(run="r1"))).message.run_id == "r1"
+
+
+def test_a_remembered_key_still_names_its_sender(signers: tuple[dict[int, Signer], KeyRing]
+                                                 ) -> None:
+    keys, ring = signers
+    acc = acceptor(ring)
+    assert acc.accept(state_key(RUN, 1, 0), seal(msg(rnd=3), keys[1]), 3) is not None
+    # 2 signs a message as itself and puts it on 1's key, which the acceptor knows: refused
+    assert acc.accept(state_key(RUN, 1, 0), seal(msg(rnd=3, sender=2), keys[2]), 3) is None
+    # a sender that may not send is refused however often it tries: never remembered
+    for _ in range(3):
+        assert acc.accept(state_key(RUN, 0, 0), seal(msg(sender=0), keys[0]), 3) is None
+    assert acc.rejected == {"sender": 4}
+    assert acc.accept(state_key(RUN, 2, 0), seal(msg(rnd=3, sender=2), keys[2]), 3) is not None
+
+
+def test_the_remembered_keys_are_bounded(signers: tuple[dict[int, Signer], KeyRing]) -> None:
+    from cpih_net.wire.accept import MAX_KEYS
+
+    keys, ring = signers
+    acc = acceptor(ring)
+    data = seal(msg(rnd=3), keys[1])
+    for k in range(MAX_KEYS + 10):  # keys that parse (sender 1, any last chunk) but differ
+        acc.accept(f"cpih/{RUN}/state/1/x{k}", data, 3)
+        assert len(acc._keys) <= MAX_KEYS
+    assert acc.rejected == {"duplicate": MAX_KEYS + 9}
