@@ -288,7 +288,12 @@ def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, accep
         report = ReportMessage(plan.run_id, r, plan.agent, ORCHESTRATOR,
                                state=stats.final_state, heard=heard,
                                rejected=tuple(acceptor.rejected.items()), empty=update.empty)
-        reporter.put(seal(report, signer))
+        data = seal(report, signer)
+        put_report = getattr(reporter, "put_report", None)  # a report cache: told the round
+        if put_report is not None:
+            put_report(data, r)
+        else:
+            reporter.put(data)
     stats.rounds_done = r
 
 

@@ -22,6 +22,8 @@ import zenoh
 
 __all__ = ["AsyncSubscriber", "threadsafe_callback"]
 
+_PUT = zenoh.SampleKind.PUT
+
 
 def threadsafe_callback(loop: asyncio.AbstractEventLoop,
                         handle: Callable[[str, bytes, bool], Any]) -> zenoh.handlers.Callback:
@@ -111,7 +113,7 @@ class AsyncSubscriber:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
-        if sample.kind != zenoh.SampleKind.PUT:
+        if sample.kind != _PUT:
             return
         payload = sample.payload.to_bytes()
         size = len(payload)

@@ -83,17 +83,22 @@ class ReportCache:
 
     def put(self, data: bytes) -> None:
         """Publish a sealed report and keep it."""
-        self._keep(data)
+        self.put_report(data, None)
+
+    def put_report(self, data: bytes, round_: int | None) -> None:
+        """:meth:`put`, told the report's round (the sender knows it: no decoding)."""
+        self._keep(data, round_)
         if self._fd >= 0:
             os.write(self._fd, len(data).to_bytes(4, "big") + data)
             os.fsync(self._fd)
         self.publisher.put(data)
 
-    def _keep(self, data: bytes) -> None:
-        try:
-            round_ = decode(data).message.round
-        except ProtocolError:
-            round_ = 0
+    def _keep(self, data: bytes, round_: int | None = None) -> None:
+        if round_ is None:
+            try:
+                round_ = decode(data).message.round
+            except ProtocolError:
+                round_ = 0
         self._sent.append(data)
         self._rounds.append(round_)
         if len(self._sent) > self.limit:

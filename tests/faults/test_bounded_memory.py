@@ -79,3 +79,24 @@ def test_the_report_cache_keeps_only_the_rounds_still_asked_for(tmp_path: Path) 
     again._answer(query)  # type: ignore[arg-type]
     assert _rounds(query.replies) == list(range(1090, 1101))
     again.undeclare()
+
+
+def test_a_report_put_with_its_round_is_kept_as_one_put_without(tmp_path: Path) -> None:
+    """``put_report(data, r)`` (the agent tells the round: no decoding) keeps, serves, persists
+    and forgets exactly as ``put(data)``, which decodes the round itself."""
+    signer = Signer.generate(0)
+    told = ReportCache(_Session(), _Publisher(), RUN, 0, persist=tmp_path / "told")  # type: ignore[arg-type]
+    found = ReportCache(_Session(), _Publisher(), RUN, 0, persist=tmp_path / "found")  # type: ignore[arg-type]
+    for r in [1, 2, 3, 3, 5, 4, 9]:
+        told.put_report(_report(signer, r), r)
+        found.put(_report(signer, r))
+    for cache in (told, found):
+        cache.forget_before(4)
+    replies = []
+    for cache in (told, found):
+        query = _Query()
+        cache._answer(query)  # type: ignore[arg-type]
+        replies.append(_rounds(query.replies))
+        cache.undeclare()
+    assert replies[0] == replies[1] == [5, 4, 9]
+    assert (tmp_path / "told").read_bytes() == (tmp_path / "found").read_bytes()
