@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from agents.runtime import Update
 from cpih_net.errors import InvalidInputError
+from cpih_net.geometry.shapes import shape
 from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.sim.adversaries import AdversaryContext, Strategy
 from cpih_net.sim.distance import pair_sizes
@@ -41,6 +42,7 @@ from cpih_net.sim.engine import agent_sizes, initial_states, rule_for, strategy_
 from cpih_net.sim.faultsim import delivered_value
 from cpih_net.sim.network import Network, make_network
 from cpih_net.sim.observe import observe, observe_many
+from cpih_net.sim.random import StreamKind, random_rounds
 from cpih_net.sim.rules import UpdateRule, step_size
 from cpih_net.sim.scenario import Scenario
 from cpih_net.sim.step import guarded_steps, initial_memory
@@ -53,7 +55,14 @@ FloatArray = NDArray[np.float64]
 Vector = tuple[float, ...]
 
 #: from this many receivers on, a normal agent draws its observations in one vectorised call
+#: (models that do not draw ``d`` uniforms per observation; the others: see ROUNDS_AHEAD)
 MANY_FROM = 12
+
+#: a normal agent under a model that draws ``d`` unit uniforms per observation (``uniform``
+#: in a box) draws them for this many rounds at once (:meth:`RunSetup.observe_all`): fewer when
+#: rounds x receivers x d would exceed UNIFORMS_HELD doubles
+ROUNDS_AHEAD = 32
+UNIFORMS_HELD = 2**16
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,12 +120,45 @@ class RunSetup:
     def per_distance(self) -> float:
         return self.scenario.imprecision.per_distance
 
+    @property
+    def draws_uniforms(self) -> bool:
+        """Whether an observation is the centre plus an offset made from ``d`` unit uniforms
+        (``uniform`` in a shape that draws them, such as the paper's box), which
+        :meth:`observe_all` draws for a block of rounds at once."""
+        imp = self.scenario.imprecision
+        return imp.model == "uniform" and not imp.per_distance and \
+            shape(imp.kind).draws_uniforms
+
+    @cached_property
+    def _uniforms(self) -> dict[tuple[int, tuple[int, ...]], tuple[int, FloatArray]]:
+        # (sender, receivers) -> (first round of the block, its uniforms (rounds, m, d))
+        return {}
+
+    def _uniforms_of(self, round_: int, sender: int, receivers: tuple[int, ...]) -> FloatArray:
+        """``stream(seed, OBSERVE, round_, sender, k).random(d)`` for every receiver ``k``
+        (rows), from a block of rounds drawn at once (:func:`~cpih_net.sim.random.random_rounds`,
+        bit for bit the streams); a block is drawn when ``round_`` leaves the last one."""
+        m, d = len(receivers), self.scenario.dim
+        ahead = max(1, min(ROUNDS_AHEAD, UNIFORMS_HELD // max(m * d, 1)))
+        first, block = self._uniforms.get((sender, receivers), (-1, None))
+        if block is None or not first <= round_ < first + len(block):
+            first = round_ - round_ % ahead
+            block = random_rounds(self.scenario.seed, StreamKind.OBSERVE,
+                                  np.arange(first, first + ahead), [sender] * m, list(receivers),
+                                  d)
+            self._uniforms[(sender, receivers)] = (first, block)
+        return block[round_ - first]
+
     def observe_all(self, round_: int, sender: int, receivers: Sequence[int],
                     state: FloatArray) -> FloatArray:
         """:meth:`observe` for several receivers: row ``k`` is what ``receivers[k]`` sees.
 
         Bit for bit the same as one :meth:`observe` per receiver
-        (:func:`cpih_net.sim.observe.observe_many`), in one vectorised draw.
+        (:func:`cpih_net.sim.observe.observe_many`), in one vectorised draw; under a model
+        that draws ``d`` uniforms per observation (:attr:`draws_uniforms`) those uniforms come
+        from a block of :data:`ROUNDS_AHEAD` rounds drawn at once (the same numbers:
+        observe_many draws them for one round, with the same function), and the offsets are
+        made from them as observe_many makes them.
         """
         imp = self.scenario.imprecision
         size = float(self.sizes[sender])
@@ -124,6 +166,10 @@ class RunSetup:
         x = np.asarray(state, dtype=np.float64)
         if size == 0 or m == 0:  # exact: observe returns the state itself
             return np.repeat(x[None, :], m, axis=0)
+        if self.draws_uniforms and sender not in receivers:  # no pair observes itself
+            u = self._uniforms_of(round_, sender, tuple(receivers))
+            return np.asarray(np.repeat(x[None, :], m, axis=0)
+                              + shape(imp.kind).uniform_offsets(u, np.full(m, size)))
         return observe_many(imp.model, self.scenario.seed, round_, [sender] * m, list(receivers),
                             np.repeat(x[None, :], m, axis=0), kind=imp.kind, sizes=[size] * m,
                             anchor=self.anchor, sigma=imp.sigma)
@@ -175,7 +221,8 @@ class NormalBehaviour:
         then costs a few per receiver, against about 70 per receiver one by one (measured on
         the 2-core test machine).
         """
-        if len(receivers) < MANY_FROM or self.setup.per_distance:
+        if self.setup.per_distance or (len(receivers) < MANY_FROM
+                                       and not self.setup.draws_uniforms):
             return {k: self.outgoing(round_, k) for k in receivers}
         rows = self.setup.observe_all(round_, self.agent, receivers, self.state)
         return {k: tuple(row) for k, row in zip(receivers, rows.tolist(), strict=True)}
