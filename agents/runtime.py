@@ -410,10 +410,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     _seal_round(behaviour, plan, r, tuple(publishers), signer)
                 sealed = None
                 sent.forget_before(r - 1)  # everyone is past those rounds
-                for k, pub in publishers.items():
-                    if k in envelopes:
-                        sent.offer(k, r, envelopes[k])
-                        pub.put(envelopes[k])
+                outgoing = [(k, pub, envelopes[k]) for k, pub in publishers.items()
+                            if k in envelopes]
+                for k, _, data in outgoing:
+                    sent.offer(k, r, data)
+                for _, pub, data in outgoing:  # back to back: Zenoh batches them
+                    pub.put(data)
                 if down(r):  # heard nobody: take nothing, wait for nothing
                     inbox.drain()
                     received = {}
