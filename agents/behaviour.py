@@ -294,12 +294,17 @@ class ByzantineBehaviour:
         self.states: FloatArray = setup.x0.copy()  # Byzantine rows stay initial (engine rule)
         self._pending: dict[int, dict[int, Vector]] = {}
         self._observed: dict[int, FloatArray] = {}
+        #: (sender, receiver) -> what the receiver observes this round, for every normal
+        #: receiver of this agent (drawn at once, at the round's first value)
+        self._pairs: dict[tuple[int, int], FloatArray] = {}
+        self._pairs_round = -1
         self.late_reports = 0
         self.non_finite = 0
 
     async def prepare(self, round_: int) -> None:
         """Learn the true states at the start of ``round_`` (the reports of ``round_ - 1``)."""
         self._observed.clear()
+        self._pairs, self._pairs_round = {}, -1
         if round_ == 1:
             return
         wanted = set(self.setup.normal)
@@ -337,6 +342,31 @@ class ByzantineBehaviour:
         if isinstance(msg, ReportMessage):
             self._pending.setdefault(msg.round, {}).setdefault(msg.sender, msg.state)
 
+    def _observe_round(self, round_: int) -> None:
+        """What every normal receiver of this agent observes of each normal neighbour this
+        round, in one :func:`~cpih_net.sim.observe.observe_many` call: row for row the
+        engine's per-pair :meth:`RunSetup.observe` (which is observe_many on one pair), for
+        a model whose sizes do not depend on the distance."""
+        setup = self.setup
+        self._pairs, self._pairs_round = {}, round_
+        senders: list[int] = []
+        receivers: list[int] = []
+        for i in setup.receivers(self.agent):
+            if i in setup.byzantine:
+                continue
+            for j in setup.network.neighbours[i]:
+                if j != i and j not in setup.byzantine:
+                    senders.append(j)
+                    receivers.append(i)
+        if not senders:
+            return
+        imp = setup.scenario.imprecision
+        rows = observe_many(imp.model, setup.scenario.seed, round_, senders, receivers,
+                            self.states[senders], kind=imp.kind, sizes=setup.sizes[senders],
+                            anchor=setup.anchor, sigma=imp.sigma)
+        self._pairs = {(j, i): rows[k] for k, (j, i) in enumerate(zip(senders, receivers,
+                                                                      strict=True))}
+
     def _observed_by(self, round_: int, receiver: int) -> FloatArray:
         """What ``receiver`` observes of its neighbourhood this round (the engine's array)."""
         if receiver not in self._observed:
@@ -349,8 +379,11 @@ class ByzantineBehaviour:
                 elif j in setup.byzantine:
                     rows[k] = np.nan
                 else:
-                    rows[k] = setup.observe(round_, j, receiver, self.states[j],
-                                            self.states[receiver])
+                    if not setup.per_distance and self._pairs_round != round_:
+                        self._observe_round(round_)
+                    row = self._pairs.get((j, receiver))
+                    rows[k] = row if row is not None else setup.observe(
+                        round_, j, receiver, self.states[j], self.states[receiver])
             self._observed[receiver] = rows
         return self._observed[receiver]
 

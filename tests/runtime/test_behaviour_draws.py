@@ -86,3 +86,37 @@ def test_an_exact_sender_sends_its_state_and_blocks_are_bounded(
         assert _hex(agent.outgoing_many(r, receivers)) == _reference(setup, agent, r, receivers)
         first, block = setup._uniforms[(1, tuple(receivers))]
         assert (first, block.shape) == (r, (1, 29, 3))
+
+
+@pytest.mark.parametrize("kind", ["box", "ball"])
+@pytest.mark.parametrize("model", ["uniform", "gaussian", "worst_case"])
+def test_a_byzantine_agent_sees_what_each_receiver_observes(kind: str, model: str) -> None:
+    """The adversary's view of every receiver's observations (drawn for the whole round at
+    once) is the simulator's per-pair draw, bit for bit, round after round."""
+    from agents.behaviour import ByzantineBehaviour
+
+    setup = RunSetup(scenario_from_dict({
+        "seed": 4, "rounds": 10, "agents": 12, "dim": 2,
+        "imprecision": {"kind": kind, "model": model,
+                        "sizes": [0.0] + [0.2 * (1 + i % 3) for i in range(11)]},
+        "rule": {"name": "cpih"}, "adversary": {"count": 2, "strategy": "equivocate"}}))
+    bad = min(setup.byzantine)
+    adversary = ByzantineBehaviour(setup, bad, None, None, 1.0)  # type: ignore[arg-type]
+    rng = np.random.default_rng(0)
+    imp = setup.scenario.imprecision
+    for r in (1, 2, 5):
+        adversary._observed.clear()
+        adversary._pairs_round = -1
+        adversary.states = setup.x0 + rng.normal(size=setup.x0.shape)
+        for i in setup.receivers(bad):
+            if i in setup.byzantine:
+                continue
+            got = adversary._observed_by(r, i)
+            for k, j in enumerate(setup.network.neighbours[i]):
+                if j == i or j in setup.byzantine:
+                    continue
+                want = observe(imp.model, setup.scenario.seed, r, j, i, adversary.states[j],
+                               kind=imp.kind, size=float(setup.sizes[j]), anchor=setup.anchor,
+                               sigma=imp.sigma)
+                assert [x.hex() for x in got[k]] == [x.hex() for x in want]
+        assert adversary._pairs  # drawn at once
