@@ -55,7 +55,8 @@ class Acceptor:
         The state dimension of the run.
     senders : container of int
         Ids allowed to send to this receiver (its in-neighbours; every agent for the
-        orchestrator).
+        orchestrator). Fixed for the acceptor's life (pass a frozenset): the key expressions
+        found allowed are remembered.
     keyring : KeyRing or None
         Public keys; required when ``policy == "ed25519"``.
     policy : {"ed25519", "none"}
