@@ -288,7 +288,12 @@ def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, accep
         report = ReportMessage(plan.run_id, r, plan.agent, ORCHESTRATOR,
                                state=stats.final_state, heard=heard,
                                rejected=tuple(acceptor.rejected.items()), empty=update.empty)
-        reporter.put(seal(report, signer))
+        data = seal(report, signer)
+        put_report = getattr(reporter, "put_report", None)  # a report cache: told the round
+        if put_report is not None:
+            put_report(data, r)
+        else:
+            reporter.put(data)
     stats.rounds_done = r
 
 
@@ -405,10 +410,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     _seal_round(behaviour, plan, r, tuple(publishers), signer)
                 sealed = None
                 sent.forget_before(r - 1)  # everyone is past those rounds
-                for k, pub in publishers.items():
-                    if k in envelopes:
-                        sent.offer(k, r, envelopes[k])
-                        pub.put(envelopes[k])
+                outgoing = [(k, pub, envelopes[k]) for k, pub in publishers.items()
+                            if k in envelopes]
+                for k, _, data in outgoing:
+                    sent.offer(k, r, data)
+                for _, pub, data in outgoing:  # back to back: Zenoh batches them
+                    pub.put(data)
                 if down(r):  # heard nobody: take nothing, wait for nothing
                     inbox.drain()
                     received = {}
