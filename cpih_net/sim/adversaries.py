@@ -631,7 +631,8 @@ class Equivocate(Adversary, name="equivocate"):
         if dim > 1:
             fallback[1] = math.sin(angle)
         u = _unit(x - c, _unit(fallback))
-        return _finite(x + self.distance * spread * u)
+        with np.errstate(over="ignore"):  # beyond the largest float: clipped by _finite
+            return _finite(x + self.distance * spread * u)
 
     def values(self, batch: AdversaryBatch) -> FloatArray:
         """:meth:`_push` for every receiver, the same bits: the receivers whose ``x - c`` has

@@ -114,7 +114,7 @@ def test_the_attackers_placed_from_far_normal_states_send_finite_values(scale: f
     static = make_strategy("static")._target(2, summary)
     assert np.all(np.isfinite(static))
     # beyond the normal states in the direction (1, 1), as at any scale
-    assert (static.sum() > states[:6].sum(axis=1).max()) or np.all(
+    assert ((static / scale).sum() > (states[:6] / scale).sum(axis=1).max()) or np.all(
         np.abs(static) >= np.finfo(float).max / 2)
     equivocate = make_strategy("equivocate")
     for receiver in range(6):
