@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError
 from cpih_net.geometry import Point, Region
-from cpih_net.geometry.boxes import FAN, point_among_boxes
+from cpih_net.geometry.boxes import FAN, FEW_PAIRS, point_among_boxes
 from cpih_net.geometry.depth import DENSE_PAIRS
 from cpih_net.geometry.distance import distance_region
 from cpih_net.sim.observe import region_around
@@ -311,15 +311,21 @@ def receivers_per_chunk(neighbours: int) -> int:
     The route compares every receiver's candidate directions against its ``neighbours + 1``
     regions: the four axes and the lines through the own state and each box corner, plus,
     for a few neighbours, the normals of every pair of centres and, for many, a fan of
-    directions (:mod:`cpih_net.geometry.boxes`).
+    directions (:mod:`cpih_net.geometry.boxes`). Between the two (``FEW_PAIRS < m <=
+    DENSE_PAIRS``) only the pairs that can sit at the level are candidates, a few dozen; the
+    pair filter's own arrays (``m (m - 1) / 2`` pairs against ``m`` centres) are of the size
+    of the corner lines' cells, so the count is the axes and corner lines alone (k-nearest
+    swarm, k = 20: 76 receivers at once; 22 when every pair was counted cost about a third
+    more CPU, docs/benchmarks.md).
 
     Examples
     --------
-    >>> receivers_per_chunk(5), receivers_per_chunk(999)
-    (682, 1)
+    >>> receivers_per_chunk(5), receivers_per_chunk(20), receivers_per_chunk(999)
+    (682, 76, 1)
     """
     m = max(int(neighbours), 0)
-    directions = 4 + 8 * m + (m * (m - 1) if m <= DENSE_PAIRS else FAN)
+    pairs = m * (m - 1) if m <= FEW_PAIRS else 0 if m <= DENSE_PAIRS else FAN
+    directions = 4 + 8 * m + pairs
     return max(1, CELLS_PER_CHUNK // (directions * (m + 1)))
 
 
