@@ -550,8 +550,8 @@ def _level_pair_normals(x: FloatArray, c: FloatArray, h: FloatArray, t: int, sel
     # (a matrix product: its rounding, far below the band, may differ from the level's)
     proj = np.matmul(np.stack([nx, ny], axis=2), c.transpose(0, 2, 1))
     pivot_value = nx * c[:, i, 0] + ny * c[:, i, 1]
-    sure_up = np.count_nonzero(proj > (pivot_value + band[:, :, 0])[:, :, None], axis=2)
-    may_up = np.count_nonzero(proj >= (pivot_value - band[:, :, 0])[:, :, None], axis=2)
+    sure_up = _count_true(proj > (pivot_value + band[:, :, 0])[:, :, None])
+    may_up = _count_true(proj >= (pivot_value - band[:, :, 0])[:, :, None])
     sure_down, may_down = m - may_up, m - sure_up  # the same for the opposite normal
     shift = np.abs(nx) * h[:, 0, None] + np.abs(ny) * h[:, 1, None]
     lead = c[:, i]
@@ -575,6 +575,14 @@ def _level_pair_normals(x: FloatArray, c: FloatArray, h: FloatArray, t: int, sel
     ux = np.where(picked, np.take_along_axis(nx, order, axis=1), 1.0)
     uy = np.where(picked, np.take_along_axis(ny, order, axis=1), 0.0)
     return ux, uy, np.where(picked, pivot[order], 0)
+
+
+def _count_true(mask: BoolArray) -> NDArray[np.intp]:
+    """How many entries along the last axis are true: ``np.count_nonzero(mask, axis=-1)``,
+    counted in bytes (``count_nonzero`` with an axis casts and sums in ``intp``, about three
+    times slower on the pair filter's arrays)."""
+    dtype = np.uint8 if mask.shape[-1] < 256 else np.intp
+    return mask.view(np.uint8).sum(axis=-1, dtype=dtype).astype(np.intp)
 
 
 #: With ``snap``, how many tolerances a region may reach beyond the own state it contains

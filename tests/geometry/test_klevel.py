@@ -401,6 +401,19 @@ def test_filtered_pairs_drop_most_pairs() -> None:
     assert ux.shape[1] < 0.25 * m * (m - 1)
 
 
+@pytest.mark.parametrize("width", [0, 1, 20, 255, 256, 300])
+def test_the_pair_filters_counts_are_count_nonzeros(width: int) -> None:
+    """``boxes._count_true`` counts in bytes what ``np.count_nonzero(axis=-1)`` counts, on
+    all-true and all-false rows, widths at the byte's limit, and strided masks."""
+    rng = np.random.default_rng(width)
+    mask = rng.random((7, 5, width)) < rng.random((7, 5, 1))
+    mask[0], mask[1] = True, False
+    for m in (mask, mask[:, ::2], np.swapaxes(mask, 0, 1)):
+        got = boxes._count_true(m)
+        assert got.dtype == np.intp
+        np.testing.assert_array_equal(got, np.count_nonzero(m, axis=-1))
+
+
 def full_route_rings(x: np.ndarray, c: np.ndarray, h: np.ndarray, t: int, trust: bool,
                      snap: bool) -> list[np.ndarray]:
     """The same batch with no agent certified empty first (every one through the full route)."""
