@@ -824,11 +824,9 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
     valid = slots < n[:, None]
     # pad every ring by repeating its first vertex: padded edges repeat the last real edge's
     # start, so they are dropped below by the validity mask
-    R = np.stack([np.vstack([rings[b], np.repeat(rings[b][:1], cap - rings[b].shape[0], axis=0)])
-                  for b in batch])
+    R, origin = _padded_rings([rings[b] for b in batch], n, cap)
     rows = np.arange(batch.size)[:, None]
     nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
-    origin = np.array([rings[b].mean(axis=0) for b in batch])  # per ring: the same bits alone
     ex = R[rows, nxt, 0] - R[:, :, 0]
     ey = R[rows, nxt, 1] - R[:, :, 1]
     length = np.hypot(ex, ey)
@@ -856,6 +854,30 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
         else:
             out[b] = _slow_chebyshev_centre(rings[b], float(tol[b]))
     return out
+
+
+def _padded_rings(rings: list[FloatArray], n: NDArray[np.intp], cap: int
+                  ) -> tuple[FloatArray, FloatArray]:
+    """The rings (``n[q] >= 1`` vertices each) as one ``(Q, cap, 2)`` array, each padded by
+    repeating its first vertex, and each ring's ``mean(axis=0)``, the same bits.
+
+    ``ndarray.mean(axis=0)`` of a C-ordered float ring adds its rows one after the other
+    onto ``+0.0`` and divides by the count; that sum is taken here slot by slot for all the
+    rings at once. A ring in another layout or type (``mean`` may then sum pairwise) gets its
+    own ``mean``.
+    """
+    flat = np.concatenate(rings, axis=0)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    slots = SLOTS[None, :cap]
+    R = flat[start[:, None] + np.where(slots < n[:, None], slots, 0)]
+    total = np.zeros((len(rings), 2)) + R[:, 0]
+    for k in range(1, cap):
+        total = np.where((k < n)[:, None], total + R[:, k], total)
+    origin = total / n[:, None]
+    for q, ring in enumerate(rings):
+        if ring.dtype != np.float64 or not ring.flags.c_contiguous:
+            origin[q] = ring.mean(axis=0)
+    return R, origin
 
 
 def _slow_chebyshev_centre(ring: FloatArray, tol: float) -> FloatArray | None:

@@ -259,3 +259,46 @@ def test_snapping_to_the_own_state_stays_inside_the_exact_region(
             reach = np.linalg.norm(exact[b] - x[b], axis=1).max()
             assert reach <= boxes.SNAP * float(tol[b])
     assert snapped >= 3
+
+
+def test_padded_rings_are_the_per_ring_stack_and_mean_bit_for_bit() -> None:
+    """``chebyshev_centres`` pads and averages its rings together (``boxes._padded_rings``):
+    every ring's padding and origin are its own ``vstack``/``repeat`` and ``mean(axis=0)``,
+    to the bit, on rings of 1 to 200 vertices holding signed zeros, ties, duplicates, values
+    near the largest floats (sums that overflow), mixed magnitudes, and rings in Fortran
+    order, strided or of integers (those take their own ``mean``)."""
+    from cpih_net.geometry.boxes import _padded_rings
+
+    rng = np.random.default_rng(7)
+    rings = []
+    for k in range(300):
+        n = int(rng.integers(1, 13)) if k % 4 else int(rng.integers(13, 201))
+        ring = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-300, 300, (1, 2))
+        if k % 5 == 0:
+            ring[rng.random(n) < 0.5] = -0.0
+        if k % 6 == 0:
+            ring = np.round(ring[:1] * 4) / 4 + np.round(rng.normal(size=(n, 2)))  # ties
+        if k % 7 == 0:
+            ring[rng.random(n) < 0.4] = rng.choice([-1.0, 1.0]) * 1.7e308  # overflowing sums
+        if k % 8 == 0:
+            ring[1::2] = ring[::2][:ring[1::2].shape[0]]  # duplicates
+        if k % 9 == 0:
+            ring = ring + 1e16 * (rng.random((n, 2)) < 0.3)
+        if k % 23 == 0:
+            ring = np.asfortranarray(ring)
+        elif k % 29 == 0:
+            ring = np.repeat(ring, 2, axis=0)[::2]
+        elif k % 31 == 0:
+            ring = rng.integers(-5, 5, (n, 2))
+        rings.append(ring)
+    rings += [np.full((3, 2), -0.0), np.array([[-0.0, 1.0]]), np.array([[-0.0, -0.0], [0.0, -0.0]])]
+    n = np.array([r.shape[0] for r in rings], dtype=np.intp)
+    cap = int(n.max())
+    with np.errstate(over="ignore", invalid="ignore"):
+        R, origin = _padded_rings(rings, n, cap)
+        want_R = np.stack([np.vstack([r, np.repeat(r[:1], cap - r.shape[0], axis=0)])
+                           for r in rings])
+        want_origin = np.array([r.mean(axis=0) for r in rings])
+    assert R.dtype == want_R.dtype and R.tobytes() == want_R.tobytes()
+    assert origin.dtype == want_origin.dtype and origin.tobytes() == want_origin.tobytes()
+    assert np.isinf(want_origin).any()  # the overflowing case was hit
