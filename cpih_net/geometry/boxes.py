@@ -500,7 +500,7 @@ def _rings_of_some_boxes_in_full(x: FloatArray, c: FloatArray, h: FloatArray, t:
     pair_x, pair_y, first = _level_pair_normals(x, c, h, t, self_trust, tol)
     ux = np.concatenate([ax, corner_x, pair_x], axis=1)
     uy = np.concatenate([ay, corner_y, pair_y], axis=1)
-    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    g = _level_with_axis_repeats(ux, uy, x, c, h, t, self_trust)
     empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
     rings: list[FloatArray] = [np.zeros((0, 2))] * batch
     if snap:
@@ -697,6 +697,42 @@ def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
         return np.asarray(np.maximum(point, others))
     every[:, :, 0] = point
     return np.asarray(np.partition(every, m + 1 - t, axis=2)[:, :, m + 1 - t])
+
+
+def _level_with_axis_repeats(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
+                             h: FloatArray, t: int, self_trust: bool) -> FloatArray:
+    """:func:`level_of_boxes` (no ``drop``) on directions whose first column is the axis
+    ``(1, 0)``, which the rows' padding repeats (about 30 % of the filtered route's cells):
+    every other ``(1.0, +0.0)`` takes column 0's value, the rest are computed as there,
+    operation for operation, on the gathered ``(direction, regions)`` rows, so every value has
+    the same bits (a row's level depends only on its own direction and regions)."""
+    repeat = (ux == 1.0) & (uy == 0.0) & ~np.signbit(uy)
+    repeat[:, 0] = False
+    if repeat.sum() < 0.1 * repeat.size:
+        return level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    r, k = np.nonzero(~repeat)
+    fx, fy = ux[r, k], uy[r, k]
+    m = c.shape[1]
+    shift = np.abs(fx) * h[r, 0] + np.abs(fy) * h[r, 1]
+    point = fx * x[r, 0] + fy * x[r, 1]
+    every = np.empty((r.size, m + 1))
+    boxes = every[:, 1:]
+    np.multiply(fx[:, None], c[r, :, 0], out=boxes)
+    boxes += fy[:, None] * c[r, :, 1]
+    boxes -= shift[:, None]
+    if self_trust:
+        if t > m:
+            values = point
+        else:
+            values = np.maximum(point, np.partition(boxes, m - t, axis=1)[:, m - t])
+    else:
+        every[:, 0] = point
+        values = np.partition(every, m + 1 - t, axis=1)[:, m + 1 - t]
+    g = np.empty(ux.shape)
+    g[r, k] = values
+    rows = np.nonzero(repeat)[0]
+    g[repeat] = g[rows, 0]
+    return g
 
 
 Directions = tuple[FloatArray, FloatArray]

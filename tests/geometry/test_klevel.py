@@ -414,6 +414,36 @@ def test_the_pair_filters_counts_are_count_nonzeros(width: int) -> None:
         np.testing.assert_array_equal(got, np.count_nonzero(m, axis=-1))
 
 
+@settings(max_examples=examples(40), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1),
+       layout=st.sampled_from(["uniform", "grid", "far", "outlier", "stacked", "huge"]),
+       trust=st.booleans(), repeats=st.sampled_from([0.0, 0.05, 0.3, 0.9]))
+def test_the_level_with_axis_repeats_is_the_level_bit_for_bit(seed: int, layout: str,
+                                                              trust: bool, repeats: float) -> None:
+    """``boxes._level_with_axis_repeats`` copies column 0's value onto the padding's repeated
+    axis ``(1, 0)`` and computes the rest on gathered rows: every value is
+    :func:`level_of_boxes`' to the bit, on the attacker's layouts (far boxes, centres near
+    1e300, stacked duplicates, grids of ties, 1e12 offsets), with ``(1, -0)`` and ``(-1, 0)``
+    among the directions and every level from 1 to ``M + 1``."""
+    x, c, h = early_empty_instance(seed, layout)
+    rng = np.random.default_rng(seed)
+    batch, m = c.shape[0], c.shape[1]
+    angle = rng.uniform(0, 2 * np.pi, (batch, 40))
+    ux, uy = np.cos(angle), np.sin(angle)
+    pad = rng.random(ux.shape) < repeats
+    ux[pad], uy[pad] = 1.0, 0.0
+    ux[:, 5], uy[:, 5] = 1.0, -0.0
+    ux[:, 6], uy[:, 6] = -1.0, 0.0
+    ux[:, 7:9], uy[:, 7:9] = ux[:, 9:11], uy[:, 9:11]  # duplicate directions
+    ux = np.concatenate([np.broadcast_to(boxes._AXES[:, 0], (batch, 4)), ux], axis=1)
+    uy = np.concatenate([np.broadcast_to(boxes._AXES[:, 1], (batch, 4)), uy], axis=1)
+    for t in sorted({1, 2, -(-(m + 1) // 3), m, m + 1}):
+        with np.errstate(over="ignore", invalid="ignore"):
+            got = boxes._level_with_axis_repeats(ux, uy, x, c, h, t, trust)
+            want = boxes.level_of_boxes(ux, uy, x, c, h, t, trust)
+        assert got.shape == want.shape and got.tobytes() == want.tobytes(), f"t={t}"
+
+
 def full_route_rings(x: np.ndarray, c: np.ndarray, h: np.ndarray, t: int, trust: bool,
                      snap: bool) -> list[np.ndarray]:
     """The same batch with no agent certified empty first (every one through the full route)."""
