@@ -721,10 +721,8 @@ def _level_with_axis_repeats(ux: FloatArray, uy: FloatArray, x: FloatArray, c: F
     boxes += fy[:, None] * c[r, :, 1]
     boxes -= shift[:, None]
     if self_trust:
-        if t > m:
-            values = point
-        else:
-            values = np.maximum(point, np.partition(boxes, m - t, axis=1)[:, m - t])
+        values = (point if t > m
+                  else np.maximum(point, np.partition(boxes, m - t, axis=1)[:, m - t]))
     else:
         every[:, 0] = point
         values = np.partition(every, m + 1 - t, axis=1)[:, m + 1 - t]
