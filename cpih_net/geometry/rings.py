@@ -84,6 +84,11 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
     if active.sum() < 0.7 * active.size:
         keep = np.nonzero(active.any(axis=0))[0]
         ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    whole, tol_all = rings.shape[0], tol
+    index = rows  # the original row of every working row
+    finished: list[tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.intp]]] = []
+    with np.errstate(invalid="ignore", over="ignore"):
+        reach_of_u = float(np.max(np.abs(ux) + np.abs(uy), initial=0.0))
     tol_col = tol[:, None]
     while active.shape[1]:
         if matmul:
@@ -100,6 +105,17 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
         cut = worst > tol
         if not cut.any():
             break
+        if DROP_DONE and (~cut).sum() >= max(1, rows.size // 8):
+            # rows that are done leave the batch: what the loop would still do to them
+            # (a cut at 1e300) provably keeps every vertex
+            leave = ~cut & _far_cut_keeps(px, py, n, reach_of_u, tol)
+            if leave.any():
+                finished.append((index[leave], px[leave], py[leave], n[leave]))
+                stay = ~leave
+                index, px, py, n = index[stay], px[stay], py[stay], n[stay]
+                ux, uy, g, active = ux[stay], uy[stay], g[stay], active[stay]
+                over, j, cut, tol = over[stay], j[stay], cut[stay], tol[stay]
+                tol_col, rows = tol[:, None], np.arange(index.size)
         active &= over > tol_col
         active[rows, j] = False
         b = g[rows, j]
@@ -114,7 +130,32 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
                 break
             keep = np.nonzero(alive)[0]
             ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
-    return _rings_of(px, py, n) if each else _merged_rings(px, py, n, tol)
+    if finished:  # every row back in its place (only a ring's first n slots are read)
+        finished.append((index, px, py, n))
+        width = max(part[1].shape[1] for part in finished)
+        px, py = np.zeros((whole, width)), np.zeros((whole, width))
+        n = np.zeros(whole, dtype=np.intp)
+        for at, qx, qy, count in finished:
+            px[at, :qx.shape[1]], py[at, :qy.shape[1]], n[at] = qx, qy, count
+    return _rings_of(px, py, n) if each else _merged_rings(px, py, n, tol_all)
+
+
+#: Whether :func:`clip_rings` takes the rings that are done out of its batch (off: they go
+#: on being "cut" by a halfplane that keeps them, as they always did; the tests compare the
+#: two bit for bit).
+DROP_DONE = True
+
+
+def _far_cut_keeps(px: FloatArray, py: FloatArray, n: NDArray[np.intp], reach_of_u: float,
+                   tol: FloatArray) -> BoolArray:
+    """The rings that a cut ``u.p <= 1e300`` by any of the batch's directions leaves as they
+    are: finite vertices with ``(|p_x| + |p_y|) max(|u_x| + |u_y|) <= 1e299`` and
+    ``tol >= 0`` (every side ``u.p - 1e300`` is then below ``-8e299``, every vertex inside);
+    an empty ring always."""
+    valid = SLOTS[None, :px.shape[1]] < n[:, None]
+    with np.errstate(invalid="ignore", over="ignore"):
+        size = np.where(valid, np.abs(px) + np.abs(py), 0.0).max(axis=1, initial=0.0)
+        return np.asarray((n == 0) | ((size * reach_of_u <= 1e299) & (tol >= 0)))
 
 
 #: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).

@@ -304,3 +304,74 @@ def test_the_kernels_refuse_unknown_modes_and_too_few_constraints() -> None:
     assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]),
                       merge="each")[0].shape == (3, 2)
     assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]))[0].shape == (2, 2)
+
+
+def _clip_batch(rng: np.random.Generator, batch: int, layout: str
+                ) -> tuple[np.ndarray, ...]:
+    """Squares (some empty) and halfplanes for :func:`clip_rings`, of a layout: ``plain``,
+    ``grid`` (ties, cuts through corners), ``huge`` (coordinates 1e299 to 1e301, beyond the
+    far cut's guard) or ``mixed`` (small rings done early beside rings cut many times)."""
+    k = int(rng.integers(1, 30))
+    lo, hi = rng.uniform(-5, 0, (batch, 2)), rng.uniform(0.1, 5, (batch, 2))
+    if layout == "grid":
+        lo, hi = np.floor(4 * lo) / 4, np.ceil(4 * hi) / 4
+    elif layout == "huge":
+        scale = 10.0 ** rng.uniform(299, 301, (batch, 1))
+        lo, hi = lo * scale, hi * scale
+    rings = np.stack([np.column_stack([lo[:, 0], lo[:, 1]]), np.column_stack([hi[:, 0], lo[:, 1]]),
+                      np.column_stack([hi[:, 0], hi[:, 1]]), np.column_stack([lo[:, 0], hi[:, 1]])],
+                     axis=1)
+    if layout == "grid":
+        angles = rng.integers(0, 8, (batch, k)) * (np.pi / 4)
+        g = rng.integers(-4, 12, (batch, k)) * 0.25
+    else:
+        angles = rng.uniform(0, 2 * np.pi, (batch, k))
+        g = rng.uniform(-1.0, 3.0, (batch, k))
+    if layout in ("mixed", "huge"):  # half the rings satisfy every halfplane at once
+        g[::2] += 100.0
+    if layout == "huge":
+        g *= np.abs(rings).max(axis=(1, 2))[:, None]
+    counts = np.where(rng.random(batch) < 0.1, 0, 4)
+    active = rng.random((batch, k)) < 0.8 if rng.random() < 0.5 else None
+    return rings, counts, np.cos(angles), np.sin(angles), g, active
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(2, 40),
+       layout=st.sampled_from(["plain", "grid", "huge", "mixed"]),
+       merge=st.sampled_from(["end", "each"]), excess=st.sampled_from(["elementwise", "matmul"]),
+       tol=st.sampled_from([1e-9, 0.0, -1.0]))
+def test_clip_rings_taking_done_rings_out_is_the_old_loop_bit_for_bit(
+        seed: int, batch: int, layout: str, merge: str, excess: str, tol: float) -> None:
+    """``clip_rings`` takes the rings that are done out of its batch (``DROP_DONE``), where
+    the old loop went on cutting them at 1e300: every ring has the old loop's bits."""
+    rings, counts, ux, uy, g, active = _clip_batch(np.random.default_rng(seed), batch, layout)
+    tols = np.full(batch, tol)
+    with np.errstate(over="ignore", invalid="ignore"):
+        new = clip_rings(rings, counts, ux, uy, g, tols, active, merge=merge, excess=excess)
+        with patch.object(kernels, "DROP_DONE", False):
+            old = clip_rings(rings, counts, ux, uy, g, tols, active, merge=merge, excess=excess)
+    for q, (p, r) in enumerate(zip(new, old, strict=True)):
+        assert p.shape == r.shape and p.tobytes() == r.tobytes(), f"ring {q}"
+
+
+def test_the_far_cut_guard_keeps_rings_that_the_old_loop_cut_at_1e300() -> None:
+    """A ring done at once but reaching past 1e300 is cut by the old loop's "keeps
+    everything" halfplane ``x <= 1e300`` while the others go on; taking it out regardless
+    would change its bits, so the guard (``_far_cut_keeps``) keeps it in the batch."""
+    big = np.array([[0.0, 0.0], [1.5e300, 0.0], [1.5e300, 1.5e300], [0.0, 1.5e300]])
+    small = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
+    rings = np.stack([big, small, small])
+    angles = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+    ux, uy = np.tile(np.cos(angles), (3, 1)), np.tile(np.sin(angles), (3, 1))
+    g = np.tile(1.0 + 0.1 * np.arange(12), (3, 1))
+    g[0] = 1.6e300  # every halfplane holds the big ring: done in the first round
+    args = (rings, np.full(3, 4), ux, uy, g, np.full(3, 1e-9))
+    with patch.object(kernels, "DROP_DONE", False):
+        old = clip_rings(*args)
+    assert old[0][:, 0].max() == 1e300  # the old loop did cut it
+    new = clip_rings(*args)
+    assert all(p.tobytes() == r.tobytes() for p, r in zip(new, old, strict=True))
+    with patch.object(kernels, "_far_cut_keeps", lambda px, *rest: np.ones(px.shape[0], bool)):
+        unguarded = clip_rings(*args)
+    assert unguarded[0].tobytes() != old[0].tobytes()
