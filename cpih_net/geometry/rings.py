@@ -370,6 +370,8 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
         nothing = np.zeros(ax.shape[0])
         return nothing, nothing.copy(), np.zeros(ax.shape[0], dtype=bool)
     live = valid[:, i] & valid[:, j] & valid[:, k]
+    if solver == "cramer" and FLAT_TRIPLES:
+        return _inscribed_by_live_triples(ax, ay, b, valid, bound, live, (i, j, k))
     if solver == "cramer":
         px, py, r = _cramer(ax, ay, b, i, j, k, live)
         slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None]
@@ -388,6 +390,71 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     best = np.where(feasible, r, -np.inf).argmax(axis=1)
     pick = np.arange(ax.shape[0])
     return px[pick, best], py[pick, best], feasible[pick, best]
+
+
+#: Whether :func:`inscribed_centres` (``"cramer"``) solves only every row's own triples of
+#: valid constraints (off: every triple of the padded width, as it always did; the tests
+#: compare the two bit for bit).
+FLAT_TRIPLES = True
+
+
+def _inscribed_by_live_triples(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: BoolArray,
+                               bound: FloatArray, live: BoolArray,
+                               triples: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]
+                               ) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:func:`inscribed_centres` by Cramer's rule on the ``(row, triple)`` pairs of valid
+    constraints only (a ring of ``n`` edges in a batch padded to ``cap`` has ``C(n, 3)`` of
+    the ``C(cap, 3)``): the same values elementwise, and the same choice, the first triple in
+    lexicographic order with the largest feasible radius; a row whose largest is ``-inf``
+    (none feasible, or only ``r = -inf``) gets triple ``(0, 1, 2)``'s values, as ``argmax``
+    over all its triples gives."""
+    i, j, k = triples
+    rows, at = np.nonzero(live)  # grouped by row, each row's triples in lexicographic order
+    ti, tj, tk = i[at], j[at], k[at]
+    px, py, r, regular = _cramer_of(ax, ay, b, rows, ti, tj, tk, np.ones(rows.size, bool))
+    slack = b[rows] - ax[rows] * px[:, None] - ay[rows] * py[:, None] - r[:, None]
+    feasible = regular & np.all((slack >= -bound[rows, None]) | ~valid[rows], axis=1)
+    value = np.where(feasible, r, -np.inf)
+    batch = ax.shape[0]
+    top = np.full(batch, -np.inf)
+    if rows.size:
+        first_of_row, starts = np.unique(rows, return_index=True)
+        top[first_of_row] = np.maximum.reduceat(value, starts)
+    chosen = top > -np.inf
+    # triple (0, 1, 2) of every row, as the padded route computes it (its live mask included)
+    zero = np.zeros(batch, dtype=np.intp)
+    every = np.arange(batch)
+    px0, py0, r0, regular0 = _cramer_of(ax, ay, b, every, zero, zero + 1, zero + 2, live[:, 0])
+    slack0 = b - ax * px0[:, None] - ay * py0[:, None] - r0[:, None]
+    found = regular0 & np.all((slack0 >= -bound[:, None]) | ~valid, axis=1)
+    out_x, out_y = px0, py0
+    if chosen.any():
+        best = np.nonzero((value == top[rows]) & chosen[rows])[0]
+        picked_rows, first = np.unique(rows[best], return_index=True)
+        pick = best[first]
+        out_x, out_y = px0.copy(), py0.copy()
+        out_x[picked_rows], out_y[picked_rows] = px[pick], py[pick]
+        found = found.copy()
+        found[picked_rows] = True
+    return out_x, out_y, found
+
+
+def _cramer_of(ax: FloatArray, ay: FloatArray, b: FloatArray, rows: NDArray[np.intp],
+               i: NDArray[np.intp], j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """:func:`_cramer` on the pairs ``(rows[l], (i[l], j[l], k[l]))`` whose ``live[l]`` says
+    whether the triple is one of valid constraints: ``(p_x, p_y, r)`` and which are live and
+    regular (the others divided by 1, as there)."""
+    a1x, a1y, b1 = ax[rows, i], ay[rows, i], b[rows, i]
+    a2x, a2y, b2 = ax[rows, j], ay[rows, j], b[rows, j]
+    a3x, a3y, b3 = ax[rows, k], ay[rows, k], b[rows, k]
+    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
+    regular = live & (np.abs(det) > 1e-12)
+    safe = np.where(regular, det, 1.0)
+    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
+    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
+    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
+    return px, py, r, regular
 
 
 def _cramer(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],

@@ -375,3 +375,74 @@ def test_the_far_cut_guard_keeps_rings_that_the_old_loop_cut_at_1e300() -> None:
     with patch.object(kernels, "_far_cut_keeps", lambda px, *rest: np.ones(px.shape[0], bool)):
         unguarded = clip_rings(*args)
     assert unguarded[0].tobytes() != old[0].tobytes()
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 30), width=st.integers(3, 14),
+       layout=st.sampled_from(["polygons", "grid", "parallel", "rectangles", "huge", "holes"]))
+def test_inscribed_centres_on_live_triples_is_the_padded_route_bit_for_bit(
+        seed: int, batch: int, width: int, layout: str) -> None:
+    """``inscribed_centres`` (Cramer) solves only each row's triples of valid constraints
+    (``FLAT_TRIPLES``): centres and ``found`` have the padded route's bits, on rings of 0 to
+    ``width`` edges, masks with holes, duplicate and parallel edges (ties, singular
+    triples), offsets near 1e300 (radii that overflow to +-inf) and zero bounds."""
+    rng = np.random.default_rng(seed)
+    n = rng.integers(0, width + 1, batch)
+    valid = np.arange(width)[None, :] < n[:, None]
+    if layout == "holes":
+        valid = rng.random((batch, width)) < 0.7
+    if layout == "grid":
+        angles = rng.integers(0, 8, (batch, width)) * (np.pi / 4)
+        b = rng.integers(-2, 6, (batch, width)) * 0.5
+    else:
+        angles = np.sort(rng.uniform(0, 2 * np.pi, (batch, width)), axis=1)
+        b = rng.uniform(0.1, 3.0, (batch, width))
+    if layout == "parallel":
+        angles[:, 1::2] = angles[:, ::2][:, :angles[:, 1::2].shape[1]]  # duplicate normals
+        b[:, 1::3] = b[:, ::3][:, :b[:, 1::3].shape[1]]
+    if layout == "rectangles":  # long rectangles: equal radii at different centres (ties)
+        angles = rng.integers(0, 4, (batch, width)) * (np.pi / 2)
+        b = np.where(angles % np.pi == 0, rng.integers(2, 4, (batch, 1)), 1.0).astype(float)
+    ax, ay = np.cos(angles), np.sin(angles)
+    if layout == "rectangles":
+        ax, ay = np.round(ax), np.round(ay)
+    if layout == "huge":  # radii and centres overflow: -inf radii that stay feasible
+        b = b * 10.0 ** rng.uniform(300, 308, (batch, 1)) * rng.choice([-1.0, 1.0], b.shape)
+    bound = np.where(rng.random(batch) < 0.3, 0.0, 1e-9 * np.abs(b).max(axis=1))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        new = inscribed_centres(ax, ay, b, valid, bound)
+        with patch.object(kernels, "FLAT_TRIPLES", False):
+            old = inscribed_centres(ax, ay, b, valid, bound)
+    for got, want in zip(new, old, strict=True):
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert got.tobytes() == want.tobytes()
+
+
+def test_inscribed_centres_ties_and_infinite_radii_are_the_padded_routes() -> None:
+    """The fixed cases behind the property test: a 4 x 2 rectangle (triples (0, 2, 3) and
+    (1, 2, 3) both give radius 1, at (1, 0) and (-1, 0): the first in lexicographic order is
+    taken) padded beside a wider ring, and a row whose only feasible radius is -inf (its
+    ``found`` is triple (0, 1, 2)'s, as ``argmax`` over -inf gives)."""
+    ax = np.array([[1.0, -1.0, 0.0, 0.0, 0.0], [1.0, -1.0, 0.0, 0.0, 1.0]])
+    ay = np.array([[0.0, 0.0, 1.0, -1.0, 0.0], [0.0, 0.0, 1.0, -1.0, 0.0]])
+    b = np.array([[2.0, 2.0, 1.0, 1.0, 0.0], [2.0, 2.0, 1.0, 1.0, 5.0]])
+    valid = np.array([[True, True, True, True, False], [True] * 5])
+    bound = np.full(2, 1e-9)
+    new = inscribed_centres(ax, ay, b, valid, bound)
+    with patch.object(kernels, "FLAT_TRIPLES", False):
+        old = inscribed_centres(ax, ay, b, valid, bound)
+    assert new[0].tolist() == [1.0, 1.0] and new[1].tolist() == [0.0, 0.0]
+    assert all(p.tobytes() == q.tobytes() for p, q in zip(new, old, strict=True))
+    # radii of -inf: b so large that Cramer's numerators overflow
+    ax = np.array([[0.98540236, -0.15649507, -0.56589036]] * 2)
+    ay = np.array([[0.17024154, -0.98767874, 0.8244805]] * 2)
+    b = np.array([[-8.90932041e307, -8.28837389e307, -7.80025814e307]] * 2)
+    valid = np.ones((2, 3), bool)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = kernels._cramer_of(ax, ay, b, np.arange(2), np.zeros(2, np.intp), np.ones(2, np.intp),
+                               np.full(2, 2), valid[:, 0])[2]
+        new = inscribed_centres(ax, ay, b, valid, np.array([1e-9, np.inf]))
+        with patch.object(kernels, "FLAT_TRIPLES", False):
+            old = inscribed_centres(ax, ay, b, valid, np.array([1e-9, np.inf]))
+    assert np.isneginf(r).all() and new[2].all()  # found, with a radius of -inf
+    assert all(p.tobytes() == q.tobytes() for p, q in zip(new, old, strict=True))
