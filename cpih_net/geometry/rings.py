@@ -328,7 +328,11 @@ def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: Floa
     apart = _apart(px, py, n, tol[:, None])
     both = np.empty((px.shape[0], px.shape[1], 2))
     both[:, :, 0], both[:, :, 1] = px, py
-    return [both[b][apart[b]] for b in range(px.shape[0])]
+    # every ring's kept vertices, row after row, then cut into the rings (row b's slice is
+    # both[b][apart[b]], without a boolean index per ring)
+    flat = both[apart]
+    ends = np.cumsum(apart.sum(axis=1)).tolist()
+    return [flat[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -446,3 +446,24 @@ def test_inscribed_centres_ties_and_infinite_radii_are_the_padded_routes() -> No
             old = inscribed_centres(ax, ay, b, valid, np.array([1e-9, np.inf]))
     assert np.isneginf(r).all() and new[2].all()  # found, with a radius of -inf
     assert all(p.tobytes() == q.tobytes() for p, q in zip(new, old, strict=True))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_merged_rings_are_the_per_ring_boolean_index_bit_for_bit(seed: int) -> None:
+    """``_merged_rings`` cuts one gathered array into the rings: each is ``both[b][apart[b]]``
+    to the bit (empty rings, rings that merge to one vertex, signed zeros, tol 0)."""
+    rng = np.random.default_rng(seed)
+    batch, width = 40, 9
+    px = np.round(rng.normal(size=(batch, width)), 1)  # many vertices within tol of the next
+    py = np.round(rng.normal(size=(batch, width)), 1)
+    px[::7], py[::7] = -0.0, 0.0  # every vertex merges
+    n = rng.integers(0, width + 1, batch)
+    tol = np.where(rng.random(batch) < 0.3, 0.0, 0.05)
+    got = kernels._merged_rings(px, py, n, tol)
+    apart = kernels._apart(px, py, n, tol[:, None])
+    both = np.stack([px, py], axis=2)
+    for b, ring in enumerate(got):
+        want = both[b][apart[b]]
+        assert ring.shape == want.shape and ring.tobytes() == want.tobytes()
+        assert ring.flags.c_contiguous
+    assert {ring.shape[0] for ring in got} >= {0, 1}
