@@ -717,8 +717,9 @@ def _level_with_axis_repeats(ux: FloatArray, uy: FloatArray, x: FloatArray, c: F
     point = fx * x[r, 0] + fy * x[r, 1]
     every = np.empty((r.size, m + 1))
     boxes = every[:, 1:]
-    np.multiply(fx[:, None], c[r, :, 0], out=boxes)
-    boxes += fy[:, None] * c[r, :, 1]
+    # the centres' coordinates gathered from contiguous copies (the same values)
+    np.multiply(fx[:, None], np.ascontiguousarray(c[:, :, 0])[r], out=boxes)
+    boxes += fy[:, None] * np.ascontiguousarray(c[:, :, 1])[r]
     boxes -= shift[:, None]
     if self_trust:
         values = (point if t > m
