@@ -406,8 +406,9 @@ def test_inscribed_centres_on_live_triples_is_the_padded_route_bit_for_bit(
     ax, ay = np.cos(angles), np.sin(angles)
     if layout == "rectangles":
         ax, ay = np.round(ax), np.round(ay)
-    if layout == "huge":  # radii and centres overflow: -inf radii that stay feasible
-        b = b * 10.0 ** rng.uniform(300, 308, (batch, 1)) * rng.choice([-1.0, 1.0], b.shape)
+    if layout == "huge":  # radii and centres overflow: -inf radii that stay feasible (and
+        with np.errstate(over="ignore"):  # some offsets infinite)
+            b = b * 10.0 ** rng.uniform(300, 308, (batch, 1)) * rng.choice([-1.0, 1.0], b.shape)
     bound = np.where(rng.random(batch) < 0.3, 0.0, 1e-9 * np.abs(b).max(axis=1))
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         new = inscribed_centres(ax, ay, b, valid, bound)
