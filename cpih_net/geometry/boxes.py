@@ -500,7 +500,7 @@ def _rings_of_some_boxes_in_full(x: FloatArray, c: FloatArray, h: FloatArray, t:
     pair_x, pair_y, first = _level_pair_normals(x, c, h, t, self_trust, tol)
     ux = np.concatenate([ax, corner_x, pair_x], axis=1)
     uy = np.concatenate([ay, corner_y, pair_y], axis=1)
-    g = level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    g = _level_with_axis_repeats(ux, uy, x, c, h, t, self_trust)
     empty = (g[:, 0] + g[:, 2] < -4 * tol) | (g[:, 1] + g[:, 3] < -4 * tol)
     rings: list[FloatArray] = [np.zeros((0, 2))] * batch
     if snap:
@@ -550,8 +550,8 @@ def _level_pair_normals(x: FloatArray, c: FloatArray, h: FloatArray, t: int, sel
     # (a matrix product: its rounding, far below the band, may differ from the level's)
     proj = np.matmul(np.stack([nx, ny], axis=2), c.transpose(0, 2, 1))
     pivot_value = nx * c[:, i, 0] + ny * c[:, i, 1]
-    sure_up = np.count_nonzero(proj > (pivot_value + band[:, :, 0])[:, :, None], axis=2)
-    may_up = np.count_nonzero(proj >= (pivot_value - band[:, :, 0])[:, :, None], axis=2)
+    sure_up = _count_true(proj > (pivot_value + band[:, :, 0])[:, :, None])
+    may_up = _count_true(proj >= (pivot_value - band[:, :, 0])[:, :, None])
     sure_down, may_down = m - may_up, m - sure_up  # the same for the opposite normal
     shift = np.abs(nx) * h[:, 0, None] + np.abs(ny) * h[:, 1, None]
     lead = c[:, i]
@@ -575,6 +575,14 @@ def _level_pair_normals(x: FloatArray, c: FloatArray, h: FloatArray, t: int, sel
     ux = np.where(picked, np.take_along_axis(nx, order, axis=1), 1.0)
     uy = np.where(picked, np.take_along_axis(ny, order, axis=1), 0.0)
     return ux, uy, np.where(picked, pivot[order], 0)
+
+
+def _count_true(mask: BoolArray) -> NDArray[np.intp]:
+    """How many entries along the last axis are true: ``np.count_nonzero(mask, axis=-1)``,
+    counted in bytes (``count_nonzero`` with an axis casts and sums in ``intp``, about three
+    times slower on the pair filter's arrays)."""
+    dtype = np.uint8 if mask.shape[-1] < 256 else np.intp
+    return mask.view(np.uint8).sum(axis=-1, dtype=dtype).astype(np.intp)
 
 
 #: With ``snap``, how many tolerances a region may reach beyond the own state it contains
@@ -689,6 +697,41 @@ def level_of_boxes(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
         return np.asarray(np.maximum(point, others))
     every[:, :, 0] = point
     return np.asarray(np.partition(every, m + 1 - t, axis=2)[:, :, m + 1 - t])
+
+
+def _level_with_axis_repeats(ux: FloatArray, uy: FloatArray, x: FloatArray, c: FloatArray,
+                             h: FloatArray, t: int, self_trust: bool) -> FloatArray:
+    """:func:`level_of_boxes` (no ``drop``) on directions whose first column is the axis
+    ``(1, 0)``, which the rows' padding repeats (about 30 % of the filtered route's cells):
+    every other ``(1.0, +0.0)`` takes column 0's value, the rest are computed as there,
+    operation for operation, on the gathered ``(direction, regions)`` rows, so every value has
+    the same bits (a row's level depends only on its own direction and regions)."""
+    repeat = (ux == 1.0) & (uy == 0.0) & ~np.signbit(uy)
+    repeat[:, 0] = False
+    if repeat.sum() < 0.1 * repeat.size:
+        return level_of_boxes(ux, uy, x, c, h, t, self_trust)
+    r, k = np.nonzero(~repeat)
+    fx, fy = ux[r, k], uy[r, k]
+    m = c.shape[1]
+    shift = np.abs(fx) * h[r, 0] + np.abs(fy) * h[r, 1]
+    point = fx * x[r, 0] + fy * x[r, 1]
+    every = np.empty((r.size, m + 1))
+    boxes = every[:, 1:]
+    # the centres' coordinates gathered from contiguous copies (the same values)
+    np.multiply(fx[:, None], np.ascontiguousarray(c[:, :, 0])[r], out=boxes)
+    boxes += fy[:, None] * np.ascontiguousarray(c[:, :, 1])[r]
+    boxes -= shift[:, None]
+    if self_trust:
+        values = (point if t > m
+                  else np.maximum(point, np.partition(boxes, m - t, axis=1)[:, m - t]))
+    else:
+        every[:, 0] = point
+        values = np.partition(every, m + 1 - t, axis=1)[:, m + 1 - t]
+    g = np.empty(ux.shape)
+    g[r, k] = values
+    rows = np.nonzero(repeat)[0]
+    g[repeat] = g[rows, 0]
+    return g
 
 
 Directions = tuple[FloatArray, FloatArray]
@@ -816,11 +859,9 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
     valid = slots < n[:, None]
     # pad every ring by repeating its first vertex: padded edges repeat the last real edge's
     # start, so they are dropped below by the validity mask
-    R = np.stack([np.vstack([rings[b], np.repeat(rings[b][:1], cap - rings[b].shape[0], axis=0)])
-                  for b in batch])
+    R, origin = _padded_rings([rings[b] for b in batch], n, cap)
     rows = np.arange(batch.size)[:, None]
     nxt = np.where(slots + 1 < n[:, None], slots + 1, 0)
-    origin = np.array([rings[b].mean(axis=0) for b in batch])  # per ring: the same bits alone
     ex = R[rows, nxt, 0] - R[:, :, 0]
     ey = R[rows, nxt, 1] - R[:, :, 1]
     length = np.hypot(ex, ey)
@@ -848,6 +889,30 @@ def chebyshev_centres(rings: list[FloatArray], tol: FloatArray) -> list[FloatArr
         else:
             out[b] = _slow_chebyshev_centre(rings[b], float(tol[b]))
     return out
+
+
+def _padded_rings(rings: list[FloatArray], n: NDArray[np.intp], cap: int
+                  ) -> tuple[FloatArray, FloatArray]:
+    """The rings (``n[q] >= 1`` vertices each) as one ``(Q, cap, 2)`` array, each padded by
+    repeating its first vertex, and each ring's ``mean(axis=0)``, the same bits.
+
+    ``ndarray.mean(axis=0)`` of a C-ordered float ring adds its rows one after the other
+    onto ``+0.0`` and divides by the count; that sum is taken here slot by slot for all the
+    rings at once. A ring in another layout or type (``mean`` may then sum pairwise) gets its
+    own ``mean``.
+    """
+    flat = np.concatenate(rings, axis=0)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    slots = SLOTS[None, :cap]
+    R = flat[start[:, None] + np.where(slots < n[:, None], slots, 0)]
+    total = np.zeros((len(rings), 2)) + R[:, 0]
+    for k in range(1, cap):
+        total = np.where((k < n)[:, None], total + R[:, k], total)
+    origin = total / n[:, None]
+    for q, ring in enumerate(rings):
+        if ring.dtype != np.float64 or not ring.flags.c_contiguous:
+            origin[q] = ring.mean(axis=0)
+    return R, origin
 
 
 def _slow_chebyshev_centre(ring: FloatArray, tol: float) -> FloatArray | None:

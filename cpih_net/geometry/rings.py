@@ -84,6 +84,11 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
     if active.sum() < 0.7 * active.size:
         keep = np.nonzero(active.any(axis=0))[0]
         ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
+    whole, tol_all = rings.shape[0], tol
+    index = rows  # the original row of every working row
+    finished: list[tuple[NDArray[np.intp], FloatArray, FloatArray, NDArray[np.intp]]] = []
+    with np.errstate(invalid="ignore", over="ignore"):
+        reach_of_u = float(np.max(np.abs(ux) + np.abs(uy), initial=0.0))
     tol_col = tol[:, None]
     while active.shape[1]:
         if matmul:
@@ -100,6 +105,17 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
         cut = worst > tol
         if not cut.any():
             break
+        if DROP_DONE and (~cut).sum() >= max(1, rows.size // 8):
+            # rows that are done leave the batch: what the loop would still do to them
+            # (a cut at 1e300) provably keeps every vertex
+            leave = ~cut & _far_cut_keeps(px, py, n, reach_of_u, tol)
+            if leave.any():
+                finished.append((index[leave], px[leave], py[leave], n[leave]))
+                stay = ~leave
+                index, px, py, n = index[stay], px[stay], py[stay], n[stay]
+                ux, uy, g, active = ux[stay], uy[stay], g[stay], active[stay]
+                over, j, cut, tol = over[stay], j[stay], cut[stay], tol[stay]
+                tol_col, rows = tol[:, None], np.arange(index.size)
         active &= over > tol_col
         active[rows, j] = False
         b = g[rows, j]
@@ -114,7 +130,32 @@ def clip_rings(rings: FloatArray, counts: NDArray[np.intp] | NDArray[np.int64], 
                 break
             keep = np.nonzero(alive)[0]
             ux, uy, g, active = ux[:, keep], uy[:, keep], g[:, keep], active[:, keep]
-    return _rings_of(px, py, n) if each else _merged_rings(px, py, n, tol)
+    if finished:  # every row back in its place (only a ring's first n slots are read)
+        finished.append((index, px, py, n))
+        width = max(part[1].shape[1] for part in finished)
+        px, py = np.zeros((whole, width)), np.zeros((whole, width))
+        n = np.zeros(whole, dtype=np.intp)
+        for at, qx, qy, count in finished:
+            px[at, :qx.shape[1]], py[at, :qy.shape[1]], n[at] = qx, qy, count
+    return _rings_of(px, py, n) if each else _merged_rings(px, py, n, tol_all)
+
+
+#: Whether :func:`clip_rings` takes the rings that are done out of its batch (off: they go
+#: on being "cut" by a halfplane that keeps them, as they always did; the tests compare the
+#: two bit for bit).
+DROP_DONE = True
+
+
+def _far_cut_keeps(px: FloatArray, py: FloatArray, n: NDArray[np.intp], reach_of_u: float,
+                   tol: FloatArray) -> BoolArray:
+    """The rings that a cut ``u.p <= 1e300`` by any of the batch's directions leaves as they
+    are: finite vertices with ``(|p_x| + |p_y|) max(|u_x| + |u_y|) <= 1e299`` and
+    ``tol >= 0`` (every side ``u.p - 1e300`` is then below ``-8e299``, every vertex inside);
+    an empty ring always."""
+    valid = SLOTS[None, :px.shape[1]] < n[:, None]
+    with np.errstate(invalid="ignore", over="ignore"):
+        size = np.where(valid, np.abs(px) + np.abs(py), 0.0).max(axis=1, initial=0.0)
+        return np.asarray((n == 0) | ((size * reach_of_u <= 1e299) & (tol >= 0)))
 
 
 #: Vertex slot numbers (a polygon cut by K halfplanes has at most 4 + K vertices).
@@ -287,7 +328,11 @@ def _merged_rings(px: FloatArray, py: FloatArray, n: NDArray[np.intp], tol: Floa
     apart = _apart(px, py, n, tol[:, None])
     both = np.empty((px.shape[0], px.shape[1], 2))
     both[:, :, 0], both[:, :, 1] = px, py
-    return [both[b][apart[b]] for b in range(px.shape[0])]
+    # every ring's kept vertices, row after row, then cut into the rings (row b's slice is
+    # both[b][apart[b]], without a boolean index per ring)
+    flat = both[apart]
+    ends = np.cumsum(apart.sum(axis=1)).tolist()
+    return [flat[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -329,6 +374,8 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
         nothing = np.zeros(ax.shape[0])
         return nothing, nothing.copy(), np.zeros(ax.shape[0], dtype=bool)
     live = valid[:, i] & valid[:, j] & valid[:, k]
+    if solver == "cramer" and FLAT_TRIPLES:
+        return _inscribed_by_live_triples(ax, ay, b, valid, bound, live, (i, j, k))
     if solver == "cramer":
         px, py, r = _cramer(ax, ay, b, i, j, k, live)
         slack = (b[:, None, :] - ax[:, None, :] * px[:, :, None]
@@ -347,6 +394,71 @@ def inscribed_centres(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: Bool
     best = np.where(feasible, r, -np.inf).argmax(axis=1)
     pick = np.arange(ax.shape[0])
     return px[pick, best], py[pick, best], feasible[pick, best]
+
+
+#: Whether :func:`inscribed_centres` (``"cramer"``) solves only every row's own triples of
+#: valid constraints (off: every triple of the padded width, as it always did; the tests
+#: compare the two bit for bit).
+FLAT_TRIPLES = True
+
+
+def _inscribed_by_live_triples(ax: FloatArray, ay: FloatArray, b: FloatArray, valid: BoolArray,
+                               bound: FloatArray, live: BoolArray,
+                               triples: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]
+                               ) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """:func:`inscribed_centres` by Cramer's rule on the ``(row, triple)`` pairs of valid
+    constraints only (a ring of ``n`` edges in a batch padded to ``cap`` has ``C(n, 3)`` of
+    the ``C(cap, 3)``): the same values elementwise, and the same choice, the first triple in
+    lexicographic order with the largest feasible radius; a row whose largest is ``-inf``
+    (none feasible, or only ``r = -inf``) gets triple ``(0, 1, 2)``'s values, as ``argmax``
+    over all its triples gives."""
+    i, j, k = triples
+    rows, at = np.nonzero(live)  # grouped by row, each row's triples in lexicographic order
+    ti, tj, tk = i[at], j[at], k[at]
+    px, py, r, regular = _cramer_of(ax, ay, b, rows, ti, tj, tk, np.ones(rows.size, bool))
+    slack = b[rows] - ax[rows] * px[:, None] - ay[rows] * py[:, None] - r[:, None]
+    feasible = regular & np.all((slack >= -bound[rows, None]) | ~valid[rows], axis=1)
+    value = np.where(feasible, r, -np.inf)
+    batch = ax.shape[0]
+    top = np.full(batch, -np.inf)
+    if rows.size:
+        first_of_row, starts = np.unique(rows, return_index=True)
+        top[first_of_row] = np.maximum.reduceat(value, starts)
+    chosen = top > -np.inf
+    # triple (0, 1, 2) of every row, as the padded route computes it (its live mask included)
+    zero = np.zeros(batch, dtype=np.intp)
+    every = np.arange(batch)
+    px0, py0, r0, regular0 = _cramer_of(ax, ay, b, every, zero, zero + 1, zero + 2, live[:, 0])
+    slack0 = b - ax * px0[:, None] - ay * py0[:, None] - r0[:, None]
+    found = regular0 & np.all((slack0 >= -bound[:, None]) | ~valid, axis=1)
+    out_x, out_y = px0, py0
+    if chosen.any():
+        best = np.nonzero((value == top[rows]) & chosen[rows])[0]
+        picked_rows, first = np.unique(rows[best], return_index=True)
+        pick = best[first]
+        out_x, out_y = px0.copy(), py0.copy()
+        out_x[picked_rows], out_y[picked_rows] = px[pick], py[pick]
+        found = found.copy()
+        found[picked_rows] = True
+    return out_x, out_y, found
+
+
+def _cramer_of(ax: FloatArray, ay: FloatArray, b: FloatArray, rows: NDArray[np.intp],
+               i: NDArray[np.intp], j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """:func:`_cramer` on the pairs ``(rows[l], (i[l], j[l], k[l]))`` whose ``live[l]`` says
+    whether the triple is one of valid constraints: ``(p_x, p_y, r)`` and which are live and
+    regular (the others divided by 1, as there)."""
+    a1x, a1y, b1 = ax[rows, i], ay[rows, i], b[rows, i]
+    a2x, a2y, b2 = ax[rows, j], ay[rows, j], b[rows, j]
+    a3x, a3y, b3 = ax[rows, k], ay[rows, k], b[rows, k]
+    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
+    regular = live & (np.abs(det) > 1e-12)
+    safe = np.where(regular, det, 1.0)
+    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
+    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
+    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
+    return px, py, r, regular
 
 
 def _cramer(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],

@@ -304,3 +304,167 @@ def test_the_kernels_refuse_unknown_modes_and_too_few_constraints() -> None:
     assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]),
                       merge="each")[0].shape == (3, 2)
     assert clip_rings(tiny, np.array([3]), none, none, none, np.array([1e-9]))[0].shape == (2, 2)
+
+
+def _clip_batch(rng: np.random.Generator, batch: int, layout: str
+                ) -> tuple[np.ndarray, ...]:
+    """Squares (some empty) and halfplanes for :func:`clip_rings`, of a layout: ``plain``,
+    ``grid`` (ties, cuts through corners), ``huge`` (coordinates 1e299 to 1e301, beyond the
+    far cut's guard) or ``mixed`` (small rings done early beside rings cut many times)."""
+    k = int(rng.integers(1, 30))
+    lo, hi = rng.uniform(-5, 0, (batch, 2)), rng.uniform(0.1, 5, (batch, 2))
+    if layout == "grid":
+        lo, hi = np.floor(4 * lo) / 4, np.ceil(4 * hi) / 4
+    elif layout == "huge":
+        scale = 10.0 ** rng.uniform(299, 301, (batch, 1))
+        lo, hi = lo * scale, hi * scale
+    rings = np.stack([np.column_stack([lo[:, 0], lo[:, 1]]), np.column_stack([hi[:, 0], lo[:, 1]]),
+                      np.column_stack([hi[:, 0], hi[:, 1]]), np.column_stack([lo[:, 0], hi[:, 1]])],
+                     axis=1)
+    if layout == "grid":
+        angles = rng.integers(0, 8, (batch, k)) * (np.pi / 4)
+        g = rng.integers(-4, 12, (batch, k)) * 0.25
+    else:
+        angles = rng.uniform(0, 2 * np.pi, (batch, k))
+        g = rng.uniform(-1.0, 3.0, (batch, k))
+    if layout in ("mixed", "huge"):  # half the rings satisfy every halfplane at once
+        g[::2] += 100.0
+    if layout == "huge":
+        g *= np.abs(rings).max(axis=(1, 2))[:, None]
+    counts = np.where(rng.random(batch) < 0.1, 0, 4)
+    active = rng.random((batch, k)) < 0.8 if rng.random() < 0.5 else None
+    return rings, counts, np.cos(angles), np.sin(angles), g, active
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(2, 40),
+       layout=st.sampled_from(["plain", "grid", "huge", "mixed"]),
+       merge=st.sampled_from(["end", "each"]), excess=st.sampled_from(["elementwise", "matmul"]),
+       tol=st.sampled_from([1e-9, 0.0, -1.0]))
+def test_clip_rings_taking_done_rings_out_is_the_old_loop_bit_for_bit(
+        seed: int, batch: int, layout: str, merge: str, excess: str, tol: float) -> None:
+    """``clip_rings`` takes the rings that are done out of its batch (``DROP_DONE``), where
+    the old loop went on cutting them at 1e300: every ring has the old loop's bits."""
+    rings, counts, ux, uy, g, active = _clip_batch(np.random.default_rng(seed), batch, layout)
+    tols = np.full(batch, tol)
+    with np.errstate(over="ignore", invalid="ignore"):
+        new = clip_rings(rings, counts, ux, uy, g, tols, active, merge=merge, excess=excess)
+        with patch.object(kernels, "DROP_DONE", False):
+            old = clip_rings(rings, counts, ux, uy, g, tols, active, merge=merge, excess=excess)
+    for q, (p, r) in enumerate(zip(new, old, strict=True)):
+        assert p.shape == r.shape and p.tobytes() == r.tobytes(), f"ring {q}"
+
+
+def test_the_far_cut_guard_keeps_rings_that_the_old_loop_cut_at_1e300() -> None:
+    """A ring done at once but reaching past 1e300 is cut by the old loop's "keeps
+    everything" halfplane ``x <= 1e300`` while the others go on; taking it out regardless
+    would change its bits, so the guard (``_far_cut_keeps``) keeps it in the batch."""
+    big = np.array([[0.0, 0.0], [1.5e300, 0.0], [1.5e300, 1.5e300], [0.0, 1.5e300]])
+    small = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
+    rings = np.stack([big, small, small])
+    angles = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
+    ux, uy = np.tile(np.cos(angles), (3, 1)), np.tile(np.sin(angles), (3, 1))
+    g = np.tile(1.0 + 0.1 * np.arange(12), (3, 1))
+    g[0] = 1.6e300  # every halfplane holds the big ring: done in the first round
+    args = (rings, np.full(3, 4), ux, uy, g, np.full(3, 1e-9))
+    with patch.object(kernels, "DROP_DONE", False):
+        old = clip_rings(*args)
+    assert old[0][:, 0].max() == 1e300  # the old loop did cut it
+    new = clip_rings(*args)
+    assert all(p.tobytes() == r.tobytes() for p, r in zip(new, old, strict=True))
+    with patch.object(kernels, "_far_cut_keeps", lambda px, *rest: np.ones(px.shape[0], bool)):
+        unguarded = clip_rings(*args)
+    assert unguarded[0].tobytes() != old[0].tobytes()
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 30), width=st.integers(3, 14),
+       layout=st.sampled_from(["polygons", "grid", "parallel", "rectangles", "huge", "holes"]))
+def test_inscribed_centres_on_live_triples_is_the_padded_route_bit_for_bit(
+        seed: int, batch: int, width: int, layout: str) -> None:
+    """``inscribed_centres`` (Cramer) solves only each row's triples of valid constraints
+    (``FLAT_TRIPLES``): centres and ``found`` have the padded route's bits, on rings of 0 to
+    ``width`` edges, masks with holes, duplicate and parallel edges (ties, singular
+    triples), offsets near 1e300 (radii that overflow to +-inf) and zero bounds."""
+    rng = np.random.default_rng(seed)
+    n = rng.integers(0, width + 1, batch)
+    valid = np.arange(width)[None, :] < n[:, None]
+    if layout == "holes":
+        valid = rng.random((batch, width)) < 0.7
+    if layout == "grid":
+        angles = rng.integers(0, 8, (batch, width)) * (np.pi / 4)
+        b = rng.integers(-2, 6, (batch, width)) * 0.5
+    else:
+        angles = np.sort(rng.uniform(0, 2 * np.pi, (batch, width)), axis=1)
+        b = rng.uniform(0.1, 3.0, (batch, width))
+    if layout == "parallel":
+        angles[:, 1::2] = angles[:, ::2][:, :angles[:, 1::2].shape[1]]  # duplicate normals
+        b[:, 1::3] = b[:, ::3][:, :b[:, 1::3].shape[1]]
+    if layout == "rectangles":  # long rectangles: equal radii at different centres (ties)
+        angles = rng.integers(0, 4, (batch, width)) * (np.pi / 2)
+        b = np.where(angles % np.pi == 0, rng.integers(2, 4, (batch, 1)), 1.0).astype(float)
+    ax, ay = np.cos(angles), np.sin(angles)
+    if layout == "rectangles":
+        ax, ay = np.round(ax), np.round(ay)
+    if layout == "huge":  # radii and centres overflow: -inf radii that stay feasible (and
+        with np.errstate(over="ignore"):  # some offsets infinite)
+            b = b * 10.0 ** rng.uniform(300, 308, (batch, 1)) * rng.choice([-1.0, 1.0], b.shape)
+    bound = np.where(rng.random(batch) < 0.3, 0.0, 1e-9 * np.abs(b).max(axis=1))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        new = inscribed_centres(ax, ay, b, valid, bound)
+        with patch.object(kernels, "FLAT_TRIPLES", False):
+            old = inscribed_centres(ax, ay, b, valid, bound)
+    for got, want in zip(new, old, strict=True):
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert got.tobytes() == want.tobytes()
+
+
+def test_inscribed_centres_ties_and_infinite_radii_are_the_padded_routes() -> None:
+    """The fixed cases behind the property test: a 4 x 2 rectangle (triples (0, 2, 3) and
+    (1, 2, 3) both give radius 1, at (1, 0) and (-1, 0): the first in lexicographic order is
+    taken) padded beside a wider ring, and a row whose only feasible radius is -inf (its
+    ``found`` is triple (0, 1, 2)'s, as ``argmax`` over -inf gives)."""
+    ax = np.array([[1.0, -1.0, 0.0, 0.0, 0.0], [1.0, -1.0, 0.0, 0.0, 1.0]])
+    ay = np.array([[0.0, 0.0, 1.0, -1.0, 0.0], [0.0, 0.0, 1.0, -1.0, 0.0]])
+    b = np.array([[2.0, 2.0, 1.0, 1.0, 0.0], [2.0, 2.0, 1.0, 1.0, 5.0]])
+    valid = np.array([[True, True, True, True, False], [True] * 5])
+    bound = np.full(2, 1e-9)
+    new = inscribed_centres(ax, ay, b, valid, bound)
+    with patch.object(kernels, "FLAT_TRIPLES", False):
+        old = inscribed_centres(ax, ay, b, valid, bound)
+    assert new[0].tolist() == [1.0, 1.0] and new[1].tolist() == [0.0, 0.0]
+    assert all(p.tobytes() == q.tobytes() for p, q in zip(new, old, strict=True))
+    # radii of -inf: b so large that Cramer's numerators overflow
+    ax = np.array([[0.98540236, -0.15649507, -0.56589036]] * 2)
+    ay = np.array([[0.17024154, -0.98767874, 0.8244805]] * 2)
+    b = np.array([[-8.90932041e307, -8.28837389e307, -7.80025814e307]] * 2)
+    valid = np.ones((2, 3), bool)
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = kernels._cramer_of(ax, ay, b, np.arange(2), np.zeros(2, np.intp), np.ones(2, np.intp),
+                               np.full(2, 2), valid[:, 0])[2]
+        new = inscribed_centres(ax, ay, b, valid, np.array([1e-9, np.inf]))
+        with patch.object(kernels, "FLAT_TRIPLES", False):
+            old = inscribed_centres(ax, ay, b, valid, np.array([1e-9, np.inf]))
+    assert np.isneginf(r).all() and new[2].all()  # found, with a radius of -inf
+    assert all(p.tobytes() == q.tobytes() for p, q in zip(new, old, strict=True))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_merged_rings_are_the_per_ring_boolean_index_bit_for_bit(seed: int) -> None:
+    """``_merged_rings`` cuts one gathered array into the rings: each is ``both[b][apart[b]]``
+    to the bit (empty rings, rings that merge to one vertex, signed zeros, tol 0)."""
+    rng = np.random.default_rng(seed)
+    batch, width = 40, 9
+    px = np.round(rng.normal(size=(batch, width)), 1)  # many vertices within tol of the next
+    py = np.round(rng.normal(size=(batch, width)), 1)
+    px[::7], py[::7] = -0.0, 0.0  # every vertex merges
+    n = rng.integers(0, width + 1, batch)
+    tol = np.where(rng.random(batch) < 0.3, 0.0, 0.05)
+    got = kernels._merged_rings(px, py, n, tol)
+    apart = kernels._apart(px, py, n, tol[:, None])
+    both = np.stack([px, py], axis=2)
+    for b, ring in enumerate(got):
+        want = both[b][apart[b]]
+        assert ring.shape == want.shape and ring.tobytes() == want.tobytes()
+        assert ring.flags.c_contiguous
+    assert {ring.shape[0] for ring in got} >= {0, 1}
