@@ -36,7 +36,9 @@ reports the round loop's time per round and its peak resident memory (``ru_maxrs
   1,000 agents (target under 50 ms per round) and 10,000 agents (target under 1 s per round),
   each against the ``mean`` rule on the same scenario (``ratio``) and against CPIH through the
   dense pair route it replaced (``dense``: every pair's normals, ``boxes.FEW_PAIRS`` raised),
-  same run.
+  same run. At box 0.3 every normal agent's safe region is empty (the swarm stands still), so
+  ``knn-moving`` (1,000 agents, box 0.02: the agents move) is recorded beside them, with no
+  target.
 
 ``--repeat K`` runs every measurement K times and reports the median (the machine may be
 shared: the load average is printed before and after).
@@ -151,21 +153,28 @@ def complete_graph(n: int, rounds: int) -> Scenario:
     })
 
 
-def k_nearest_swarm(n: int, rounds: int, rule: str = "cpih") -> Scenario:
+def k_nearest_swarm(n: int, rounds: int, rule: str = "cpih", size: float = 0.3) -> Scenario:
     side = 10.0 * (n / 1000) ** 0.5
     return scenario_from_dict({
         "name": f"knn-{n}", "seed": 0, "rounds": rounds, "agents": n, "dim": 2,
         "initial": {"low": 0.0, "high": side},
         "network": {"topology": "knn", "k": 20},
-        "imprecision": {"kind": "box", "size": 0.3},
+        "imprecision": {"kind": "box", "size": size},
         "rule": {"name": rule},
         "adversary": {"count": n // 20, "strategy": "equivocate"},
     })
 
 
+def moving_swarm(n: int, rounds: int) -> Scenario:
+    """The k-nearest swarm with box 0.02: most safe regions are not empty, so the agents move
+    (at box 0.3 every region is empty and the swarm stands still: a cheap case)."""
+    return k_nearest_swarm(n, rounds, size=0.02)
+
+
 SCALE_CASES: dict[str, Any] = {
     "complete": complete_graph,
     "knn": k_nearest_swarm,
+    "knn-moving": moving_swarm,
 }
 
 
@@ -203,6 +212,7 @@ def scale_table() -> bool:
         ("complete", 1000, 1, None, 2.0),
         ("knn", 1000, 20, 50.0, None),
         ("knn", 10000, 3, 1000.0, None),
+        ("knn-moving", 1000, 10, None, None),  # no target: the issue's swarm does not move
     ]
     print("\nScale (each row a fresh process; peak = peak resident memory of that process)\n")
     print("| case | N | rounds | ms/round | setup s | peak MiB | mean ms/round | ratio | "
@@ -212,7 +222,7 @@ def scale_table() -> bool:
     for case, n, rounds, target_ms, target_gib in rows:
         ours = _scale_row(case, n, rounds, "cpih")
         base = _scale_row(case, n, rounds, "mean")
-        dense = _scale_row(case, n, rounds, "cpih-dense") if case == "knn" else None
+        dense = _scale_row(case, n, rounds, "cpih-dense") if case.startswith("knn") else None
         goals = []
         if target_ms is not None:
             met = ours["ms_per_round"] <= target_ms
@@ -227,7 +237,7 @@ def scale_table() -> bool:
               f"{base['ms_per_round']:.1f} | {ours['ms_per_round'] / base['ms_per_round']:.1f}x"
               f" | {'-' if dense is None else format(dense['ms_per_round'], '.1f')} | "
               f"{'-' if dense is None else format(dense['ms_per_round'] / ours['ms_per_round'], '.2f') + 'x'}"
-              f" | {'; '.join(goals)} |", flush=True)
+              f" | {'; '.join(goals) or 'none (recorded)'} |", flush=True)
     return met_all
 
 
