@@ -29,7 +29,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Any, Final, TypeAlias
+from typing import Any, Final, TypeAlias, TypeVar
 
 import msgpack
 
@@ -304,41 +304,36 @@ class ControlMessage(_Header):
 
 Message: TypeAlias = StateMessage | ReportMessage | ControlMessage
 
-_set = object.__setattr__
+_M = TypeVar("_M", "StateMessage", "ReportMessage")
+
+
+def _built(cls: type[_M], **fields: object) -> _M:
+    """A frozen message of ``cls`` with ``fields`` set as they are, its ``__post_init__``
+    checks not run (for fields :func:`decode` has already checked: one STATE message per
+    neighbour and round is decoded)."""
+    msg: _M = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(msg, name, value)
+    return msg
 
 
 def _decoded_state(run_id: str, rnd: int, sender: int, receiver: int,
                    value: Vector) -> StateMessage:
-    """A :class:`StateMessage` from fields :func:`decode` has already checked, exactly as the
-    checks of ``__post_init__`` would leave them (``value`` a tuple of finite floats of
-    1 .. MAX_DIM coordinates, ids and round in range, a valid run id), without checking them a
-    second time (one STATE message per neighbour and round is decoded)."""
-    msg: StateMessage = object.__new__(StateMessage)
-    _set(msg, "run_id", run_id)
-    _set(msg, "round", rnd)
-    _set(msg, "sender", sender)
-    _set(msg, "receiver", receiver)
-    _set(msg, "value", value)
-    _set(msg, "kind", Kind.STATE)
-    return msg
+    """A :class:`StateMessage` from checked fields, exactly as the checks of ``__post_init__``
+    would leave them (``value`` a tuple of finite floats of 1 .. MAX_DIM coordinates, ids and
+    round in range, a valid run id)."""
+    return _built(StateMessage, run_id=run_id, round=rnd, sender=sender, receiver=receiver,
+                  value=value, kind=Kind.STATE)
 
 
 def _decoded_report(run_id: str, rnd: int, sender: int, state: Vector,
                     heard: tuple[int, ...], rejected: tuple[tuple[str, int], ...],
                     empty: bool) -> ReportMessage:
     """A :class:`ReportMessage` from checked fields, normalised as ``__post_init__`` does
-    (``heard`` and ``rejected`` sorted), without checking them a second time."""
-    msg: ReportMessage = object.__new__(ReportMessage)
-    _set(msg, "run_id", run_id)
-    _set(msg, "round", rnd)
-    _set(msg, "sender", sender)
-    _set(msg, "receiver", ORCHESTRATOR)
-    _set(msg, "state", state)
-    _set(msg, "heard", tuple(sorted(heard)))
-    _set(msg, "rejected", tuple(sorted(rejected)))
-    _set(msg, "empty", empty)
-    _set(msg, "kind", Kind.REPORT)
-    return msg
+    (``heard`` and ``rejected`` sorted)."""
+    return _built(ReportMessage, run_id=run_id, round=rnd, sender=sender,
+                  receiver=ORCHESTRATOR, state=state, heard=tuple(sorted(heard)),
+                  rejected=tuple(sorted(rejected)), empty=empty, kind=Kind.REPORT)
 
 
 @dataclass(frozen=True, slots=True)
