@@ -703,30 +703,17 @@ def _level_with_axis_repeats(ux: FloatArray, uy: FloatArray, x: FloatArray, c: F
                              h: FloatArray, t: int, self_trust: bool) -> FloatArray:
     """:func:`level_of_boxes` (no ``drop``) on directions whose first column is the axis
     ``(1, 0)``, which the rows' padding repeats (about 30 % of the filtered route's cells):
-    every other ``(1.0, +0.0)`` takes column 0's value, the rest are computed as there,
-    operation for operation, on the gathered ``(direction, regions)`` rows, so every value has
-    the same bits (a row's level depends only on its own direction and regions)."""
+    every other ``(1.0, +0.0)`` takes column 0's value, the rest are computed by
+    :func:`level_of_boxes` itself on the gathered cells, so every value has the same bits."""
     repeat = (ux == 1.0) & (uy == 0.0) & ~np.signbit(uy)
     repeat[:, 0] = False
     if repeat.sum() < 0.1 * repeat.size:
         return level_of_boxes(ux, uy, x, c, h, t, self_trust)
     r, k = np.nonzero(~repeat)
-    fx, fy = ux[r, k], uy[r, k]
-    m = c.shape[1]
-    shift = np.abs(fx) * h[r, 0] + np.abs(fy) * h[r, 1]
-    point = fx * x[r, 0] + fy * x[r, 1]
-    every = np.empty((r.size, m + 1))
-    boxes = every[:, 1:]
-    # the centres' coordinates gathered from contiguous copies (the same values)
-    np.multiply(fx[:, None], np.ascontiguousarray(c[:, :, 0])[r], out=boxes)
-    boxes += fy[:, None] * np.ascontiguousarray(c[:, :, 1])[r]
-    boxes -= shift[:, None]
-    if self_trust:
-        values = (point if t > m
-                  else np.maximum(point, np.partition(boxes, m - t, axis=1)[:, m - t]))
-    else:
-        every[:, 0] = point
-        values = np.partition(every, m + 1 - t, axis=1)[:, m + 1 - t]
+    # each (agent, direction) cell its own row of one direction: a cell's level depends only
+    # on its direction and its agent's regions
+    values = level_of_boxes(ux[r, k][:, None], uy[r, k][:, None], x[r], c[r], h[r], t,
+                            self_trust)[:, 0]
     g = np.empty(ux.shape)
     g[r, k] = values
     rows = np.nonzero(repeat)[0]

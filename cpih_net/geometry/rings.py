@@ -449,9 +449,26 @@ def _cramer_of(ax: FloatArray, ay: FloatArray, b: FloatArray, rows: NDArray[np.i
     """:func:`_cramer` on the pairs ``(rows[l], (i[l], j[l], k[l]))`` whose ``live[l]`` says
     whether the triple is one of valid constraints: ``(p_x, p_y, r)`` and which are live and
     regular (the others divided by 1, as there)."""
-    a1x, a1y, b1 = ax[rows, i], ay[rows, i], b[rows, i]
-    a2x, a2y, b2 = ax[rows, j], ay[rows, j], b[rows, j]
-    a3x, a3y, b3 = ax[rows, k], ay[rows, k], b[rows, k]
+    return _cramer_solved(ax[rows, i], ay[rows, i], b[rows, i], ax[rows, j], ay[rows, j],
+                          b[rows, j], ax[rows, k], ay[rows, k], b[rows, k], live)
+
+
+def _cramer(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],
+            j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
+            ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Every triple's ``(p_x, p_y, r)`` by Cramer's rule; ``live`` loses the singular ones."""
+    px, py, r, regular = _cramer_solved(ax[:, i], ay[:, i], b[:, i], ax[:, j], ay[:, j],
+                                        b[:, j], ax[:, k], ay[:, k], b[:, k], live)
+    live[...] = regular
+    return px, py, r
+
+
+def _cramer_solved(a1x: FloatArray, a1y: FloatArray, b1: FloatArray, a2x: FloatArray,
+                   a2y: FloatArray, b2: FloatArray, a3x: FloatArray, a3y: FloatArray,
+                   b3: FloatArray, live: BoolArray
+                   ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """Cramer's rule for ``a_q.p + r = b_q`` (q = 1, 2, 3), elementwise: ``(p_x, p_y, r)`` and
+    which systems are ``live`` and regular (the others divided by 1)."""
     det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
     regular = live & (np.abs(det) > 1e-12)
     safe = np.where(regular, det, 1.0)
@@ -459,22 +476,6 @@ def _cramer_of(ax: FloatArray, ay: FloatArray, b: FloatArray, rows: NDArray[np.i
     py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
     r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
     return px, py, r, regular
-
-
-def _cramer(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],
-            j: NDArray[np.intp], k: NDArray[np.intp], live: BoolArray
-            ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Every triple's ``(p_x, p_y, r)`` by Cramer's rule; ``live`` loses the singular ones."""
-    a1x, a1y, b1 = ax[:, i], ay[:, i], b[:, i]
-    a2x, a2y, b2 = ax[:, j], ay[:, j], b[:, j]
-    a3x, a3y, b3 = ax[:, k], ay[:, k], b[:, k]
-    det = a1x * (a2y - a3y) - a1y * (a2x - a3x) + (a2x * a3y - a3x * a2y)
-    live &= np.abs(det) > 1e-12
-    safe = np.where(live, det, 1.0)
-    px = (b1 * (a2y - a3y) - a1y * (b2 - b3) + (b2 * a3y - b3 * a2y)) / safe
-    py = (a1x * (b2 - b3) - b1 * (a2x - a3x) + (a2x * b3 - a3x * b2)) / safe
-    r = (a1x * (a2y * b3 - a3y * b2) - a1y * (a2x * b3 - a3x * b2) + b1 * (a2x * a3y - a3x * a2y)) / safe
-    return px, py, r
 
 
 def _lu(ax: FloatArray, ay: FloatArray, b: FloatArray, i: NDArray[np.intp],
