@@ -53,6 +53,7 @@ from cpih_net.net.control import ControlPlane
 from cpih_net.net.recovery import StateCache, ask_states
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.keys import alive_key, barrier_key, report_key, state_inbox, state_key
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import (
     MAX_MESSAGE_BYTES,
     ORCHESTRATOR,
@@ -268,7 +269,7 @@ async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_:
 
 
 def _seal_round(behaviour: Behaviour, plan: AgentPlan, r: int, receivers: Sequence[int],
-                signer: Signer | None) -> dict[int, bytes]:
+                signer: Signer | None, links: LinkKeys | None = None) -> dict[int, bytes]:
     """The sealed STATE envelopes of round ``r``, per receiver (none for ``None`` values)."""
     out: dict[int, bytes] = {}
     many = getattr(behaviour, "outgoing_many", None)  # optional: all receivers at once
@@ -277,7 +278,8 @@ def _seal_round(behaviour: Behaviour, plan: AgentPlan, r: int, receivers: Sequen
     for k in receivers:
         value = values.get(k)
         if value is not None:
-            out[k] = seal(StateMessage(plan.run_id, r, plan.agent, k, tuple(value)), signer)
+            out[k] = seal(StateMessage(plan.run_id, r, plan.agent, k, tuple(value)), signer,
+                          links)
     return out
 
 
@@ -324,9 +326,12 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
         raise ValueError("a signed run needs the agent's private key and the public keys")
     loop = asyncio.get_running_loop()
     stats = AgentStats()
+    # per-link tags on STATE messages (protocol version 4, cpih_net.wire.links)
+    links = LinkKeys(plan.run_id, signer, keyring) if plan.policy == "ed25519" and \
+        signer is not None and keyring is not None else None
     acceptor = Acceptor(plan.run_id, plan.agent, Kind.STATE, plan.dim, frozenset(plan.senders),
                         keyring=keyring, policy=plan.policy, window=1,
-                        on_evidence=plan.evidence_sink)
+                        on_evidence=plan.evidence_sink, links=links)
     stats.rejected = acceptor.rejected
     sent = StateCache(session, plan.run_id, plan.agent)
     publishers = {k: sent.emitting(session.declare_publisher(
@@ -407,7 +412,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                                 r)
                 await behaviour.prepare(r)
                 envelopes = sealed[1] if sealed is not None and sealed[0] == r else \
-                    _seal_round(behaviour, plan, r, tuple(publishers), signer)
+                    _seal_round(behaviour, plan, r, tuple(publishers), signer, links)
                 sealed = None
                 sent.forget_before(r - 1)  # everyone is past those rounds
                 outgoing = [(k, pub, envelopes[k]) for k, pub in publishers.items()
@@ -450,7 +455,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                     catch_up = r + 1  # back from a down round: the pushes may be lost
                 elif ahead and r < plan.rounds:  # while the orchestrator closes round r
                     sealed = (r + 1, _seal_round(behaviour, plan, r + 1, tuple(publishers),
-                                                 signer))
+                                                 signer, links))
             if not stats.aborted:
                 # released once the orchestrator holds every report; if it crashed, its
                 # successor releases us

@@ -42,7 +42,8 @@ PRELOAD: tuple[str, ...] = (
     "cpih_net", "cpih_net.cli", "cpih_net.sim.engine", "cpih_net.sim.faults",
     "cpih_net.sim.scenario", "cpih_net.net.config", "cpih_net.net.options",
     "cpih_net.net.barrier", "cpih_net.net.bridge", "cpih_net.net.faults", "cpih_net.net.recovery",
-    "cpih_net.wire.accept", "cpih_net.wire.evidence", "cpih_net.wire.signing",
+    "cpih_net.wire.accept", "cpih_net.wire.evidence", "cpih_net.wire.links",
+    "cpih_net.wire.signing", "cryptography.hazmat.primitives.asymmetric.x25519",
     "agents.cli", "agents.runtime", "agents.behaviour", "agents.faults", "agents.recovery",
 )
 

@@ -30,7 +30,7 @@ import zenoh
 
 from cpih_net.net.config import SessionSettings, open_session
 from cpih_net.wire.keys import control_key, state_key
-from cpih_net.wire.messages import ORCHESTRATOR
+from cpih_net.wire.messages import ORCHESTRATOR, PROTOCOL_VERSION
 from cpih_net.wire.signing import bundle_dir, write_bundles
 from orchestrator.launcher import ProcessGroup, python_command, start_router
 
@@ -61,11 +61,11 @@ def flood(session: zenoh.Session, run_id: str, n: int, stop: threading.Event,
     while not stop.is_set():
         k += 1
         key = keys[k % len(keys)]
-        inner = msgpack.packb([3, 1, run_id, 10**6 + k, 1 + k % (n - 1), 0, [0.0, 0.0]])
+        inner = msgpack.packb([PROTOCOL_VERSION, 1, run_id, 10**6 + k, 1 + k % (n - 1), 0, [0.0, 0.0]])
         pubs[key].put(msgpack.packb([inner, os.urandom(64)]))
         pubs[key].put(os.urandom(40))
         pubs[key].put(b"\x00" * 70_000)
-        inner = msgpack.packb([3, 3, run_id, 10**6 + k, -1, -1, {"op": "open"}])
+        inner = msgpack.packb([PROTOCOL_VERSION, 3, run_id, 10**6 + k, -1, -1, {"op": "open"}])
         pubs[control[k % 2]].put(msgpack.packb([inner, os.urandom(64)]))
         sent[0] += 4
     for pub in pubs.values():

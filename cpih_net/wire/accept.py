@@ -3,8 +3,15 @@
 :func:`cpih_net.wire.messages.decode` checks a message on its own; an :class:`Acceptor` then
 checks it against what this receiver knows: the run id, its own id, the key expression it came
 on (forged senders), the dimension, the current round (replays and floods from the future), the
-sender's signature and duplicates. Every rejection is counted by reason and the message dropped:
-a malformed message can never change a receiver's state.
+sender's signature (or, given the receiver's :class:`~cpih_net.wire.links.LinkKeys`, the
+per-link tag instead: protocol version 4) and duplicates. Every rejection is counted by reason
+and the message dropped: a malformed message can never change a receiver's state.
+
+With link keys, the first tag-valid message of a (sender, round) is accepted without a
+signature check; a second, different, tag-valid one makes the receiver verify signatures (the
+first message's once, the new one's within the sender's budget), keep the first validly signed
+message of the slot, and turn two distinct validly signed ones into evidence, exactly as a
+signature-checking receiver does (why this loses nothing: :mod:`cpih_net.wire.links`).
 """
 
 from __future__ import annotations
@@ -13,15 +20,17 @@ import time
 from collections import Counter
 from collections.abc import Callable, Container
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NoReturn
 
 from cpih_net.errors import ProtocolError
 from cpih_net.wire.evidence import Evidence
 from cpih_net.wire.keys import parse_control_key, parse_sender_key
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import (
     MAX_CONTROL_BYTES,
     MAX_MESSAGE_BYTES,
     ORCHESTRATOR,
+    SIGNATURE_BYTES,
     ControlMessage,
     Envelope,
     Kind,
@@ -68,6 +77,11 @@ class Acceptor:
         Failed signature checks one sender may cause per round within ``budget_window``
         seconds (a flood costs the receiver at most ``budget / budget_window`` verifications
         per second per sender and round).
+    links : LinkKeys or None
+        The receiver's link keys (signed runs): the per-link tag is checked instead of the
+        signature, which is verified only for evidence (module docstring). ``None``: every
+        signature is verified and a tag, if present, is ignored (a third party that holds no
+        link key, such as a Byzantine agent reading the reports).
     """
 
     run_id: str
@@ -90,7 +104,13 @@ class Acceptor:
     budget_window: float = 0.1
     #: the clock of the budget windows (a fuzzer passes a virtual one, to be reproducible)
     clock: Callable[[], float] = time.monotonic
+    links: LinkKeys | None = None
     _seen: dict[tuple[int, int], bytes] = field(default_factory=dict, repr=False)
+    #: tag mode: the first validly signed (signed bytes, envelope) of a slot, once known
+    _proof: dict[tuple[int, int], tuple[bytes, bytes]] = field(default_factory=dict,
+                                                               repr=False)
+    #: tag mode: slots whose first (accepted) message's signature was checked already
+    _checked: set[tuple[int, int]] = field(default_factory=set, repr=False)
     _failed: dict[tuple[int, int], tuple[int, float]] = field(default_factory=dict,
                                                                repr=False)
     _convicted: set[tuple[int, int]] = field(default_factory=set, repr=False)
@@ -110,7 +130,9 @@ class Acceptor:
         replays (``reason="round"``) and so are messages more than ``window`` rounds ahead.
         The checks run cheapest first (docs/protocol.md, section 6): size, key, decoding,
         header and round window, duplicates, the sender's budget, and only then the
-        signature, so a junk message costs no signature check.
+        signature, so a junk message costs no signature check. With :attr:`links`, the tag
+        comes after the duplicates, and signatures are checked only for a second, different,
+        tag-valid message of the same slot (:meth:`_second`).
         """
         if len(payload) > MAX_MESSAGE_BYTES:
             raise ProtocolError("too-large", f"{len(payload)} bytes > {MAX_MESSAGE_BYTES}")
@@ -143,6 +165,16 @@ class Acceptor:
         if first is not None and (first == payload or slot in self._convicted
                                   or self.policy != "ed25519"):
             raise ProtocolError("duplicate", f"second message from {msg.sender} for {msg.round}")
+        if self.policy == "ed25519" and self.links is not None:
+            if len(env.signature) != SIGNATURE_BYTES:
+                raise ProtocolError("signature", f"message from {msg.sender} is not signed")
+            if not self.links.check(msg.sender, self.receiver, env.signed, env.signature,
+                                    env.tag):
+                raise ProtocolError("tag", f"no valid tag for {msg.sender} -> {self.receiver}")
+            if first is None:
+                self._seen[slot] = bytes(payload)
+                return msg
+            self._second(slot, first, env, bytes(payload))
         if self.policy == "ed25519":
             assert self.keyring is not None
             failed, since = self._failed.get(slot, (0, 0.0))
@@ -159,19 +191,68 @@ class Acceptor:
                 raise
         elif env.signature:
             raise ProtocolError("signature", "signature present in an unsigned run")
+        elif env.tag:
+            raise ProtocolError("tag", "tag present in an unsigned run")
         if first is None:
             self._seen[slot] = bytes(payload)
             return msg
         if decode(first).signed == env.signed:  # same signed bytes, other encoding
             raise ProtocolError("duplicate", f"second message from {msg.sender} for {msg.round}")
-        ev = Evidence(self.run_id, msg.round, msg.sender, self.receiver, bytes(first),
-                      bytes(payload))
+        self._convict(slot, bytes(first), bytes(payload))
+
+    def _convict(self, slot: tuple[int, int], first: bytes, second: bytes) -> NoReturn:
+        """Keep two validly signed, different envelopes of ``slot`` as evidence, and raise."""
+        sender, round_ = slot
+        ev = Evidence(self.run_id, round_, sender, self.receiver, first, second)
         self._convicted.add(slot)  # one piece of evidence per (sender, round) is enough
         self.evidence.append(ev)
         if self.on_evidence is not None:
             self.on_evidence(ev)
-        raise ProtocolError("equivocation", f"{msg.sender} signed two different "
-                                            f"messages for round {msg.round}")
+        raise ProtocolError("equivocation", f"{sender} signed two different "
+                                            f"messages for round {round_}")
+
+    def _verify(self, slot: tuple[int, int], env: Envelope) -> bool:
+        """Check ``env``'s signature within the slot's budget (raise ``budget`` when it is
+        spent); a failure counts against it."""
+        assert self.keyring is not None
+        failed, since = self._failed.get(slot, (0, 0.0))
+        if failed >= self.budget:
+            now = self.clock()
+            if now - since < self.budget_window:
+                raise ProtocolError("budget", f"sender {slot[0]}, round {slot[1]}: "
+                                              f"{self.budget} bad signatures already")
+            failed, since = 0, now  # a new window: the sender's budget is back
+        try:
+            self.keyring.verify(slot[0], env.signed, env.signature)
+        except ProtocolError:
+            self._failed[slot] = (failed + 1, since if failed else self.clock())
+            return False
+        return True
+
+    def _second(self, slot: tuple[int, int], first: bytes, env: Envelope,
+                payload: bytes) -> NoReturn:
+        """Tag mode: a second, different, tag-valid message for ``slot``; always raises.
+
+        Only the sender (or this receiver) can have made it. Signatures are checked now: the
+        first message's once, and the new one's unless its signed bytes are those of the
+        slot's known validly signed message. The first validly signed message of the slot is
+        kept; two distinct ones are evidence (``equivocation``), anything else is a
+        ``duplicate`` (the accepted value stands) or a bad ``signature``.
+        """
+        proof = self._proof.get(slot)
+        if proof is None and slot not in self._checked:
+            first_env = decode(first)
+            if self._verify(slot, first_env):
+                proof = self._proof[slot] = (first_env.signed, first)
+            self._checked.add(slot)
+        if proof is not None and proof[0] == env.signed:
+            raise ProtocolError("duplicate", f"second message from {slot[0]} for {slot[1]}")
+        if not self._verify(slot, env):
+            raise ProtocolError("signature", f"bad signature for sender {slot[0]}")
+        if proof is None:
+            self._proof[slot] = (env.signed, payload)
+            raise ProtocolError("duplicate", f"second message from {slot[0]} for {slot[1]}")
+        self._convict(slot, proof[1], payload)
 
     def accept(self, key: str, payload: bytes, current_round: int) -> Message | None:
         """Like :meth:`check`, but count a rejection by reason and return ``None``."""
@@ -187,7 +268,10 @@ class Acceptor:
             del self._seen[k]
         for k in [k for k in self._failed if k[1] < round_]:
             del self._failed[k]
+        for k in [k for k in self._proof if k[1] < round_]:
+            del self._proof[k]
         self._convicted = {k for k in self._convicted if k[1] >= round_}
+        self._checked = {k for k in self._checked if k[1] >= round_}
 
 
 @dataclass
@@ -257,6 +341,8 @@ class ControlAcceptor:
             raise ProtocolError("round", f"{msg.op} {msg.round}: stale or a replay")
         if (msg.op == "abort" and self.aborted) or (msg.op == "leave" and who in self.left):
             raise ProtocolError("duplicate", f"a second {msg.op} from {who}")
+        if env.tag:
+            raise ProtocolError("tag", "CONTROL messages carry no tag")
         if self.policy == "ed25519":
             assert self.keyring is not None
             slot = (who, epoch)

@@ -1,8 +1,9 @@
 """Wire messages: frozen types, msgpack encoding, strict structural validation.
 
-Every message travels as a two-element msgpack array, the *envelope*::
+Every message travels as a msgpack array of two or three elements, the *envelope*::
 
-    [signed: bin, signature: bin]
+    [signed: bin, signature: bin]            REPORT, CONTROL, unsigned STATE
+    [signed: bin, signature: bin, tag: bin]  STATE of a signed run (protocol version 4)
 
 ``signed`` is itself the msgpack encoding of the seven-element array::
 
@@ -11,7 +12,10 @@ Every message travels as a two-element msgpack array, the *envelope*::
 and ``signature`` is either empty (runs with signing policy ``"none"``) or the 64-byte Ed25519
 signature of ``SIGNATURE_CONTEXT + signed`` (see :mod:`cpih_net.wire.signing`). Signing the
 exact bytes received, rather than a re-encoding, keeps verification independent of how a
-particular msgpack library chooses between equivalent encodings.
+particular msgpack library chooses between equivalent encodings. ``tag`` is the 16-byte
+per-link authenticator of :mod:`cpih_net.wire.links` (keyed BLAKE2b of ``signature + signed``
+under the key only the sender and the receiver can derive): the receiver checks it instead of
+the signature, which stays there as the sender's proof for equivocation evidence.
 
 :func:`decode` checks everything that can be checked without knowing the run: sizes, msgpack
 well-formedness, the version, field types, finite coordinates and limits. Checks that need the
@@ -46,6 +50,7 @@ __all__ = [
     "PROTOCOL_VERSION",
     "REASONS",
     "RUN_ID_PATTERN",
+    "TAG_BYTES",
     "ControlMessage",
     "Envelope",
     "Kind",
@@ -59,7 +64,7 @@ __all__ = [
 ]
 
 #: The protocol version this implementation speaks; a message with any other version is rejected.
-PROTOCOL_VERSION: Final = 3  # docs/protocol.md: 3 = signed control plane
+PROTOCOL_VERSION: Final = 4  # docs/protocol.md: 4 = per-link tags on STATE messages
 #: Largest envelope accepted, in bytes (checked before any parsing).
 MAX_MESSAGE_BYTES: Final = 65_536
 #: Largest CONTROL envelope accepted (they are about 120 bytes when signed).
@@ -80,12 +85,14 @@ ORCHESTRATOR: Final = -1
 RUN_ID_PATTERN: Final = re.compile(r"[A-Za-z0-9_-]{1,64}")
 #: Signature length of Ed25519.
 SIGNATURE_BYTES: Final = 64
+#: Length of a per-link tag (keyed BLAKE2b-128, :mod:`cpih_net.wire.links`).
+TAG_BYTES: Final = 16
 
 #: Every reason a message can be rejected for, with what it means.
 REASONS: Final[Mapping[str, str]] = {
     "too-large": f"envelope longer than {MAX_MESSAGE_BYTES} bytes",
     "msgpack": "not exactly one well-formed msgpack value",
-    "envelope": "not a [bin, bin] array",
+    "envelope": "not a [bin, bin] or [bin, bin, bin] array",
     "header": "inner message is not a 7-element array, or a header field has the wrong type",
     "version": f"protocol version is not {PROTOCOL_VERSION}",
     "kind": "unknown message kind",
@@ -97,6 +104,8 @@ REASONS: Final[Mapping[str, str]] = {
     "non-finite": "a coordinate is NaN or infinite",
     "dimension": "state vector of the wrong dimension",
     "signature": "missing, malformed or invalid signature, or unknown sender key",
+    "tag": "missing, malformed or wrong per-link tag (STATE of a signed run), or a tag where "
+           "none belongs",
     "duplicate": "a second message from the same sender for the same round",
     "equivocation": "a second, different, validly signed message from the same sender for the "
                     "same receiver and round (kept as evidence)",
@@ -348,11 +357,14 @@ class Envelope:
         The exact inner bytes the signature covers.
     signature : bytes
         Empty, or the 64-byte Ed25519 signature over ``SIGNATURE_CONTEXT + signed``.
+    tag : bytes
+        Empty, or the 16-byte per-link tag (:mod:`cpih_net.wire.links`).
     """
 
     message: Message
     signed: bytes
     signature: bytes
+    tag: bytes = b""
 
 
 def encode_signed(message: Message) -> bytes:
@@ -364,11 +376,15 @@ def encode_signed(message: Message) -> bytes:
     )
 
 
-def pack_envelope(signed: bytes, signature: bytes) -> bytes:
-    """Wrap inner bytes and their signature (``b""`` when unsigned) into the wire envelope."""
+def pack_envelope(signed: bytes, signature: bytes, tag: bytes = b"") -> bytes:
+    """Wrap inner bytes and their signature (``b""`` when unsigned) into the wire envelope,
+    with a per-link ``tag`` as third element when one is given."""
     if signature and len(signature) != SIGNATURE_BYTES:
         raise ProtocolError("signature", f"signature must be {SIGNATURE_BYTES} bytes")
-    data = msgpack.packb([signed, signature], use_bin_type=True)
+    if tag and len(tag) != TAG_BYTES:
+        raise ProtocolError("tag", f"tag must be {TAG_BYTES} bytes")
+    data = msgpack.packb([signed, signature, tag] if tag else [signed, signature],
+                         use_bin_type=True)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError("too-large", f"{len(data)} bytes > {MAX_MESSAGE_BYTES}")
     return data
@@ -421,13 +437,17 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     if len(raw) > MAX_MESSAGE_BYTES:
         raise ProtocolError("too-large", f"{len(raw)} bytes > {MAX_MESSAGE_BYTES}")
     outer = _unpack(raw, "envelope")
-    if (not isinstance(outer, list) or len(outer) != 2
-            or type(outer[0]) is not bytes or type(outer[1]) is not bytes):
-        raise ProtocolError("envelope", "envelope must be a 2-element array [bin, bin]")
-    signed, signature = outer
+    if (not isinstance(outer, list) or not 2 <= len(outer) <= 3
+            or not all(type(x) is bytes for x in outer)):
+        raise ProtocolError("envelope", "envelope must be an array [bin, bin] or "
+                                        "[bin, bin, bin]")
+    signed, signature = outer[0], outer[1]
+    tag = outer[2] if len(outer) == 3 else b""
     if len(signature) not in (0, SIGNATURE_BYTES):
         raise ProtocolError("signature", f"signature has {len(signature)} bytes, "
                                          f"expected 0 or {SIGNATURE_BYTES}")
+    if len(outer) == 3 and len(tag) != TAG_BYTES:
+        raise ProtocolError("tag", f"tag has {len(tag)} bytes, expected {TAG_BYTES}")
     inner = _unpack(signed, "signed part")
     if not isinstance(inner, list) or len(inner) != 7:
         raise ProtocolError("header", "inner message must be a 7-element array")
@@ -450,7 +470,7 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
         if not isinstance(body, dict) or set(body) != {"op"} or body["op"] not in CONTROL_OPS:
             raise ProtocolError("body", "control body must be a map {op: join|open|abort|leave}")
         return Envelope(ControlMessage(run_id, rnd, sender, ORCHESTRATOR, op=body["op"]),
-                        signed, signature)
+                        signed, signature, tag)
     sender = _check_int(sender, 0, MAX_AGENTS - 1, "sender", "sender")
     if kind == Kind.STATE:
         receiver = _check_int(receiver, 0, MAX_AGENTS - 1, "receiver", "receiver")
@@ -458,7 +478,7 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     else:
         receiver = _check_int(receiver, ORCHESTRATOR, ORCHESTRATOR, "receiver", "receiver")
         message = _decode_report(run_id, rnd, sender, body)
-    return Envelope(message, signed, signature)
+    return Envelope(message, signed, signature, tag)
 
 
 def _decode_report(run_id: str, rnd: int, sender: int, body: object) -> ReportMessage:

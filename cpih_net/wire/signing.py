@@ -49,6 +49,8 @@ if TYPE_CHECKING:  # imported where used: with libsodium present an agent never 
         Ed25519PrivateKey,
         Ed25519PublicKey,
     )
+
+    from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import (
     ORCHESTRATOR,
     SIGNATURE_BYTES,
@@ -89,6 +91,33 @@ class _Sodium:
         self.seed_keypair = lib.crypto_sign_seed_keypair
         self.seed_keypair.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p]
         self.seed_keypair.restype = ctypes.c_int
+        # the Ed25519 -> X25519 conversions and X25519 itself (cpih_net.wire.links)
+        self.pk_to_curve = lib.crypto_sign_ed25519_pk_to_curve25519
+        self.pk_to_curve.argtypes = [ctypes.c_char_p, ctypes.c_char_p]
+        self.pk_to_curve.restype = ctypes.c_int
+        self.sk_to_curve = lib.crypto_sign_ed25519_sk_to_curve25519
+        self.sk_to_curve.argtypes = [ctypes.c_char_p, ctypes.c_char_p]
+        self.sk_to_curve.restype = ctypes.c_int
+        self.scalarmult = lib.crypto_scalarmult
+        self.scalarmult.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p]
+        self.scalarmult.restype = ctypes.c_int
+
+    def x25519_public(self, ed25519_public: bytes) -> bytes | None:
+        """The X25519 public key of an Ed25519 public key (``None``: not a valid point)."""
+        out = ctypes.create_string_buffer(32)
+        return out.raw if self.pk_to_curve(out, ed25519_public) == 0 else None
+
+    def x25519_secret(self, secret_key: bytes) -> bytes:
+        """The (clamped) X25519 private key of a 64-byte libsodium Ed25519 secret key."""
+        out = ctypes.create_string_buffer(32)
+        if self.sk_to_curve(out, secret_key) != 0:
+            raise ValueError("crypto_sign_ed25519_sk_to_curve25519 failed")
+        return out.raw
+
+    def x25519(self, secret: bytes, public: bytes) -> bytes | None:
+        """The X25519 shared secret (``None``: all zero, a small-order public key)."""
+        out = ctypes.create_string_buffer(32)
+        return out.raw if self.scalarmult(out, secret, public) == 0 else None
 
     def secret_key(self, seed: bytes) -> bytes:
         """libsodium's 64-byte secret key (seed and public key) for a 32-byte seed."""
@@ -197,8 +226,10 @@ class Signer:
         return self.key.sign(SIGNATURE_CONTEXT + signed)
 
 
-def seal(message: Message, signer: Signer | None) -> bytes:
-    """Encode ``message`` into its wire envelope, signed when ``signer`` is given.
+def seal(message: Message, signer: Signer | None, links: LinkKeys | None = None) -> bytes:
+    """Encode ``message`` into its wire envelope, signed when ``signer`` is given, and with
+    the per-link tag for its receiver when ``links`` (the sender's
+    :class:`~cpih_net.wire.links.LinkKeys`) is given too (STATE messages of a signed run).
 
     Raises
     ------
@@ -210,7 +241,11 @@ def seal(message: Message, signer: Signer | None) -> bytes:
         return pack_envelope(signed, b"")
     if signer.participant != message.sender:
         raise ValueError(f"signer {signer.participant} cannot sign for sender {message.sender}")
-    return pack_envelope(signed, signer.sign(signed))
+    signature = signer.sign(signed)
+    if links is None:
+        return pack_envelope(signed, signature)
+    return pack_envelope(signed, signature,
+                         links.tag(message.sender, message.receiver, signed, signature))
 
 
 class KeyRing:
@@ -248,6 +283,10 @@ class KeyRing:
 
     def __contains__(self, participant: object) -> bool:
         return participant in self._raw
+
+    def public_bytes(self, participant: int) -> bytes | None:
+        """The raw 32-byte public key of ``participant`` (``None`` if it has none)."""
+        return self._raw.get(participant)
 
     def __len__(self) -> int:
         return len(self._raw)

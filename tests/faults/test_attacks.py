@@ -21,7 +21,7 @@ import pytest
 import zenoh
 
 from cpih_net.wire.keys import abort_key, alive_key, barrier_key, new_run_id, state_key
-from cpih_net.wire.messages import ORCHESTRATOR
+from cpih_net.wire.messages import ORCHESTRATOR, PROTOCOL_VERSION
 from tests.runtime.test_run import assert_same_as_simulator, cpih_run, write_scenario
 
 SCENARIO = """
@@ -125,12 +125,12 @@ class Flood:
         k = 0
         while True:
             k += 1
-            inner = msgpack.packb([3, 1, run, 10**6 + k, senders[k % len(senders)], v,
+            inner = msgpack.packb([PROTOCOL_VERSION, 1, run, 10**6 + k, senders[k % len(senders)], v,
                                    [0.0, 0.0]])
             yield keys[k % len(keys)], msgpack.packb([inner, os.urandom(64)])  # far ahead
             yield keys[k % len(keys)], os.urandom(40)  # garbage
             yield keys[k % len(keys)], b"\x00" * 70_000  # oversized
-            inner = msgpack.packb([3, 3, run, 10**6 + k, -1, -1, {"op": "open"}])
+            inner = msgpack.packb([PROTOCOL_VERSION, 3, run, 10**6 + k, -1, -1, {"op": "open"}])
             yield control[k % 2], msgpack.packb([inner, os.urandom(64)])
 
     def _loop(self) -> None:

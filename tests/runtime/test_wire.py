@@ -107,8 +107,8 @@ def test_protocol_error_is_a_value_error_and_pickles() -> None:
     (msgpack.packb([b"\xc1", b""], use_bin_type=True), "msgpack"),
     (raw([1, 2, 3]), "header"),
     (raw(state_inner(version=1)), "version"),
-    (raw(state_inner(version=2)), "version"),  # the previous protocol
-    (raw(state_inner(version=4)), "version"),
+    (raw(state_inner(version=3)), "version"),  # the previous protocol
+    (raw(state_inner(version=5)), "version"),
     (raw(state_inner(version=1.0)), "header"),
     (raw(state_inner(kind=9)), "kind"),
     (raw(state_inner(kind=True)), "header"),
