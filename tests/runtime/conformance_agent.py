@@ -1,5 +1,5 @@
-"""An agent written from docs/protocol.md (version 3) alone: zenoh, msgpack and cryptography,
-no cpih_net import.
+"""An agent written from docs/protocol.md (version 4) alone: zenoh, msgpack, cryptography and
+hashlib, no cpih_net import.
 
 Two behaviours, both on a complete graph:
 
@@ -16,6 +16,8 @@ Usage: python conformance_agent.py ENDPOINT RUN_ID ID N ROUNDS KEYS|none mean AL
        python conformance_agent.py ENDPOINT RUN_ID ID N ROUNDS KEYS|none static P [P ...]
 """
 
+import hashlib
+import hmac
 import json
 import sys
 import threading
@@ -26,10 +28,39 @@ import msgpack
 import zenoh
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 
-VERSION = 3
+VERSION = 4
 STATE, REPORT, CONTROL = 1, 2, 3
 CONTEXT = b"cpih-net/v1/message\x00"  # section 4.1
+LINK_CONTEXT = b"cpih-net/v4/link\x00"  # section 7.1
+P = 2**255 - 19
+
+
+def montgomery_u(ed25519_public: bytes) -> bytes:
+    """Section 7.1: the X25519 public key of an Ed25519 public key, u = (1 + y) / (1 - y)."""
+    y = int.from_bytes(ed25519_public, "little") & ((1 << 255) - 1)
+    return ((1 + y) * pow(1 - y, P - 2, P) % P).to_bytes(32, "little")
+
+
+def link_keys(run, me, seed, publics):
+    """Section 7.1: the key of every link to and from this agent, (sender, receiver) -> key."""
+    own = X25519PrivateKey.from_private_bytes(hashlib.sha512(seed).digest()[:32])
+    keys = {}
+    for name, raw in publics.items():
+        peer = -1 if name == "orchestrator" else int(name)
+        if peer == me:
+            continue
+        shared = own.exchange(X25519PublicKey.from_public_bytes(montgomery_u(raw)))
+        for s, r in ((me, peer), (peer, me)):
+            keys[(s, r)] = hashlib.blake2b(LINK_CONTEXT + f"{run}/{s}/{r}".encode(),
+                                           key=shared, digest_size=32).digest()
+    return keys
+
+
+def tag(key, data, signature):
+    """Section 4.1: keyed BLAKE2b-128 of the signature followed by the signed bytes."""
+    return hashlib.blake2b(signature + data, key=key, digest_size=16).digest()
 
 
 def main() -> int:
@@ -44,11 +75,12 @@ def main() -> int:
     signed = keys != "none"
     if signed:  # section 7: the own bundle only
         bundle = Path(keys)
-        secret = Ed25519PrivateKey.from_private_bytes(
-            bytes.fromhex((bundle / f"{me}.key").read_text().strip()))
-        public = {name: Ed25519PublicKey.from_public_bytes(bytes.fromhex(value)) for name, value
-                  in json.loads((bundle / "public.json").read_text())["keys"].items()}
-        orchestrator_key = public["orchestrator"]
+        seed = bytes.fromhex((bundle / f"{me}.key").read_text().strip())
+        secret = Ed25519PrivateKey.from_private_bytes(seed)
+        raw = {name: bytes.fromhex(value) for name, value
+               in json.loads((bundle / "public.json").read_text())["keys"].items()}
+        orchestrator_key = Ed25519PublicKey.from_public_bytes(raw["orchestrator"])
+        links = link_keys(run, me, seed, raw)
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -62,13 +94,16 @@ def main() -> int:
     def seal(inner):
         data = msgpack.packb(inner, use_bin_type=True)
         signature = secret.sign(CONTEXT + data) if signed else b""
+        if signed and inner[1] == STATE:  # section 4.1: STATE of a signed run carries a tag
+            return msgpack.packb([data, signature, tag(links[(me, inner[5])], data, signature)],
+                                 use_bin_type=True)
         return msgpack.packb([data, signature], use_bin_type=True)
 
     def on_state(sample):
         if mode != "mean":
             return  # a Byzantine agent ignores what it is shown
         try:
-            data, signature = msgpack.unpackb(sample.payload.to_bytes())
+            data, signature, *rest = msgpack.unpackb(sample.payload.to_bytes())
             version, kind, run_id, rnd, sender, receiver, body = msgpack.unpackb(data)
             key_sender = int(str(sample.key_expr).split("/")[3])
         except (ValueError, TypeError, IndexError):
@@ -76,11 +111,13 @@ def main() -> int:
         ok = (version == VERSION and kind == STATE and run_id == run and receiver == me
               and sender == key_sender and sender in others and len(body) == len(state))
         if ok and signed:
-            try:
-                public[str(sender)].verify(signature, CONTEXT + data)
-            except (InvalidSignature, KeyError):
-                ok = False
-        elif signature:
+            # section 6: the tag of the link sender -> me, instead of the signature (this
+            # agent keeps the first message per slot and claims no evidence, so it never
+            # needs to verify a STATE signature)
+            ok = (len(rest) == 1 and isinstance(rest[0], bytes) and isinstance(signature, bytes)
+                  and len(signature) == 64 and hmac.compare_digest(
+                tag(links[(sender, me)], data, signature), rest[0]))
+        elif signature or rest:
             ok = False
         if ok:
             with lock:

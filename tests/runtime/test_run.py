@@ -146,9 +146,15 @@ def test_equivalence_paper_scenario(scenario: Path | None, tmp_path: Path) -> No
     assert_same_as_simulator(scenario, out, (f"rounds={rounds}",))
 
 
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_conformance_agent_written_from_the_protocol_document(
-        tmp_path: Path, router: str, group: ProcessGroup) -> None:
-    """Agent 2 is tests/runtime/conformance_agent.py: zenoh + msgpack, no project code."""
+        tmp_path: Path, router: str, group: ProcessGroup, signed: bool) -> None:
+    """Agent 2 is tests/runtime/conformance_agent.py: zenoh + msgpack (+ cryptography and
+    hashlib when signed: it checks the per-link tags of section 4.1 and tags its own STATE
+    messages), no project code."""
+    from cpih_net.wire.messages import ORCHESTRATOR
+    from cpih_net.wire.signing import bundle_dir, write_bundles
+
     n, rounds, alpha = 4, 3, 0.5
     x0 = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0], [4.0, 4.0]]
     states_toml = ", ".join(f"[{a}, {b}]" for a, b in x0)
@@ -166,11 +172,17 @@ alpha = {alpha}
 """)
     text = (HERE / "conformance_agent.py").read_text()
     assert "cpih_net" not in text.replace("no cpih_net import", "")
+    keys = tmp_path / "keys"
+    if signed:
+        write_bundles(keys, [*range(n), ORCHESTRATOR])
+    run_id = "runtest-conf-tagged" if signed else "runtest-conf"
     external = group.start("doc-agent", python_command(
-        str(HERE / "conformance_agent.py"), router, "runtest-conf", "2", str(n), str(rounds),
-        "none", "mean", str(alpha), *map(str, x0[2])), log_path=tmp_path / "doc-agent.log")
+        str(HERE / "conformance_agent.py"), router, run_id, "2", str(n), str(rounds),
+        str(bundle_dir(keys, 2)) if signed else "none", "mean", str(alpha), *map(str, x0[2])),
+        log_path=tmp_path / "doc-agent.log")
     out = tmp_path / "out"
-    done = cpih_run(scenario, out, "runtest-conf", "--connect", router, "--unsigned",
+    done = cpih_run(scenario, out, run_id, "--connect", router,
+                    *(("--keys", str(keys)) if signed else ("--unsigned",)),
                     "--external", "2", "--quiet")
     assert external.process.wait(60) == 0, (tmp_path / "doc-agent.log").read_text()
     assert done.returncode == 2, done.stderr  # judged "unknown": no agreement threshold
