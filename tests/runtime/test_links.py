@@ -148,6 +148,7 @@ def test_forgeries_without_the_link_key_are_dropped_by_tag_unchecked(
         pack_envelope(signed, signers[1].sign(signed)),  # validly signed, untagged (v3)
         pack_envelope(signed, env.signature, env.tag),  # the genuine tag on another body
         pack_envelope(env.signed, env.signature, bytes(16)),
+        pack_envelope(env.signed, os.urandom(64), env.tag),  # the tag covers the signature
         # agent 2 tags with the only key it has towards 0 (2 -> 0), or guesses 1 -> 2
         pack_envelope(signed, signers[1].sign(signed), two.tag(2, 0, signed, bytes(64))),
         pack_envelope(signed, signers[1].sign(signed), two.tag(2, 1, signed, bytes(64))),
