@@ -205,7 +205,57 @@ def test_a_stolen_key_cannot_frame_an_honest_agent(tmp_path: Path, router: str,
     assert runtime["equivocation_evidence"] == []  # nobody was framed
     assert isinstance(runtime["bad_evidence"], int) and runtime["bad_evidence"] > 0
     rejected = runtime["rejected_by_agents"]
-    assert isinstance(rejected, dict) and rejected["0"].get("signature", 0) > 0
+    # the forgeries (agent 4 cannot tag the link 2 -> 0) fail at the tag, unverified
+    assert isinstance(rejected, dict) and rejected["0"].get("tag", 0) > 0
+    assert rejected["0"].get("signature", 0) == 0
+
+
+def test_equivocation_with_valid_signatures_and_tags_is_evidence_the_orchestrator_lists(
+        tmp_path: Path, router: str, rogue: zenoh.Session) -> None:
+    """The attacker holds the Byzantine agent's bundle and, beside the real process, sends
+    agent 0 two more values per round in its name, validly signed and tagged for the link (as
+    the Byzantine agent itself could): agent 0 takes the first of each round (a Byzantine
+    value either way), sees two distinct validly signed ones, and its evidence passes the
+    orchestrator's check (signatures only: it cannot check tags)."""
+    from cpih_net.sim.scenario import load_scenario
+    from cpih_net.wire.links import LinkKeys
+    from cpih_net.wire.messages import StateMessage
+    from cpih_net.wire.signing import KeyRing, Signer, bundle_dir, seal, write_bundles
+
+    run_id = new_run_id("attack-equivocate")
+    scenario = write_scenario(tmp_path / "s.toml", SCENARIO)
+    culprit = load_scenario(scenario).byzantine_ids[0]
+    keys = tmp_path / "keys"
+    write_bundles(keys, [*range(5), ORCHESTRATOR])
+    stolen = Signer.load(bundle_dir(keys, culprit), culprit)
+    links = LinkKeys(run_id, stolen, KeyRing.load(bundle_dir(keys, culprit)))
+    stop = threading.Event()
+
+    def equivocate() -> None:
+        pub = rogue.declare_publisher(state_key(run_id, culprit, 0))
+        while not stop.wait(0.05):
+            for r in range(1, 7):
+                for value in ((50.0, 50.0), (-50.0, -50.0)):
+                    pub.put(seal(StateMessage(run_id, r, culprit, 0, value), stolen, links))
+        pub.undeclare()
+
+    thread = threading.Thread(target=equivocate, daemon=True)
+    thread.start()
+    try:
+        out = tmp_path / "out"
+        done = cpih_run(scenario, out, run_id, "--connect", router, "--quiet", "--keys",
+                        str(keys), "--round-timeout", str(ROUND_TIMEOUT), timeout=240)
+    finally:
+        stop.set()
+        thread.join(10)
+    assert done.returncode == 0, done.stderr + done.stdout  # CPIH holds: a Byzantine value
+    runtime = json.loads((out / "summary.json").read_text())["runtime"]
+    assert runtime["rounds_completed"] == 6 and runtime["bad_evidence"] == 0
+    caught = runtime["equivocation_evidence"]
+    assert caught and {(e["culprit"], e["receiver"]) for e in caught} == {(culprit, 0)}
+    rejected = runtime["rejected_by_agents"]["0"]
+    assert rejected.get("equivocation", 0) == len(caught)
+    assert rejected.get("signature", 0) == 0  # every copy was validly signed
 
 
 def _processes(run_id: str) -> dict[str, list[str]]:
@@ -410,8 +460,10 @@ def test_hostile_answers_and_a_query_flood_change_nothing(
     assert answered[0] > 0  # receivers asked, and the attacker answered them
     rejected = runtime["rejected_by_agents"]
     assert isinstance(rejected, dict)
-    # its forgeries reached the signature check (and failed it), its junk the decoder
-    assert any(v.get("signature", 0) > 0 for v in rejected.values()), rejected
+    # its forgeries reached the tag check (and failed it, costing no signature check), its
+    # junk the decoder
+    assert any(v.get("tag", 0) > 0 for v in rejected.values()), rejected
+    assert all(v.get("signature", 0) == 0 for v in rejected.values()), rejected
 
 
 class _quiet:

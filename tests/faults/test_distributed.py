@@ -207,7 +207,7 @@ start = 2
             rejected[reason] = rejected.get(reason, 0) + n
     assert rejected.get("duplicate", 0) > 0  # duplicates arrived and were dropped
     assert rejected.get("msgpack", 0) + rejected.get("signature", 0) + rejected.get(
-        "envelope", 0) > 0  # corrupted bytes were caught
+        "envelope", 0) + rejected.get("tag", 0) > 0  # corrupted bytes were caught
     for kind in ("duplicate", "corrupt", "delay"):
         assert ("armed", []) in actions(out, kind)
         assert any(a == "applied" for a, _ in actions(out, kind)), kind

@@ -19,6 +19,7 @@ from cpih_net.net.bridge import AsyncSubscriber
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.evidence import Evidence
 from cpih_net.wire.keys import state_inbox, state_key
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import Kind, StateMessage, encode_signed
 from cpih_net.wire.signing import KeyRing, Signer, seal
 from orchestrator.acl import write_deploy_config
@@ -32,20 +33,27 @@ def _keys() -> tuple[dict[int, Signer], KeyRing]:
     return signers, KeyRing({i: s.key.public_key() for i, s in signers.items()})
 
 
-def _attacks(signers: dict[int, Signer]) -> list[tuple[str, str, bytes]]:
+def _links(signers: dict[int, Signer], ring: KeyRing) -> dict[int, LinkKeys]:
+    return {i: LinkKeys(RUN, s, ring) for i, s in signers.items()}
+
+
+def _attacks(signers: dict[int, Signer], links: dict[int, LinkKeys]
+             ) -> list[tuple[str, str, bytes]]:
     """(expected reason, key, payload) for a receiver 0 in round 5 that hears 1, 2 and 3."""
-    s1 = signers[1]
+    s1, l1 = signers[1], links[1]
     inner = encode_signed(StateMessage(RUN, 5, 2, 0, (1.0, 1.0)))
     return [
         ("sender", state_key(RUN, 1, 0), seal(StateMessage(RUN, 5, 2, 0, (1.0, 1.0)),
-                                              signers[2])),          # 2 speaking on 1's key
-        ("signature", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner)])),  # as 2
-        ("round", state_key(RUN, 1, 0), seal(StateMessage(RUN, 4, 1, 0, (0.0, 0.0)), s1)),
+                                              signers[2], links[2])),  # 2 on 1's key
+        ("tag", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner)])),  # 1 as 2
+        ("tag", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner),  # 1's own tag
+                                                     l1.tag(1, 0, inner, s1.sign(inner))])),
+        ("round", state_key(RUN, 1, 0), seal(StateMessage(RUN, 4, 1, 0, (0.0, 0.0)), s1, l1)),
         ("run-id", state_key(RUN, 1, 0), seal(StateMessage("other-run", 5, 1, 0, (0.0, 0.0)),
                                               s1)),
         ("run-id", state_key("other-run", 1, 0), seal(StateMessage(RUN, 5, 1, 0, (0.0, 0.0)),
-                                                      s1)),
-        ("signature", state_key(RUN, 3, 0), msgpack.packb([encode_signed(
+                                                      s1, l1)),
+        ("tag", state_key(RUN, 3, 0), msgpack.packb([encode_signed(
             StateMessage(RUN, 5, 3, 0, (0.0, 0.0))), bytes(64)])),
         ("msgpack", state_key(RUN, 3, 0), b"\x92\xc4"),
     ]
@@ -57,11 +65,14 @@ async def test_forged_replayed_and_foreign_messages_are_counted_over_zenoh(
     signers, ring = _keys()
     receiver, attacker = sessions(), sessions()
     loop = asyncio.get_running_loop()
-    acceptor = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1, 2, 3}), keyring=ring)
-    attacks = _attacks(signers)
-    good = seal(StateMessage(RUN, 5, 1, 0, (0.25, 0.5)), signers[1])
-    first = seal(StateMessage(RUN, 5, 3, 0, (9.0, 9.0)), signers[3])
-    second = seal(StateMessage(RUN, 5, 3, 0, (-9.0, -9.0)), signers[3])  # equivocation
+    links = _links(signers, ring)
+    acceptor = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1, 2, 3}), keyring=ring,
+                        links=links[0])
+    attacks = _attacks(signers, links)
+    good = seal(StateMessage(RUN, 5, 1, 0, (0.25, 0.5)), signers[1], links[1])
+    first = seal(StateMessage(RUN, 5, 3, 0, (9.0, 9.0)), signers[3], links[3])
+    # equivocation: both validly signed and tagged by 3
+    second = seal(StateMessage(RUN, 5, 3, 0, (-9.0, -9.0)), signers[3], links[3])
     with AsyncSubscriber(receiver, "cpih/*/state/*/0", loop) as sub:
         await asyncio.sleep(0.5)  # let the subscription reach the router
         for _, key, payload in attacks:
