@@ -290,7 +290,7 @@ def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, accep
         report = ReportMessage(plan.run_id, r, plan.agent, ORCHESTRATOR,
                                state=stats.final_state, heard=heard,
                                rejected=tuple(acceptor.rejected.items()), empty=update.empty)
-        data = seal(report, signer)
+        data = seal(report, signer, acceptor.links)  # tagged for the orchestrator (v4)
         put_report = getattr(reporter, "put_report", None)  # a report cache: told the round
         if put_report is not None:
             put_report(data, r)

@@ -31,6 +31,7 @@ from cpih_net.net.recovery import fetch_reports
 from cpih_net.wire.accept import Acceptor, SigningPolicy
 from cpih_net.wire.evidence import Evidence, evidence_pattern
 from cpih_net.wire.keys import report_key, report_pattern, round_barrier_pattern
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import ORCHESTRATOR, Kind, ReportMessage
 from cpih_net.wire.signing import KeyRing, Signer
 
@@ -187,8 +188,11 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
     result = Supervision()
     stop = stop or asyncio.Event()
     agents = frozenset(range(plan.n_agents))
+    # per-link tags on REPORT messages (protocol version 4): checked instead of signatures
+    links = LinkKeys(plan.run_id, signer, keyring) if plan.policy == "ed25519" and \
+        signer is not None and keyring is not None else None
     acceptor = Acceptor(plan.run_id, ORCHESTRATOR, Kind.REPORT, plan.dim, agents,
-                        keyring=keyring, policy=plan.policy, window=plan.rounds)
+                        keyring=keyring, policy=plan.policy, window=plan.rounds, links=links)
     t0 = time.monotonic()
     with (AsyncSubscriber(session, report_pattern(plan.run_id), loop) as sub,
           AsyncSubscriber(session, evidence_pattern(plan.run_id), loop, maxsize=1024,
@@ -268,7 +272,8 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
     latencies: collections.deque[float] = collections.deque(maxlen=20)  # the last 20 rounds
     probed = opened
     if plan.resume:  # what happened while no orchestrator was listening: from the caches
-        await _recover(session, plan, keyring, current, by_round, plan.reporters, cached)
+        await _recover(session, plan, keyring, current, by_round, plan.reporters, cached,
+                       links=acceptor.links)
 
     confirmed: tuple[frozenset[int], frozenset[int], float] = (frozenset(), frozenset(), 0.0)
 
@@ -306,11 +311,12 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
         if waiting and not timed_out and now - opened >= patience and now - probed >= patience:
             probed = now
             await _recover(session, plan, keyring, current, by_round, waiting, cached,
-                           attempts=1)
+                           attempts=1, links=acceptor.links)
             continue
         if not waiting or timed_out or waiting <= moved_on:
             if waiting:
-                await _recover(session, plan, keyring, current, by_round, waiting, cached)
+                await _recover(session, plan, keyring, current, by_round, waiting, cached,
+                               links=acceptor.links)
                 got = by_round.get(current, {})
             record = RoundRecord(
                 current, {s: m.state for s, m in sorted(got.items())},
@@ -375,7 +381,7 @@ async def _supervise(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyR
 async def _recover(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRing | None,
                    current: int, by_round: dict[int, dict[int, ReportMessage]],
                    wanted: frozenset[int] | set[int], cached: set[tuple[int, int]], *,
-                   attempts: int = 0) -> set[int]:
+                   attempts: int = 0, links: LinkKeys | None = None) -> set[int]:
     """Fetch lost reports from the agents' caches; return who was recovered for ``current``.
 
     ``attempts`` (default :data:`RECOVERY_ATTEMPTS`) queries, 0.5 s apart, until every wanted
@@ -391,7 +397,7 @@ async def _recover(session: zenoh.Session, plan: SupervisorPlan, keyring: KeyRin
         # a fresh acceptor: these are second copies of messages, not duplicates or replays
         checker = Acceptor(plan.run_id, ORCHESTRATOR, Kind.REPORT, plan.dim,
                            frozenset(range(plan.n_agents)), keyring=keyring,
-                           policy=plan.policy, window=plan.rounds)
+                           policy=plan.policy, window=plan.rounds, links=links)
         for key, payload in replies:
             chunk = key.rsplit("/", 1)[-1]
             if not chunk.isdigit():

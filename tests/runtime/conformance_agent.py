@@ -94,7 +94,7 @@ def main() -> int:
     def seal(inner):
         data = msgpack.packb(inner, use_bin_type=True)
         signature = secret.sign(CONTEXT + data) if signed else b""
-        if signed and inner[1] == STATE:  # section 4.1: STATE of a signed run carries a tag
+        if signed and inner[1] in (STATE, REPORT):  # section 4.1: these carry a tag
             return msgpack.packb([data, signature, tag(links[(me, inner[5])], data, signature)],
                                  use_bin_type=True)
         return msgpack.packb([data, signature], use_bin_type=True)

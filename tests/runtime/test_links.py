@@ -314,3 +314,32 @@ def test_a_tag_of_the_wrong_length_is_malformed(signers: dict[int, Signer], leng
     with pytest.raises(ProtocolError) as info:
         decode(msgpack.packb([env.signed, env.signature, bytes(length)]))
     assert info.value.reason == "tag"
+
+
+def test_reports_are_tagged_for_the_orchestrator_and_still_signed_for_readers(
+        signers: dict[int, Signer]) -> None:
+    """The orchestrator checks the tag of the link i -> -1; a reader without that key (a
+    Byzantine agent following the true states) verifies the signature; a report without a
+    tag, or tagged for another link, is dropped by the orchestrator unchecked."""
+    from cpih_net.wire.keys import report_key
+    from cpih_net.wire.messages import ORCHESTRATOR, ReportMessage
+
+    ring = CountingRing(signers)
+    orchestrator = Acceptor(RUN, ORCHESTRATOR, Kind.REPORT, 2, frozenset({1, 2}), keyring=ring,
+                            window=5, links=_links(signers, ORCHESTRATOR))
+    spy = Acceptor(RUN, ORCHESTRATOR, Kind.REPORT, 2, frozenset({1, 2}), keyring=ring,
+                   window=5)
+    report = ReportMessage(RUN, 3, 1, ORCHESTRATOR, state=(1.0, 2.0), heard=(2,))
+    tagged = seal(report, signers[1], _links(signers, 1))
+    assert orchestrator.accept(report_key(RUN, 1), tagged, 3) == report
+    assert ring.checks == 0
+    assert spy.accept(report_key(RUN, 1), tagged, 3) == report
+    assert ring.checks == 1
+    other = ReportMessage(RUN, 4, 1, ORCHESTRATOR, state=(1.0, 2.0))
+    signed = encode_signed(other)
+    signature = signers[1].sign(signed)
+    for payload in (seal(other, signers[1]),  # untagged
+                    pack_envelope(signed, signature, _links(signers, 1).tag(1, 0, signed,
+                                                                            signature))):
+        assert orchestrator.accept(report_key(RUN, 1), payload, 3) is None
+    assert dict(orchestrator.rejected) == {"tag": 2} and ring.checks == 1
