@@ -12,19 +12,25 @@ episodes of ``R`` rounds; in each round the genuine messages (signed openings, S
 joins) arrive at random places among the hostile ones:
 
 * mutations of valid signed messages: bit flips, byte overwrites, truncation, extension,
-  header fields swapped (keeping the signature, or re-signed by the real sender), re-signed
-  with another participant's key, replays of earlier rounds, other run ids, other receivers,
-  rounds far ahead, the right payload on the wrong key, other encodings of the same envelope,
-  and second, different, validly signed messages (equivocation);
+  header fields swapped (keeping the signature and tag, or re-signed and re-tagged by the real
+  sender), re-signed and re-tagged by another participant, replays of earlier rounds, other
+  run ids, other receivers, rounds far ahead, the right payload on the wrong key, other
+  encodings of the same envelope, and second, different, validly signed and tagged messages
+  (equivocation);
 * structure-aware msgpack: envelopes of the right shape whose fields are hostile (wrong types,
   NaN and infinities, huge and negative integers, nested containers, extension types, huge
   claimed lengths, deep nesting, bodies of the wrong shape or dimension), unsigned, with random
-  signatures, with a wrong key's, or validly signed by the real sender;
+  signatures, with a wrong key's, or validly signed by the real sender; STATE and REPORT ones
+  untagged, with a random tag, or tagged by the real sender (also over a junk signature: what
+  a Byzantine sender holding the link key can send);
 * random bytes (some starting like an envelope, a few larger than any message may be).
 
-Checked for every message: nothing escapes ``accept`` (zero crashes); an accepted message passes
-an independent check written from docs/protocol.md (the ``cryptography`` Ed25519 verifier, the
-exact types and ranges, the key, the receiver, freshness: zero wrongly accepted); a rejected
+The STATE and REPORT receivers hold their link keys (protocol version 4), as in a run: they
+check tags, not signatures. Checked for every message: nothing escapes ``accept`` (zero
+crashes); an accepted message passes an independent check written from docs/protocol.md (the
+tag under a link key derived here from the seeds with ``cryptography``'s X25519 and
+``hashlib``, or for CONTROL the ``cryptography`` Ed25519 verifier; the exact types and ranges,
+the key, the receiver, freshness: zero wrongly accepted); a rejected
 message leaves the receiver's state unchanged (what it accepted, what it opened, joined, left);
 every rejection is counted under one of :data:`cpih_net.wire.messages.REASONS`. The budget
 windows run on a virtual clock (one tick per message), so a run is a pure function of
@@ -35,6 +41,8 @@ message and shows it). Exit code 0: every property held; 1: some failed.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import math
 import sys
 import time
@@ -47,11 +55,13 @@ from typing import Any
 import msgpack
 import numpy as np
 from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 
 from agents.behaviour import NormalBehaviour, RunSetup
 from cpih_net.sim.scenario import scenario_from_dict
 from cpih_net.wire.accept import Acceptor, ControlAcceptor
 from cpih_net.wire.keys import control_key, report_key, state_key
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import (
     MAX_AGENTS,
     MAX_CONTROL_BYTES,
@@ -89,8 +99,31 @@ def _pack(obj: Any) -> bytes:
     return bytes(msgpack.packb(obj, use_bin_type=True))
 
 
-def _envelope(signed: bytes, signature: bytes) -> bytes:
-    return _pack([signed, signature])
+def _envelope(signed: bytes, signature: bytes, tag: bytes = b"") -> bytes:
+    return _pack([signed, signature, tag] if tag else [signed, signature])
+
+
+def _link_keys(seeds: dict[int, bytes]) -> dict[tuple[int, int], bytes]:
+    """Every link key of the run, from docs/protocol.md section 7.1 alone (not the project's
+    code): X25519 private key = SHA-512(seed)[:32], public u = (1 + y) / (1 - y)."""
+    p = 2**255 - 19
+    publics = {}
+    for who, seed in seeds.items():
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+        raw = Ed25519PrivateKey.from_private_bytes(seed).public_key().public_bytes_raw()
+        y = int.from_bytes(raw, "little") & ((1 << 255) - 1)
+        publics[who] = ((1 + y) * pow(1 - y, p - 2, p) % p).to_bytes(32, "little")
+    keys = {}
+    for s_, seed in seeds.items():
+        own = X25519PrivateKey.from_private_bytes(hashlib.sha512(seed).digest()[:32])
+        for r_ in seeds:
+            if r_ != s_:
+                shared = own.exchange(X25519PublicKey.from_public_bytes(publics[r_]))
+                keys[(s_, r_)] = hashlib.blake2b(b"cpih-net/v4/link\x00" +
+                                                 f"{RUN}/{s_}/{r_}".encode(), key=shared,
+                                                 digest_size=32).digest()
+    return keys
 
 
 # -- the independent acceptance check, from docs/protocol.md alone -------------------------------
@@ -118,6 +151,8 @@ class Oracle:
     target: str
     publics: dict[int, Any]
     rounds: int
+    #: (sender, receiver) -> link key, for the tags of STATE and REPORT messages
+    links: dict[tuple[int, int], bytes] = field(default_factory=dict)
     accepted: set[tuple[int, int]] = field(default_factory=set)  # (sender, round) accepted
 
     def allows(self, key: str, payload: bytes, current: int, control: ControlAcceptor | None,
@@ -133,9 +168,11 @@ class Oracle:
             outer = msgpack.unpackb(payload, raw=False, strict_map_key=True, timestamp=0)
         except Exception:
             return "not one msgpack value"
-        if type(outer) is not list or len(outer) != 2 or any(type(x) is not bytes for x in outer):
-            return "not [bin, bin]"
-        signed, signature = outer
+        tagged = self.target in ("state", "report")  # version 4: these carry a tag
+        if type(outer) is not list or len(outer) != (3 if tagged else 2) \
+                or any(type(x) is not bytes for x in outer):
+            return "not [bin, bin, bin]" if tagged else "not [bin, bin]"
+        signed, signature = outer[0], outer[1]
         try:
             inner = msgpack.unpackb(signed, raw=False, strict_map_key=True, timestamp=0)
         except Exception:
@@ -196,10 +233,18 @@ class Oracle:
                     return "stale or not an agent's op"
         if type(sender) is not int or sender not in self.publics or len(signature) != 64:
             return "unsigned"
-        try:
-            self.publics[sender].verify(signature, SIGNATURE_CONTEXT + signed)
-        except InvalidSignature:
-            return "bad signature"
+        if tagged:  # the tag of the link, instead of the signature (section 6, step 6)
+            receiver_id = ME if self.target == "state" else ORCHESTRATOR
+            key_ = self.links.get((sender, receiver_id))
+            if key_ is None or len(outer[2]) != 16 or not hmac.compare_digest(
+                    hashlib.blake2b(signature + signed, key=key_, digest_size=16).digest(),
+                    outer[2]):
+                return "bad tag"
+        else:
+            try:
+                self.publics[sender].verify(signature, SIGNATURE_CONTEXT + signed)
+            except InvalidSignature:
+                return "bad signature"
         if self.target in ("state", "report"):
             if (sender, rnd) in self.accepted:
                 return "not fresh (slot already accepted)"
@@ -291,6 +336,8 @@ class Campaign:
         self.signers = _signers(seed)
         self.publics = {p: s.key.public_key() for p, s in self.signers.items()}
         self.ring = KeyRing(dict(self.publics))
+        self.links = {p: LinkKeys(RUN, s, self.ring) for p, s in self.signers.items()}
+        self.link_keys = _link_keys({p: s.seed for p, s in self.signers.items()})
         self.setup = RunSetup(scenario_from_dict({"agents": AGENTS, "rounds": rounds,
                                                   "dim": DIM, "seed": seed}))
         self.tick = 0.0
@@ -312,12 +359,14 @@ class Campaign:
         r = self.rounds
         return {
             "state": _Receiver("state", Acceptor(RUN, ME, Kind.STATE, DIM, frozenset(SENDERS),
-                                                 keyring=self.ring, window=1, clock=self._clock),
-                               Oracle("state", self.publics, r)),
+                                                 keyring=self.ring, window=1, clock=self._clock,
+                                                 links=self.links[ME]),
+                               Oracle("state", self.publics, r, self.link_keys)),
             "report": _Receiver("report", Acceptor(RUN, ORCHESTRATOR, Kind.REPORT, DIM,
                                                    frozenset(range(AGENTS)), keyring=self.ring,
-                                                   window=r, clock=self._clock),
-                                Oracle("report", self.publics, r)),
+                                                   window=r, clock=self._clock,
+                                                   links=self.links[ORCHESTRATOR]),
+                                Oracle("report", self.publics, r, self.link_keys)),
             "ctl-agent": _Receiver("ctl-agent", ControlAcceptor(RUN, r, keyring=self.ring),
                                    Oracle("ctl-agent", self.publics, r)),
             "ctl-orch": _Receiver("ctl-orch", ControlAcceptor(
@@ -329,7 +378,30 @@ class Campaign:
     def _seal(self, msg: Message, signer: int | None = None) -> bytes:
         signed = encode_signed(msg)
         who = msg.sender if signer is None else signer
-        return _envelope(signed, self.signers[who].sign(signed))
+        signature = self.signers[who].sign(signed)
+        tagged = "state" if msg.kind == Kind.STATE else "report" if msg.kind == Kind.REPORT \
+            else "control"
+        return _envelope(signed, signature, self._tag_as(tagged, who, msg.receiver, signed,
+                                                         signature))
+
+    def _tag_as(self, target: str, who: object, receiver: object, signed: bytes,
+                signature: bytes) -> bytes:
+        """What ``who`` puts as tag on a message to ``receiver``: the tag of its link when it
+        has one (a participant can tag only its own links), else 16 random bytes; none on
+        CONTROL messages."""
+        if target not in ("state", "report"):
+            return b""
+        if (type(who) is int and who in self.links and type(receiver) is int
+                and len(signature) == 64):
+            key = self.links[who].key(who, receiver)
+            if key is not None:
+                return self.links[who].tag(who, receiver, signed, signature)
+        return self.rng.bytes(16)
+
+    def _resealed(self, target: str, who: object, inner: list[Any], new: bytes) -> bytes:
+        """``new`` signed and tagged by ``who`` (as the real sender would, when it is it)."""
+        signature = self._sign_as(who, new)
+        return _envelope(new, signature, self._tag_as(target, who, inner[5], new, signature))
 
     def _value(self) -> tuple[float, ...]:
         return tuple(float(x) for x in self.rng.normal(size=DIM) * 10.0 ** self.rng.integers(
@@ -377,7 +449,7 @@ class Campaign:
             tail = rng.bytes(int(rng.integers(1, 20))) if rng.random() < 0.5 \
                 else _pack(_junk(rng))
             return "extend", key, good + tail
-        signed, sig = msgpack.unpackb(good)
+        signed, sig, *tag = msgpack.unpackb(good)
         inner = msgpack.unpackb(signed, strict_map_key=False)
         if c == 4:
             a = int(rng.integers(0, 7))
@@ -386,30 +458,32 @@ class Campaign:
             inner[a], inner[b] = inner[b], inner[a]
             new = _pack(inner)
             if rng.random() < 0.5:  # (swapping two equal fields gives the genuine message)
-                return "swap-equal" if same else "swap-fields", key, _envelope(new, sig)
-            return "swap-fields-resigned", key, _envelope(new, self._sign_as(inner[4], new))
+                return "swap-equal" if same else "swap-fields", key, _envelope(new, sig, *tag)
+            return "swap-fields-resigned", key, self._resealed(target, inner[4], inner, new)
         if c == 5:
             wrong = int(rng.choice([p for p in PARTICIPANTS if p != inner[4]]))
-            return "wrong-key", key, _envelope(signed, self.signers[wrong].sign(signed))
+            wrong_sig = self.signers[wrong].sign(signed)
+            return "wrong-key", key, _envelope(signed, wrong_sig, self._tag_as(
+                target, wrong, inner[5], signed, wrong_sig))
         if c == 6 and self.old:
             _target, k, payload = self.old[int(rng.integers(0, len(self.old)))]
             return "replay", k, payload
         if c in (6, 7):
             inner[2] = str(rng.choice(["other", "fuzz-run2", "fuzz-ru", "FUZZ-RUN"]))
             new = _pack(inner)
-            return "other-run", key, _envelope(new, self._sign_as(inner[4], new))
+            return "other-run", key, self._resealed(target, inner[4], inner, new)
         if c == 8:
             inner[5] = int(rng.choice([-1, 1, 2, 3, 4, 65534])) if target == "state" \
                 else int(rng.choice([0, 1, 2, 65534]))
             new = _pack(inner)
-            return "other-receiver", key, _envelope(new, self._sign_as(inner[4], new))
+            return "other-receiver", key, self._resealed(target, inner[4], inner, new)
         if c == 9:  # rounds this receiver may not take (already finished, or too far ahead)
             bad = {"state": [r + 2, r + 3, 2**31 - 1, r - 1],
                    "report": [r - 1, r + self.rounds + 1, 2**31 - 1]}.get(
                 target, [self.rounds + 2, 2**31 - 1])
             inner[3] = int(rng.choice(bad))
             new = _pack(inner)
-            return "far-round", key, _envelope(new, self._sign_as(inner[4], new))
+            return "far-round", key, self._resealed(target, inner[4], inner, new)
         if c == 10:
             other = str(_KEYS[int(rng.integers(0, len(_KEYS)))])
             if other == key.split("/", 2)[2] or (target == "state" and other == "state/1/1"):
@@ -419,8 +493,9 @@ class Campaign:
             run = RUN if rng.random() < 0.8 else "other"
             return "wrong-key-expression", f"cpih/{run}/{other}", good
         if c == 11:  # the same envelope, encoded with wider msgpack headers
-            wide = (b"\xdc\x00\x02" + b"\xc6" + len(signed).to_bytes(4, "big") + signed
-                    + b"\xc6" + len(sig).to_bytes(4, "big") + sig)
+            wide = (b"\xdc\x00" + bytes([2 + len(tag)]) + b"\xc6" + len(signed).to_bytes(4, "big")
+                    + signed + b"\xc6" + len(sig).to_bytes(4, "big") + sig
+                    + b"".join(b"\xc6" + len(t).to_bytes(4, "big") + t for t in tag))
             return "re-encoded", key, wide
         if c == 12 and target in ("state", "report"):
             # the real sender signs a second, different message for the slot: equivocation
@@ -429,7 +504,7 @@ class Campaign:
             else:
                 inner[6]["state"] = list(self._value())
             new = _pack(inner)
-            return "equivocation", key, _envelope(new, self._sign_as(inner[4], new))
+            return "equivocation", key, self._resealed(target, inner[4], inner, new)
         # a genuine message of a participant that may not send this (an agent's "open")
         # (an agent may sign anything as itself; nobody but the orchestrator signs as it)
         sender = int(rng.choice(PARTICIPANTS))
@@ -480,12 +555,17 @@ class Campaign:
                      else rng.bytes(int(rng.integers(1, 100))) if s == 2
                      else self.signers[int(rng.choice(PARTICIPANTS))].sign(signed) if s == 3
                      else self._sign_as(inner[4] if len(inner) > 4 else None, signed))
+        t = rng.random()  # STATE and REPORT: mostly tagged as the named sender would
+        tag = (b"" if t < 0.1 else rng.bytes(16) if t < 0.2 else
+               self._tag_as(target, inner[4] if len(inner) > 4 else None,
+                            inner[5] if len(inner) > 5 else None, signed, signature))
         if rng.random() < 0.05:
             payload = _pack([signed] if rng.random() < 0.3 else
                             [signed.decode("latin-1"), signature] if rng.random() < 0.5 else
-                            [signed, signature, b""])
+                            [signed, signature, b""] if rng.random() < 0.5 else
+                            [signed, signature, tag or b"x", b""])
         else:
-            payload = _envelope(signed, signature)
+            payload = _envelope(signed, signature, tag)
         if target == "state":
             key = state_key(RUN, sender if type(sender) is int and sender >= 0 else 1, ME)
         elif target == "report":

@@ -1,10 +1,11 @@
 """The seeded fuzz campaign of ``bench/fuzz_messages.py``, small here and large under ``-m slow``.
 
 The campaign drives the four receivers of a signed run (agent 0's STATE acceptor feeding a real
-NormalBehaviour, the orchestrator's REPORT acceptor, and both control acceptors) with mutated,
+NormalBehaviour, the orchestrator's REPORT acceptor, both with their link keys, and both
+control acceptors) with mutated,
 structure-aware and random messages, and checks every message against an oracle written from
 docs/protocol.md. These tests also check that the oracle can fail: a receiver that skips the
-signature check is caught.
+signature check, or the tag check, is caught.
 """
 
 from __future__ import annotations
@@ -79,6 +80,21 @@ def test_the_oracle_catches_a_receiver_that_skips_signatures(
     wrong = [f for f in camp.failures if f.what == "wrongly accepted"]
     assert wrong and all(f.detail in ("bad signature", "unsigned") for f in wrong)
     assert {f.generator for f in wrong} & {"wrong-key", "structured", "swap-fields"}
+
+
+def test_the_oracle_catches_a_receiver_that_skips_tags(
+        fuzz: ModuleType, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The STATE and REPORT receivers check per-link tags (protocol version 4): one that
+    takes every tag as valid accepts forgeries, and the oracle (its own link keys, derived
+    from the seeds with cryptography and hashlib) says so."""
+    from cpih_net.wire.links import LinkKeys
+
+    monkeypatch.setattr(LinkKeys, "check", lambda self, *args: True)
+    camp = fuzz.Campaign(seed=5, rounds=10, per_round=200)
+    camp.run(3000)
+    wrong = [f for f in camp.failures if f.what == "wrongly accepted"]
+    assert wrong and {f.target for f in wrong} <= {"state", "report"}
+    assert {f.detail for f in wrong} <= {"bad tag", "not [bin, bin, bin]"}
 
 
 def test_a_unicode_digit_in_a_key_is_rejected_not_a_crash() -> None:
