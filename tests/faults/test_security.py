@@ -33,6 +33,18 @@ def _keys() -> tuple[dict[int, Signer], KeyRing]:
     return signers, KeyRing({i: s.key.public_key() for i, s in signers.items()})
 
 
+class _CountingRing(KeyRing):
+    """The run's key ring, counting signature checks (the expensive step)."""
+
+    def __init__(self, ring: KeyRing) -> None:
+        super().__init__({i: ring.public_bytes(i) or b"" for i in range(4)})
+        self.checks = 0
+
+    def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
+        self.checks += 1
+        super().verify(sender, signed, signature)
+
+
 def _links(signers: dict[int, Signer], ring: KeyRing) -> dict[int, LinkKeys]:
     return {i: LinkKeys(RUN, s, ring) for i, s in signers.items()}
 
@@ -62,7 +74,8 @@ def _attacks(signers: dict[int, Signer], links: dict[int, LinkKeys]
 @pytest.mark.asyncio
 async def test_forged_replayed_and_foreign_messages_are_counted_over_zenoh(
         sessions: Callable[[], zenoh.Session]) -> None:
-    signers, ring = _keys()
+    signers, plain = _keys()
+    ring = _CountingRing(plain)
     receiver, attacker = sessions(), sessions()
     loop = asyncio.get_running_loop()
     links = _links(signers, ring)
@@ -96,6 +109,7 @@ async def test_forged_replayed_and_foreign_messages_are_counted_over_zenoh(
     assert sorted(m.sender for m in accepted) == [1, 3]
     [ev] = acceptor.evidence
     assert (ev.culprit, ev.round, ev.receiver) == (3, 5, 0)
+    assert ring.checks == 2  # only the equivocating pair: every forgery failed at the tag
     checked = Evidence.from_bytes(ev.to_bytes(), ring)  # anyone with the public keys agrees
     assert checked.culprit == 3
 
