@@ -176,19 +176,7 @@ class Acceptor:
                 return msg
             self._second(slot, first, env, bytes(payload))
         if self.policy == "ed25519":
-            assert self.keyring is not None
-            failed, since = self._failed.get(slot, (0, 0.0))
-            if failed >= self.budget:
-                now = self.clock()
-                if now - since < self.budget_window:
-                    raise ProtocolError("budget", f"sender {msg.sender}, round {msg.round}: "
-                                                  f"{self.budget} bad signatures already")
-                failed, since = 0, now  # a new window: the sender's budget is back
-            try:
-                self.keyring.verify(msg.sender, env.signed, env.signature)
-            except ProtocolError:
-                self._failed[slot] = (failed + 1, since if failed else self.clock())
-                raise
+            self._verify(slot, env)
         elif env.signature:
             raise ProtocolError("signature", "signature present in an unsigned run")
         elif env.tag:
@@ -211,9 +199,9 @@ class Acceptor:
         raise ProtocolError("equivocation", f"{sender} signed two different "
                                             f"messages for round {round_}")
 
-    def _verify(self, slot: tuple[int, int], env: Envelope) -> bool:
-        """Check ``env``'s signature within the slot's budget (raise ``budget`` when it is
-        spent); a failure counts against it."""
+    def _verify(self, slot: tuple[int, int], env: Envelope) -> None:
+        """Check ``env``'s signature within the slot's budget: raise ``budget`` when it is
+        spent, ``signature`` when it does not verify (which counts against it)."""
         assert self.keyring is not None
         failed, since = self._failed.get(slot, (0, 0.0))
         if failed >= self.budget:
@@ -226,8 +214,7 @@ class Acceptor:
             self.keyring.verify(slot[0], env.signed, env.signature)
         except ProtocolError:
             self._failed[slot] = (failed + 1, since if failed else self.clock())
-            return False
-        return True
+            raise
 
     def _second(self, slot: tuple[int, int], first: bytes, env: Envelope,
                 payload: bytes) -> NoReturn:
@@ -242,13 +229,17 @@ class Acceptor:
         proof = self._proof.get(slot)
         if proof is None and slot not in self._checked:
             first_env = decode(first)
-            if self._verify(slot, first_env):
+            try:
+                self._verify(slot, first_env)  # (a spent budget: dropped, checked later)
+            except ProtocolError as exc:
+                if exc.reason != "signature":
+                    raise
+            else:
                 proof = self._proof[slot] = (first_env.signed, first)
             self._checked.add(slot)
         if proof is not None and proof[0] == env.signed:
             raise ProtocolError("duplicate", f"second message from {slot[0]} for {slot[1]}")
-        if not self._verify(slot, env):
-            raise ProtocolError("signature", f"bad signature for sender {slot[0]}")
+        self._verify(slot, env)
         if proof is None:
             self._proof[slot] = (env.signed, payload)
             raise ProtocolError("duplicate", f"second message from {slot[0]} for {slot[1]}")
