@@ -4,6 +4,7 @@
 """
 
 from cpih_net.wire.accept import Acceptor
+from cpih_net.wire.links import LinkKeys
 from cpih_net.wire.messages import (
     MAX_MESSAGE_BYTES,
     ORCHESTRATOR,
@@ -27,6 +28,7 @@ __all__ = [
     "Envelope",
     "KeyRing",
     "Kind",
+    "LinkKeys",
     "Message",
     "ReportMessage",
     "Signer",
