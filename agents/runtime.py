@@ -327,8 +327,9 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
     loop = asyncio.get_running_loop()
     stats = AgentStats()
     # per-link tags on STATE messages (protocol version 4, cpih_net.wire.links)
-    links = LinkKeys(plan.run_id, signer, keyring) if plan.policy == "ed25519" and \
-        signer is not None and keyring is not None else None
+    links = LinkKeys(plan.run_id, signer, keyring, {*plan.senders, *plan.receivers,
+                                                    ORCHESTRATOR}) \
+        if plan.policy == "ed25519" and signer is not None and keyring is not None else None
     acceptor = Acceptor(plan.run_id, plan.agent, Kind.STATE, plan.dim, frozenset(plan.senders),
                         keyring=keyring, policy=plan.policy, window=1,
                         on_evidence=plan.evidence_sink, links=links)

@@ -189,7 +189,7 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
     stop = stop or asyncio.Event()
     agents = frozenset(range(plan.n_agents))
     # per-link tags on REPORT messages (protocol version 4): checked instead of signatures
-    links = LinkKeys(plan.run_id, signer, keyring) if plan.policy == "ed25519" and \
+    links = LinkKeys(plan.run_id, signer, keyring, agents) if plan.policy == "ed25519" and \
         signer is not None and keyring is not None else None
     acceptor = Acceptor(plan.run_id, ORCHESTRATOR, Kind.REPORT, plan.dim, agents,
                         keyring=keyring, policy=plan.policy, window=plan.rounds, links=links)

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+from collections.abc import Iterable
 from typing import Final
 
 from cpih_net.wire.messages import SIGNATURE_BYTES, TAG_BYTES, check_run_id
@@ -164,7 +165,10 @@ def tag_of(key: bytes, signed: bytes, signature: bytes) -> bytes:
 
 class LinkKeys:
     """The link keys of one participant in one run, derived on first use (one X25519 per
-    peer; both directions of a link share it).
+    peer; both directions of a link share it), or at once for ``peers``.
+
+    Once a link's keys are derived they are only read, so a participant may tag on one thread
+    and check on another (a key derived twice by a race is the same key).
 
     Parameters
     ----------
@@ -173,6 +177,8 @@ class LinkKeys:
         The participant's own key.
     keyring : KeyRing
         The run's public keys.
+    peers : iterable of int
+        Participants whose links (both directions) are derived now rather than on first use.
 
     Examples
     --------
@@ -186,12 +192,16 @@ class LinkKeys:
     False
     """
 
-    def __init__(self, run_id: str, signer: Signer, keyring: KeyRing) -> None:
+    def __init__(self, run_id: str, signer: Signer, keyring: KeyRing,
+                 peers: Iterable[int] = ()) -> None:
         self.run_id = check_run_id(run_id)
         self.me = signer.participant
         self._keyring = keyring
         self._secret = x25519_secret(signer)
         self._keys: dict[tuple[int, int], bytes | None] = {}
+        for peer in peers:
+            if peer != self.me:
+                self.key(self.me, peer)
 
     def key(self, sender: int, receiver: int) -> bytes | None:
         """The key of ``sender -> receiver`` (one of them this participant), or ``None``

@@ -99,6 +99,10 @@ def test_link_keys_agree_between_the_two_ends_and_differ_per_direction_and_run(
     assert one.key(0, 1) == zero.key(0, 1) != zero.key(1, 0)
     assert _links(signers, 1, "other-run").key(1, 0) != zero.key(1, 0)
     assert zero.key(2, 1) is None  # not a link of agent 0's
+    eager = LinkKeys(RUN, signers[0], KeyRing({i: s.public_bytes() for i, s in signers.items()}),
+                     peers=[0, 1, 2, -1])  # derived at once (0 itself: no link)
+    assert len(eager._keys) == 6 and eager.key(1, 0) == zero.key(1, 0)
+    assert eager.key(0, -1) == _links(signers, -1).key(0, -1)
     # the pure route (formulas + cryptography) gives the same link key as libsodium's
     pure = x25519_shared(x25519_secret(signers[1], sodium=False),
                          x25519_public(signers[0].public_bytes(), sodium=False),  # type: ignore[arg-type]
