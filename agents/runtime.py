@@ -39,6 +39,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from array import array
 from collections import Counter
@@ -48,7 +49,7 @@ from typing import Any, Protocol
 
 import zenoh
 
-from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.net.bridge import DirectSubscriber
 from cpih_net.net.control import ControlPlane
 from cpih_net.net.recovery import StateCache, ask_states
 from cpih_net.wire.accept import Acceptor, SigningPolicy
@@ -174,96 +175,165 @@ class AgentStats:
     control_rejected: Counter[str] = field(default_factory=Counter)
 
 
-#: STATE messages checked in one go before the event loop gets a turn (timers, deadlines)
-CHECK_AT_ONCE = 1024
+def _resolve(waiter: asyncio.Future[None]) -> None:
+    if not waiter.done():
+        waiter.set_result(None)
 
 
 class _Inbox:
-    """Checks STATE messages as they arrive, whatever the agent is doing.
+    """Checks STATE messages as they arrive, on Zenoh's thread, whatever the agent is doing.
 
-    Every hand-over from Zenoh is checked at once (:meth:`drain`, at most
-    :data:`CHECK_AT_ONCE` messages before the event loop gets a turn), against the round the
-    agent is in (``current``): accepted values wait in ``pending`` by round, everything else
-    is counted and dropped. So a flood is consumed while the agent waits for an opening or
-    computes, and never piles up (docs/protocol.md, section 6).
+    Each sample is checked when Zenoh hands it over (:meth:`push`, the handler of a
+    :class:`~cpih_net.net.bridge.DirectSubscriber`), against the round the agent is in
+    (:attr:`current`): accepted values wait in ``pending`` by round, everything else is counted
+    and dropped. Nothing is queued, so a flood is consumed while the agent waits for an opening
+    or computes, and never piles up (docs/protocol.md, section 6). The acceptor, ``pending``
+    and ``current`` are shared by Zenoh's threads and the event loop: every use holds
+    ``_lock``, and each hold is one check or one bookkeeping step (a few microseconds), so
+    neither side waits long. The loop is woken only when what it waits for happened (the
+    round's wanted senders all delivered, :meth:`complete`), about once a round, instead of
+    once per batch of samples.
+
+    The acceptor's ``on_evidence`` is called under the lock, on whichever thread checked the
+    message: it must only schedule (the agent hands the evidence to the loop, which puts it).
     """
 
     def __init__(self, acceptor: Acceptor, loop: asyncio.AbstractEventLoop) -> None:
         self.acceptor = acceptor
-        self.current = 1
         self.pending: dict[int, dict[int, Vector]] = {}
-        self.sub: AsyncSubscriber | None = None
+        self._current = 1
         self._loop = loop
-        self._again = False
+        self._lock = threading.Lock()
+        #: what the loop waits for: (round, senders, the future to resolve when all are in)
+        self._want: tuple[int, frozenset[int], asyncio.Future[None]] | None = None
 
-    def drain(self) -> None:
-        self._again = False
-        sub = self.sub
-        if sub is None:
-            return
-        queue = sub.queue
-        news = False
-        for _ in range(min(queue.qsize(), CHECK_AT_ONCE)):
-            key, payload = queue.get_nowait()
-            msg = self.acceptor.accept(key, payload, self.current)
-            if msg is not None:
-                assert isinstance(msg, StateMessage)
-                self.pending.setdefault(msg.round, {})[msg.sender] = msg.value
-                news = True
-        if news:
-            sub.notify()
-        if not queue.empty() and not self._again:
-            self._again = True
-            self._loop.call_soon(self.drain)  # the rest after the timers and the waiters
+    @property
+    def current(self) -> int:
+        """The round the agent is in: messages are checked against it."""
+        return self._current
+
+    @current.setter
+    def current(self, round_: int) -> None:
+        with self._lock:
+            self._current = round_
+
+    def _keep(self, msg: Any) -> asyncio.Future[None] | None:
+        """Under the lock: keep an accepted message; the waiter to wake if it completes."""
+        assert isinstance(msg, StateMessage)
+        got = self.pending.setdefault(msg.round, {})
+        got[msg.sender] = msg.value
+        want = self._want
+        if want is not None and want[0] == msg.round and want[1] <= got.keys():
+            self._want = None
+            return want[2]
+        return None
+
+    def _wake(self, waiter: asyncio.Future[None]) -> None:
+        with contextlib.suppress(RuntimeError):  # the loop closed: the agent is gone
+            self._loop.call_soon_threadsafe(_resolve, waiter)
+
+    def push(self, key: str, payload: bytes) -> None:
+        """A pushed sample (on Zenoh's thread): check it now; wake the loop if it completes
+        what the loop waits for."""
+        with self._lock:
+            msg = self.acceptor.accept(key, payload, self._current)
+            waiter = None if msg is None else self._keep(msg)
+        if waiter is not None:
+            self._wake(waiter)
 
     def take_reply(self, round_: int, sender: int, key: str, payload: bytes) -> None:
-        """An answer to asking ``sender`` for its round-``round_`` message (on the loop).
+        """An answer to asking ``sender`` for its round-``round_`` message (any thread).
 
         Checked as any pushed message, unless the push came in meanwhile: an answer that
         crossed its push is not a duplicate anyone sent.
         """
-        if round_ != self.current or sender in self.pending.get(round_, {}):
-            return
-        msg = self.acceptor.accept(key, payload, self.current)
-        if msg is not None:
-            assert isinstance(msg, StateMessage)
-            self.pending.setdefault(msg.round, {})[msg.sender] = msg.value
-            if self.sub is not None:
-                self.sub.notify()
+        with self._lock:
+            if round_ != self._current or sender in self.pending.get(round_, {}):
+                return
+            msg = self.acceptor.accept(key, payload, self._current)
+            waiter = None if msg is None else self._keep(msg)
+        if waiter is not None:
+            self._wake(waiter)
+
+    def missing(self, round_: int, wanted: frozenset[int]) -> frozenset[int]:
+        """The senders in ``wanted`` whose round-``round_`` message is not in yet."""
+        with self._lock:
+            return wanted - self.pending.get(round_, {}).keys()
+
+    async def complete(self, round_: int, wanted: frozenset[int],
+                       timeout: float) -> frozenset[int]:
+        """Wait (on the loop) until every sender in ``wanted`` delivered round ``round_``, or
+        ``timeout`` seconds passed; return the senders still missing."""
+        with self._lock:
+            missing = wanted - self.pending.get(round_, {}).keys()
+            if not missing or timeout <= 0:
+                return missing
+            waiter: asyncio.Future[None] = self._loop.create_future()
+            self._want = (round_, wanted, waiter)
+        handle = self._loop.call_later(timeout, _resolve, waiter)
+        try:
+            await waiter
+        finally:
+            handle.cancel()
+            with self._lock:
+                if self._want is not None and self._want[2] is waiter:
+                    self._want = None
+                missing = wanted - self.pending.get(round_, {}).keys()
+        return missing
+
+    def take(self, round_: int) -> dict[int, Vector]:
+        """Round ``round_``'s accepted values, removed; rounds before it are dropped (a pause
+        skipped them: never collected)."""
+        with self._lock:
+            got = self.pending.pop(round_, {})
+            for old in [k for k in self.pending if k < round_]:
+                del self.pending[old]
+        return got
+
+    def forget_before(self, round_: int) -> None:
+        """The acceptor forgets the rounds before ``round_`` (bounded memory)."""
+        with self._lock:
+            self.acceptor.forget_before(round_)
+
+    def rejected_items(self, overflow: int = 0) -> tuple[tuple[str, int], ...]:
+        """The rejected counts by reason, as the REPORT carries them (``overflow``, if not 0:
+        the samples the subscriber dropped unread, counted as ``overflow``)."""
+        with self._lock:
+            if overflow:
+                self.acceptor.rejected["overflow"] = overflow
+            return tuple(self.acceptor.rejected.items())
 
 
-async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_: int,
+async def _collect(inbox: _Inbox, plan: AgentPlan, round_: int,
                    ask: Callable[[int, set[int]], None], *, ask_now: bool = False,
                    unheard: frozenset[int] = frozenset()) -> dict[int, Vector]:
     """Gather round ``round_``'s values until every sender delivered or the deadline passed.
 
-    The deadline holds however busy the inbox is: checking happens as messages arrive, and
-    this only waits for the next hand-over. Every ``plan.recover_after`` seconds of waiting
-    (from the start with ``ask_now``: a rejoining agent missed the pushes),
-    ``ask(round_, missing)`` asks the missing senders again for what they sent. Senders in
-    ``unheard`` (the scenario's faults say their message is not heard) are neither waited
-    for nor taken.
+    The deadline holds however busy the inbox is: checking happens on Zenoh's thread as
+    messages arrive, and this only waits for the inbox to say the round is complete. Every
+    ``plan.recover_after`` seconds of waiting (from the start with ``ask_now``: a rejoining
+    agent missed the pushes), ``ask(round_, missing)`` asks the missing senders again for what
+    they sent. Senders in ``unheard`` (the scenario's faults say their message is not heard)
+    are neither waited for nor taken.
     """
-    wanted = set(plan.senders) - unheard if plan.wait_for_senders else set()
+    wanted = frozenset(plan.senders) - unheard if plan.wait_for_senders else frozenset()
     now = time.monotonic()
     deadline = now + plan.round_timeout
     every = plan.recover_after if plan.recover_after > 0 else float("inf")
     next_ask = now if ask_now and plan.recover_after > 0 else now + every
-    inbox.drain()
-    while not wanted <= (have := inbox.pending.get(round_, {}).keys()):
+    missing = inbox.missing(round_, wanted)
+    while missing:
         now = time.monotonic()
         remaining = deadline - now
         if remaining <= 0:
             break  # the deadline passed
         if now >= next_ask:
-            ask(round_, wanted - have)
+            ask(round_, set(missing))
             next_ask = now + every
-        await sub.wait_nonempty(min(remaining, next_ask - now))
-    got = inbox.pending.pop(round_, {})
+        missing = await inbox.complete(round_, wanted, min(remaining, next_ask - now))
+    got = inbox.take(round_)
     for j in unheard & got.keys():
         del got[j]
-    for old in [k for k in inbox.pending if k < round_]:
-        del inbox.pending[old]  # rounds skipped (a pause): never collected
     return got
 
 
@@ -281,13 +351,16 @@ def _seal_round(behaviour: Behaviour, plan: AgentPlan, r: int, receivers: Sequen
     return out
 
 
-def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, acceptor: Acceptor,
-            signer: Signer | None, stats: AgentStats, heard: tuple[int, ...] = ()) -> None:
+def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None,
+            rejected: Callable[[], tuple[tuple[str, int], ...]], signer: Signer | None,
+            stats: AgentStats, heard: tuple[int, ...] = ()) -> None:
+    """Seal and put round ``r``'s REPORT (``rejected()``: the counts it carries, read once the
+    update is made)."""
     if update is not None:
         stats.final_state = tuple(float(x) for x in update.state)
         report = ReportMessage(plan.run_id, r, plan.agent, ORCHESTRATOR,
                                state=stats.final_state, heard=heard,
-                               rejected=tuple(acceptor.rejected.items()), empty=update.empty)
+                               rejected=rejected(), empty=update.empty)
         data = seal(report, signer)
         put_report = getattr(reporter, "put_report", None)  # a report cache: told the round
         if put_report is not None:
@@ -324,9 +397,18 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
         raise ValueError("a signed run needs the agent's private key and the public keys")
     loop = asyncio.get_running_loop()
     stats = AgentStats()
+    sink = plan.evidence_sink
+
+    def on_evidence(ev: Any) -> None:
+        """Called under the inbox's lock, on Zenoh's thread: the evidence is put from the loop
+        (a put from inside a callback could wait on the very thread that runs it)."""
+        assert sink is not None
+        with contextlib.suppress(RuntimeError):  # the loop closed: the agent is gone
+            loop.call_soon_threadsafe(sink, ev)
+
     acceptor = Acceptor(plan.run_id, plan.agent, Kind.STATE, plan.dim, frozenset(plan.senders),
                         keyring=keyring, policy=plan.policy, window=1,
-                        on_evidence=plan.evidence_sink)
+                        on_evidence=on_evidence if sink is not None else None)
     stats.rejected = acceptor.rejected
     sent = StateCache(session, plan.run_id, plan.agent)
     publishers = {k: sent.emitting(session.declare_publisher(
@@ -354,8 +436,7 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
 
     def take(round_: int) -> Callable[[int, str, bytes], None]:
         def on_reply(sender: int, key: str, payload: bytes) -> None:  # on Zenoh's thread
-            with contextlib.suppress(RuntimeError):  # the loop closed: the agent is gone
-                loop.call_soon_threadsafe(inbox.take_reply, round_, sender, key, payload)
+            inbox.take_reply(round_, sender, key, payload)  # checked there, under its lock
         return on_reply
 
     def ask(round_: int, missing: set[int]) -> None:
@@ -371,12 +452,11 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 hints.pop(key).undeclare()
 
     try:
-        with (AsyncSubscriber(session, state_inbox(plan.run_id, plan.agent), loop,
-                              max_sample=MAX_MESSAGE_BYTES, on_batch=inbox.drain) as sub,
+        with (DirectSubscriber(session, state_inbox(plan.run_id, plan.agent), inbox.push,
+                               max_sample=MAX_MESSAGE_BYTES) as sub,
               ControlPlane(session, plan.run_id, plan.agent, loop, rounds=plan.rounds,
                            agents=frozenset(range(plan.n_agents)), signer=signer,
                            keyring=keyring, policy=plan.policy) as control):
-            inbox.sub = sub
             # subscriptions first: the join (and the alive hint) say they are in place
             hint(alive_key(plan.run_id, plan.agent))
             if skip_to == 1:
@@ -387,7 +467,8 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 await control.query()
             for r in range(plan.resume_round, plan.rounds + 1):
                 if r < skip_to:  # missed (crashed, frozen): heard nobody, so did not move
-                    _report(reporter, plan, r, behaviour.update(r, {}), acceptor, signer, stats)
+                    _report(reporter, plan, r, behaviour.update(r, {}), inbox.rejected_items, signer,
+                            stats)
                     continue
                 start = time.monotonic()
                 control.epoch = inbox.current = r
@@ -417,23 +498,22 @@ async def run_agent(session: zenoh.Session, plan: AgentPlan, behaviour: Behaviou
                 for _, pub, data in outgoing:  # back to back: Zenoh batches them
                     pub.put(data)
                 if down(r):  # heard nobody: take nothing, wait for nothing
-                    inbox.drain()
+                    inbox.take(r)
                     received = {}
-                    inbox.pending.pop(r, None)
                 else:
                     received = await _collect(
-                        sub, inbox, plan, r, ask, ask_now=r == catch_up,
+                        inbox, plan, r, ask, ask_now=r == catch_up,
                         unheard=frozenset(unheard(r, plan.senders)) if unheard else frozenset())
-                acceptor.forget_before(r)
+                inbox.forget_before(r)
                 if forget_reports is not None:  # only rounds still asked for (bounded memory)
                     forget_reports(control.opened - 2)
-                if sub.dropped:  # a flood filled the queue
-                    acceptor.rejected["overflow"] = sub.dropped
                 if plan.wait_for_senders:
                     for j in set(plan.senders) - received.keys():
                         stats.silent[j] += 1
-                _report(reporter, plan, r, behaviour.update(r, received), acceptor, signer,
-                        stats, heard=tuple(received))
+                # the samples dropped unread (larger than any message) count as "overflow"
+                _report(reporter, plan, r, behaviour.update(r, received),
+                        lambda: inbox.rejected_items(sub.dropped), signer, stats,
+                        heard=tuple(received))
                 stats.round_seconds.append(time.monotonic() - start)
                 if down(r) and control.opened <= r + 1 and not control.aborted:
                     # a paused process wakes when a later round opens, and the openings

@@ -8,19 +8,28 @@ sample's key and bytes to the event loop with ``loop.call_soon_threadsafe``. Eve
 :class:`AsyncSubscriber` batches the hand-over: samples that arrive while the loop has not yet
 picked up the previous ones join them, so a burst of messages costs one wake-up of the loop
 instead of one each (every ``call_soon_threadsafe`` writes to the loop's self-pipe).
+
+:class:`DirectSubscriber` goes one step further for a consumer whose work per sample is short
+and bounded (checking a message, keeping it): it hands each sample to a handler on the
+subscriber's own callback thread (zenoh-python's ``indirect`` callbacks), so nothing waits for
+the loop and the loop is woken only when the handler says something it waits for happened (the
+agents' STATE inbox, :class:`agents.runtime._Inbox`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-__all__ = ["AsyncSubscriber", "threadsafe_callback"]
+__all__ = ["AsyncSubscriber", "DirectSubscriber", "threadsafe_callback"]
+
+log = logging.getLogger("cpih.bridge")
 
 _PUT = zenoh.SampleKind.PUT
 
@@ -182,6 +191,92 @@ class AsyncSubscriber:
                 sub.undeclare()
 
     def __enter__(self) -> AsyncSubscriber:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class DirectSubscriber:
+    """A subscriber that hands each sample's key and bytes to ``handle`` on a Zenoh thread.
+
+    For a consumer that checks and keeps what arrives in microseconds, under its own lock
+    (:class:`agents.runtime._Inbox`): nothing waits for the event loop, so a flood is consumed
+    as it arrives, and the loop is woken only when the consumer decides
+    (``loop.call_soon_threadsafe``), not per sample or per batch.
+
+    ``handle`` runs on the subscriber's own callback thread, which zenoh-python feeds from the
+    network thread through a FIFO of 256 samples (``indirect=True``): a short burst never
+    holds up the network thread, and a consumer slower than the senders holds at most those
+    256 samples, then pushes back on the network (the router drops what publishers sent with
+    congestion control DROP, a flood's default) instead of growing a queue. It is also
+    cheaper than running Python on the network thread itself (``indirect=False``), which
+    attaches a fresh Python thread state to every call: measured at N = 20, about 0.8 ms of
+    CPU per agent and round for 19 samples (docs/benchmarks.md, session 11). ``handle`` must
+    still be short and must not block (a full FIFO stalls the network thread, hence every
+    subscriber of the session) nor put to Zenoh and wait; an exception it raises is caught
+    and logged (the first one, then every 1024th), counted in :attr:`errors`, and the sample
+    is dropped: nothing propagates into Zenoh.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session.
+    key_expr : str
+        What to subscribe to.
+    handle : callable
+        ``handle(key, payload)``, on Zenoh's thread.
+    max_sample : int
+        Largest payload handed on; larger samples are dropped unread and counted in
+        :attr:`dropped`.
+
+    Examples
+    --------
+    Use as a context manager, so the subscriber is undeclared whatever happens::
+
+        with DirectSubscriber(session, "cpih/r1/state/*/0", inbox.push) as sub:
+            ...
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str,
+                 handle: Callable[[str, bytes], None], *,
+                 max_sample: int = 2 * 65_536 + 64) -> None:
+        self.key_expr = key_expr
+        self.max_sample = max_sample
+        self.dropped = 0
+        self.errors = 0
+        self._handle = handle
+        self._lock = threading.Lock()  # the counters (Zenoh may call from several threads)
+        self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=True))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """On the subscriber's callback thread: the size check, then the handler; never raises."""
+        try:
+            if sample.kind != _PUT:
+                return
+            payload = sample.payload.to_bytes()
+            if len(payload) > self.max_sample:
+                with self._lock:
+                    self.dropped += 1  # larger than any message can be: dropped unread
+                return
+            self._handle(str(sample.key_expr), payload)
+        except Exception:  # a bug in the handler must not reach Zenoh's thread
+            with self._lock:
+                self.errors += 1
+                errors = self.errors
+            if errors % 1024 == 1:
+                log.exception("%s: a sample's handler failed (%d so far); sample dropped",
+                              self.key_expr, errors)
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        sub, self._subscriber = self._subscriber, None
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def __enter__(self) -> DirectSubscriber:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from agents.runtime import AgentPlan, _collect, _Inbox
-from cpih_net.net.bridge import AsyncSubscriber
+from cpih_net.net.bridge import DirectSubscriber
 from cpih_net.net.recovery import MAX_STATE_REPLIES, StateCache, ask_states
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.keys import new_run_id, state_inbox, state_key
@@ -59,14 +59,13 @@ async def _gather(session: zenoh.Session, run: str, keyring: KeyRing, plan: Agen
     inbox.current = round_
 
     def ask(r: int, missing: set[int]) -> None:
-        def on_reply(sender: int, key: str, payload: bytes) -> None:
-            loop.call_soon_threadsafe(inbox.take_reply, r, sender, key, payload)
+        def on_reply(sender: int, key: str, payload: bytes) -> None:  # on Zenoh's thread
+            inbox.take_reply(r, sender, key, payload)
         ask_states(session, run, 0, r, sorted(missing), on_reply, timeout=0.5)
 
-    with AsyncSubscriber(session, state_inbox(run, 0), loop, max_sample=MAX_MESSAGE_BYTES,
-                         on_batch=inbox.drain) as sub:
-        inbox.sub = sub
-        got = await _collect(sub, inbox, plan, round_, ask)
+    with DirectSubscriber(session, state_inbox(run, 0), inbox.push,
+                          max_sample=MAX_MESSAGE_BYTES):
+        got = await _collect(inbox, plan, round_, ask)
     return {j: tuple(v) for j, v in got.items()}, acceptor
 
 
