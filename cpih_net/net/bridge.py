@@ -1,9 +1,10 @@
 """From Zenoh callbacks to asyncio.
 
 zenoh-python 1.x has no async API. Its callbacks run on Zenoh's threads, and a slow callback
-stalls every other subscriber of the session, so the callbacks here do one thing only: hand the
-sample's key and bytes to the event loop with ``loop.call_soon_threadsafe``. Everything else
-(decoding, validation, bookkeeping) happens on the loop.
+stalls every other subscriber of the session, so the callbacks of :class:`AsyncSubscriber` do
+one thing only: hand the sample's key and bytes to the event loop with
+``loop.call_soon_threadsafe``. Everything else (decoding, validation, bookkeeping) happens on
+the loop.
 
 :class:`AsyncSubscriber` batches the hand-over: samples that arrive while the loop has not yet
 picked up the previous ones join them, so a burst of messages costs one wake-up of the loop
@@ -91,6 +92,12 @@ class AsyncSubscriber:
         Largest payload kept (default: no wire message is larger, section 4.1).
     on_batch : callable, optional
         Called on the loop after each hand-over (to consume the queue at once).
+    indirect : bool
+        Run the callback on the subscriber's own thread, fed by the network thread through a
+        FIFO of 256 samples (default), rather than on the network thread itself: about 19 us
+        less CPU per sample (32 against 13 us per sample for the whole put-route-deliver path
+        in one process, measured in session 11), as zenoh-python's network thread pays for
+        entering Python on every call.
 
     Examples
     --------
@@ -103,7 +110,7 @@ class AsyncSubscriber:
     def __init__(self, session: zenoh.Session, key_expr: str,
                  loop: asyncio.AbstractEventLoop, *, maxsize: int = 65_536,
                  max_bytes: int = 32 * 2**20, max_sample: int = 2 * 65_536 + 64,
-                 on_batch: Callable[[], None] | None = None) -> None:
+                 on_batch: Callable[[], None] | None = None, indirect: bool = True) -> None:
         self.key_expr = key_expr
         self.queue: asyncio.Queue[tuple[str, bytes]] = _SizedQueue(self)
         self.maxsize = maxsize
@@ -118,10 +125,10 @@ class AsyncSubscriber:
         self._batch: list[tuple[str, bytes]] = []  # handed over, not yet on the queue
         self._waiters: list[asyncio.Future[bool]] = []
         self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
-            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=False))
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=indirect))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
+        """On a Zenoh thread: append to the batch; wake the loop for a new batch."""
         if sample.kind != _PUT:
             return
         payload = sample.payload.to_bytes()

@@ -166,6 +166,12 @@ def test_flood_on_one_agents_inbox_slows_no_round_past_the_timeout(
     # the flood reached the victim (how much of it depends on how busy the machine is: 783
     # of the junk at load 15, thousands on a quiet machine), and was rejected, not acted on
     assert isinstance(rejected, dict) and sum(rejected["0"].values()) > 100
+    # checked on arrival, on the inbox's callback thread (agents.runtime._Inbox), and counted
+    # by reason in the victim's reports: the far-future forgeries as "round" (no signature
+    # check), the oversized junk as "overflow" (dropped unread)
+    assert rejected["0"].get("round", 0) > 0 and rejected["0"].get("overflow", 0) > 0, \
+        rejected["0"]
+    assert "signature" not in rejected["0"] and "budget" not in rejected["0"]
 
 
 # ----------------------------------------------------------- stolen keys, framing, defaults
