@@ -215,13 +215,13 @@ class DirectSubscriber:
     ``handle`` runs on the subscriber's own callback thread, which zenoh-python feeds from the
     network thread through a FIFO of 256 samples (``indirect=True``): a short burst never
     holds up the network thread, and a consumer slower than the senders holds at most those
-    256 samples, then pushes back on the network (the router drops what publishers sent with
-    congestion control DROP, a flood's default) instead of growing a queue. It is also
-    cheaper than running Python on the network thread itself (``indirect=False``), which
-    attaches a fresh Python thread state to every call: measured at N = 20, about 0.8 ms of
-    CPU per agent and round for 19 samples (docs/benchmarks.md, session 11). ``handle`` must
-    still be short and must not block (a full FIFO stalls the network thread, hence every
-    subscriber of the session) nor put to Zenoh and wait; an exception it raises is caught
+    256 samples, then pushes back on the network instead of growing a queue (what was put
+    with congestion control DROP, a flood's default, is dropped on the way: 14,234 of 20,000
+    samples put at once reached a consumer taking 0.5 ms each). It is also cheaper than
+    running Python on the network thread itself (``indirect=False``): 13 against 32 us of CPU
+    per sample for its put, routing and delivery in one process (docs/benchmarks.md, session
+    11). ``handle`` must still be short and must not block (a full FIFO stalls the network
+    thread, hence every subscriber of the session) nor put to Zenoh and wait; an exception it raises is caught
     and logged (the first one, then every 1024th), counted in :attr:`errors`, and the sample
     is dropped: nothing propagates into Zenoh.
 
