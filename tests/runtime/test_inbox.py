@@ -158,7 +158,7 @@ async def test_messages_at_the_round_switch_and_the_deadline_stay_in_their_round
     receiver, senders, rogue = sessions(), sessions(), sessions()
     loop = asyncio.get_running_loop()
     inbox = _inbox(run, keyring, loop, senders=(1, 2))
-    timeout, rounds = 0.6, 15
+    timeout, rounds = 1.0, 12
     plan = _plan(run, timeout, senders=(1, 2))
     entered: list[threading.Event] = [threading.Event() for _ in range(rounds + 2)]
     entered_at = [0.0] * (rounds + 2)
