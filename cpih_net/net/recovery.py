@@ -259,8 +259,9 @@ def ask_states(session: zenoh.Session, run_id: str, receiver: int, round_: int,
 
     Does not block: each reply (at most :data:`MAX_STATE_REPLIES` per sender, whoever sends
     them) is handed to ``on_reply(sender, key, payload)`` on Zenoh's thread, so ``on_reply``
-    must only schedule (``loop.call_soon_threadsafe``). The replies are what anyone on the
-    network may say: check them as any pushed message.
+    must be short and never block: schedule (``loop.call_soon_threadsafe``), or check under a
+    lock as the agent's inbox does (:meth:`agents.runtime._Inbox.take_reply`). The replies
+    are what anyone on the network may say: check them as any pushed message.
     """
     for sender in senders:
         count = [0]
