@@ -1,26 +1,36 @@
 """From Zenoh callbacks to asyncio.
 
 zenoh-python 1.x has no async API. Its callbacks run on Zenoh's threads, and a slow callback
-stalls every other subscriber of the session, so the callbacks here do one thing only: hand the
-sample's key and bytes to the event loop with ``loop.call_soon_threadsafe``. Everything else
-(decoding, validation, bookkeeping) happens on the loop.
+stalls every other subscriber of the session, so the callbacks of :class:`AsyncSubscriber` do
+one thing only: hand the sample's key and bytes to the event loop with
+``loop.call_soon_threadsafe``. Everything else (decoding, validation, bookkeeping) happens on
+the loop.
 
 :class:`AsyncSubscriber` batches the hand-over: samples that arrive while the loop has not yet
 picked up the previous ones join them, so a burst of messages costs one wake-up of the loop
 instead of one each (every ``call_soon_threadsafe`` writes to the loop's self-pipe).
+
+:class:`DirectSubscriber` goes one step further for a consumer whose work per sample is short
+and bounded (checking a message, keeping it): it hands each sample to a handler on the
+subscriber's own callback thread (zenoh-python's ``indirect`` callbacks), so nothing waits for
+the loop and the loop is woken only when the handler says something it waits for happened (the
+agents' STATE inbox, :class:`agents.runtime._Inbox`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-__all__ = ["AsyncSubscriber", "threadsafe_callback"]
+__all__ = ["AsyncSubscriber", "DirectSubscriber", "threadsafe_callback"]
+
+log = logging.getLogger("cpih.bridge")
 
 _PUT = zenoh.SampleKind.PUT
 
@@ -82,6 +92,12 @@ class AsyncSubscriber:
         Largest payload kept (default: no wire message is larger, section 4.1).
     on_batch : callable, optional
         Called on the loop after each hand-over (to consume the queue at once).
+    indirect : bool
+        Run the callback on the subscriber's own thread, fed by the network thread through a
+        FIFO of 256 samples (default), rather than on the network thread itself: about 19 us
+        less CPU per sample (32 against 13 us per sample for the whole put-route-deliver path
+        in one process, measured in session 11), as zenoh-python's network thread pays for
+        entering Python on every call.
 
     Examples
     --------
@@ -94,7 +110,7 @@ class AsyncSubscriber:
     def __init__(self, session: zenoh.Session, key_expr: str,
                  loop: asyncio.AbstractEventLoop, *, maxsize: int = 65_536,
                  max_bytes: int = 32 * 2**20, max_sample: int = 2 * 65_536 + 64,
-                 on_batch: Callable[[], None] | None = None) -> None:
+                 on_batch: Callable[[], None] | None = None, indirect: bool = True) -> None:
         self.key_expr = key_expr
         self.queue: asyncio.Queue[tuple[str, bytes]] = _SizedQueue(self)
         self.maxsize = maxsize
@@ -109,10 +125,10 @@ class AsyncSubscriber:
         self._batch: list[tuple[str, bytes]] = []  # handed over, not yet on the queue
         self._waiters: list[asyncio.Future[bool]] = []
         self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
-            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=False))
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=indirect))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """On Zenoh's network thread: append to the batch; wake the loop for a new batch."""
+        """On a Zenoh thread: append to the batch; wake the loop for a new batch."""
         if sample.kind != _PUT:
             return
         payload = sample.payload.to_bytes()
@@ -182,6 +198,92 @@ class AsyncSubscriber:
                 sub.undeclare()
 
     def __enter__(self) -> AsyncSubscriber:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class DirectSubscriber:
+    """A subscriber that hands each sample's key and bytes to ``handle`` on a Zenoh thread.
+
+    For a consumer that checks and keeps what arrives in microseconds, under its own lock
+    (:class:`agents.runtime._Inbox`): nothing waits for the event loop, so a flood is consumed
+    as it arrives, and the loop is woken only when the consumer decides
+    (``loop.call_soon_threadsafe``), not per sample or per batch.
+
+    ``handle`` runs on the subscriber's own callback thread, which zenoh-python feeds from the
+    network thread through a FIFO of 256 samples (``indirect=True``): a short burst never
+    holds up the network thread, and a consumer slower than the senders holds at most those
+    256 samples, then pushes back on the network instead of growing a queue (what was put
+    with congestion control DROP, a flood's default, is dropped on the way: 14,234 of 20,000
+    samples put at once reached a consumer taking 0.5 ms each). It is also cheaper than
+    running Python on the network thread itself (``indirect=False``): 13 against 32 us of CPU
+    per sample for its put, routing and delivery in one process (docs/benchmarks.md, session
+    11). ``handle`` must still be short and must not block (a full FIFO stalls the network
+    thread, hence every subscriber of the session) nor put to Zenoh and wait; an exception it raises is caught
+    and logged (the first one, then every 1024th), counted in :attr:`errors`, and the sample
+    is dropped: nothing propagates into Zenoh.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session.
+    key_expr : str
+        What to subscribe to.
+    handle : callable
+        ``handle(key, payload)``, on Zenoh's thread.
+    max_sample : int
+        Largest payload handed on; larger samples are dropped unread and counted in
+        :attr:`dropped`.
+
+    Examples
+    --------
+    Use as a context manager, so the subscriber is undeclared whatever happens::
+
+        with DirectSubscriber(session, "cpih/r1/state/*/0", inbox.push) as sub:
+            ...
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str,
+                 handle: Callable[[str, bytes], None], *,
+                 max_sample: int = 2 * 65_536 + 64) -> None:
+        self.key_expr = key_expr
+        self.max_sample = max_sample
+        self.dropped = 0
+        self.errors = 0
+        self._handle = handle
+        self._lock = threading.Lock()  # the counters (Zenoh may call from several threads)
+        self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=True))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """On the subscriber's callback thread: the size check, then the handler; never raises."""
+        try:
+            if sample.kind != _PUT:
+                return
+            payload = sample.payload.to_bytes()
+            if len(payload) > self.max_sample:
+                with self._lock:
+                    self.dropped += 1  # larger than any message can be: dropped unread
+                return
+            self._handle(str(sample.key_expr), payload)
+        except Exception:  # a bug in the handler must not reach Zenoh's thread
+            with self._lock:
+                self.errors += 1
+                errors = self.errors
+            if errors % 1024 == 1:
+                log.exception("%s: a sample's handler failed (%d so far); sample dropped",
+                              self.key_expr, errors)
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        sub, self._subscriber = self._subscriber, None
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def __enter__(self) -> DirectSubscriber:
         return self
 
     def __exit__(self, *exc: object) -> None:
