@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LPResult", "solve"]
+__all__ = ["LPResult", "simplex_limit", "solve"]
 
 FloatArray = NDArray[np.float64]
 Bounds = Sequence[tuple[float | None, float | None]]
@@ -46,6 +46,33 @@ _KNOWN = frozenset({"presolve", "dual_feasibility_tolerance", "primal_feasibilit
 
 #: ``linprog``'s default ``tol``, from which its final feasibility check derives its own.
 _CHECK_TOL = 1e-9
+
+#: Simplex iterations allowed per row and column of a program (:func:`simplex_limit`).
+SIMPLEX_ITERATIONS_PER_SIZE = 16
+#: The fewest simplex iterations any program is allowed.
+SIMPLEX_ITERATIONS_FLOOR = 1024
+
+
+def simplex_limit(rows: int, columns: int) -> int:
+    """The simplex iterations a program of ``rows`` x ``columns`` is allowed: ``16 (rows +
+    columns)`` rounded up to a power of two, at least 1,024.
+
+    HiGHS sets no limit of its own, so a program an attacker shapes could keep it pivoting
+    without bound. The geometry's programs take at most ``0.9 (rows + columns)`` dual-simplex
+    iterations (campaign 2026, 275 runs of d = 2-3, 14,500 programs: most take 4-15, the
+    slack programs of thin regions up to 332 with 321 rows; the geometry's test corpus: at
+    most 110), so the limit is far above any solve that converges, and a program stopped by
+    it (status 1) is a solver failure like any other. Each iteration's work is bounded by the
+    program's size, so the limit bounds the whole solve's. A power of two, so that few
+    distinct option sets are built (:func:`_options` caches them).
+
+    Examples
+    --------
+    >>> simplex_limit(6, 4), simplex_limit(258, 261)
+    (1024, 16384)
+    """
+    wanted = SIMPLEX_ITERATIONS_PER_SIZE * (int(rows) + int(columns))
+    return max(SIMPLEX_ITERATIONS_FLOOR, 1 << max(wanted - 1, 0).bit_length())
 
 
 @dataclass(frozen=True)
@@ -61,6 +88,9 @@ class LPResult:
     fun: float | None
     #: the marginals of the inequality rows (``None`` with ``x``)
     marginals: FloatArray | None
+    #: iterations HiGHS made (``linprog``'s ``nit``: simplex iterations, else interior-point
+    #: ones; 0 when it did not run)
+    nit: int = 0
 
 
 def solve(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bounds,
@@ -107,7 +137,7 @@ def _by_linprog(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: Bound
     marginals = res.get("ineqlin", {}).get("marginals") if res.x is not None else None
     return LPResult(int(res.status), str(res.message), res.x,
                     None if res.x is None else float(res.fun),
-                    None if marginals is None else np.asarray(marginals))
+                    None if marginals is None else np.asarray(marginals), int(res.nit))
 
 
 @lru_cache(maxsize=1)
@@ -145,8 +175,8 @@ def _agree(a: LPResult, b: LPResult) -> bool:
     """The same answer, bit for bit."""
     def bits(v: FloatArray | None) -> bytes | None:
         return None if v is None else np.asarray(v, dtype=np.float64).tobytes()
-    return (a.status, a.message, bits(a.x), a.fun, bits(a.marginals)) == \
-        (b.status, b.message, bits(b.x), b.fun, bits(b.marginals))
+    return (a.status, a.message, bits(a.x), a.fun, bits(a.marginals), a.nit) == \
+        (b.status, b.message, bits(b.x), b.fun, bits(b.marginals), b.nit)
 
 
 @lru_cache(maxsize=1)
@@ -178,7 +208,7 @@ class _Binding:
     check_result: Any
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=64)
 def _options(method: str, given: tuple[tuple[str, Any], ...]) -> Any:
     """The HiGHS options ``linprog`` sets for ``method`` and ``given``, by its wrapper's rules
     (an option HiGHS refuses is left at its default), once per method and options."""
@@ -263,10 +293,11 @@ def _by_highs(b: _Binding, c: FloatArray, A: FloatArray, rhs: FloatArray, bounds
                        highs.modelStatusToString(highs.getModelStatus()))
     model = highs.getModelStatus()
     info = highs.getInfo()
+    nit = int(info.simplex_iteration_count or info.ipm_iteration_count)
     if model != core.HighsModelStatus.kOptimal:
         return _judged(b, model, f"model_status is {highs.modelStatusToString(model)}; "
                        f"primal_status is "
-                       f"{highs.solutionStatusToString(info.primal_solution_status)}")
+                       f"{highs.solutionStatusToString(info.primal_solution_status)}", nit)
     solution = highs.getSolution()
     x = np.array(solution.col_value)
     slack = rhs - solution.row_value
@@ -274,15 +305,16 @@ def _by_highs(b: _Binding, c: FloatArray, A: FloatArray, rhs: FloatArray, bounds
     status, message = b.to_scipy_status(model, highs.modelStatusToString(model))
     status, message = b.check_result(x, fun, status, slack, np.array(slack[m:]), limits,
                                      _CHECK_TOL, message, None)
-    return LPResult(int(status), str(message), x, float(fun), np.array(solution.row_dual)[:m])
+    return LPResult(int(status), str(message), x, float(fun), np.array(solution.row_dual)[:m],
+                    nit)
 
 
-def _judged(b: _Binding, model: Any, text: str) -> LPResult:
+def _judged(b: _Binding, model: Any, text: str, nit: int = 0) -> LPResult:
     """A program HiGHS did not solve: ``linprog``'s status and message, no solution."""
     status, message = b.to_scipy_status(model, text)
     status, message = b.check_result(None, None, status, None, None, None, _CHECK_TOL, message,
                                      None)
-    return LPResult(int(status), str(message), None, None, None)
+    return LPResult(int(status), str(message), None, None, None, nit)
 
 
 def _finite(x: FloatArray, core: Any) -> FloatArray:

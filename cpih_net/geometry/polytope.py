@@ -178,10 +178,12 @@ _LP_ANSWERS = frozenset({0, 2, 3})
 #: attackers, round 15) met a 258 x 261 slack program on which it ran for over an hour, at
 #: about 0.6 ms an iteration. Converging solves take tens of iterations; one stopped at the
 #: limit is a failure like any other (status 1), which each caller meets by shrinking.
+#: (linprog's ``maxiter`` limits both kinds of iteration: the crossover's simplex ones too.)
 _IPM_ITERATIONS = 1000
 
 #: What HiGHS is asked next, in order, while it fails: the interior-point method, then both
-#: methods without presolve (seen to succeed where presolve on far-apart offsets fails).
+#: methods without presolve (seen to succeed where presolve on far-apart offsets fails). An ask
+#: without ``maxiter`` gets the program's simplex limit (:func:`_lp`).
 _LP_RETRIES: tuple[tuple[str, dict[str, bool | int]], ...] = (
     ("highs-ipm", {"maxiter": _IPM_ITERATIONS}), ("highs-ds", {"presolve": False}),
     ("highs-ipm", {"presolve": False, "maxiter": _IPM_ITERATIONS}))
@@ -192,16 +194,20 @@ def _lp(c: FloatArray, A_ub: FloatArray, b_ub: FloatArray, bounds: list[tuple[fl
     """HiGHS with feasibility tolerances well below the geometry's own, asked again by the
     methods of ``_LP_RETRIES`` while it fails.
 
-    The result may still be a failure (``status`` not in ``_LP_ANSWERS``); each caller then
-    does what can only shrink the region it computes, never enlarge it. Each program is
-    solved by :func:`~cpih_net.geometry.highs.solve`: ``linprog``'s answer, bit for bit, at
-    about half the cost.
+    Every ask has an iteration limit: the dual simplex (the first ask, the retry without
+    presolve) that of :func:`~cpih_net.geometry.highs.simplex_limit`, the interior-point
+    retries ``_IPM_ITERATIONS``; so no program, whatever its values, keeps HiGHS going without
+    bound. The result may still be a failure (``status`` not in ``_LP_ANSWERS``, a limit
+    reached among them); each caller then does what can only shrink the region it computes,
+    never enlarge it. Each program is solved by :func:`~cpih_net.geometry.highs.solve`:
+    ``linprog``'s answer, bit for bit, at about half the cost.
     """
-    res = highs.solve(c, A_ub, b_ub, bounds, "highs", _LP_OPTIONS)
+    limit = {"maxiter": highs.simplex_limit(*A_ub.shape)}
+    res = highs.solve(c, A_ub, b_ub, bounds, "highs", {**_LP_OPTIONS, **limit})
     for method, extra in _LP_RETRIES:
         if res.status in _LP_ANSWERS:
             break
-        res = highs.solve(c, A_ub, b_ub, bounds, method, {**_LP_OPTIONS, **extra})
+        res = highs.solve(c, A_ub, b_ub, bounds, method, {**_LP_OPTIONS, **limit, **extra})
     return res
 
 

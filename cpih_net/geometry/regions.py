@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cpih_net.errors import DimensionMismatchError, InvalidInputError, InvalidRegionError
+from cpih_net.geometry.highs import simplex_limit
 
 __all__ = ["Ball", "Box", "Point", "Polytope", "Region", "common_dimension", "in_frame"]
 
@@ -598,13 +599,16 @@ class Polytope(Region):
     def _contains(self, x: FloatArray, tol: float) -> bool:
         from scipy.optimize import linprog
 
-        n = self._v.shape[0]
+        n, d = self._v.shape
         res = linprog(
             np.zeros(n),
             A_eq=np.vstack([self._v.T, np.ones(n)]),
             b_eq=np.append(x, 1.0),
             bounds=(0, None),
             method="highs",
+            # a bound on HiGHS' work (it sets none): a program stopped there (status 1) is
+            # answered as one HiGHS could not solve, by the distance below
+            options={"maxiter": simplex_limit(d + 1, n)},
         )
         if res.status == 0:
             return True

@@ -16,11 +16,15 @@ from cpih_net.geometry.polytope import _IPM_ITERATIONS, _LP_OPTIONS, _LP_RETRIES
 
 Program = tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float | None, float | None]]]
 
-# the geometry's own calls (``polytope._lp``: the first ask, then its retries), the retries
-# without their iteration limit, and limits small enough to be reached
+# the geometry's own calls (``polytope._lp``: the first ask, then its retries, every one with
+# its iteration limit: the simplex asks get ``highs.simplex_limit``, 1,024 for every program
+# here), the same without their limits, and limits small enough to be reached
+_SIMPLEX = {"maxiter": highs.SIMPLEX_ITERATIONS_FLOOR}
 METHODS: list[tuple[str, dict[str, Any]]] = [
+    ("highs", _SIMPLEX), *[(m, {**_SIMPLEX, **extra}) for m, extra in _LP_RETRIES],
     ("highs", {}), *_LP_RETRIES, ("highs-ipm", {}), ("highs-ipm", {"presolve": False}),
-    ("highs", {"presolve": False}), ("highs-ds", {"maxiter": 1}), ("highs-ipm", {"maxiter": 2})]
+    ("highs", {"presolve": False}), ("highs-ds", {"maxiter": 1}), ("highs-ipm", {"maxiter": 2}),
+    ("highs", {"maxiter": 1}), ("highs", {"presolve": False, "maxiter": 2})]
 
 
 def _chebyshev(A: np.ndarray, b: np.ndarray, cap: float | None = 4.0) -> Program:
@@ -73,6 +77,7 @@ def _programs() -> list[tuple[str, Program]]:
 def _same(expected: Any, got: highs.LPResult) -> None:
     assert got.status == expected.status
     assert got.message == expected.message
+    assert got.nit == expected.nit
     assert (got.x is None) == (expected.x is None)
     if expected.x is not None:
         assert got.x is not None and got.marginals is not None
@@ -93,9 +98,13 @@ def test_solve_is_linprog_bit_for_bit(name: str, program: Program, method: str,
 
 
 def test_the_programs_reach_every_answer() -> None:
-    """The corpus is hostile enough to matter: solved, infeasible and unbounded all occur."""
+    """The corpus is hostile enough to matter: solved, infeasible and unbounded all occur, and
+    so does a simplex stopped by its iteration limit."""
     seen = {highs.solve(*program, "highs", _LP_OPTIONS).status for _, program in _programs()}
     assert {0, 2, 3} <= seen
+    stopped = {highs.solve(*program, "highs", {**_LP_OPTIONS, "maxiter": 1}).status
+               for _, program in _programs()}
+    assert 1 in stopped
 
 
 def test_the_binding_is_used_and_cheaper() -> None:
@@ -254,3 +263,98 @@ def test_the_stalling_region_gets_the_row_by_row_answer() -> None:
     reference = polytope._max_slack_rows(A, b, tol, np.ones(A.shape[0], dtype=bool))
     assert got.tolist() == reference.tolist()
     assert 0 < int(got.sum()) < A.shape[0]  # a flat region: some rows tight, not all
+
+
+def test_every_ask_of_the_geometry_has_an_iteration_limit(monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """``polytope._lp`` on a program every method fails on (so that it asks them all): the
+    first ask and the dual-simplex retry carry the program's simplex limit, the interior-point
+    retries ``_IPM_ITERATIONS``; none runs unbounded."""
+    from cpih_net.geometry import polytope
+
+    asked: list[tuple[str, dict[str, Any]]] = []
+    real = highs.solve
+
+    def spy(c: Any, A: Any, b: Any, bounds: Any, method: str = "highs",
+            options: Any = None) -> highs.LPResult:
+        asked.append((method, dict(options or {})))
+        return real(c, A, b, bounds, method, options)
+
+    monkeypatch.setattr(highs, "solve", spy)
+    c, A, b, bounds = _stalling_program()
+    polytope._lp(c, A, b, bounds)
+    assert [m for m, _ in asked] == ["highs", *[m for m, _ in _LP_RETRIES]]
+    limit = highs.simplex_limit(*A.shape)
+    assert limit >= 16 * sum(A.shape)
+    assert [o["maxiter"] for _, o in asked] == [
+        _IPM_ITERATIONS if m == "highs-ipm" else limit for m, _ in asked]
+
+
+@pytest.mark.parametrize(("rows", "columns"), [(1, 1), (6, 4), (258, 261), (5000, 5003)])
+def test_the_simplex_limit_is_far_above_what_solves_take(rows: int, columns: int) -> None:
+    # the geometry's solves take at most 0.9 (rows + columns) iterations (bench/lp_iterations.py)
+    limit = highs.simplex_limit(rows, columns)
+    assert limit >= max(highs.SIMPLEX_ITERATIONS_FLOOR, 16 * (rows + columns))
+    assert limit < 32 * (rows + columns) + highs.SIMPLEX_ITERATIONS_FLOOR
+    assert limit & (limit - 1) == 0  # a power of two: few option sets
+
+
+#: The attacker's hook, run in a child: every limit made tiny (an attacker who could make
+#: solves need more iterations than the limits allow gets this), then the geometry asked about
+#: the stalling region. Prints the first ask's status; whether every row the row-by-row
+#: reference finds implicit is implicit (a face: only smaller); whether every vertex of the
+#: region lies in the hull of the vertices found without the hook (only smaller), and how many.
+_TINY_LIMITS = """
+import numpy as np, tests.geometry.test_highs as t
+from scipy.optimize import linprog
+from cpih_net.geometry import highs, polytope
+A, b, tol, centre = t._stalling_region()
+whole = polytope._vertices_in_unit_frame(A, b, tol)
+reference = polytope._max_slack_rows(A, b, tol, np.ones(A.shape[0], dtype=bool))
+def in_hull(x):
+    n = whole.shape[0]
+    res = linprog(np.zeros(n), A_eq=np.vstack([whole.T, np.ones(n)]), b_eq=np.append(x, 1.0),
+                  bounds=(0, None), method="highs", options={"primal_feasibility_tolerance": 1e-7})
+    return res.status == 0
+retries = polytope._LP_RETRIES
+for limit in LIMITS:
+    polytope.highs.simplex_limit = lambda rows, columns: limit
+    polytope._LP_RETRIES = tuple((m, {**o, "maxiter": limit} if "maxiter" in o else o)
+                                 for m, o in retries)
+    c, lp_A, lp_b, bounds = t._stalling_program()
+    print(highs.solve(c, lp_A, lp_b, bounds, "highs",
+                      {**polytope._LP_OPTIONS, "maxiter": limit}).status)
+    got = polytope._implicit_equalities(A, b, tol, centre)
+    print(bool(np.all(got >= reference)), int(got.sum()), int(reference.sum()))
+    v = polytope._vertices_in_unit_frame(A, b, tol)
+    print(all(in_hull(x) for x in v), v.shape[0])
+"""
+
+
+def test_a_solve_stopped_by_its_limit_is_met_by_shrinking() -> None:
+    """Every LP of the geometry stopped after 1 and after 30 iterations (status 1): the stopped
+    solves are failures like any other, met by shrinking (more rows taken as implicit, a
+    smaller or empty vertex set), never by a bigger region or an exception. In a child
+    process with a deadline, so that an unbounded solve fails this test instead of hanging
+    the suite."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    limits = (1, 30)
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, "-c", f"LIMITS = {limits!r}\n" + _TINY_LIMITS],
+                          cwd=root, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().split("\n")
+    assert len(lines) == 3 * len(limits)
+    sizes = []
+    for k in range(len(limits)):
+        first, implicit, vertices = lines[3 * k: 3 * k + 3]
+        assert first == "1"  # the first ask stopped by its limit
+        superset, got, reference = implicit.split()
+        assert superset == "True" and int(got) >= int(reference) > 0
+        inside, count = vertices.split()
+        assert inside == "True"
+        sizes.append(int(count))
+    assert sizes[0] == 0 < sizes[1]  # all asks stopped: empty; some answered: the face
