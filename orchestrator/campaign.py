@@ -32,7 +32,7 @@ import numpy as np
 
 from cpih_net.geometry.shapes import SHAPES
 from cpih_net.sim.adversaries import STRATEGIES as STRATEGY_REGISTRY
-from cpih_net.sim.executor import Executor, LocalExecutor, RunFailure
+from cpih_net.sim.executor import Executor, LocalExecutor, RunDeadline, RunFailure
 from cpih_net.sim.faults import FAULT_KINDS, FAULTS, FaultSchedule, RandomFaults
 from cpih_net.sim.rules import RULES, CpihRule
 from cpih_net.sim.rules_memory import MemoryRule
@@ -109,6 +109,10 @@ class RunOutcome:
         The Byzantine strategy (``static_far`` for a static outlier at a drawn far-out point).
     lost_reports : int
         Reports the orchestrator of a run over Zenoh never received (should be 0).
+    deadline : float
+        The budget of CPU seconds (``--run-deadline``) the run used up without ending: it was
+        stopped and is not judged (``failed``, reason ``deadline``), and a replay with a bigger
+        budget can judge it; 0 for every run that ended.
     """
 
     index: int
@@ -126,6 +130,7 @@ class RunOutcome:
     imprecision: str = ""
     strategy: str = ""
     lost_reports: int = 0
+    deadline: float = 0.0
 
     @property
     def cpih_violation(self) -> bool:
@@ -163,6 +168,12 @@ class CampaignReport:
         :attr:`RunOutcome.failed`)."""
         return tuple(o for o in self.outcomes if o.failed)
 
+    @property
+    def deadline_runs(self) -> tuple[RunOutcome, ...]:
+        """Runs stopped at their deadline (see :attr:`RunOutcome.deadline`), among the
+        :attr:`failures`."""
+        return tuple(o for o in self.outcomes if o.deadline)
+
     def per_rule(self) -> dict[str, dict[str, int]]:
         """``rule -> {runs, safe, unsafe, unknown, within_bound, safe_within_bound}``."""
         table: dict[str, dict[str, int]] = {}
@@ -190,6 +201,7 @@ class CampaignReport:
             "faults_by_kind": dict(sorted(kinds.items())),
             "cpih_violations_within_bound": len(self.cpih_violations),
             "failed_runs": len(self.failures),
+            "deadline_runs": len(self.deadline_runs),
             "reproducers": list(self.reproducers),
             "per_dimension": _count(self.outcomes, lambda o: [str(o.dim)]),
             "per_imprecision": _count(self.outcomes, lambda o: [o.imprecision]),
@@ -200,13 +212,18 @@ class CampaignReport:
 
 
 def outcome_record(o: RunOutcome) -> dict[str, Any]:
-    """One outcome as JSON (a line of ``results.jsonl``, an entry of ``campaign.json``)."""
-    return {"index": o.index, "transport": o.transport, "rule": o.rule,
-            "within_bound": o.within_bound, "safe": o.safe, "verdict": o.verdict,
-            "faults": list(o.faults), "max_violation": _finite(o.max_violation),
-            "detail": o.detail, "failed": o.failed, "dim": o.dim,
-            "imprecision": o.imprecision, "strategy": o.strategy,
-            "lost_reports": o.lost_reports}
+    """One outcome as JSON (a line of ``results.jsonl``, an entry of ``campaign.json``); a run
+    stopped at its deadline also has ``reason`` (``"deadline"``) and ``deadline`` (its budget,
+    CPU seconds), the others exactly the keys they had before deadlines existed."""
+    rec = {"index": o.index, "transport": o.transport, "rule": o.rule,
+           "within_bound": o.within_bound, "safe": o.safe, "verdict": o.verdict,
+           "faults": list(o.faults), "max_violation": _finite(o.max_violation),
+           "detail": o.detail, "failed": o.failed, "dim": o.dim,
+           "imprecision": o.imprecision, "strategy": o.strategy,
+           "lost_reports": o.lost_reports}
+    if o.deadline:
+        rec.update({"reason": "deadline", "deadline": o.deadline})
+    return rec
 
 
 def _finite(value: float) -> float | str:
@@ -473,6 +490,22 @@ def _failed_run(index: int, scenario_dict: dict[str, Any], error: str) -> RunOut
                       f"simulator error: {error}", failed=True, **_labels(scenario))
 
 
+def _deadline_run(index: int, scenario_dict: dict[str, Any], stopped: RunDeadline) -> RunOutcome:
+    """A run stopped at its deadline: not judged (reason ``deadline``)."""
+    scenario = scenario_from_dict(scenario_dict)
+    return RunOutcome(index, "in-process", scenario.rule.name, False, None, "unknown",
+                      _fault_kinds(scenario), 0.0, scenario_dict, stopped.error, failed=True,
+                      deadline=float(stopped.seconds), **_labels(scenario))
+
+
+def _judges_again(rec: Mapping[str, Any], budget: float | None) -> bool:
+    """Whether ``--resume`` runs a recorded run again: only one stopped at its deadline, and only
+    with a bigger budget (or none) than the one it used up; the same budget would stop it
+    again."""
+    stopped = float(rec.get("deadline", 0.0) or 0.0)
+    return stopped > 0 and (budget is None or budget > stopped)
+
+
 RESULTS_FORMAT = "cpih-net/campaign-results/1"
 
 
@@ -483,7 +516,7 @@ def _outcome_from_record(rec: Mapping[str, Any], scenario: Scenario) -> RunOutco
                       tuple(rec["faults"]), float(mv), scenario_to_dict(scenario),
                       str(rec["detail"]), bool(rec["failed"]), int(rec["dim"]),
                       str(rec["imprecision"]), str(rec["strategy"]),
-                      int(rec.get("lost_reports", 0)))
+                      int(rec.get("lost_reports", 0)), float(rec.get("deadline", 0.0) or 0.0))
 
 
 def read_results(path: Path, header: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
@@ -554,7 +587,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
                  round_timeout: float = 2.0, strategies: Sequence[str] = STRATEGIES,
                  executor: Executor | None = None, resume: bool = False,
                  stop_after: float | None = None, netns: bool = False,
-                 dimensions: Sequence[int] = DIMENSIONS) -> CampaignReport:
+                 dimensions: Sequence[int] = DIMENSIONS,
+                 run_deadline: float | None = None) -> CampaignReport:
     """Run ``runs`` in-process scenarios and ``distributed`` over Zenoh; see the module notes.
 
     Every outcome is appended to ``OUT/results.jsonl`` as it arrives (one line per run, keyed
@@ -584,7 +618,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         a cluster); default a local pool of ``jobs`` processes. The outcomes do not depend on
         it. The runs over Zenoh and the shrinking of reproducers always run on this machine.
     resume : bool
-        Continue the campaign recorded in ``OUT/results.jsonl``.
+        Continue the campaign recorded in ``OUT/results.jsonl``. A run recorded as stopped at
+        its deadline is run again only when the budget now is bigger (or none).
     stop_after : float, optional
         Start no new run after this many seconds; the report then covers the runs done
         (``complete`` is false in ``campaign.json``; ``resume=True`` finishes it later).
@@ -594,10 +629,17 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
         Run the distributed sample with ``cpih run --netns`` (root): the router and every
         agent in network namespaces, plus link faults made by the kernel in every run
         (``link_down``, ``link_oneway``; see :mod:`orchestrator.netns`).
+    run_deadline : float, optional
+        CPU seconds each in-process run of the default executor may use (``None``: no limit;
+        a given ``executor`` has its own, :attr:`~cpih_net.sim.executor.Executor.deadline`). A
+        run that uses them up is stopped, recorded as not judged (reason ``deadline``,
+        :attr:`RunOutcome.deadline`), and the campaign goes on; every other run's outcome is
+        the same with or without a deadline.
     """
     from tqdm import tqdm
 
     started = time.monotonic()
+    budget = run_deadline if executor is None else executor.deadline
     out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="cpih-campaign-"))
     out.mkdir(parents=True, exist_ok=True)
     header = {"format": RESULTS_FORMAT, "seed": seed, "strategies": list(strategies),
@@ -605,7 +647,8 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     results_path = out / "results.jsonl"
     done: dict[int, dict[str, Any]] = {}
     if resume and results_path.exists():
-        done = read_results(results_path, header)
+        done = {i: rec for i, rec in read_results(results_path, header).items()
+                if not _judges_again(rec, budget)}
         with results_path.open("rb+") as fh:  # drop a torn last line before appending
             data = fh.read()
             if data and not data.endswith(b"\n"):
@@ -635,13 +678,14 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
                             key=lambda i: (expected_cost(drawn[i]), i))]
     try:
         if todo and not late():  # (a tiny --stop-after with --resume: just the report)
-            local = LocalExecutor(jobs) if executor is None else None
+            local = LocalExecutor(jobs, deadline=run_deadline) if executor is None else None
             pool = local if local is not None else executor
             assert pool is not None
             try:
                 for k, r in pool.map_unordered(_run_item, todo):
                     i, d = todo[k]
-                    o = _failed_run(i, d, r.error) if isinstance(r, RunFailure) else r
+                    o = _deadline_run(i, d, r) if isinstance(r, RunDeadline) else \
+                        _failed_run(i, d, r.error) if isinstance(r, RunFailure) else r
                     if i not in outcomes:
                         outcomes[i] = o
                         record(o)
@@ -682,6 +726,7 @@ def run_campaign(runs: int, seed: int, *, distributed: int = 0, jobs: int | None
     doc["netns"] = netns
     doc["dimensions"] = list(dimensions)
     doc["lost_reports"] = sum(o.lost_reports for o in ordered)
+    doc["run_deadline"] = budget
     if netns or any(o.faults and "netem" in o.faults for o in ordered):
         from orchestrator.faults import netem_support
 

@@ -15,7 +15,16 @@ Exit codes: 0 no CPIH run within the resilience bound violated safety; 1 one did
 scenario reproducing it is written to ``OUT/repro-<run>.toml``); 2 bad arguments, an
 unreachable cluster, Ctrl-C (the outstanding runs are cancelled), or some runs could not be
 judged because something failed (a strategy plug-in raised or returned garbage, the simulator
-raised): one line each is printed, and they are ``failed`` in ``campaign.json``.
+raised, or a run used up its ``--run-deadline``): one line each is printed, and they are
+``failed`` in ``campaign.json``.
+
+``--run-deadline SECONDS`` (default :data:`DEFAULT_RUN_DEADLINE`, 0 = none) is the budget of CPU
+seconds of each in-process run: a run that uses it up without ending (stuck in C code, or
+blocked for ten times as long in wall-clock seconds) is stopped with its worker process, which
+is replaced; the run is recorded as not judged (``"reason": "deadline"``) and the campaign goes
+on. ``--resume`` with a bigger budget (or 0) runs such runs again; with the same budget it
+keeps them. Not with ``--scheduler`` (Dask cannot stop a task stuck in C code: the option is
+refused there and no deadline applies; docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -25,7 +34,12 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["configure", "run"]
+__all__ = ["DEFAULT_RUN_DEADLINE", "configure", "run"]
+
+#: CPU seconds each in-process run may use by default: seven times the slowest of campaign
+#: 2026's 10,000 runs (run 4220, 260 s on a quiet machine), so that only a run without end
+#: meets it
+DEFAULT_RUN_DEADLINE = 1800.0
 
 
 def _non_negative(text: str) -> int:
@@ -66,6 +80,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-after", type=float, default=None, metavar="SECONDS",
                         help="start no new run after SECONDS; report the runs done "
                              "(--resume finishes the campaign later)")
+    parser.add_argument("--run-deadline", type=float, default=None, metavar="SECONDS",
+                        help="CPU seconds each in-process run may use; a run that uses them up "
+                             "is stopped and recorded as not judged (reason deadline) "
+                             f"(default {DEFAULT_RUN_DEADLINE:g}; 0 = none; not with "
+                             "--scheduler)")
     parser.add_argument("--strategy", action="append", default=None, metavar="NAME",
                         help="a Byzantine strategy to draw from (a built-in name or a dotted "
                              "path package.module:Class; repeatable; default: the built-ins)")
@@ -91,6 +110,19 @@ def run(args: argparse.Namespace) -> int:
     if args.stop_after is not None and args.stop_after <= 0:
         print("cpih campaign: error: --stop-after: must be > 0", file=sys.stderr)
         return 2
+    deadline = args.run_deadline
+    if deadline is not None and not (deadline >= 0 and deadline < float("inf")):
+        print("cpih campaign: error: --run-deadline: must be >= 0 (0: none)", file=sys.stderr)
+        return 2
+    if args.scheduler is not None:
+        if deadline:
+            print("cpih campaign: error: --run-deadline: not with --scheduler (a Dask task "
+                  "stuck in C code cannot be stopped; docs/reliability.md)", file=sys.stderr)
+            return 2
+        deadline = None
+    elif deadline is None:
+        deadline = DEFAULT_RUN_DEADLINE
+    deadline = deadline or None  # 0: none
     if args.netns:
         from orchestrator.netns import available
 
@@ -108,8 +140,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"cpih campaign: error: --strategy: {exc}", file=sys.stderr)
         return 2
     try:
-        with from_arguments(args, args.jobs or None,
-                            packages=("cpih_net", "orchestrator")) as executor:
+        with from_arguments(args, args.jobs or None, packages=("cpih_net", "orchestrator"),
+                            deadline=deadline) as executor:
             report = run_campaign(args.runs, args.seed, distributed=args.distributed,
                                   out=Path(args.out) if args.out else None,
                                   progress=not args.quiet, round_timeout=args.round_timeout,
@@ -151,6 +183,10 @@ def run(args: argparse.Namespace) -> int:
     for o in report.failures[:5]:
         print(f"cpih campaign: run {o.index} ({o.transport}, rule {o.rule}) could not be "
               f"judged: {o.detail}", file=sys.stderr)
+    if report.deadline_runs:
+        print(f"cpih campaign: {len(report.deadline_runs)} runs stopped at their deadline "
+              f"({deadline:g} CPU seconds each), not judged: --resume with a bigger "
+              f"--run-deadline (or 0) judges them", file=sys.stderr)
     if report.cpih_violations:
         print(f"CPIH VIOLATED SAFETY within the resilience bound in "
               f"{len(report.cpih_violations)} runs; reproducers: "

@@ -58,11 +58,12 @@ def simplex_limit(rows: int, columns: int) -> int:
     columns)`` rounded up to a power of two, at least 1,024.
 
     HiGHS sets no limit of its own, so a program an attacker shapes could keep it pivoting
-    without bound. The geometry's programs take at most ``0.9 (rows + columns)`` dual-simplex
-    iterations (campaign 2026, 275 runs of d = 2-3, 14,500 programs: most take 4-15, the
-    slack programs of thin regions up to 332 with 321 rows; the geometry's test corpus: at
-    most 110), so the limit is far above any solve that converges, and a program stopped by
-    it (status 1) is a solver failure like any other. Each iteration's work is bounded by the
+    without bound. The geometry's programs take at most ``1.34 (rows + columns)`` simplex
+    iterations (``bench/lp_iterations.py``: 305 runs of campaign 2026 with d = 2-3, 31,182
+    programs, most taking 4-15 iterations, the slack programs of thin regions up to 332 with
+    321 rows; the geometry's test corpus, 5,925 programs, at most 110), so the limit is twelve
+    times above any solve seen, and a program stopped by it (status 1) is a solver failure
+    like any other. Each iteration's work is bounded by the
     program's size, so the limit bounds the whole solve's. A power of two, so that few
     distinct option sets are built (:func:`_options` caches them).
 

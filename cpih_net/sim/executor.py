@@ -38,6 +38,7 @@ import importlib.metadata
 import importlib.util
 import itertools
 import logging
+import math
 import multiprocessing
 import os
 import platform
@@ -60,6 +61,7 @@ __all__ = [
     "DaskExecutor",
     "Executor",
     "LocalExecutor",
+    "RunDeadline",
     "RunFailure",
     "add_arguments",
     "die_with_parent",
@@ -151,6 +153,22 @@ class RunFailure:
     error: str
 
 
+@dataclass(frozen=True)
+class RunDeadline(RunFailure):
+    """A run stopped because it used more than its budget of CPU seconds (``deadline``).
+
+    A run that needs more may be stuck (in C code, where nothing else can stop it) or only
+    slow: it is not judged, and a replay with a bigger budget can judge it.
+
+    Attributes
+    ----------
+    seconds : float
+        The budget it used up.
+    """
+
+    seconds: float = 0.0
+
+
 def run_chunk(fn: Callable[[T], R], chunk: Sequence[tuple[int, T]]) -> list[tuple[int, R | RunFailure]]:
     """Run ``fn`` on every ``(index, item)`` of a chunk: the unit of work a worker receives.
 
@@ -184,6 +202,8 @@ class Executor(ABC):
 
     #: a short description for messages ("local pool of 4 processes", "Dask at tcp://...")
     description: str = "executor"
+    #: the CPU seconds each run may use (:class:`LocalExecutor`); ``None``: no limit
+    deadline: float | None = None
 
     @abstractmethod
     def map_unordered(self, fn: Callable[[T], R],
@@ -227,22 +247,38 @@ class LocalExecutor(Executor):
     an interrupted map, which stops them); they die with this process, however it ends
     (:func:`die_with_parent`).
 
+    With a ``deadline``, every run executes in a worker process (``jobs=1`` too) under a budget
+    of CPU seconds (``RLIMIT_CPU``, set afresh before each run, in whole seconds): a run that
+    uses it up, stuck in C code or only slow, is killed with its worker by the kernel
+    (``SIGXCPU``) and gives a :class:`RunDeadline`; so is one still going after
+    :data:`WALL_FACTOR` times the budget in wall-clock seconds (blocked without using the CPU).
+    A fresh worker replaces it and the other runs go on. CPU seconds, not
+    wall-clock ones, so that the load of the machine does not decide which runs are cut (the
+    machine's speed still does: the budget should be generous). The other runs' results are the
+    same with or without it.
+
     Parameters
     ----------
     jobs : int, optional
         Worker processes (default: every core).
     chunk_size : int
         Runs per task sent to a worker process.
+    deadline : float, optional
+        CPU seconds each run may use (``None``: no limit).
     """
 
-    def __init__(self, jobs: int | None = None, *, chunk_size: int = 1) -> None:
+    def __init__(self, jobs: int | None = None, *, chunk_size: int = 1,
+                 deadline: float | None = None) -> None:
         if jobs is not None and jobs < 1:
             raise ExecutorError(f"jobs must be >= 1, got {jobs}")
         if chunk_size < 1:
             raise ExecutorError(f"chunk size must be >= 1, got {chunk_size}")
+        if deadline is not None and not (deadline > 0 and math.isfinite(deadline)):
+            raise ExecutorError(f"the run deadline must be > 0 CPU seconds, got {deadline}")
         self.jobs = jobs or os.cpu_count() or 1
         self.chunk_size = chunk_size
-        self.description = ("this process" if self.jobs == 1
+        self.deadline = deadline
+        self.description = ("this process" if self.jobs == 1 and deadline is None
                             else f"local pool of {self.jobs} processes")
         self._pool: ProcessPoolExecutor | None = None
         self._pool_size = 0
@@ -260,6 +296,9 @@ class LocalExecutor(Executor):
     def map_unordered(self, fn: Callable[[T], R],
                       items: Sequence[T]) -> Iterator[tuple[int, R | RunFailure]]:
         chunks = _chunks(items, self.chunk_size)
+        if self.deadline is not None:
+            yield from _supervised(fn, chunks, self.jobs, self.deadline)
+            return
         if self.jobs == 1 or len(chunks) <= 1:
             for chunk in chunks:
                 yield from run_chunk(fn, chunk)
@@ -292,6 +331,138 @@ class LocalExecutor(Executor):
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+
+#: A run with a deadline of ``D`` CPU seconds is also stopped after ``WALL_FACTOR * D``
+#: wall-clock seconds: one blocked without using the CPU (asleep, deadlocked) never uses up
+#: its CPU budget.
+WALL_FACTOR = 10
+
+
+def _cpu_seconds() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return float(usage.ru_utime + usage.ru_stime)
+
+
+def _budget_worker(conn: Any, parent: int, deadline: float) -> None:
+    """A supervised worker: ``(fn, chunk)`` in, one ``(index, result)`` out per run, each run
+    under ``deadline`` CPU seconds (the kernel kills this process with ``SIGXCPU`` past it)."""
+    import resource
+
+    _start_worker(parent)
+    with contextlib.suppress(ValueError, OSError):  # no core file of a run killed for its time
+        resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    hard = resource.getrlimit(resource.RLIMIT_CPU)[1]
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        if task is None:
+            return
+        fn, chunk = task
+        for index, item in chunk:
+            soft = math.ceil(_cpu_seconds() + deadline)
+            if hard != resource.RLIM_INFINITY:
+                soft = min(soft, hard)
+            resource.setrlimit(resource.RLIMIT_CPU, (soft, hard))
+            conn.send(run_chunk(fn, [(index, item)])[0])
+
+
+class _Worker:
+    """One supervised worker process and the chunk it is running."""
+
+    def __init__(self, deadline: float) -> None:
+        context = multiprocessing.get_context("spawn")
+        self.conn, theirs = context.Pipe()
+        self.process = context.Process(target=_budget_worker,
+                                       args=(theirs, os.getpid(), deadline), daemon=True)
+        self.process.start()
+        theirs.close()
+        self.chunk: list[Any] = []
+        self.done = 0
+        #: when the run it is on started (``time.monotonic``); whether it was killed for idling
+        self.since = 0.0
+        self.idled = False
+
+    def stop(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(timeout=10)
+
+
+def _supervised(fn: Callable[[T], R], chunks: list[list[tuple[int, T]]], jobs: int,
+                deadline: float) -> Iterator[tuple[int, R | RunFailure]]:
+    """:meth:`LocalExecutor.map_unordered` with a CPU budget per run: each worker runs one
+    chunk at a time and reports each run as it ends, so that the run a dead worker was on is
+    known; one killed for its time (``SIGXCPU``, or by this process after ``WALL_FACTOR``
+    times the budget in wall-clock seconds) gives a :class:`RunDeadline`, is replaced and its
+    worker's chunk goes on in a fresh one. A worker dead of anything else is an
+    :class:`~cpih_net.errors.ExecutorError`, as in the pool without a deadline."""
+    import signal
+    from multiprocessing.connection import wait as wait_for
+
+    queue: deque[list[tuple[int, T]]] = deque(chunks)
+    workers: list[_Worker] = []
+    wall = WALL_FACTOR * deadline
+    try:
+        workers = [_Worker(deadline) for _ in range(max(1, min(jobs, len(chunks))))]
+        idle = list(workers)
+        while queue or len(idle) < len(workers):
+            while queue and idle:
+                w = idle.pop()
+                w.chunk, w.done, w.since = queue.popleft(), 0, time.monotonic()
+                w.conn.send((fn, w.chunk))
+            busy = [w for w in workers if w not in idle]
+            now = time.monotonic()
+            for w in busy:  # blocked without using the CPU (asleep, deadlocked): stopped too
+                if now - w.since > wall and w.process.is_alive():
+                    w.idled = True
+                    w.process.kill()
+            ready = set(wait_for([w.conn for w in busy] + [w.process.sentinel for w in busy],
+                                 timeout=max(0.0, min(w.since for w in busy) + wall - now)))
+            for w in busy:
+                dead = w.process.sentinel in ready
+                if w.conn in ready or dead:
+                    try:
+                        while w.conn.poll():  # every result sent before it died, too
+                            yield w.conn.recv()
+                            w.done += 1
+                            w.since = time.monotonic()
+                    except (EOFError, OSError):
+                        dead = True
+                if w.done == len(w.chunk) and not dead:
+                    idle.append(w)
+                    continue
+                if not dead:
+                    continue
+                w.process.join(timeout=10)
+                code = w.process.exitcode
+                if code != -signal.SIGXCPU and not w.idled:
+                    raise ExecutorError(f"a worker process of the local pool died (exit {code}:"
+                                        f" killed, or out of memory) while running")
+                stuck, rest = w.chunk[w.done], w.chunk[w.done + 1:]
+                used = (f"more than {deadline:g} CPU seconds" if not w.idled else
+                        f"{wall:g} wall-clock seconds ({WALL_FACTOR} times its budget of "
+                        f"{deadline:g} CPU seconds) without ending")
+                yield stuck[0], RunDeadline(
+                    f"deadline: the run used {used} (a bigger budget can judge it)", deadline)
+                if rest:
+                    queue.appendleft(rest)
+                w.stop()
+                fresh = _Worker(deadline)
+                workers[workers.index(w)] = fresh
+                idle.append(fresh)
+    finally:
+        for w in workers:
+            with contextlib.suppress(OSError, BrokenPipeError):
+                if w.process.is_alive():
+                    w.conn.send(None)
+            w.stop()
 
 
 # --------------------------------------------------------------------------- Dask
@@ -541,12 +712,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def from_arguments(args: argparse.Namespace, jobs: int | None,
-                   packages: Sequence[str] = DEFAULT_PACKAGES) -> Executor:
-    """The executor that the parsed options ask for (Dask is imported only with --scheduler)."""
+                   packages: Sequence[str] = DEFAULT_PACKAGES,
+                   deadline: float | None = None) -> Executor:
+    """The executor that the parsed options ask for (Dask is imported only with --scheduler);
+    ``deadline``: the CPU seconds each run of the local pool may use (not on Dask)."""
     if args.chunk is not None and args.chunk < 1:
         raise ExecutorError(f"--chunk: must be >= 1, got {args.chunk}")
     if args.scheduler is None:
-        return LocalExecutor(jobs, chunk_size=args.chunk or 1)
+        return LocalExecutor(jobs, chunk_size=args.chunk or 1, deadline=deadline)
     if jobs is not None:
         raise ExecutorError("--jobs and --scheduler exclude each other (the cluster's workers "
                             "decide the parallelism)")

@@ -46,3 +46,33 @@ class KillWorker:
         if ctx.seed == self.seed:
             os.kill(os.getpid(), signal.SIGKILL)
         return np.asarray(ctx.states[ctx.receiver] + 1.0)
+
+
+def spin(x: int) -> int:
+    """Spin on the CPU without end when ``x`` is 1 (a run stuck in a loop); else ``x``."""
+    while x == 1:
+        pass
+    return x
+
+
+def nap(x: int) -> int:
+    """Sleep without end when ``x`` is 1 (a run blocked without using the CPU); else ``x``."""
+    import time
+
+    while x == 1:
+        time.sleep(3600)
+    return x
+
+
+class Spin:
+    """A Byzantine strategy whose code never returns (it spins on the CPU) in runs with the
+    seed ``seed``, or in every run (``seed=None``, the default): what a value that makes a
+    computation run without bound does to a run."""
+
+    def __init__(self, seed: int | None = None) -> None:
+        self.seed = seed
+
+    def value(self, ctx: AdversaryContext) -> np.ndarray:
+        while self.seed is None or ctx.seed == self.seed:
+            pass
+        return np.asarray(ctx.states[ctx.receiver] + 1.0)

@@ -294,3 +294,38 @@ def test_fingerprint_tells_edited_sources_apart(tmp_path: Path,
     assert second["cpih_net sources"] == first["cpih_net sources"]
     assert environment_fingerprint(("no_such_package_here",))["no_such_package_here sources"] \
         == "missing"
+
+
+def test_a_run_past_its_cpu_deadline_is_stopped_and_the_others_go_on() -> None:
+    """A run that spins without end (as one stuck in C code does) is killed with its worker by
+    the kernel after its budget of CPU seconds and gives a ``RunDeadline``; a fresh worker
+    takes the rest of the chunk, and every other run's result is the one without a deadline."""
+    from cpih_net.sim.executor import RunDeadline
+
+    items = [0, 1, 2, 3, 4, 5]  # chunks [0, 1, 2] and [3, 4, 5]: 2 is run by a fresh worker
+    with LocalExecutor(jobs=2, chunk_size=3, deadline=1) as executor:
+        out = executor.map(plugins.spin, items)
+    assert [out[k] for k in (0, 2, 3, 4, 5)] == [0, 2, 3, 4, 5]
+    stopped = out[1]
+    assert isinstance(stopped, RunDeadline) and stopped.seconds == 1
+    assert "deadline" in stopped.error and "CPU seconds" in stopped.error
+
+
+@pytest.mark.slow
+def test_a_run_blocked_without_using_the_cpu_is_stopped_by_the_wall_clock() -> None:
+    """Asleep for ever, a run never uses up a CPU budget: it is stopped after ``WALL_FACTOR``
+    times the budget in wall-clock seconds (here 10 x 0.3 s)."""
+    from cpih_net.sim.executor import WALL_FACTOR, RunDeadline
+
+    with LocalExecutor(jobs=2, deadline=0.3) as executor:
+        out = executor.map(plugins.nap, [0, 1, 2, 3])
+    assert [out[k] for k in (0, 2, 3)] == [0, 2, 3]
+    assert isinstance(out[1], RunDeadline) and f"{WALL_FACTOR * 0.3:g} wall-clock" in out[1].error
+
+
+def test_a_worker_dead_of_something_else_is_still_a_clear_error_with_a_deadline() -> None:
+    with LocalExecutor(jobs=2, deadline=60) as executor, pytest.raises(ExecutorError,
+                                                                       match="died"):
+        executor.map(plugins.die, [0, 1, 2, 3])
+    with pytest.raises(ExecutorError, match="deadline"):
+        LocalExecutor(deadline=0)

@@ -248,3 +248,48 @@ def test_a_campaign_runs_its_cheapest_runs_first_and_finds_the_same(tmp_path: Pa
                             progress=False, dimensions=(1, 2))
     strip = lambda o: {k: v for k, v in outcome_record(o).items() if k != "elapsed"}  # noqa: E731
     assert [strip(o) for o in report.outcomes] == [strip(o) for o in in_order.outcomes]
+
+
+def test_a_campaign_with_a_run_that_never_ends_finishes_and_says_so(tmp_path: Path) -> None:
+    """A strategy plug-in that spins without end (``tests.cluster.plugins:Spin``, drawn in runs
+    0 and 2 of campaign 4's first six with these strategies) would stall its worker, and the
+    campaign, for ever. With ``--run-deadline 1`` both are stopped after a CPU second, recorded
+    as not judged (reason ``deadline``), the four others are judged exactly as alone in this
+    process, and the exit code is 2 (runs not judged, no violation). ``--resume`` with the same
+    budget keeps the two as they are."""
+    from orchestrator.campaign import (
+        _judges_again,
+        outcome_record,
+        run_in_process,
+        scenario_to_dict,
+    )
+
+    strategies = ("tests.cluster.plugins:Spin", "static_far", "equivocate")
+    command = [sys.executable, "-m", "cpih_net.cli", "campaign", "--runs", "6", "--seed", "4",
+               "--dim", "1", "--jobs", "2", "--quiet", "--run-deadline", "1", "--out",
+               str(tmp_path), *[a for s in strategies for a in ("--strategy", s)]]
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert "2 runs stopped at their deadline" in done.stderr
+    lines = (tmp_path / "results.jsonl").read_text().splitlines()[1:]
+    records = {rec["index"]: rec for rec in map(json.loads, lines)}
+    assert sorted(records) == list(range(6))
+    stopped = sorted(i for i, rec in records.items() if rec.get("reason") == "deadline")
+    assert stopped == [0, 2]
+    for i in stopped:
+        rec = records[i]
+        assert rec["failed"] and rec["safe"] is None and rec["deadline"] == 1.0
+        assert rec["strategy"] == "tests.cluster.plugins:Spin"
+    for i in set(range(6)) - set(stopped):
+        scenario = draw_scenario(4, i, strategies=strategies, dimensions=(1,))
+        alone = outcome_record(run_in_process(i, scenario_to_dict(scenario)))
+        assert records[i] == alone  # the same record, key for key, without a deadline
+    doc = json.loads((tmp_path / "campaign.json").read_text())
+    assert doc["deadline_runs"] == 2 and doc["failed_runs"] == 2 and doc["run_deadline"] == 1
+    again = subprocess.run([*command, "--resume"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 2
+    assert json.loads((tmp_path / "campaign.json").read_text())["resumed_runs"] == 6
+    assert not _judges_again(records[0], 1.0)  # the same budget would stop it again
+    assert _judges_again(records[0], 2.0) and _judges_again(records[0], None)
+    assert not _judges_again(records[1], None)  # a judged run is never redone

@@ -292,7 +292,7 @@ def test_every_ask_of_the_geometry_has_an_iteration_limit(monkeypatch: pytest.Mo
 
 @pytest.mark.parametrize(("rows", "columns"), [(1, 1), (6, 4), (258, 261), (5000, 5003)])
 def test_the_simplex_limit_is_far_above_what_solves_take(rows: int, columns: int) -> None:
-    # the geometry's solves take at most 0.9 (rows + columns) iterations (bench/lp_iterations.py)
+    # the geometry's solves take at most 1.34 (rows + columns) iterations (bench/lp_iterations.py)
     limit = highs.simplex_limit(rows, columns)
     assert limit >= max(highs.SIMPLEX_ITERATIONS_FLOOR, 16 * (rows + columns))
     assert limit < 32 * (rows + columns) + highs.SIMPLEX_ITERATIONS_FLOOR
