@@ -488,6 +488,10 @@ def _network_note(doc: Mapping[str, Any]) -> str:
         parts.append(f"Reports lost: {number(doc.get('lost_reports', 0))}.")
     if doc.get("netem"):
         parts.append(f"tc netem: {doc['netem']}.")
+    if doc.get("deadline_runs"):
+        parts.append(f"{number(doc['deadline_runs'])} runs stopped at their deadline "
+                     f"({doc.get('run_deadline')} CPU seconds each): not judged; cpih campaign "
+                     "--resume with a bigger --run-deadline judges them.")
     if doc.get("complete") is False:
         planned = doc.get("planned", {})
         parts.append(f"Stopped early (--stop-after): {number(doc.get('runs'))} of "

@@ -59,11 +59,12 @@ def simplex_limit(rows: int, columns: int) -> int:
 
     HiGHS sets no limit of its own, so a program an attacker shapes could keep it pivoting
     without bound. The geometry's programs take at most ``1.34 (rows + columns)`` simplex
-    iterations (``bench/lp_iterations.py``: 305 runs of campaign 2026 with d = 2-3, 31,182
-    programs, most taking 4-15 iterations, the slack programs of thin regions up to 332 with
-    321 rows; the geometry's test corpus, 5,925 programs, at most 110), so the limit is twelve
-    times above any solve seen, and a program stopped by it (status 1) is a solver failure
-    like any other. Each iteration's work is bounded by the
+    iterations (``bench/lp_iterations.py``; campaign 2026's first 275 runs with d = 2-3 and no
+    attacker evaluating the receiver's rule, 13,775 programs, and its first 30 with d = 2-3
+    and every strategy, 17,407 programs: most take 4-15 iterations, the slack programs of thin
+    regions up to 332 with 321 rows; the geometry's test corpus, 6,057 programs, at most 110),
+    so the limit is twelve times above any solve seen, and a program stopped by it (status 1)
+    is a solver failure like any other. Each iteration's work is bounded by the
     program's size, so the limit bounds the whole solve's. A power of two, so that few
     distinct option sets are built (:func:`_options` caches them).
 

@@ -350,8 +350,10 @@ def _budget_worker(conn: Any, parent: int, deadline: float) -> None:
     """A supervised worker: ``(fn, chunk)`` in, one ``(index, result)`` out per run, each run
     under ``deadline`` CPU seconds (the kernel kills this process with ``SIGXCPU`` past it)."""
     import resource
+    import signal
 
     _start_worker(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops us
     with contextlib.suppress(ValueError, OSError):  # no core file of a run killed for its time
         resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     hard = resource.getrlimit(resource.RLIMIT_CPU)[1]
@@ -442,17 +444,19 @@ def _supervised(fn: Callable[[T], R], chunks: list[list[tuple[int, T]]], jobs: i
                     continue
                 w.process.join(timeout=10)
                 code = w.process.exitcode
-                if code != -signal.SIGXCPU and not w.idled:
-                    raise ExecutorError(f"a worker process of the local pool died (exit {code}:"
-                                        f" killed, or out of memory) while running")
-                stuck, rest = w.chunk[w.done], w.chunk[w.done + 1:]
-                used = (f"more than {deadline:g} CPU seconds" if not w.idled else
-                        f"{wall:g} wall-clock seconds ({WALL_FACTOR} times its budget of "
-                        f"{deadline:g} CPU seconds) without ending")
-                yield stuck[0], RunDeadline(
-                    f"deadline: the run used {used} (a bigger budget can judge it)", deadline)
-                if rest:
-                    queue.appendleft(rest)
+                if w.done < len(w.chunk):  # (else it died just after its last run: none lost)
+                    if code != -signal.SIGXCPU and not w.idled:
+                        raise ExecutorError(f"a worker process of the local pool died (exit "
+                                            f"{code}: killed, or out of memory) while running")
+                    stuck, rest = w.chunk[w.done], w.chunk[w.done + 1:]
+                    used = (f"more than {deadline:g} CPU seconds" if not w.idled else
+                            f"{wall:g} wall-clock seconds ({WALL_FACTOR} times its budget of "
+                            f"{deadline:g} CPU seconds) without ending")
+                    yield stuck[0], RunDeadline(
+                        f"deadline: the run used {used} (a bigger budget can judge it)",
+                        deadline)
+                    if rest:
+                        queue.appendleft(rest)
                 w.stop()
                 fresh = _Worker(deadline)
                 workers[workers.index(w)] = fresh

@@ -329,3 +329,16 @@ def test_a_worker_dead_of_something_else_is_still_a_clear_error_with_a_deadline(
         executor.map(plugins.die, [0, 1, 2, 3])
     with pytest.raises(ExecutorError, match="deadline"):
         LocalExecutor(deadline=0)
+
+
+@pytest.mark.parametrize(("options", "says"), [
+    (["--run-deadline", "5", "--scheduler", "tcp://127.0.0.1:1"], "not with --scheduler"),
+    (["--run-deadline", "-1"], "must be >= 0"),
+    (["--run-deadline", "nan"], "must be >= 0"),
+])
+def test_bad_run_deadlines_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str],
+                                                   options: list[str], says: str) -> None:
+    assert main(["campaign", "--runs", "1", "--seed", "0", "--quiet", *options]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("cpih campaign: error: --run-deadline")
+    assert says in err

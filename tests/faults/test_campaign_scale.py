@@ -286,6 +286,7 @@ def test_a_campaign_with_a_run_that_never_ends_finishes_and_says_so(tmp_path: Pa
         assert records[i] == alone  # the same record, key for key, without a deadline
     doc = json.loads((tmp_path / "campaign.json").read_text())
     assert doc["deadline_runs"] == 2 and doc["failed_runs"] == 2 and doc["run_deadline"] == 1
+    assert "2 runs stopped at their deadline" in render_campaign_report(tmp_path)
     again = subprocess.run([*command, "--resume"], cwd=ROOT, capture_output=True, text=True,
                            timeout=300)
     assert again.returncode == 2
