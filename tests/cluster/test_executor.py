@@ -296,6 +296,7 @@ def test_fingerprint_tells_edited_sources_apart(tmp_path: Path,
         == "missing"
 
 
+@pytest.mark.slow  # (the default suite has the campaign's: test_campaign_scale.py)
 def test_a_run_past_its_cpu_deadline_is_stopped_and_the_others_go_on() -> None:
     """A run that spins without end (as one stuck in C code does) is killed with its worker by
     the kernel after its budget of CPU seconds and gives a ``RunDeadline``; a fresh worker

@@ -287,9 +287,9 @@ def test_a_campaign_with_a_run_that_never_ends_finishes_and_says_so(tmp_path: Pa
     doc = json.loads((tmp_path / "campaign.json").read_text())
     assert doc["deadline_runs"] == 2 and doc["failed_runs"] == 2 and doc["run_deadline"] == 1
     assert "2 runs stopped at their deadline" in render_campaign_report(tmp_path)
-    again = subprocess.run([*command, "--resume"], cwd=ROOT, capture_output=True, text=True,
-                           timeout=300)
-    assert again.returncode == 2
+    again = run_campaign(6, 4, jobs=2, out=tmp_path, progress=False, strategies=strategies,
+                         dimensions=(1,), resume=True, run_deadline=1.0)
+    assert len(again.deadline_runs) == 2  # kept: nothing was run again
     assert json.loads((tmp_path / "campaign.json").read_text())["resumed_runs"] == 6
     assert not _judges_again(records[0], 1.0)  # the same budget would stop it again
     assert _judges_again(records[0], 2.0) and _judges_again(records[0], None)
