@@ -90,12 +90,15 @@ def test_campaign_on_the_cluster_has_the_local_verdicts(cluster: Cluster, tmp_pa
                      *options]) == 0
         doc = json.loads((out / "campaign.json").read_text())
         del doc["seconds"]
+        budgets.append(doc.pop("run_deadline"))
         table = [line for line in capsys.readouterr().out.splitlines() if " runs in " not in line]
         return doc, table
 
+    budgets: list[float | None] = []
     local = campaign(tmp_path / "local", "--jobs", "1")
     remote = campaign(tmp_path / "remote", "--scheduler", cluster.address, "--chunk", "1")
-    assert local == remote
+    assert local == remote  # the local runs under their default deadline, the cluster's without
+    assert budgets == [1800.0, None]
     assert local[0]["runs"] == 12 and len(local[0]["outcomes"]) == 12
     assert [o["index"] for o in local[0]["outcomes"]] == list(range(12))
 
