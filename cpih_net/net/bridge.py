@@ -24,7 +24,7 @@ import contextlib
 import logging
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Self
 
 import zenoh
 
@@ -71,7 +71,27 @@ def _resolve(waiter: asyncio.Future[bool], value: bool) -> None:
         waiter.set_result(value)
 
 
-class AsyncSubscriber:
+class _Declared:
+    """A Zenoh subscriber held by its owner: undeclared by :meth:`close` or on leaving a
+    ``with`` block, whatever happens."""
+
+    _subscriber: zenoh.Subscriber[None] | None
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        sub, self._subscriber = self._subscriber, None
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class AsyncSubscriber(_Declared):
     """A subscriber whose samples land in an :class:`asyncio.Queue` of ``(key, payload)``.
 
     Parameters
@@ -190,21 +210,8 @@ class AsyncSubscriber:
         finally:
             handle.cancel()
 
-    def close(self) -> None:
-        """Undeclare the subscriber (idempotent)."""
-        sub, self._subscriber = self._subscriber, None
-        if sub is not None:
-            with contextlib.suppress(zenoh.ZError):
-                sub.undeclare()
 
-    def __enter__(self) -> AsyncSubscriber:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class DirectSubscriber:
+class DirectSubscriber(_Declared):
     """A subscriber that hands each sample's key and bytes to ``handle`` on a Zenoh thread.
 
     For a consumer that checks and keeps what arrives in microseconds, under its own lock
@@ -275,16 +282,3 @@ class DirectSubscriber:
             if errors % 1024 == 1:
                 log.exception("%s: a sample's handler failed (%d so far); sample dropped",
                               self.key_expr, errors)
-
-    def close(self) -> None:
-        """Undeclare the subscriber (idempotent)."""
-        sub, self._subscriber = self._subscriber, None
-        if sub is not None:
-            with contextlib.suppress(zenoh.ZError):
-                sub.undeclare()
-
-    def __enter__(self) -> DirectSubscriber:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
