@@ -61,7 +61,7 @@ from cpih_net.wire.messages import (
     ReportMessage,
     StateMessage,
 )
-from cpih_net.wire.signing import KeyRing, Signer, seal
+from cpih_net.wire.signing import KeyRing, Signer, seal, seal_round
 
 __all__ = ["AgentPlan", "AgentStats", "Behaviour", "Update", "run_agent"]
 
@@ -270,17 +270,14 @@ async def _collect(sub: AsyncSubscriber, inbox: _Inbox, plan: AgentPlan, round_:
 
 def _seal_round(behaviour: Behaviour, plan: AgentPlan, r: int, receivers: Sequence[int],
                 signer: Signer | None, links: LinkKeys | None = None) -> dict[int, bytes]:
-    """The sealed STATE envelopes of round ``r``, per receiver (none for ``None`` values)."""
-    out: dict[int, bytes] = {}
+    """The sealed STATE envelopes of round ``r``, per receiver (none for ``None`` values):
+    one signature for the round over a Merkle tree of them (protocol version 5)."""
     many = getattr(behaviour, "outgoing_many", None)  # optional: all receivers at once
     values = many(r, receivers) if many is not None else \
         {k: behaviour.outgoing(r, k) for k in receivers}
-    for k in receivers:
-        value = values.get(k)
-        if value is not None:
-            out[k] = seal(StateMessage(plan.run_id, r, plan.agent, k, tuple(value)), signer,
-                          links)
-    return out
+    return seal_round([StateMessage(plan.run_id, r, plan.agent, k, tuple(value))
+                       for k in receivers if (value := values.get(k)) is not None],
+                      signer, links)
 
 
 def _report(reporter: Any, plan: AgentPlan, r: int, update: Update | None, acceptor: Acceptor,

@@ -37,7 +37,7 @@ from cpih_net.wire.messages import (
     Message,
     decode,
 )
-from cpih_net.wire.signing import KeyRing
+from cpih_net.wire.signing import KeyRing, verify_envelope
 
 __all__ = ["Acceptor", "ControlAcceptor", "SigningPolicy"]
 
@@ -169,7 +169,7 @@ class Acceptor:
             if len(env.signature) != SIGNATURE_BYTES:
                 raise ProtocolError("signature", f"message from {msg.sender} is not signed")
             if not self.links.check(msg.sender, self.receiver, env.signed, env.signature,
-                                    env.tag):
+                                    env.tag, env.path):
                 raise ProtocolError("tag", f"no valid tag for {msg.sender} -> {self.receiver}")
             if first is None:
                 self._seen[slot] = bytes(payload)
@@ -211,7 +211,7 @@ class Acceptor:
                                               f"{self.budget} bad signatures already")
             failed, since = 0, now  # a new window: the sender's budget is back
         try:
-            self.keyring.verify(slot[0], env.signed, env.signature)
+            verify_envelope(self.keyring, env)
         except ProtocolError:
             self._failed[slot] = (failed + 1, since if failed else self.clock())
             raise

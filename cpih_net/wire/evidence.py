@@ -24,7 +24,7 @@ import msgpack
 from cpih_net.errors import ProtocolError
 from cpih_net.wire.keys import PREFIX
 from cpih_net.wire.messages import check_run_id, decode
-from cpih_net.wire.signing import KeyRing
+from cpih_net.wire.signing import KeyRing, verify_envelope
 
 __all__ = ["Evidence", "evidence_key", "evidence_pattern"]
 
@@ -110,8 +110,8 @@ class Evidence:
             raise ProtocolError("body", "evidence: header does not match the messages")
         if one.signed == two.signed:
             raise ProtocolError("body", "evidence: the two messages are the same")
-        keyring.verify(self.culprit, one.signed, one.signature)
-        keyring.verify(self.culprit, two.signed, two.signature)
+        verify_envelope(keyring, one)  # STATE: the leaf, its path and the round's signature
+        verify_envelope(keyring, two)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-friendly summary (the envelopes in hex)."""

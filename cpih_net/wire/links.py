@@ -158,9 +158,11 @@ def link_key(shared: bytes, run_id: str, sender: int, receiver: int) -> bytes:
     return hashlib.blake2b(data, key=shared, digest_size=32).digest()
 
 
-def tag_of(key: bytes, signed: bytes, signature: bytes) -> bytes:
-    """The 16-byte tag of an envelope's ``signature`` (64 bytes) and ``signed`` parts."""
-    return hashlib.blake2b(signature + signed, key=key, digest_size=TAG_BYTES).digest()
+def tag_of(key: bytes, signed: bytes, signature: bytes, path: bytes = b"") -> bytes:
+    """The 16-byte tag of an envelope's ``signature`` (64 bytes), ``path`` (empty, or a
+    well-formed Merkle path, whose length its first four bytes fix) and ``signed`` parts:
+    keyed BLAKE2b-128 of ``signature + path + signed``."""
+    return hashlib.blake2b(signature + path + signed, key=key, digest_size=TAG_BYTES).digest()
 
 
 class LinkKeys:
@@ -225,7 +227,8 @@ class LinkKeys:
         key = self._keys[pair] = link_key(shared, self.run_id, sender, receiver)
         return key
 
-    def tag(self, sender: int, receiver: int, signed: bytes, signature: bytes) -> bytes:
+    def tag(self, sender: int, receiver: int, signed: bytes, signature: bytes,
+            path: bytes = b"") -> bytes:
         """The tag ``sender`` puts on its message to ``receiver``.
 
         Raises
@@ -236,12 +239,13 @@ class LinkKeys:
         key = self.key(sender, receiver)
         if key is None or len(signature) != SIGNATURE_BYTES:
             raise ValueError(f"no tag for the link {sender} -> {receiver}")
-        return tag_of(key, signed, signature)
+        return tag_of(key, signed, signature, path)
 
     def check(self, sender: int, receiver: int, signed: bytes, signature: bytes,
-              tag: bytes) -> bool:
+              tag: bytes, path: bytes = b"") -> bool:
         """Whether ``tag`` is the tag of this message on the link (constant-time compare)."""
         if len(signature) != SIGNATURE_BYTES or len(tag) != TAG_BYTES:
             return False
         key = self.key(sender, receiver)
-        return key is not None and hmac.compare_digest(tag_of(key, signed, signature), tag)
+        return key is not None and hmac.compare_digest(tag_of(key, signed, signature, path),
+                                                     tag)

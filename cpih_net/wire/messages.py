@@ -1,9 +1,10 @@
 """Wire messages: frozen types, msgpack encoding, strict structural validation.
 
-Every message travels as a msgpack array of two or three elements, the *envelope*::
+Every message travels as a msgpack array of two to four elements, the *envelope*::
 
-    [signed: bin, signature: bin]            REPORT, CONTROL, unsigned STATE
-    [signed: bin, signature: bin, tag: bin]  STATE of a signed run (protocol version 4)
+    [signed: bin, signature: bin]                       REPORT, CONTROL, unsigned STATE
+    [signed: bin, signature: bin, tag: bin]             REPORT of a signed run (tagged)
+    [signed: bin, signature: bin, tag: bin, path: bin]  STATE of a signed run (version 5)
 
 ``signed`` is itself the msgpack encoding of the seven-element array::
 
@@ -12,8 +13,11 @@ Every message travels as a msgpack array of two or three elements, the *envelope
 and ``signature`` is either empty (runs with signing policy ``"none"``) or the 64-byte Ed25519
 signature of ``SIGNATURE_CONTEXT + signed`` (see :mod:`cpih_net.wire.signing`). Signing the
 exact bytes received, rather than a re-encoding, keeps verification independent of how a
-particular msgpack library chooses between equivalent encodings. ``tag`` is the 16-byte
-per-link authenticator of :mod:`cpih_net.wire.links` (keyed BLAKE2b of ``signature + signed``
+particular msgpack library chooses between equivalent encodings. A signed STATE message is
+not signed on its own (protocol version 5): ``signature`` is the sender's one signature of the
+round, over the root of a Merkle tree of its STATE messages of that round, and ``path`` leads
+from this message to that root (:mod:`cpih_net.wire.merkle`). ``tag`` is the 16-byte per-link
+authenticator of :mod:`cpih_net.wire.links` (keyed BLAKE2b of ``signature + path + signed``
 under the key only the sender and the receiver can derive): the receiver checks it instead of
 the signature, which stays there as the sender's proof for equivocation evidence.
 
@@ -38,6 +42,7 @@ from typing import Any, Final, TypeAlias, TypeVar
 import msgpack
 
 from cpih_net.errors import ProtocolError
+from cpih_net.wire.merkle import MAX_LEAVES, parse_path
 
 __all__ = [
     "CONTROL_OPS",
@@ -64,7 +69,7 @@ __all__ = [
 ]
 
 #: The protocol version this implementation speaks; a message with any other version is rejected.
-PROTOCOL_VERSION: Final = 4  # docs/protocol.md: 4 = per-link tags on STATE messages
+PROTOCOL_VERSION: Final = 5  # docs/protocol.md: 4 = per-link tags, 5 = one signature a round
 #: Largest envelope accepted, in bytes (checked before any parsing).
 MAX_MESSAGE_BYTES: Final = 65_536
 #: Largest CONTROL envelope accepted (they are about 120 bytes when signed).
@@ -79,6 +84,7 @@ MAX_DIM: Final = 1_024
 MAX_ROUND: Final = 2**31 - 1
 #: Agents are numbered ``0 .. MAX_AGENTS - 1``.
 MAX_AGENTS: Final = 65_535
+assert MAX_LEAVES == MAX_AGENTS - 1  # a sender's Merkle tree: one leaf per other agent
 #: The participant id of the orchestrator in ``sender`` / ``receiver`` fields.
 ORCHESTRATOR: Final = -1
 #: Run ids are one key-expression chunk: no ``/``, ``*``, ``$``, ``?`` or ``#``.
@@ -92,7 +98,7 @@ TAG_BYTES: Final = 16
 REASONS: Final[Mapping[str, str]] = {
     "too-large": f"envelope longer than {MAX_MESSAGE_BYTES} bytes",
     "msgpack": "not exactly one well-formed msgpack value",
-    "envelope": "not a [bin, bin] or [bin, bin, bin] array",
+    "envelope": "not an array of 2, 3 or 4 bin (4: STATE only)",
     "header": "inner message is not a 7-element array, or a header field has the wrong type",
     "version": f"protocol version is not {PROTOCOL_VERSION}",
     "kind": "unknown message kind",
@@ -106,6 +112,9 @@ REASONS: Final[Mapping[str, str]] = {
     "signature": "missing, malformed or invalid signature, or unknown sender key",
     "tag": "missing, malformed or wrong per-link tag (STATE of a signed run), or a tag where "
            "none belongs",
+    "path": "a signed STATE message without a Merkle path, or one that is malformed (leaf "
+            "index not below the leaf count, too many or too few siblings), or a path on "
+            "another kind or on an unsigned message",
     "duplicate": "a second message from the same sender for the same round",
     "equivocation": "a second, different, validly signed message from the same sender for the "
                     "same receiver and round (kept as evidence)",
@@ -359,12 +368,16 @@ class Envelope:
         Empty, or the 64-byte Ed25519 signature over ``SIGNATURE_CONTEXT + signed``.
     tag : bytes
         Empty, or the 16-byte per-link tag (:mod:`cpih_net.wire.links`).
+    path : bytes
+        Empty, or (signed STATE) the Merkle path from ``signed`` to the root the round's
+        signature covers (:mod:`cpih_net.wire.merkle`; its shape already checked).
     """
 
     message: Message
     signed: bytes
     signature: bytes
     tag: bytes = b""
+    path: bytes = b""
 
 
 def encode_signed(message: Message) -> bytes:
@@ -376,15 +389,18 @@ def encode_signed(message: Message) -> bytes:
     )
 
 
-def pack_envelope(signed: bytes, signature: bytes, tag: bytes = b"") -> bytes:
+def pack_envelope(signed: bytes, signature: bytes, tag: bytes = b"",
+                  path: bytes = b"") -> bytes:
     """Wrap inner bytes and their signature (``b""`` when unsigned) into the wire envelope,
-    with a per-link ``tag`` as third element when one is given."""
+    with a per-link ``tag`` as third element when one is given, and a Merkle ``path`` as
+    fourth (signed STATE; the tag is then ``b""`` when the sender has no link key)."""
     if signature and len(signature) != SIGNATURE_BYTES:
         raise ProtocolError("signature", f"signature must be {SIGNATURE_BYTES} bytes")
     if tag and len(tag) != TAG_BYTES:
         raise ProtocolError("tag", f"tag must be {TAG_BYTES} bytes")
-    data = msgpack.packb([signed, signature, tag] if tag else [signed, signature],
-                         use_bin_type=True)
+    parts = [signed, signature, tag, path] if path else [signed, signature, tag] if tag \
+        else [signed, signature]
+    data = msgpack.packb(parts, use_bin_type=True)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError("too-large", f"{len(data)} bytes > {MAX_MESSAGE_BYTES}")
     return data
@@ -437,16 +453,16 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
     if len(raw) > MAX_MESSAGE_BYTES:
         raise ProtocolError("too-large", f"{len(raw)} bytes > {MAX_MESSAGE_BYTES}")
     outer = _unpack(raw, "envelope")
-    if (not isinstance(outer, list) or not 2 <= len(outer) <= 3
+    if (not isinstance(outer, list) or not 2 <= len(outer) <= 4
             or not all(type(x) is bytes for x in outer)):
-        raise ProtocolError("envelope", "envelope must be an array [bin, bin] or "
-                                        "[bin, bin, bin]")
+        raise ProtocolError("envelope", "envelope must be an array of 2, 3 or 4 bin")
     signed, signature = outer[0], outer[1]
-    tag = outer[2] if len(outer) == 3 else b""
+    tag = outer[2] if len(outer) >= 3 else b""
+    path = outer[3] if len(outer) == 4 else b""
     if len(signature) not in (0, SIGNATURE_BYTES):
         raise ProtocolError("signature", f"signature has {len(signature)} bytes, "
                                          f"expected 0 or {SIGNATURE_BYTES}")
-    if len(outer) == 3 and len(tag) != TAG_BYTES:
+    if (len(outer) == 3 or tag) and len(tag) != TAG_BYTES:
         raise ProtocolError("tag", f"tag has {len(tag)} bytes, expected {TAG_BYTES}")
     inner = _unpack(signed, "signed part")
     if not isinstance(inner, list) or len(inner) != 7:
@@ -469,16 +485,26 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
         _check_int(receiver, ORCHESTRATOR, ORCHESTRATOR, "receiver", "receiver")
         if not isinstance(body, dict) or set(body) != {"op"} or body["op"] not in CONTROL_OPS:
             raise ProtocolError("body", "control body must be a map {op: join|open|abort|leave}")
+        if len(outer) == 4:
+            raise ProtocolError("path", "a Merkle path on a CONTROL message")
         return Envelope(ControlMessage(run_id, rnd, sender, ORCHESTRATOR, op=body["op"]),
                         signed, signature, tag)
     sender = _check_int(sender, 0, MAX_AGENTS - 1, "sender", "sender")
     if kind == Kind.STATE:
         receiver = _check_int(receiver, 0, MAX_AGENTS - 1, "receiver", "receiver")
         message = _decoded_state(run_id, rnd, sender, receiver, _check_vector(body, "value"))
+        if signature:  # signed: by the round's signature, through the path
+            if len(outer) != 4:
+                raise ProtocolError("path", "a signed STATE message without a Merkle path")
+            parse_path(path)
+        elif len(outer) == 4:
+            raise ProtocolError("path", "a Merkle path on an unsigned message")
     else:
         receiver = _check_int(receiver, ORCHESTRATOR, ORCHESTRATOR, "receiver", "receiver")
         message = _decode_report(run_id, rnd, sender, body)
-    return Envelope(message, signed, signature, tag)
+        if len(outer) == 4:
+            raise ProtocolError("path", "a Merkle path on a REPORT message")
+    return Envelope(message, signed, signature, tag, path)
 
 
 def _decode_report(run_id: str, rnd: int, sender: int, body: object) -> ReportMessage:

@@ -37,7 +37,7 @@ import functools
 import json
 import os
 import secrets
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Final
@@ -51,10 +51,14 @@ if TYPE_CHECKING:  # imported where used: with libsodium present an agent never 
     )
 
     from cpih_net.wire.links import LinkKeys
+from cpih_net.wire import merkle
 from cpih_net.wire.messages import (
     ORCHESTRATOR,
     SIGNATURE_BYTES,
+    Envelope,
+    Kind,
     Message,
+    StateMessage,
     encode_signed,
     pack_envelope,
 )
@@ -68,6 +72,8 @@ __all__ = [
     "generate_keys",
     "participant_name",
     "seal",
+    "seal_round",
+    "verify_envelope",
     "write_bundles",
 ]
 
@@ -226,16 +232,85 @@ class Signer:
         return self.key.sign(SIGNATURE_CONTEXT + signed)
 
 
+def seal_round(messages: Sequence[StateMessage], signer: Signer | None,
+               links: LinkKeys | None = None) -> dict[int, bytes]:
+    """The envelopes of one sender's STATE messages of one round, per receiver.
+
+    Signed (protocol version 5, :mod:`cpih_net.wire.merkle`): one leaf per message in
+    ascending receiver order, one Ed25519 signature of the round statement over their root,
+    and in each envelope that signature, the message's path and (given ``links``, the
+    sender's :class:`~cpih_net.wire.links.LinkKeys`) the tag of its link. Unsigned
+    (``signer`` ``None``): each message on its own, as :func:`seal` does.
+
+    Raises
+    ------
+    ValueError
+        If the messages are not of one run, round and sender (``signer``'s), or two have one
+        receiver.
+    """
+    if not messages:
+        return {}
+    if signer is None:
+        return {m.receiver: pack_envelope(encode_signed(m), b"") for m in messages}
+    ordered = sorted(messages, key=lambda m: m.receiver)
+    head = ordered[0]
+    if any((m.kind, m.run_id, m.round, m.sender) != (Kind.STATE, head.run_id, head.round,
+                                                      head.sender) for m in ordered):
+        raise ValueError("a round's envelopes are STATE messages of one run, round and sender")
+    if len({m.receiver for m in ordered}) != len(ordered):
+        raise ValueError("one STATE message per receiver and round")
+    if signer.participant != head.sender:
+        raise ValueError(f"signer {signer.participant} cannot sign for sender {head.sender}")
+    n = len(ordered)
+    signed = [encode_signed(m) for m in ordered]
+    root, paths = merkle.build([merkle.leaf_hash(n, i, s) for i, s in enumerate(signed)])
+    signature = signer.sign(merkle.statement(head.run_id, head.round, head.sender, n, root))
+    out: dict[int, bytes] = {}
+    for i, (m, s) in enumerate(zip(ordered, signed, strict=True)):
+        path = merkle.pack_path(n, i, paths[i])
+        tag = links.tag(m.sender, m.receiver, s, signature, path) if links is not None \
+            else b""
+        out[m.receiver] = pack_envelope(s, signature, tag, path)
+    return out
+
+
+def verify_envelope(keyring: KeyRing, env: Envelope) -> None:
+    """Check the sender's signature of a decoded envelope: of its ``signed`` bytes, or for a
+    signed STATE message (version 5) of the round statement its path leads to.
+
+    Raises
+    ------
+    ProtocolError
+        ``reason="signature"`` as :meth:`KeyRing.verify`; ``reason="path"`` for a STATE
+        message without a well-formed path.
+    """
+    msg = env.message
+    if msg.kind != Kind.STATE:
+        keyring.verify(msg.sender, env.signed, env.signature)
+        return
+    if len(env.signature) != SIGNATURE_BYTES:
+        raise ProtocolError("signature", f"message from {msg.sender} is not signed")
+    if not env.path:
+        raise ProtocolError("path", f"STATE message from {msg.sender} has no Merkle path")
+    n, index, siblings = merkle.parse_path(env.path)
+    root = merkle.root_of(merkle.leaf_hash(n, index, env.signed), n, index, siblings)
+    keyring.verify(msg.sender, merkle.statement(msg.run_id, msg.round, msg.sender, n, root),
+                   env.signature)
+
+
 def seal(message: Message, signer: Signer | None, links: LinkKeys | None = None) -> bytes:
     """Encode ``message`` into its wire envelope, signed when ``signer`` is given, and with
     the per-link tag for its receiver when ``links`` (the sender's
-    :class:`~cpih_net.wire.links.LinkKeys`) is given too (STATE messages of a signed run).
+    :class:`~cpih_net.wire.links.LinkKeys`) is given too. A signed STATE message is sealed
+    as a round of one (:func:`seal_round`: a tree of one leaf).
 
     Raises
     ------
     ValueError
         If ``signer`` belongs to another participant than ``message.sender``.
     """
+    if signer is not None and isinstance(message, StateMessage):
+        return seal_round([message], signer, links)[message.receiver]
     signed = encode_signed(message)
     if signer is None:
         return pack_envelope(signed, b"")
