@@ -22,6 +22,7 @@ import zenoh
 
 from cpih_net.wire.keys import abort_key, alive_key, barrier_key, new_run_id, state_key
 from cpih_net.wire.messages import ORCHESTRATOR, PROTOCOL_VERSION
+from tests.runtime.test_links import _env, _sign1
 from tests.runtime.test_run import assert_same_as_simulator, cpih_run, write_scenario
 
 SCENARIO = """
@@ -191,7 +192,7 @@ def test_a_stolen_key_cannot_frame_an_honest_agent(tmp_path: Path, router: str,
                 fakes = []
                 for value in ((50.0, 50.0), (-50.0, -50.0)):
                     inner = encode_signed(StateMessage(run_id, r, 2, 0, value))
-                    fakes.append(msgpack.packb([inner, stolen.sign(inner)]))
+                    fakes.append(_env(inner, _sign1(stolen, inner)))  # untagged
                 rogue.put(state_key(run_id, 2, 0), fakes[0])
                 rogue.put(evidence_key(run_id, 0), msgpack.packb(fakes))
 
@@ -415,7 +416,7 @@ def test_hostile_answers_and_a_query_flood_change_nothing(
         except (IndexError, ValueError):
             return
         inner = encode_signed(StateMessage(run_id, round_, sender, receiver, (1e6, -1e6)))
-        for payload in (msgpack.packb([inner, os.urandom(64)]), os.urandom(40),
+        for payload in (_env(inner, os.urandom(64), os.urandom(16)), os.urandom(40),
                         b"\x00" * 70_000):
             with _quiet():
                 query.reply(key, payload)

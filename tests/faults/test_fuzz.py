@@ -32,6 +32,7 @@ from cpih_net.wire.messages import (
     encode_signed,
 )
 from cpih_net.wire.signing import KeyRing, Signer, seal
+from tests.runtime.test_links import _env, _sign1
 
 RUN = "fuzz-run"
 SIGNERS = {i: Signer.generate(i) for i in range(4)}
@@ -116,7 +117,7 @@ def test_huge_or_negative_rounds_are_rejected(round_: int) -> None:
 def _impostor() -> bytes:
     """A message claiming to come from 2, signed with 1's key."""
     inner = encode_signed(StateMessage(RUN, 3, 2, 0, (0.5, -1.0)))
-    return bytes(msgpack.packb([inner, SIGNERS[1].sign(inner)]))
+    return _env(inner, _sign1(SIGNERS[1], inner))
 
 
 def _mutations() -> st.SearchStrategy[tuple[str, bytes, str]]:
@@ -184,7 +185,8 @@ def test_each_attack_is_rejected_for_its_reason() -> None:
         "round": (_valid(round_=2), state_key(RUN, 1, 0)),
         "run-id": (seal(StateMessage("other", 3, 1, 0, (0.5, -1.0)), SIGNERS[1]),
                    state_key(RUN, 1, 0)),
-        "signature": (msgpack.packb([env[0], bytes(64)]), state_key(RUN, 1, 0)),
+        "signature": (msgpack.packb([env[0], bytes(64), b"", env[3]]), state_key(RUN, 1, 0)),
+        "path": (msgpack.packb([env[0], env[1]]), state_key(RUN, 1, 0)),  # version 4's form
         "dimension": (_valid(value=(1.0,)), state_key(RUN, 1, 0)),
     }
     for reason, (payload, key) in cases.items():
@@ -196,8 +198,8 @@ def test_each_attack_is_rejected_for_its_reason() -> None:
     assert acceptor.accept(state_key(RUN, 1, 0), good, 3) is not None
     assert acceptor.accept(state_key(RUN, 1, 0), bytes(good), 3) is None
     assert acceptor.rejected["duplicate"] == 1
-    assert sum(acceptor.rejected.values()) == 7
+    assert sum(acceptor.rejected.values()) == 8
     assert Counter(acceptor.rejected) == Counter({"sender": 1, "round": 1, "run-id": 1,
                                                   "signature": 2, "dimension": 1,
-                                                  "duplicate": 1})
+                                                  "path": 1, "duplicate": 1})
     assert encode_signed(decode(good).message) == env[0]

@@ -24,6 +24,7 @@ from cpih_net.wire.messages import Kind, StateMessage, encode_signed
 from cpih_net.wire.signing import KeyRing, Signer, seal
 from orchestrator.acl import write_deploy_config
 from orchestrator.launcher import ProcessGroup, free_port, python_command
+from tests.runtime.test_links import PATH1, _env, _sign1
 
 RUN = "sec-run"
 
@@ -57,16 +58,19 @@ def _attacks(signers: dict[int, Signer], links: dict[int, LinkKeys]
     return [
         ("sender", state_key(RUN, 1, 0), seal(StateMessage(RUN, 5, 2, 0, (1.0, 1.0)),
                                               signers[2], links[2])),  # 2 on 1's key
-        ("tag", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner)])),  # 1 as 2
-        ("tag", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner),  # 1's own tag
-                                                     l1.tag(1, 0, inner, s1.sign(inner))])),
+        ("tag", state_key(RUN, 2, 0), _env(inner, _sign1(s1, inner))),  # 1 as 2, untagged
+        ("tag", state_key(RUN, 2, 0), _env(inner, _sign1(s1, inner),  # 1's own tag
+                                           l1.tag(1, 0, inner, _sign1(s1, inner), PATH1))),
+        # version-4 style: signed on its own, no Merkle path
+        ("path", state_key(RUN, 2, 0), msgpack.packb([inner, s1.sign(inner),
+                                                      l1.tag(1, 0, inner, s1.sign(inner))])),
         ("round", state_key(RUN, 1, 0), seal(StateMessage(RUN, 4, 1, 0, (0.0, 0.0)), s1, l1)),
         ("run-id", state_key(RUN, 1, 0), seal(StateMessage("other-run", 5, 1, 0, (0.0, 0.0)),
                                               s1)),
         ("run-id", state_key("other-run", 1, 0), seal(StateMessage(RUN, 5, 1, 0, (0.0, 0.0)),
                                                       s1, l1)),
-        ("tag", state_key(RUN, 3, 0), msgpack.packb([encode_signed(
-            StateMessage(RUN, 5, 3, 0, (0.0, 0.0))), bytes(64)])),
+        ("tag", state_key(RUN, 3, 0), _env(encode_signed(
+            StateMessage(RUN, 5, 3, 0, (0.0, 0.0))), bytes(64))),
         ("msgpack", state_key(RUN, 3, 0), b"\x92\xc4"),
     ]
 
@@ -118,7 +122,7 @@ def test_evidence_cannot_frame_an_honest_sender() -> None:
     signers, ring = _keys()
     honest = seal(StateMessage(RUN, 2, 1, 0, (1.0, 2.0)), signers[1])
     inner = encode_signed(StateMessage(RUN, 2, 1, 0, (5.0, 5.0)))
-    fake = msgpack.packb([inner, signers[0].sign(inner)])  # the receiver signs "for" 1
+    fake = _env(inner, _sign1(signers[0], inner))  # the receiver signs "for" 1
     with pytest.raises(ProtocolError, match="signature"):
         Evidence(RUN, 2, 1, 0, honest, fake).check(ring)
     with pytest.raises(ProtocolError, match="the same"):

@@ -31,6 +31,7 @@ from cpih_net.wire.links import (
     x25519_secret,
     x25519_shared,
 )
+from cpih_net.wire.merkle import leaf_hash, pack_path, statement
 from cpih_net.wire.messages import Kind, StateMessage, decode, encode_signed, pack_envelope
 from cpih_net.wire.signing import KeyRing, Signer, _sodium, seal
 
@@ -72,9 +73,24 @@ def _acceptor(signers: dict[int, Signer], ring: KeyRing, **kw: object) -> Accept
                     links=_links(signers, 0), **kw)  # type: ignore[arg-type]
 
 
+#: the path of a round of one message (a tree of one leaf: no siblings)
+PATH1 = pack_path(1, 0, [])
+
+
+def _sign1(signer: Signer, signed: bytes) -> bytes:
+    """A valid round signature for ``signed`` as the only message of its round."""
+    _, _, run, rnd, sender, _, _ = msgpack.unpackb(signed)
+    return signer.sign(statement(run, rnd, sender, 1, leaf_hash(1, 0, signed)))
+
+
+def _env(signed: bytes, signature: bytes, tag: bytes = b"") -> bytes:
+    """A STATE envelope of a round of one."""
+    return pack_envelope(signed, signature, tag, PATH1)
+
+
 def _tagged(links: LinkKeys, signed: bytes, signature: bytes, sender: int = 1,
             receiver: int = 0) -> bytes:
-    return pack_envelope(signed, signature, links.tag(sender, receiver, signed, signature))
+    return _env(signed, signature, links.tag(sender, receiver, signed, signature, PATH1))
 
 
 # ----------------------------------------------------------------------------- key derivation
@@ -148,14 +164,14 @@ def test_forgeries_without_the_link_key_are_dropped_by_tag_unchecked(
     env = decode(genuine)
     two = _links(signers, 2)
     forged = [
-        pack_envelope(signed, os.urandom(64), os.urandom(16)),  # rogue: random everything
-        pack_envelope(signed, signers[1].sign(signed)),  # validly signed, untagged (v3)
-        pack_envelope(signed, env.signature, env.tag),  # the genuine tag on another body
-        pack_envelope(env.signed, env.signature, bytes(16)),
-        pack_envelope(env.signed, os.urandom(64), env.tag),  # the tag covers the signature
+        _env(signed, os.urandom(64), os.urandom(16)),  # rogue: random everything
+        _env(signed, _sign1(signers[1], signed)),  # validly signed, untagged (v3)
+        _env(signed, env.signature, env.tag),  # the genuine tag on another body
+        _env(env.signed, env.signature, bytes(16)),
+        _env(env.signed, os.urandom(64), env.tag),  # the tag covers the signature
         # agent 2 tags with the only key it has towards 0 (2 -> 0), or guesses 1 -> 2
-        pack_envelope(signed, signers[1].sign(signed), two.tag(2, 0, signed, bytes(64))),
-        pack_envelope(signed, signers[1].sign(signed), two.tag(2, 1, signed, bytes(64))),
+        _env(signed, _sign1(signers[1], signed), two.tag(2, 0, signed, bytes(64), PATH1)),
+        _env(signed, _sign1(signers[1], signed), two.tag(2, 1, signed, bytes(64), PATH1)),
     ]
     for k in range(200):
         payload = forged[k % len(forged)]
@@ -179,7 +195,7 @@ def test_a_tag_moved_to_another_receiver_round_or_run_is_rejected(
     }
     for what, msg in other.items():
         signed = encode_signed(msg)
-        moved = pack_envelope(signed, signers[1].sign(signed), to_zero.tag)
+        moved = _env(signed, _sign1(signers[1], signed), to_zero.tag)
         if what == "receiver":  # checked by receiver 2, with its own link keys
             acc = Acceptor(RUN, 2, Kind.STATE, 2, frozenset({1}), keyring=ring,
                            links=_links(signers, 2))
@@ -189,7 +205,7 @@ def test_a_tag_moved_to_another_receiver_round_or_run_is_rejected(
         with pytest.raises(ProtocolError) as info:
             acc.check(state_key(msg.run_id, 1, msg.receiver), moved, msg.round)
         assert info.value.reason == "tag", what
-    assert links0.check(1, 0, to_zero.signed, to_zero.signature, to_zero.tag)
+    assert links0.check(1, 0, to_zero.signed, to_zero.signature, to_zero.tag, to_zero.path)
     assert ring.checks == 0
 
 
@@ -280,7 +296,7 @@ def test_a_receiver_cannot_frame_an_honest_sender(signers: dict[int, Signer]) ->
     fake_signed = encode_signed(StateMessage(RUN, 3, 1, 0, (5.0, 5.0)))
     fakes = [
         _tagged(links0, fake_signed, honest_env.signature),  # the copied signature
-        _tagged(links0, fake_signed, signers[0].sign(fake_signed)),  # its own signature
+        _tagged(links0, fake_signed, _sign1(signers[0], fake_signed)),  # its own signature
         _tagged(links0, fake_signed, bytes(64)),
     ]
     plain = KeyRing({i: s.public_bytes() for i, s in signers.items()})
@@ -307,7 +323,7 @@ def test_a_reader_without_link_keys_verifies_the_signature_and_ignores_the_tag(
     acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=ring)
     assert acc.accept(KEY, _state(signers, (1.0, 1.0)), 3) is not None
     signed = encode_signed(StateMessage(RUN, 4, 1, 0, (1.0, 1.0)))
-    assert acc.accept(KEY, pack_envelope(signed, bytes(64), os.urandom(16)), 4) is None
+    assert acc.accept(KEY, _env(signed, bytes(64), os.urandom(16)), 4) is None
     assert ring.checks == 2 and dict(acc.rejected) == {"signature": 1}
 
 
@@ -316,7 +332,10 @@ def test_a_tag_of_the_wrong_length_is_malformed(signers: dict[int, Signer], leng
                                                 ) -> None:
     env = decode(_state(signers, (1.0, 1.0)))
     with pytest.raises(ProtocolError) as info:
-        decode(msgpack.packb([env.signed, env.signature, bytes(length)]))
+        # (an empty tag is malformed in [signed, signature, tag]; [.., b"", path] is the
+        # untagged STATE of a sender without link keys, rejected by the acceptor: "tag")
+        decode(msgpack.packb([env.signed, env.signature, bytes(length)]
+                             + ([env.path] if length else [])))
     assert info.value.reason == "tag"
 
 

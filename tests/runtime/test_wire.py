@@ -19,6 +19,7 @@ from cpih_net.wire.keys import (
     report_key,
     state_key,
 )
+from cpih_net.wire.merkle import leaf_hash, pack_path, statement
 from cpih_net.wire.messages import (
     MAX_DIM,
     MAX_MESSAGE_BYTES,
@@ -107,8 +108,8 @@ def test_protocol_error_is_a_value_error_and_pickles() -> None:
     (msgpack.packb([b"\xc1", b""], use_bin_type=True), "msgpack"),
     (raw([1, 2, 3]), "header"),
     (raw(state_inner(version=1)), "version"),
-    (raw(state_inner(version=3)), "version"),  # the previous protocol
-    (raw(state_inner(version=5)), "version"),
+    (raw(state_inner(version=4)), "version"),  # the previous protocol (per-message signatures)
+    (raw(state_inner(version=6)), "version"),
     (raw(state_inner(version=1.0)), "header"),
     (raw(state_inner(kind=9)), "kind"),
     (raw(state_inner(kind=True)), "header"),
@@ -299,7 +300,9 @@ def test_acceptor_rejects(case: str, reason: str,
     if case == "forged-sender-key":
         key = state_key(RUN, 2, 0)
     elif case == "forged-signature":
-        data = pack_envelope(encode_signed(msg()), keys[2].sign(encode_signed(msg())))
+        signed = encode_signed(msg())  # 1's round statement (a round of one), signed by 2
+        forged = keys[2].sign(statement(RUN, 3, 1, 1, leaf_hash(1, 0, signed)))
+        data = pack_envelope(signed, forged, b"", pack_path(1, 0, []))
     elif case == "wrong-key-expr":
         key = "cpih/test-run/report/1"
     elif case == "not-a-neighbour":
@@ -315,8 +318,9 @@ def test_acceptor_rejects(case: str, reason: str,
     elif case == "unsigned":
         data = seal(msg(), None)
     elif case == "tampered":
-        signed = encode_signed(msg())
-        data = pack_envelope(encode_signed(msg(value=(9.0, 2.0))), keys[1].sign(signed))
+        env = decode(data)  # the genuine round signature and path, on another body
+        data = pack_envelope(encode_signed(msg(value=(9.0, 2.0))), env.signature, b"",
+                             env.path)
     elif case == "wrong-kind":
         data = seal(ReportMessage(RUN, 3, 1, ORCHESTRATOR, state=(1.0, 2.0)), keys[1])
     assert acc.accept(key, data, 3) is None
