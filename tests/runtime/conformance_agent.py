@@ -1,4 +1,4 @@
-"""An agent written from docs/protocol.md (version 4) alone: zenoh, msgpack, cryptography and
+"""An agent written from docs/protocol.md (version 5) alone: zenoh, msgpack, cryptography and
 hashlib, no cpih_net import.
 
 Two behaviours, both on a complete graph:
@@ -30,10 +30,12 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 
-VERSION = 4
+VERSION = 5
 STATE, REPORT, CONTROL = 1, 2, 3
 CONTEXT = b"cpih-net/v1/message\x00"  # section 4.1
 LINK_CONTEXT = b"cpih-net/v4/link\x00"  # section 7.1
+LEAF, NODE = b"\x00cpih-net/v5/leaf", b"\x01cpih-net/v5/node"  # section 7.2
+ROUND_CONTEXT = b"cpih-net/v5/round\x00"
 P = 2**255 - 19
 
 
@@ -58,9 +60,72 @@ def link_keys(run, me, seed, publics):
     return keys
 
 
-def tag(key, data, signature):
-    """Section 4.1: keyed BLAKE2b-128 of the signature followed by the signed bytes."""
-    return hashlib.blake2b(signature + data, key=key, digest_size=16).digest()
+def tag(key, data, signature, path=b""):
+    """Section 4.1: keyed BLAKE2b-128 of the signature, the path (STATE) and the signed
+    bytes."""
+    return hashlib.blake2b(signature + path + data, key=key, digest_size=16).digest()
+
+
+def h(data):
+    return hashlib.blake2b(data, digest_size=32).digest()
+
+
+def merkle(leaves):
+    """Section 7.2, step 4 and 5: the root over the leaves and each leaf's siblings, bottom
+    first (split at the largest power of two strictly below the count)."""
+    if len(leaves) == 1:
+        return leaves[0], [[]]
+    k = 1
+    while 2 * k < len(leaves):
+        k *= 2
+    left, left_paths = merkle(leaves[:k])
+    right, right_paths = merkle(leaves[k:])
+    return (h(NODE + left + right),
+            [[*p, right] for p in left_paths] + [[*p, left] for p in right_paths])
+
+
+def u16(v):
+    return v.to_bytes(2, "big")
+
+
+def path_ok(path):
+    """Section 6, step 3: the shape of a path (this agent never follows one to a root)."""
+    if not isinstance(path, bytes) or len(path) < 4:
+        return False
+    n, i = int.from_bytes(path[:2], "big"), int.from_bytes(path[2:4], "big")
+    if not i < n <= 65534:
+        return False
+    d = 0
+    while n > 1:
+        k = 1
+        while 2 * k < n:
+            k *= 2
+        n, i = (k, i) if i < k else (n - k, i - k)
+        d += 1
+    return len(path) == 4 + 32 * d
+
+
+def round_envelopes(run, me, r, values, secret, links):
+    """Section 7.2: the STATE envelopes of round r, receiver -> envelope; one signature over
+    the root of a tree with one leaf per receiver, ascending (unsigned: secret None)."""
+    receivers = sorted(values)
+    datas = [msgpack.packb([VERSION, STATE, run, r, me, k, values[k]], use_bin_type=True)
+             for k in receivers]
+    if secret is None:
+        return {k: msgpack.packb([d, b""], use_bin_type=True)
+                for k, d in zip(receivers, datas, strict=True)}
+    count = len(datas)
+    root, paths = merkle([h(LEAF + u16(count) + u16(i) + d) for i, d in enumerate(datas)])
+    rid = run.encode("ascii")
+    statement = (ROUND_CONTEXT + bytes([len(rid)]) + rid + r.to_bytes(4, "big") + u16(me)
+                 + u16(count) + root)
+    signature = secret.sign(CONTEXT + statement)
+    out = {}
+    for i, (k, d) in enumerate(zip(receivers, datas, strict=True)):
+        path = u16(count) + u16(i) + b"".join(paths[i])
+        out[k] = msgpack.packb([d, signature, tag(links[(me, k)], d, signature, path), path],
+                               use_bin_type=True)
+    return out
 
 
 def main() -> int:
@@ -91,10 +156,14 @@ def main() -> int:
     inbox = {}      # (round, sender) -> value
     control = {"opened": 0, "aborted": False}
 
+    def seal_round(r, values):
+        return round_envelopes(run, me, r, values, secret if signed else None,
+                               links if signed else None)
+
     def seal(inner):
         data = msgpack.packb(inner, use_bin_type=True)
         signature = secret.sign(CONTEXT + data) if signed else b""
-        if signed and inner[1] in (STATE, REPORT):  # section 4.1: these carry a tag
+        if signed and inner[1] == REPORT:  # section 4.1: reports carry a tag
             return msgpack.packb([data, signature, tag(links[(me, inner[5])], data, signature)],
                                  use_bin_type=True)
         return msgpack.packb([data, signature], use_bin_type=True)
@@ -111,12 +180,13 @@ def main() -> int:
         ok = (version == VERSION and kind == STATE and run_id == run and receiver == me
               and sender == key_sender and sender in others and len(body) == len(state))
         if ok and signed:
-            # section 6: the tag of the link sender -> me, instead of the signature (this
-            # agent keeps the first message per slot and claims no evidence, so it never
-            # needs to verify a STATE signature)
-            ok = (len(rest) == 1 and isinstance(rest[0], bytes) and isinstance(signature, bytes)
-                  and len(signature) == 64 and hmac.compare_digest(
-                tag(links[(sender, me)], data, signature), rest[0]))
+            # section 6: the shape of the path, then the tag of the link sender -> me over
+            # signature, path and signed bytes, instead of the signature (this agent keeps
+            # the first message per slot and claims no evidence, so it never needs to verify
+            # a STATE signature)
+            ok = (len(rest) == 2 and isinstance(rest[0], bytes) and isinstance(signature, bytes)
+                  and len(signature) == 64 and path_ok(rest[1]) and hmac.compare_digest(
+                tag(links[(sender, me)], data, signature, rest[1]), rest[0]))
         elif signature or rest:
             ok = False
         if ok:
@@ -210,8 +280,8 @@ def main() -> int:
                 held.pop(1).undeclare()
             if not wait_open(r, 60 if r == 1 else 10):
                 return 1
-            for k, pub in pubs.items():
-                pub.put(seal([VERSION, STATE, run, r, me, k, state]))
+            for k, envelope in seal_round(r, {k: state for k in pubs}).items():
+                pubs[k].put(envelope)
             if mode != "mean":
                 continue  # Byzantine: no collecting, no report
             deadline = time.monotonic() + 10

@@ -146,6 +146,40 @@ def test_equivalence_paper_scenario(scenario: Path | None, tmp_path: Path) -> No
     assert_same_as_simulator(scenario, out, (f"rounds={rounds}",))
 
 
+@pytest.mark.parametrize("count", [1, 2, 3, 5, 8, 19])
+def test_the_conformance_agents_round_statements_verify_with_the_reference(count: int) -> None:
+    """The Merkle trees and round statements of section 7.2 as written from the document
+    (conformance_agent.round_envelopes) are what the reference verifies and tags check."""
+    import importlib.util
+
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from cpih_net.wire.links import LinkKeys
+    from cpih_net.wire.messages import decode
+    from cpih_net.wire.signing import KeyRing, Signer, verify_envelope
+
+    spec = importlib.util.spec_from_file_location("conformance_agent",
+                                                  HERE / "conformance_agent.py")
+    assert spec is not None and spec.loader is not None
+    agent = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(agent)
+    signers = {i: Signer(i, bytes([i + 1]) * 32) for i in range(count + 1)}
+    ring = KeyRing({i: s.public_bytes() for i, s in signers.items()})
+    raw = {str(i): s.public_bytes() for i, s in signers.items()}
+    links = agent.link_keys("conf-run", 0, signers[0].seed, raw)
+    values = {k: [float(k), -1.0] for k in range(1, count + 1)}
+    envelopes = agent.round_envelopes("conf-run", 0, 7, values,
+                                      Ed25519PrivateKey.from_private_bytes(signers[0].seed),
+                                      links)
+    assert sorted(envelopes) == sorted(values)
+    for k, data in envelopes.items():
+        env = decode(data)
+        assert env.message.receiver == k and list(env.message.value) == values[k]
+        verify_envelope(ring, env)  # the reference: leaf, path, root, statement, signature
+        assert LinkKeys("conf-run", signers[k], ring).check(0, k, env.signed, env.signature,
+                                                            env.tag, env.path)
+
+
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_conformance_agent_written_from_the_protocol_document(
         tmp_path: Path, router: str, group: ProcessGroup, signed: bool) -> None:
