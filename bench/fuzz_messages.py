@@ -62,6 +62,7 @@ from cpih_net.sim.scenario import scenario_from_dict
 from cpih_net.wire.accept import Acceptor, ControlAcceptor
 from cpih_net.wire.keys import control_key, report_key, state_key
 from cpih_net.wire.links import LinkKeys
+from cpih_net.wire.merkle import leaf_hash, pack_path, statement
 from cpih_net.wire.messages import (
     MAX_AGENTS,
     MAX_CONTROL_BYTES,
@@ -74,9 +75,10 @@ from cpih_net.wire.messages import (
     Message,
     ReportMessage,
     StateMessage,
+    check_run_id,
     encode_signed,
 )
-from cpih_net.wire.signing import SIGNATURE_CONTEXT, KeyRing, Signer
+from cpih_net.wire.signing import SIGNATURE_CONTEXT, KeyRing, Signer, seal_round
 
 RUN = "fuzz-run"
 AGENTS = 4
@@ -99,8 +101,31 @@ def _pack(obj: Any) -> bytes:
     return bytes(msgpack.packb(obj, use_bin_type=True))
 
 
-def _envelope(signed: bytes, signature: bytes, tag: bytes = b"") -> bytes:
-    return _pack([signed, signature, tag] if tag else [signed, signature])
+def _envelope(signed: bytes, signature: bytes, tag: bytes = b"", path: bytes = b"") -> bytes:
+    return _pack([signed, signature, tag, path] if path else
+                 [signed, signature, tag] if tag else [signed, signature])
+
+
+def _depth(n: int, i: int) -> int:
+    """Siblings on the path of leaf ``i`` of ``n`` (docs/protocol.md section 7.2, written here
+    from the text: split at the largest power of two below the count)."""
+    d = 0
+    while n > 1:
+        k = 1
+        while 2 * k < n:
+            k *= 2
+        n, i = (k, i) if i < k else (n - k, i - k)
+        d += 1
+    return d
+
+
+def _path_ok(path: bytes) -> bool:
+    """Whether ``path`` has the shape of section 7.2 (u16 n, u16 i, i < n <= 65534, depth
+    siblings of 32 bytes)."""
+    if len(path) < 4:
+        return False
+    n, i = int.from_bytes(path[:2], "big"), int.from_bytes(path[2:4], "big")
+    return i < n <= 65_534 and len(path) == 4 + 32 * _depth(n, i)
 
 
 def _link_keys(seeds: dict[int, bytes]) -> dict[tuple[int, int], bytes]:
@@ -169,10 +194,14 @@ class Oracle:
         except Exception:
             return "not one msgpack value"
         tagged = self.target in ("state", "report")  # version 4: these carry a tag
-        if type(outer) is not list or len(outer) != (3 if tagged else 2) \
+        parts_ = 4 if self.target == "state" else 3 if tagged else 2  # 5: STATE, a path
+        if type(outer) is not list or len(outer) != parts_ \
                 or any(type(x) is not bytes for x in outer):
-            return "not [bin, bin, bin]" if tagged else "not [bin, bin]"
+            return f"not {parts_} bin"
         signed, signature = outer[0], outer[1]
+        path = outer[3] if self.target == "state" else b""
+        if self.target == "state" and not _path_ok(path):
+            return "malformed path"
         try:
             inner = msgpack.unpackb(signed, raw=False, strict_map_key=True, timestamp=0)
         except Exception:
@@ -237,7 +266,8 @@ class Oracle:
             receiver_id = ME if self.target == "state" else ORCHESTRATOR
             key_ = self.links.get((sender, receiver_id))
             if key_ is None or len(outer[2]) != 16 or not hmac.compare_digest(
-                    hashlib.blake2b(signature + signed, key=key_, digest_size=16).digest(),
+                    hashlib.blake2b(signature + path + signed, key=key_,
+                                    digest_size=16).digest(),
                     outer[2]):
                 return "bad tag"
         else:
@@ -376,6 +406,11 @@ class Campaign:
 
     # -- genuine messages ------------------------------------------------------------------------
     def _seal(self, msg: Message, signer: int | None = None) -> bytes:
+        if isinstance(msg, StateMessage) and signer is None:  # a real round: one leaf per
+            j = msg.sender                                    # receiver, one signature
+            others = [StateMessage(RUN, msg.round, j, k, self._value())
+                      for k in range(AGENTS) if k not in (j, msg.receiver)]
+            return seal_round([msg, *others], self.signers[j], self.links[j])[msg.receiver]
         signed = encode_signed(msg)
         who = msg.sender if signer is None else signer
         signature = self.signers[who].sign(signed)
@@ -385,7 +420,7 @@ class Campaign:
                                                          signature))
 
     def _tag_as(self, target: str, who: object, receiver: object, signed: bytes,
-                signature: bytes) -> bytes:
+                signature: bytes, path: bytes = b"") -> bytes:
         """What ``who`` puts as tag on a message to ``receiver``: the tag of its link when it
         has one (a participant can tag only its own links), else 16 random bytes; none on
         CONTROL messages."""
@@ -395,11 +430,28 @@ class Campaign:
                 and len(signature) == 64):
             key = self.links[who].key(who, receiver)
             if key is not None:
-                return self.links[who].tag(who, receiver, signed, signature)
+                return self.links[who].tag(who, receiver, signed, signature, path)
         return self.rng.bytes(16)
+
+    def _state_sign_as(self, who: object, signed: bytes) -> tuple[bytes, bytes]:
+        """(signature, path) of ``signed`` as the only message of a round, signed by ``who``
+        (random bytes when ``who`` has no key or the fields make no statement)."""
+        path = pack_path(1, 0, [])
+        try:
+            _, _, run, rnd, sender, _, _ = msgpack.unpackb(signed, strict_map_key=False)
+            stmt = statement(check_run_id(run), rnd, sender, 1, leaf_hash(1, 0, signed))
+        except Exception:  # hostile fields: no statement
+            return self.rng.bytes(64), path
+        if type(who) is int and who in self.signers:
+            return self.signers[who].sign(stmt), path
+        return self.rng.bytes(64), path
 
     def _resealed(self, target: str, who: object, inner: list[Any], new: bytes) -> bytes:
         """``new`` signed and tagged by ``who`` (as the real sender would, when it is it)."""
+        if target == "state":
+            signature, path = self._state_sign_as(who, new)
+            return _envelope(new, signature, self._tag_as(target, who, inner[5], new,
+                                                          signature, path), path)
         signature = self._sign_as(who, new)
         return _envelope(new, signature, self._tag_as(target, who, inner[5], new, signature))
 
@@ -433,7 +485,7 @@ class Campaign:
         rng = self.rng
         pool = self.bases[target]
         key, good = pool[int(rng.integers(0, len(pool)))]
-        c = int(rng.integers(0, 14))
+        c = int(rng.integers(0, 15))
         if c == 0:
             raw = bytearray(good)
             for _ in range(int(rng.integers(1, 5))):
@@ -460,6 +512,11 @@ class Campaign:
             if rng.random() < 0.5:  # (swapping two equal fields gives the genuine message)
                 return "swap-equal" if same else "swap-fields", key, _envelope(new, sig, *tag)
             return "swap-fields-resigned", key, self._resealed(target, inner[4], inner, new)
+        if c == 5 and target == "state":
+            wrong = int(rng.choice([p for p in PARTICIPANTS if p != inner[4]]))
+            wrong_sig, path = self._state_sign_as(wrong, signed)
+            return "wrong-key", key, _envelope(signed, wrong_sig, self._tag_as(
+                target, wrong, inner[5], signed, wrong_sig, path), path)
         if c == 5:
             wrong = int(rng.choice([p for p in PARTICIPANTS if p != inner[4]]))
             wrong_sig = self.signers[wrong].sign(signed)
@@ -497,6 +554,8 @@ class Campaign:
                     + signed + b"\xc6" + len(sig).to_bytes(4, "big") + sig
                     + b"".join(b"\xc6" + len(t).to_bytes(4, "big") + t for t in tag))
             return "re-encoded", key, wide
+        if c == 13 and target == "state":
+            return self._bad_path(key, signed, sig, tag[0], tag[1], inner)
         if c == 12 and target in ("state", "report"):
             # the real sender signs a second, different message for the slot: equivocation
             if target == "state":
@@ -513,6 +572,34 @@ class Campaign:
                      -1, {"op": op}])
         signer = sender if sender != ORCHESTRATOR else int(rng.integers(0, AGENTS))
         return "control-impersonation", key, _envelope(new, self._sign_as(signer, new))
+
+    def _bad_path(self, key: str, signed: bytes, sig: bytes, tag: bytes, path: bytes,
+                  inner: list[Any]) -> tuple[str, str, bytes]:
+        """A genuine STATE message with its path changed: a sibling flipped, the index or the
+        leaf count changed, siblings added or removed; keeping the tag, or re-tagged by the
+        real sender (a Byzantine sender's own junk: a valid tag over a path to nowhere)."""
+        rng = self.rng
+        n, siblings = int.from_bytes(path[:2], "big"), path[4:]
+        c = int(rng.integers(0, 6))
+        if c == 0 and siblings:
+            b = bytearray(path)
+            b[4 + int(rng.integers(0, len(siblings)))] ^= 1 << int(rng.integers(0, 8))
+            new = bytes(b)
+        elif c == 1:
+            new = path[:2] + int(rng.integers(0, 65536)).to_bytes(2, "big") + siblings
+        elif c == 2:
+            new = int(rng.choice([0, 1, n + 1, 65534, 65535])).to_bytes(2, "big") + path[2:]
+        elif c == 3:
+            new = path + rng.bytes(32 * int(rng.integers(1, 18)))
+        elif c == 4:
+            new = path[:max(4, len(path) - 32 * int(rng.integers(1, 3)))]
+        else:
+            new = path[:4] + rng.bytes(len(siblings))
+        what = "path-" + ("flip", "index", "count", "long", "short", "siblings")[c]
+        if rng.random() < 0.5:
+            return what, key, _envelope(signed, sig, tag, new or b"\x00")
+        return what + "-retagged", key, _envelope(signed, sig, self._tag_as(
+            "state", inner[4], inner[5], signed, sig, new), new or b"\x00")
 
     def _sign_as(self, who: object, signed: bytes) -> bytes:
         if type(who) is int and who in self.signers:
@@ -555,17 +642,26 @@ class Campaign:
                      else rng.bytes(int(rng.integers(1, 100))) if s == 2
                      else self.signers[int(rng.choice(PARTICIPANTS))].sign(signed) if s == 3
                      else self._sign_as(inner[4] if len(inner) > 4 else None, signed))
+        path = b""
+        if target == "state" and len(signature) == 64:  # signed STATE: a round of one
+            p = rng.random()
+            if p < 0.6:
+                signature, path = self._state_sign_as(
+                    inner[4] if len(inner) > 4 and s == 4 else None, signed)
+            else:
+                path = (pack_path(1, 0, []) if p < 0.8 else rng.bytes(int(rng.integers(0, 40)))
+                        if p < 0.9 else pack_path(3, int(rng.integers(0, 3)), [rng.bytes(32)]))
         t = rng.random()  # STATE and REPORT: mostly tagged as the named sender would
         tag = (b"" if t < 0.1 else rng.bytes(16) if t < 0.2 else
                self._tag_as(target, inner[4] if len(inner) > 4 else None,
-                            inner[5] if len(inner) > 5 else None, signed, signature))
+                            inner[5] if len(inner) > 5 else None, signed, signature, path))
         if rng.random() < 0.05:
             payload = _pack([signed] if rng.random() < 0.3 else
                             [signed.decode("latin-1"), signature] if rng.random() < 0.5 else
                             [signed, signature, b""] if rng.random() < 0.5 else
                             [signed, signature, tag or b"x", b""])
         else:
-            payload = _envelope(signed, signature, tag)
+            payload = _envelope(signed, signature, tag, path)
         if target == "state":
             key = state_key(RUN, sender if type(sender) is int and sender >= 0 else 1, ME)
         elif target == "report":
