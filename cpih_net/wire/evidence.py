@@ -4,8 +4,10 @@ A Byzantine sender may tell different receivers different things (that is what t
 resilience bound is about), so per-receiver differences prove nothing. What it cannot do
 without leaving proof is sign two *different* STATE messages for the **same receiver and the
 same round**: both carry its Ed25519 signature over (version, kind, run id, round, sender,
-receiver, body), so anyone holding the run's public keys can check that the sender said two
-things where the protocol allows one. :class:`Evidence` holds the two envelopes;
+receiver, body) (since protocol version 5 through a Merkle path to the root of a signed round
+statement, :mod:`cpih_net.wire.merkle`; the two statements may differ or be one), so anyone
+holding the run's public keys can check that the sender said two things where the protocol
+allows one. :class:`Evidence` holds the two envelopes;
 :meth:`Evidence.check` verifies them from scratch, so a receiver cannot frame an honest sender
 (it cannot forge the sender's signature).
 

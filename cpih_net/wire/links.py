@@ -61,6 +61,11 @@ validly signed one, the one that makes evidence; after evidence the slot is clos
 
 A tag is bound to the run, the ordered pair and, through ``signed``, to the version, kind,
 round, sender, receiver and body: moved to another receiver, round or run it does not verify.
+Since version 5 it also covers a STATE message's Merkle path (:mod:`cpih_net.wire.merkle`:
+the signature is the sender's one signature of the round over the root the path leads to),
+so nobody but the two ends of the link can change the path either; what "validly signed"
+means above is then "its leaf, path and root make a round statement whose signature
+verifies", and the argument is unchanged (docs/protocol.md, section 9).
 """
 
 from __future__ import annotations

@@ -1,4 +1,6 @@
-"""Ed25519 signatures over whole messages, and the key files of a run.
+"""Ed25519 signatures over whole messages (and, for STATE messages, over round statements:
+:func:`seal_round`, :func:`verify_envelope`, :mod:`cpih_net.wire.merkle`), and the key files
+of a run.
 
 A signature covers ``SIGNATURE_CONTEXT + signed`` where ``signed`` is the inner msgpack array of
 a message (:func:`cpih_net.wire.messages.encode_signed`), which holds the protocol version, the
