@@ -53,6 +53,7 @@ True
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections.abc import Sequence
 from typing import Final
@@ -67,6 +68,7 @@ __all__ = [
     "NODE_PREFIX",
     "ROUND_CONTEXT",
     "build",
+    "check_path",
     "leaf_hash",
     "node_hash",
     "pack_path",
@@ -122,6 +124,7 @@ def _sides(n: int, index: int) -> list[bool]:
     return sides
 
 
+@functools.lru_cache(maxsize=1024)  # a run sees a few (n, index) pairs per receiver
 def path_depth(n: int, index: int) -> int:
     """The number of siblings on the path of leaf ``index`` of ``n``.
 
@@ -129,6 +132,23 @@ def path_depth(n: int, index: int) -> int:
     [3, 3, 3, 3, 1]
     """
     return len(_sides(n, index))
+
+
+def check_path(path: bytes) -> None:
+    """Check the shape of path bytes as :func:`parse_path` does, without splitting them (what
+    a receiver's decoder does for every STATE message).
+
+    Raises
+    ------
+    ProtocolError
+        ``reason="path"``, as :func:`parse_path`.
+    """
+    size = len(path)
+    if size < 4 or size > 4 + MAX_PATH * HASH_BYTES:
+        raise ProtocolError("path", f"a path of {size} bytes")
+    n, index = (path[0] << 8) | path[1], (path[2] << 8) | path[3]
+    if not index < n <= MAX_LEAVES or size != 4 + path_depth(n, index) * HASH_BYTES:
+        parse_path(path)  # (raises, with the reason spelled out)
 
 
 def build(leaves: Sequence[bytes]) -> tuple[bytes, list[list[bytes]]]:

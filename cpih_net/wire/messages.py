@@ -42,7 +42,7 @@ from typing import Any, Final, TypeAlias, TypeVar
 import msgpack
 
 from cpih_net.errors import ProtocolError
-from cpih_net.wire.merkle import MAX_LEAVES, parse_path
+from cpih_net.wire.merkle import MAX_LEAVES, check_path
 
 __all__ = [
     "CONTROL_OPS",
@@ -496,7 +496,7 @@ def decode(data: bytes | bytearray | memoryview) -> Envelope:
         if signature:  # signed: by the round's signature, through the path
             if len(outer) != 4:
                 raise ProtocolError("path", "a signed STATE message without a Merkle path")
-            parse_path(path)
+            check_path(path)
         elif len(outer) == 4:
             raise ProtocolError("path", "a Merkle path on an unsigned message")
     else:

@@ -427,3 +427,18 @@ def test_the_round_statement_is_the_documented_bytes() -> None:
 
     assert leaf_hash(5, 2, b"m") == hashlib.blake2b(
         b"\x00cpih-net/v5/leaf" + b"\x00\x05\x00\x02m", digest_size=32).digest()
+
+
+@given(st.binary(max_size=600), st.integers(0, 65_535), st.integers(0, 65_535))
+def test_the_decoders_shape_check_agrees_with_parse_path(tail: bytes, n: int, i: int) -> None:
+    for path in (tail, pack_path(n, i, []) + tail,
+                 pack_path(n, i, [bytes(32)] * (path_depth(n, i) if i < n else 0))):
+        from cpih_net.wire.merkle import check_path
+
+        try:
+            parse_path(path)
+        except ProtocolError:
+            with pytest.raises(ProtocolError):
+                check_path(path)
+        else:
+            check_path(path)
