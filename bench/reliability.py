@@ -37,6 +37,7 @@ def fuzz_counts(n: int, seed: int) -> dict[str, Any]:
     from cpih_net.sim.scenario import scenario_from_dict
     from cpih_net.wire.accept import Acceptor
     from cpih_net.wire.keys import state_key
+    from cpih_net.wire.merkle import pack_path
     from cpih_net.wire.messages import Kind, StateMessage, encode_signed
     from cpih_net.wire.signing import KeyRing, Signer, seal
 
@@ -92,7 +93,8 @@ def fuzz_counts(n: int, seed: int) -> dict[str, Any]:
                               signers[1]), "replayed round"
         else:
             inner_b = encode_signed(StateMessage(run, 3, 1, 0, value))
-            data, what = msgpack.packb([inner_b, rng.bytes(64)]), "bad signature"
+            data, what = msgpack.packb([inner_b, rng.bytes(64), b"",
+                                        pack_path(1, 0, [])]), "bad signature"
         msg = acceptor.accept(key, bytes(data), 3)
         kinds[what] += 1
         # only a byte flip can leave a valid message, and then it must be the original one

@@ -49,17 +49,18 @@ def payload_sizes(run_id: str, n: int, dim: int = 2) -> tuple[int, int]:
     """The byte sizes of a sealed STATE and REPORT message of an ``n``-agent run."""
     from cpih_net.wire.links import LinkKeys
     from cpih_net.wire.messages import ORCHESTRATOR, ReportMessage, StateMessage
-    from cpih_net.wire.signing import KeyRing, Signer, seal
+    from cpih_net.wire.signing import KeyRing, Signer, seal, seal_round
 
     me = max(n - 1, 0)
     signer = Signer.generate(me)
-    other = 0 if me else 1
-    ring = KeyRing({p: Signer.generate(p).public_bytes() for p in (other, ORCHESTRATOR)}
+    others = [k for k in range(max(n, 2)) if k != me]
+    ring = KeyRing({p: Signer.generate(p).public_bytes() for p in (*others, ORCHESTRATOR)}
                    | {me: signer.public_bytes()})
     links = LinkKeys(run_id, signer, ring)  # STATE and REPORT carry per-link tags (v4)
     value = tuple(12.345678901234567 + k for k in range(dim))
-    state = seal(StateMessage(run_id, 50, sender=me, receiver=other, value=value), signer,
-                 links)
+    # a whole round (v5): receiver 0's envelope carries the longest Merkle path
+    state = seal_round([StateMessage(run_id, 50, sender=me, receiver=k, value=value)
+                        for k in others], signer, links)[others[0]]
     report = seal(ReportMessage(run_id, 50, sender=me, receiver=ORCHESTRATOR, state=value,
                                 heard=tuple(range(n - 1))), signer, links)
     return len(state), len(report)

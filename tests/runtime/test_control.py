@@ -24,6 +24,7 @@ from cpih_net.errors import ProtocolError
 from cpih_net.net.control import ControlPlane, latest_open
 from cpih_net.wire.accept import Acceptor, ControlAcceptor
 from cpih_net.wire.keys import control_key, state_key
+from cpih_net.wire.merkle import pack_path
 from cpih_net.wire.messages import (
     ORCHESTRATOR,
     ControlMessage,
@@ -56,7 +57,7 @@ def signers() -> dict[int, Signer]:
 
 def forged_state(round_: int, sender: int = 1, receiver: int = 0) -> bytes:
     inner = encode_signed(StateMessage(RUN, round_, sender, receiver, (1.0, 2.0)))
-    return msgpack.packb([inner, os.urandom(64)])
+    return msgpack.packb([inner, os.urandom(64), b"", pack_path(1, 0, [])])  # a round of one
 
 
 def test_junk_costs_no_signature_check(signers: dict[int, Signer]) -> None:
