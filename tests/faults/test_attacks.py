@@ -255,7 +255,9 @@ def test_equivocation_with_valid_signatures_and_tags_is_evidence_the_orchestrato
     caught = runtime["equivocation_evidence"]
     assert caught and {(e["culprit"], e["receiver"]) for e in caught} == {(culprit, 0)}
     rejected = runtime["rejected_by_agents"]["0"]
-    assert rejected.get("equivocation", 0) == len(caught)
+    # (the counts are those of agent 0's last report: evidence of the last round can come
+    # after it, and is then listed but not yet counted)
+    assert len(caught) - 1 <= rejected.get("equivocation", 0) <= len(caught)
     assert rejected.get("signature", 0) == 0  # every copy was validly signed
 
 
