@@ -4,8 +4,10 @@ A Byzantine sender may tell different receivers different things (that is what t
 resilience bound is about), so per-receiver differences prove nothing. What it cannot do
 without leaving proof is sign two *different* STATE messages for the **same receiver and the
 same round**: both carry its Ed25519 signature over (version, kind, run id, round, sender,
-receiver, body), so anyone holding the run's public keys can check that the sender said two
-things where the protocol allows one. :class:`Evidence` holds the two envelopes;
+receiver, body) (since protocol version 5 through a Merkle path to the root of a signed round
+statement, :mod:`cpih_net.wire.merkle`; the two statements may differ or be one), so anyone
+holding the run's public keys can check that the sender said two things where the protocol
+allows one. :class:`Evidence` holds the two envelopes;
 :meth:`Evidence.check` verifies them from scratch, so a receiver cannot frame an honest sender
 (it cannot forge the sender's signature).
 
@@ -24,7 +26,7 @@ import msgpack
 from cpih_net.errors import ProtocolError
 from cpih_net.wire.keys import PREFIX
 from cpih_net.wire.messages import check_run_id, decode
-from cpih_net.wire.signing import KeyRing
+from cpih_net.wire.signing import KeyRing, verify_envelope
 
 __all__ = ["Evidence", "evidence_key", "evidence_pattern"]
 
@@ -110,8 +112,8 @@ class Evidence:
             raise ProtocolError("body", "evidence: header does not match the messages")
         if one.signed == two.signed:
             raise ProtocolError("body", "evidence: the two messages are the same")
-        keyring.verify(self.culprit, one.signed, one.signature)
-        keyring.verify(self.culprit, two.signed, two.signature)
+        verify_envelope(keyring, one)  # STATE: the leaf, its path and the round's signature
+        verify_envelope(keyring, two)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-friendly summary (the envelopes in hex)."""
