@@ -214,6 +214,7 @@ async def supervise(session: zenoh.Session, plan: SupervisorPlan, *,
 
 def _check_evidence(sub: AsyncSubscriber, keyring: KeyRing | None, result: Supervision) -> None:
     seen: set[tuple[int, int, int]] = set()
+    sub.flush()  # evidence handed over but not yet queued (its thread is not the leaves')
     result.bad_evidence += sub.dropped  # a flood: dropped unread
     while not sub.queue.empty():
         key, payload = sub.queue.get_nowait()

@@ -88,7 +88,7 @@ if os.environ.get("CPIH_PROF"):
         _wrap(signing.Signer, "sign")
         bridge, control = cpih_net.net.bridge, cpih_net.net.control
         _wrap(bridge.AsyncSubscriber, "_on_sample")
-        _wrap(bridge.AsyncSubscriber, "_flush")
+        _wrap(bridge.AsyncSubscriber, "flush")
         _wrap(getattr(bridge, "DirectSubscriber", None), "_on_sample")
         _wrap(control.ControlPlane, "_drain")
         _wrap(control.ControlPlane, "open")

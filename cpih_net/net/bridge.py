@@ -163,9 +163,11 @@ class AsyncSubscriber(_Declared):
             first = len(self._batch) == 1
         if first:
             with contextlib.suppress(RuntimeError):  # loop closed: the receiver is gone
-                self._loop.call_soon_threadsafe(self._flush)
+                self._loop.call_soon_threadsafe(self.flush)
 
-    def _flush(self) -> None:
+    def flush(self) -> None:
+        """Move what was handed over onto :attr:`queue` now (on the loop; the hand-over does
+        it anyway, a consumer about to stop calls it so as not to miss the last batch)."""
         with self._lock:
             batch, self._batch = self._batch, []
         self.received += len(batch)

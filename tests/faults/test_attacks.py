@@ -260,10 +260,13 @@ def test_equivocation_with_valid_signatures_and_tags_is_evidence_the_orchestrato
     assert runtime["rounds_completed"] == 6 and runtime["bad_evidence"] == 0
     caught = runtime["equivocation_evidence"]
     assert caught and {(e["culprit"], e["receiver"]) for e in caught} == {(culprit, 0)}
+    rounds = [e["round"] for e in caught]
+    assert len(set(rounds)) == len(rounds) and set(rounds) <= set(range(1, 7))  # one a slot
     rejected = runtime["rejected_by_agents"]["0"]
-    # (the counts are those of agent 0's last report: evidence of the last round can come
-    # after it, and is then listed but not yet counted)
-    assert len(caught) - 1 <= rejected.get("equivocation", 0) <= len(caught)
+    # (the counts are those of agent 0's last report, the evidence what reached the
+    # orchestrator by the agents' leave: one round's evidence can fall on either side)
+    assert rejected.get("equivocation", 0) >= 1
+    assert abs(len(caught) - rejected.get("equivocation", 0)) <= 1
     assert rejected.get("signature", 0) == 0  # every copy was validly signed
 
 
