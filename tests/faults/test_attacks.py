@@ -21,7 +21,8 @@ import pytest
 import zenoh
 
 from cpih_net.wire.keys import abort_key, alive_key, barrier_key, new_run_id, state_key
-from cpih_net.wire.messages import ORCHESTRATOR, PROTOCOL_VERSION
+from cpih_net.wire.merkle import pack_path
+from cpih_net.wire.messages import ORCHESTRATOR, PROTOCOL_VERSION, pack_envelope
 from tests.runtime.test_links import _env, _sign1
 from tests.runtime.test_run import assert_same_as_simulator, cpih_run, write_scenario
 
@@ -128,7 +129,8 @@ class Flood:
             k += 1
             inner = msgpack.packb([PROTOCOL_VERSION, 1, run, 10**6 + k, senders[k % len(senders)], v,
                                    [0.0, 0.0]])
-            yield keys[k % len(keys)], msgpack.packb([inner, os.urandom(64)])  # far ahead
+            yield keys[k % len(keys)], pack_envelope(  # far ahead (v5 shape, random sig/tag)
+                inner, os.urandom(64), os.urandom(16), pack_path(1, 0, []))
             yield keys[k % len(keys)], os.urandom(40)  # garbage
             yield keys[k % len(keys)], b"\x00" * 70_000  # oversized
             inner = msgpack.packb([PROTOCOL_VERSION, 3, run, 10**6 + k, -1, -1, {"op": "open"}])

@@ -16,7 +16,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 
-import msgpack
 import pytest
 import zenoh
 
@@ -24,7 +23,14 @@ from agents.runtime import AgentPlan, _collect, _Inbox
 from cpih_net.net.bridge import DirectSubscriber
 from cpih_net.wire.accept import Acceptor
 from cpih_net.wire.keys import new_run_id, state_inbox, state_key
-from cpih_net.wire.messages import MAX_MESSAGE_BYTES, Kind, StateMessage, encode_signed
+from cpih_net.wire.merkle import pack_path
+from cpih_net.wire.messages import (
+    MAX_MESSAGE_BYTES,
+    Kind,
+    StateMessage,
+    encode_signed,
+    pack_envelope,
+)
 from cpih_net.wire.signing import KeyRing, Signer, seal
 
 Sessions = Callable[[], zenoh.Session]
@@ -58,6 +64,12 @@ def _envelope(signers: dict[int, Signer], run: str, sender: int, round_: int) ->
                 signers[sender])
 
 
+def _forged_envelope(signed: bytes) -> bytes:
+    """A well-formed version-5 STATE envelope (a round of one) with a random signature and
+    tag: what a rogue without keys can make."""
+    return pack_envelope(signed, os.urandom(64), os.urandom(16), pack_path(1, 0, []))
+
+
 def _junk(run: str, round_: int) -> Iterator[tuple[str, bytes]]:
     """A keyless rogue's flood on agent 0's inbox: forgeries of the next round (well-formed,
     in the window, random signatures: each costs a signature check until the budget is
@@ -68,9 +80,9 @@ def _junk(run: str, round_: int) -> Iterator[tuple[str, bytes]]:
         sender = SENDERS[k % len(SENDERS)]
         key = state_key(run, sender, 0)
         forged = encode_signed(StateMessage(run, round_ + 1, sender, 0, (-1.0, -1.0)))
-        yield key, msgpack.packb([forged, os.urandom(64)])
+        yield key, _forged_envelope(forged)
         far = encode_signed(StateMessage(run, 10**6 + k, sender, 0, (-1.0, -1.0)))
-        yield key, msgpack.packb([far, os.urandom(64)])
+        yield key, _forged_envelope(far)
         yield key, os.urandom(40)
         yield key, b"\x00" * 70_000
 
