@@ -531,6 +531,11 @@ def _intersect_by_rounds(u: FloatArray, values: FloatArray, tol: float,
             cut = worst[most > tol]
         if cut.size == 0:
             return region
+        if chosen[cut].all():
+            # rows already intersected and still exceeded (by rounding, or a flat result's
+            # own limits): another round would be this one again, forever; the intersection
+            # of every row has the contract
+            return ConvexPolytope.from_halfspaces(u, values, tol=tol, bounds=bounds)
         chosen[cut] = True
         live = live[closest > -room]
 

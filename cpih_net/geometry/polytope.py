@@ -509,7 +509,15 @@ def _flat_vertices(A: FloatArray, b: FloatArray, implicit: NDArray[np.bool_], to
     loose = ~implicit
     A_loc, b_loc = A[loose] @ basis, b[loose] - A[loose] @ x
     corners = (_box_corners(-np.ones(d), np.ones(d)) - x) @ basis  # the unit frame's box
-    local = _vertices_from_halfspaces(A_loc, b_loc, corners.min(axis=0), corners.max(axis=0), tol)
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    vertices = x + _vertices_from_halfspaces(A_loc, b_loc, lo, hi, tol) @ basis.T
+    if vertices.shape[0] == 0 or float(np.max(rows @ vertices.T - values[:, None])) <= tol:
+        return vertices
+    # The implicit rows are only nearly of rank d - k (singular values below 1e-6 of the largest
+    # taken as zero): along the subspace they tilt by up to ~1e-6, so far from x its points leave
+    # the thin region (campaign 2026 run 4220: a vertex 82 tol outside an implicit row and 0.4
+    # frame units from the region). Clip the subspace by every row, the implicit ones as they are.
+    local = _vertices_from_halfspaces(A @ basis, b + np.where(implicit, tol, 0.0) - A @ x, lo, hi, tol)
     return x + local @ basis.T
 
 
