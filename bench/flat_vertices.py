@@ -25,17 +25,7 @@ from scipy.optimize import linprog
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cpih_net.geometry import polytope
-
-
-def linf_distance(p: np.ndarray, A: np.ndarray, bb: np.ndarray) -> float:
-    """L-inf distance from ``p`` to ``{A x <= bb}`` (one LP; inf when it is empty)."""
-    d = A.shape[1]
-    eye = np.eye(d)
-    a_ub = np.vstack([np.hstack([A, np.zeros((A.shape[0], 1))]),
-                      np.hstack([eye, -np.ones((d, 1))]), np.hstack([-eye, -np.ones((d, 1))])])
-    res = linprog(np.r_[np.zeros(d), 1.0], A_ub=a_ub, b_ub=np.r_[bb - A @ p, np.zeros(2 * d)],
-                  bounds=[(None, None)] * d + [(0, None)], method="highs")
-    return float(res.fun) if res.status == 0 else math.inf
+from tests.geometry.test_flat_vertices import linf_distance  # the tests' reference
 
 
 def frozen() -> None:

@@ -27,16 +27,16 @@ from tests.geometry.test_highs import _stalling_region
 WITHIN = 1.0 + 1e-6
 
 
-def _linf_distance(p: np.ndarray, A: np.ndarray, bb: np.ndarray) -> float:
-    """The L-inf distance from ``p`` to ``{A x <= bb}``, from its definition (one LP)."""
+def linf_distance(p: np.ndarray, A: np.ndarray, bb: np.ndarray) -> float:
+    """The L-inf distance from ``p`` to ``{A x <= bb}``, from its definition (one LP; inf
+    when it is empty)."""
     d = A.shape[1]
     eye = np.eye(d)
     a_ub = np.vstack([np.hstack([A, np.zeros((A.shape[0], 1))]),
                       np.hstack([eye, -np.ones((d, 1))]), np.hstack([-eye, -np.ones((d, 1))])])
     res = linprog(np.r_[np.zeros(d), 1.0], A_ub=a_ub, b_ub=np.r_[bb - A @ p, np.zeros(2 * d)],
                   bounds=[(None, None)] * d + [(0, None)], method="highs")
-    assert res.status == 0
-    return float(res.fun)
+    return float(res.fun) if res.status == 0 else math.inf
 
 
 def test_the_frozen_flat_region_keeps_its_vertices_within_tol_of_every_row() -> None:
@@ -47,7 +47,7 @@ def test_the_frozen_flat_region_keeps_its_vertices_within_tol_of_every_row() -> 
     assert v.shape == (2, 3)  # a segment, not the empty set
     assert float(np.max(A @ v.T - b[:, None])) <= WITHIN * tol  # was 82.6 tol
     for p in v:
-        assert _linf_distance(p, A, b + tol) <= 1e-3 * tol  # was 1.1e8 tol for one vertex
+        assert linf_distance(p, A, b + tol) <= 1e-3 * tol  # was 1.1e8 tol for one vertex
     # and most of the region's extent along its direction is kept (the segment is a face of
     # the tolerant region: 0.00506 of 0.00569 frame units)
     u = np.linalg.svd(A[implicit])[2][-1]
@@ -81,7 +81,7 @@ def test_an_attackers_needle_gets_no_vertex_outside_it(m: int, scale: float, tol
     assert float(np.max(A @ v.T - b[:, None])) <= WITHIN * tol
     box = np.vstack([A, np.eye(3), -np.eye(3)])
     bb = np.concatenate([b + tol, hi, -lo])
-    assert max(_linf_distance(p, box, bb) for p in v) <= 1e-3 * tol
+    assert max(linf_distance(p, box, bb) for p in v) <= 1e-3 * tol
 
 
 def test_the_rounds_end_when_an_intersected_row_stays_exceeded(monkeypatch: pytest.MonkeyPatch

@@ -34,20 +34,9 @@ from cpih_net.wire.messages import (
     encode_signed,
 )
 from cpih_net.wire.signing import KeyRing, Signer, seal
+from tests.runtime.counting import CountingRing
 
 RUN = "ctl-run"
-
-
-class CountingRing(KeyRing):
-    """A key ring that counts signature checks (the expensive step)."""
-
-    def __init__(self, signers: dict[int, Signer]) -> None:
-        super().__init__({i: s.key.public_key() for i, s in signers.items()})
-        self.checks = 0
-
-    def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
-        self.checks += 1
-        super().verify(sender, signed, signature)
 
 
 @pytest.fixture(scope="module")

@@ -34,21 +34,10 @@ from cpih_net.wire.links import (
 from cpih_net.wire.merkle import leaf_hash, pack_path, statement
 from cpih_net.wire.messages import Kind, StateMessage, decode, encode_signed, pack_envelope
 from cpih_net.wire.signing import KeyRing, Signer, _sodium, seal
+from tests.runtime.counting import CountingRing
 
 RUN = "link-run"
 KEY = state_key(RUN, 1, 0)
-
-
-class CountingRing(KeyRing):
-    """A key ring that counts signature checks."""
-
-    def __init__(self, signers: dict[int, Signer]) -> None:
-        super().__init__({i: s.public_bytes() for i, s in signers.items()})
-        self.checks = 0
-
-    def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
-        self.checks += 1
-        super().verify(sender, signed, signature)
 
 
 @pytest.fixture(scope="module")

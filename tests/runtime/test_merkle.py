@@ -45,22 +45,11 @@ from cpih_net.wire.messages import (
     pack_envelope,
 )
 from cpih_net.wire.signing import KeyRing, Signer, seal_round, verify_envelope
+from tests.runtime.counting import CountingRing
 
 RUN = "merkle-run"
 N = 6  # agents 0 .. 5; sender 1 sends to the 5 others
 RECEIVERS = (0, 2, 3, 4, 5)
-
-
-class CountingRing(KeyRing):
-    """A key ring that counts signature checks."""
-
-    def __init__(self, signers: dict[int, Signer]) -> None:
-        super().__init__({i: s.public_bytes() for i, s in signers.items()})
-        self.checks = 0
-
-    def verify(self, sender: int, signed: bytes, signature: bytes) -> None:
-        self.checks += 1
-        super().verify(sender, signed, signature)
 
 
 @pytest.fixture(scope="module")
@@ -93,13 +82,18 @@ def _retagged(links: LinkKeys, signed: bytes, signature: bytes, path: bytes, sen
                          path)
 
 
+def _receiver_of_1(signers: dict[int, Signer], ring: KeyRing) -> tuple[Acceptor, CountingRing]:
+    """Agent 0's acceptor of sender 1's messages, with its link keys and a counting key ring."""
+    counting = CountingRing(signers)
+    return Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=counting,
+                    links=_links(signers, ring, 0)), counting
+
+
 def _rejected_at_the_signature(signers: dict[int, Signer], ring: KeyRing, genuine: bytes,
                                forged: bytes) -> None:
     """``forged`` (tag-valid for 1 -> 0, after a genuine first message) is not verified, the
     acceptor makes no evidence of it, and no pair with the genuine message is evidence."""
-    counting = CountingRing(signers)
-    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=counting,
-                   links=_links(signers, ring, 0))
+    acc, counting = _receiver_of_1(signers, ring)
     key = state_key(RUN, 1, 0)
     assert acc.accept(key, genuine, 3) is not None
     assert acc.accept(key, forged, 3) is None
@@ -353,9 +347,7 @@ def test_a_byzantine_sender_equivocating_across_trees_is_caught(
         signature = signers[1].sign(statement(RUN, 3, 1, 2, root))
         a, b = (_retagged(links1, s, signature, pack_path(2, i, paths[i]))
                 for i, s in enumerate(signed))
-    counting = CountingRing(signers)
-    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=counting,
-                   links=_links(signers, ring, 0))
+    acc, counting = _receiver_of_1(signers, ring)
     key = state_key(RUN, 1, 0)
     assert acc.accept(key, a, 3) is not None
     assert acc.accept(key, b, 3) is None
@@ -406,9 +398,7 @@ def test_nobody_without_the_link_key_can_change_a_path(signers: dict[int, Signer
     path (keeping its tag) is stopped at the tag, before any hash of the tree or signature."""
     genuine = decode(_round(signers, ring)[0])
     n, i, siblings = _parts(genuine)
-    counting = CountingRing(signers)
-    acc = Acceptor(RUN, 0, Kind.STATE, 2, frozenset({1}), keyring=counting,
-                   links=_links(signers, ring, 0))
+    acc, counting = _receiver_of_1(signers, ring)
     altered = [pack_path(n, i, [siblings[0][::-1], *siblings[1:]]),
                pack_path(n + 1, i, siblings), pack_path(n, i + 1, siblings)]
     for path in altered:
