@@ -50,6 +50,7 @@ import traceback
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -80,6 +81,9 @@ from cpih_net.wire.messages import (
 )
 from cpih_net.wire.signing import SIGNATURE_CONTEXT, KeyRing, Signer, seal_round
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/, run as a script
+from tests.runtime import conformance_agent
+
 RUN = "fuzz-run"
 AGENTS = 4
 DIM = 2
@@ -106,26 +110,10 @@ def _envelope(signed: bytes, signature: bytes, tag: bytes = b"", path: bytes = b
                  [signed, signature, tag] if tag else [signed, signature])
 
 
-def _depth(n: int, i: int) -> int:
-    """Siblings on the path of leaf ``i`` of ``n`` (docs/protocol.md section 7.2, written here
-    from the text: split at the largest power of two below the count)."""
-    d = 0
-    while n > 1:
-        k = 1
-        while 2 * k < n:
-            k *= 2
-        n, i = (k, i) if i < k else (n - k, i - k)
-        d += 1
-    return d
-
-
 def _path_ok(path: bytes) -> bool:
     """Whether ``path`` has the shape of section 7.2 (u16 n, u16 i, i < n <= 65534, depth
-    siblings of 32 bytes)."""
-    if len(path) < 4:
-        return False
-    n, i = int.from_bytes(path[:2], "big"), int.from_bytes(path[2:4], "big")
-    return i < n <= 65_534 and len(path) == 4 + 32 * _depth(n, i)
+    siblings of 32 bytes): the conformance agent's check, written from the document alone."""
+    return bool(conformance_agent.path_ok(path))
 
 
 def _link_keys(seeds: dict[int, bytes]) -> dict[tuple[int, int], bytes]:
