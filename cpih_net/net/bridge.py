@@ -112,12 +112,6 @@ class AsyncSubscriber(_Declared):
         Largest payload kept (default: no wire message is larger, section 4.1).
     on_batch : callable, optional
         Called on the loop after each hand-over (to consume the queue at once).
-    indirect : bool
-        Run the callback on the subscriber's own thread, fed by the network thread through a
-        FIFO of 256 samples (default), rather than on the network thread itself: about 19 us
-        less CPU per sample (32 against 13 us per sample for the whole put-route-deliver path
-        in one process, measured in session 11), as zenoh-python's network thread pays for
-        entering Python on every call.
 
     Examples
     --------
@@ -130,7 +124,7 @@ class AsyncSubscriber(_Declared):
     def __init__(self, session: zenoh.Session, key_expr: str,
                  loop: asyncio.AbstractEventLoop, *, maxsize: int = 65_536,
                  max_bytes: int = 32 * 2**20, max_sample: int = 2 * 65_536 + 64,
-                 on_batch: Callable[[], None] | None = None, indirect: bool = True) -> None:
+                 on_batch: Callable[[], None] | None = None) -> None:
         self.key_expr = key_expr
         self.queue: asyncio.Queue[tuple[str, bytes]] = _SizedQueue(self)
         self.maxsize = maxsize
@@ -145,7 +139,10 @@ class AsyncSubscriber(_Declared):
         self._batch: list[tuple[str, bytes]] = []  # handed over, not yet on the queue
         self._waiters: list[asyncio.Future[bool]] = []
         self._subscriber: zenoh.Subscriber[None] | None = session.declare_subscriber(
-            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=indirect))
+            # on the subscriber's own thread, fed by the network thread through a FIFO of 256
+            # samples: 13 against 32 us of CPU a sample on the network thread itself (zenoh-
+            # python's network thread pays for entering Python on every call; session 11)
+            key_expr, zenoh.handlers.Callback(self._on_sample, indirect=True))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """On a Zenoh thread: append to the batch; wake the loop for a new batch."""
